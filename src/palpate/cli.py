@@ -1,0 +1,149 @@
+"""The ``palpate`` command line.
+
+User mistakes (bad scenario values, unknown names, unreachable targets) print one line
+``palpate: error: ...`` and exit with code 2, without a traceback. A run that stops early
+(divergence, lost contact) still writes what it computed and exits with code 3.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from palpate.errors import InputError
+
+EXIT_USAGE = 2
+EXIT_STOPPED = 3
+
+
+def _free_dir(base: Path) -> Path:
+    """``base`` if it is free, else the first free ``base-2``, ``base-3``, ..."""
+    if not base.exists() or not any(base.iterdir()):
+        return base
+    k = 2
+    while True:
+        candidate = base.with_name(f"{base.name}-{k}")
+        if not candidate.exists():
+            return candidate
+        k += 1
+
+
+def cmd_run(args) -> int:
+    """Run a scenario, print a summary table, write metrics, time series and figures."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from palpate.report import write_netcdf_atomic
+    from palpate.run import run_scenario, write_json_atomic
+    from palpate.scenarios import load_scenario
+
+    overrides = list(args.set or [])
+    if args.plant:
+        overrides.append(f'plant.type="{args.plant}"')
+    sc = load_scenario(args.scenario, overrides)
+    out = _free_dir(Path(args.out) if args.out else Path("palpate-out") / sc.name)
+    console = Console(stderr=True)
+    with console.status(f"running {sc.name} on the {sc.plant.type} plant"):
+        result = run_scenario(sc)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "metrics.json", result.metrics)
+    write_netcdf_atomic(result, out / "timeseries.nc")
+    figures = [] if args.no_figures else result.plot(out)
+    if args.animate:
+        from palpate.animate import animate
+
+        figures.append(animate(result, out / "animation.gif"))
+    table = Table(title=f"{sc.name}: {result.message}")
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    for key in ("rms_position_error_m", "rms_force_error_N", "rms_force_estimation_error_N",
+                "final_normal_angle_error_deg", "max_normal_angle_error_deg",
+                "rms_velocity_estimation_error", "min_contact_force_N", "lost_contact",
+                "wall_time_s"):
+        value = result.metrics.get(key)
+        table.add_row(key, f"{value:.4g}" if isinstance(value, float) else str(value))
+    Console().print(table)
+    print(f"wrote {out}/metrics.json, timeseries.nc and {len(figures)} figures")
+    return 0 if result.ok else EXIT_STOPPED
+
+
+def cmd_scenarios(args) -> int:
+    """List the built-in scenarios."""
+    from palpate.scenarios import builtin_names, load_scenario
+
+    for name in builtin_names():
+        print(f"{name:24s} {load_scenario(name).description}")
+    return 0
+
+
+def cmd_robot(args) -> int:
+    """``robot info NAME`` and ``robot export NAME --urdf FILE --mjcf FILE``."""
+    import numpy as np
+
+    from palpate.robots import load
+
+    robot = load(args.name)
+    if args.action == "info":
+        np.set_printoptions(precision=6, suppress=True)
+        print(f"{robot.name}: n = {robot.n}, task = {', '.join(robot.task_names)}")
+        print(f"joints: {', '.join(robot.joint_names)}")
+        print(f"masses [kg]: {robot.params.mass}")
+        print(f"armature [kg m^2]: {robot.armature}")
+        print(f"damping [N m s/rad]: {robot.damping}")
+        print(f"gravity [m/s^2]: {robot.gravity_vector}")
+        print(f"position limits [rad]: {robot.position_limits.tolist()}")
+        print(f"velocity limits [rad/s]: {robot.velocity_limits}")
+        print(f"torque limits [N m]: {robot.torque_limits}")
+        print(f"H(home):\n{robot.mass_matrix(robot.home)}")
+        for key, text in robot.provenance.items():
+            print(f"  {key}: {text}")
+        return 0
+    if not (args.urdf or args.mjcf):
+        raise InputError("robot export: give --urdf FILE and/or --mjcf FILE")
+    if args.urdf:
+        Path(args.urdf).write_text(robot.to_urdf())
+    if args.mjcf:
+        Path(args.mjcf).write_text(robot.to_mjcf())
+    return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``palpate`` command."""
+    p = argparse.ArgumentParser(prog="palpate", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run a scenario (built-in name or TOML file)")
+    run.add_argument("scenario", nargs="?", default="paper-simulation")
+    run.add_argument("--out", help="output directory (default palpate-out/NAME/)")
+    run.add_argument("--set", action="append", metavar="KEY=VALUE",
+                     help="override a scenario value, e.g. controller.gamma=0.3")
+    run.add_argument("--plant", choices=["rigid", "mujoco"], help="override plant.type")
+    run.add_argument("--no-figures", action="store_true", help="skip the figures")
+    run.add_argument("--animate", action="store_true", help="also write an animation")
+    run.set_defaults(func=cmd_run)
+    sc = sub.add_parser("scenarios", help="list the built-in scenarios")
+    sc.set_defaults(func=cmd_scenarios)
+    rb = sub.add_parser("robot", help="robot model information and export")
+    rb.add_argument("action", choices=["info", "export"])
+    rb.add_argument("name")
+    rb.add_argument("--urdf")
+    rb.add_argument("--mjcf")
+    rb.set_defaults(func=cmd_robot)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``palpate`` console script."""
+    args = parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ValueError as err:  # InputError and the surfaces' validation errors
+        if os.environ.get("PALPATE_DEBUG"):
+            raise
+        print(f"palpate: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

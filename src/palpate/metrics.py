@@ -1,0 +1,84 @@
+"""Metrics of a run (a public contract: the keys below are stable).
+
+Ground truth enters here, never the controller: the true contact force λ, the true normal
+``J_φx`` and the true joint velocity are compared with the controller's estimates.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+import palpate
+from palpate import loop
+
+
+def angle_between_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise angle between two arrays of vectors, in degrees (robust near 0 and 180)."""
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    cross = np.linalg.norm(a[..., :, None] * b[..., None, :] - a[..., None, :] * b[..., :, None],
+                           axis=(-2, -1)) / np.sqrt(2.0)
+    return np.degrees(np.arctan2(cross, np.sum(a * b, axis=-1)))
+
+
+def _rms(values: np.ndarray) -> float:
+    if values.size == 0:
+        return float("nan")
+    return float(np.sqrt(np.mean(values**2)))
+
+
+def _finite_or_none(value: float):
+    return value if np.isfinite(value) else None
+
+
+def compute_metrics(result, *, wall_time_s: float, plant: str) -> dict:
+    """All metrics of a :class:`palpate.run.RunResult`."""
+    built = result.built
+    sc = built.scenario
+    log = result.log
+    settle = sc.settle_time_s
+    after = log.t >= settle
+    position_rows = [r for r, c in enumerate(built.robot.params.task_rows) if c < 3]
+    pos_err = np.linalg.norm((log.x - log.x_d)[:, position_rows], axis=1)
+    angle = angle_between_deg(log.J_hat, log.normal) if len(log.t) else np.zeros(0)
+    lost = bool(result.status == loop.LOST_CONTACT or (len(log.lam) and log.lam.min() < 0))
+    after_angle = angle[after]
+    metrics = {
+        "status": "ok" if result.ok else "stopped",
+        "message": result.message,
+        "settle_time_s": settle,
+        "rms_position_error_m": _rms(pos_err[after]),
+        "max_position_error_m": float(pos_err[after].max()) if after.any() else float("nan"),
+        "rms_force_error_N": _rms((log.lam - log.lam_d)[after]),
+        "rms_force_estimation_error_N": _rms((log.lam_hat - log.lam)[after]),
+        "mean_desired_force_N": float(np.mean(log.lam_d[after])) if after.any() else float("nan"),
+        "initial_normal_angle_error_deg": float(angle[0]) if len(angle) else float("nan"),
+        "final_normal_angle_error_deg": float(angle[-1]) if len(angle) else float("nan"),
+        "max_normal_angle_error_deg": float(after_angle.max()) if after.any() else float("nan"),
+        "rms_velocity_estimation_error": _rms(
+            np.linalg.norm(log.qd_hat - log.qd, axis=1)[after]),
+        "max_constraint_violation_m": float(np.abs(log.phi).max()) if len(log.t) else 0.0,
+        "min_contact_force_N": float(log.lam.min()) if len(log.t) else float("nan"),
+        "lost_contact": lost,
+        "max_abs_torque_Nm": np.abs(log.tau).max(axis=0).tolist() if len(log.t) else [],
+        "max_torque_fraction_of_limit": (np.abs(log.tau).max(axis=0)
+                                         / built.robot.torque_limits).tolist()
+        if len(log.t) else [],
+        "joints_outside_published_limits": sorted(
+            {name for q in log.q[:: max(1, len(log.q) // 200)]
+             for name in built.robot.check_limits(q)}),
+        "steps": len(log.t),
+        "sim_time_s": float(len(log.t) * sc.controller.T),
+        "wall_time_s": wall_time_s,
+        "control_period_s": sc.controller.T,
+        "plant": plant,
+        "robot": built.robot.name,
+        "surface": built.surface.describe(),
+        "seed": sc.seed,
+        "palpate_version": palpate.__version__,
+    }
+    if plant == "mujoco":
+        mj = sc.plant.mujoco
+        metrics["friction_coefficient"] = mj.friction
+        metrics["model_error"] = sc.model_error.scale
+    return {k: (_finite_or_none(v) if isinstance(v, float) else v) for k, v in metrics.items()}

@@ -1,0 +1,197 @@
+"""Figures (equivalents of the paper's Figs. 3-7 and 9-14) and the NetCDF time series."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+import palpate
+from palpate.metrics import angle_between_deg
+
+UNITS = {"x": "m", "y": "m", "z": "m", "rx": "rad", "ry": "rad", "rz": "rad"}
+
+
+def to_dataset(result):
+    """``xarray.Dataset`` of the log; units and the resolved scenario in the attributes."""
+    import xarray as xr
+
+    log = result.log
+    robot = result.built.robot
+    joints = list(robot.joint_names)
+    task = list(robot.task_names)
+    coords = {"time": ("time", log.t, {"units": "s"}), "joint": joints, "task": task}
+    jv = ("time", "joint")
+    tv = ("time", "task")
+    data = {
+        "q": (jv, log.q, {"units": "rad", "long_name": "true joint position"}),
+        "qd": (jv, log.qd, {"units": "rad/s", "long_name": "true joint velocity"}),
+        "y": (jv, log.y, {"units": "rad", "long_name": "joint reading seen by the controller"}),
+        "qd_hat": (jv, log.qd_hat, {"units": "rad/s", "long_name": "observer velocity"}),
+        "q_d": (jv, log.q_d, {"units": "rad", "long_name": "joint reference"}),
+        "tau": (jv, log.tau, {"units": "N m", "long_name": "joint torque command"}),
+        "x": (tv, log.x, {"units": "m or rad", "long_name": "true task coordinates"}),
+        "x_d": (tv, log.x_d, {"units": "m or rad", "long_name": "planned task coordinates"}),
+        "normal": (tv, log.normal, {"units": "1", "long_name": "true surface normal J_phi_x"}),
+        "J_hat": (tv, log.J_hat, {"units": "1", "long_name": "estimated normal"}),
+        "lam": ("time", log.lam, {"units": "N", "long_name": "true contact force"}),
+        "lam_hat": ("time", log.lam_hat, {"units": "N", "long_name": "estimated force (23)"}),
+        "lam_d": ("time", log.lam_d, {"units": "N", "long_name": "desired force"}),
+        "phi": ("time", log.phi, {"units": "m", "long_name": "constraint value"}),
+    }
+    sc = result.built.scenario
+    attrs = {
+        "scenario_json": sc.model_dump_json(),
+        "palpate_version": palpate.__version__,
+        "seed": sc.seed,
+        "status": result.message,
+    }
+    return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def write_netcdf_atomic(result, path: Path) -> None:
+    """Write the dataset to ``path`` through a temporary file and an atomic rename."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    to_dataset(result).to_netcdf(tmp, engine="h5netcdf")
+    os.replace(tmp, path)
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _position_rows(result):
+    return [r for r, c in enumerate(result.built.robot.params.task_rows) if c < 3]
+
+
+def plot_path(result, out: Path) -> Path:
+    """Fig. 3 / 9: path in the plane of the first two position coordinates."""
+    log = result.log
+    names = result.built.robot.task_names
+    i, j = _position_rows(result)[:2]
+    fig, ax = plt.subplots(figsize=(5, 4.5))
+    ax.plot(log.x[:, i], log.x[:, j], "-", label="real")
+    ax.plot(log.x_d[:, i], log.x_d[:, j], "--", label="desired")
+    ax.set_xlabel(f"{names[i]} [m]")
+    ax.set_ylabel(f"{names[j]} [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend()
+    ax.set_title("Position tracking in the plane")
+    return _save(fig, out / "path.png")
+
+
+def plot_tracking(result, out: Path) -> tuple[Path, Path]:
+    """Fig. 4-5 / 10-11: task coordinates against their references, and the errors."""
+    log = result.log
+    names = result.built.robot.task_names
+    n = len(names)
+    fig, axes = plt.subplots(n, 1, figsize=(7, 2.2 * n), sharex=True)
+    fig_e, axes_e = plt.subplots(n, 1, figsize=(7, 2.2 * n), sharex=True)
+    for r in range(n):
+        unit = UNITS[names[r]]
+        axes[r].plot(log.t, log.x[:, r], "-", label="real")
+        axes[r].plot(log.t, log.x_d[:, r], "--", label="desired")
+        axes[r].set_ylabel(f"{names[r]} [{unit}]")
+        scale = 1e3 if unit == "m" else 180.0 / np.pi
+        axes_e[r].plot(log.t, (log.x[:, r] - log.x_d[:, r]) * scale)
+        axes_e[r].set_ylabel(f"e_{names[r]} [{'mm' if unit == 'm' else 'deg'}]")
+    axes[0].legend()
+    axes[-1].set_xlabel("t [s]")
+    axes_e[-1].set_xlabel("t [s]")
+    axes[0].set_title("Task-space tracking")
+    axes_e[0].set_title("Task-space tracking errors")
+    return _save(fig, out / "tracking.png"), _save(fig_e, out / "tracking_errors.png")
+
+
+def plot_force(result, out: Path) -> Path:
+    """Fig. 6 / 12: desired, real and estimated force; tracking and estimation errors."""
+    log = result.log
+    fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
+    axes[0].plot(log.t, log.lam, "-", label="real λ")
+    axes[0].plot(log.t, log.lam_d, "--", label="desired λ_d")
+    axes[0].plot(log.t, log.lam_hat, ":", label="estimated λ̂")
+    axes[0].set_ylabel("force [N]")
+    axes[0].legend()
+    axes[1].plot(log.t, log.lam - log.lam_d)
+    axes[1].set_ylabel("λ − λ_d [N]")
+    axes[2].plot(log.t, log.lam_hat - log.lam)
+    axes[2].set_ylabel("λ̂ − λ [N]")
+    axes[2].set_xlabel("t [s]")
+    axes[0].set_title("Normal contact force")
+    return _save(fig, out / "force.png")
+
+
+def plot_normal(result, out: Path) -> tuple[Path, Path]:
+    """Fig. 7 / 13: components of J_φx, real against estimated; and the angle error."""
+    log = result.log
+    names = result.built.robot.task_names
+    n = len(names)
+    fig, axes = plt.subplots(n, 1, figsize=(7, 2.0 * n), sharex=True)
+    for r in range(n):
+        axes[r].plot(log.t, log.normal[:, r], "-", label="real")
+        axes[r].plot(log.t, log.J_hat[:, r], "--", label="estimated")
+        axes[r].set_ylabel(f"J_φx[{names[r]}]")
+    axes[0].legend()
+    axes[-1].set_xlabel("t [s]")
+    axes[0].set_title("Surface normal estimate")
+    fig_a, ax = plt.subplots(figsize=(7, 3))
+    ax.plot(log.t, angle_between_deg(log.J_hat, log.normal))
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("angle [deg]")
+    ax.set_title("Angle between estimated and true normal")
+    return _save(fig, out / "normal.png"), _save(fig_a, out / "normal_angle.png")
+
+
+def plot_normal_snapshots(result, out: Path, count: int = 6) -> Path:
+    """Fig. 14: the estimated unit normal drawn at several times against the true one."""
+    log = result.log
+    rows = _position_rows(result)
+    fig = plt.figure(figsize=(5, 5))
+    if len(rows) >= 3:
+        ax = fig.add_subplot(projection="3d")
+    else:
+        ax = fig.add_subplot()
+    picks = np.linspace(0, len(log.t) - 1, count).astype(int)
+    cmap = plt.get_cmap("viridis")
+    for c, k in enumerate(picks):
+        v = log.J_hat[k, rows]
+        color = cmap(c / max(1, count - 1))
+        if len(rows) >= 3:
+            ax.quiver(0, 0, 0, *v[:3], color=color, label=f"t = {log.t[k]:.1f} s")
+        else:
+            ax.arrow(0, 0, v[0], v[1], color=color, head_width=0.03, label=f"t = {log.t[k]:.1f} s")
+    truth = log.normal[-1, rows]
+    if len(rows) >= 3:
+        ax.quiver(0, 0, 0, *truth[:3], color="red", linestyle="--", label="true (end)")
+        ax.set_zlim(-1, 1)
+    else:
+        ax.arrow(0, 0, truth[0], truth[1], color="red", linestyle="--", label="true (end)")
+        ax.set_aspect("equal")
+    ax.set_xlim(-1, 1)
+    ax.set_ylim(-1, 1)
+    ax.legend(fontsize=7)
+    ax.set_title("Estimated normal at several times")
+    return _save(fig, out / "normal_snapshots.png")
+
+
+def plot_all(result, out: Path) -> list[Path]:
+    """Every figure of a run, written into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    if len(result.log.t) < 2:
+        return []
+    paths = [plot_path(result, out)]
+    paths += plot_tracking(result, out)
+    paths.append(plot_force(result, out))
+    paths += plot_normal(result, out)
+    paths.append(plot_normal_snapshots(result, out))
+    return paths

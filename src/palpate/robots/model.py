@@ -1,0 +1,178 @@
+"""The robot model interface: one class over the compiled chain kernels."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from palpate.errors import InputError
+from palpate.robots import chain
+from palpate.robots.chain import ChainParams
+
+TASK_CODES = {"x": 0, "y": 1, "z": 2, "rx": 3, "ry": 4, "rz": 5}
+
+# Closed-form inverse kinematics: (params, x, q_hint) -> q
+ClosedFormIK = Callable[[ChainParams, np.ndarray, np.ndarray], np.ndarray]
+
+
+def _vector(name: str, value, n: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (n,):
+        raise InputError(f"{name} must have shape ({n},), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f"{name} must be finite, got {arr.tolist()}")
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class RobotModel:
+    """A non-redundant serial manipulator with task coordinates of its own dimension.
+
+    Attributes
+    ----------
+    name : str
+        Registry name (``palpate.robots.load(name)``).
+    params : ChainParams
+        Arrays consumed by the compiled kernels of :mod:`palpate.robots.chain`.
+    joint_names, task_names : tuple of str
+        Joint names and task coordinate names (``x``, ``y``, ``z``, ``rx``, ``ry``, ``rz``).
+    position_limits : ndarray (n, 2)
+        Joint position limits [rad] (reported, not enforced by the plant).
+    velocity_limits, torque_limits : ndarray (n,)
+        Joint speed [rad/s] and torque [N m] limits; the plant saturates the torque.
+    closed_form_ik : callable or None
+        Closed-form inverse kinematics with the branch taken from a hint.
+    home : ndarray (n,)
+        A regular configuration used as the default IK hint.
+    provenance : dict
+        Parameter name -> where its value comes from (shown by ``palpate robot info``).
+    """
+
+    name: str
+    params: ChainParams
+    joint_names: tuple[str, ...]
+    task_names: tuple[str, ...]
+    position_limits: np.ndarray
+    velocity_limits: np.ndarray
+    torque_limits: np.ndarray
+    home: np.ndarray
+    closed_form_ik: ClosedFormIK | None = None
+    provenance: dict[str, str] = field(default_factory=dict)
+    link_names: tuple[str, ...] = ()
+
+    @property
+    def n(self) -> int:
+        """Number of joints (= task dimension)."""
+        return int(self.params.mass.shape[0])
+
+    @property
+    def armature(self) -> np.ndarray:
+        """Reflected rotor inertia of the joint drives [kg m^2], added to ``diag(H)``."""
+        return self.params.armature
+
+    @property
+    def damping(self) -> np.ndarray:
+        """Diagonal of the viscous friction matrix ``D`` of eq. (1) [N m s/rad]."""
+        return self.params.damping
+
+    @property
+    def gravity_vector(self) -> np.ndarray:
+        """Gravity acceleration in the base frame [m/s^2]."""
+        return self.params.gravity
+
+    def _q(self, q) -> np.ndarray:
+        return _vector("q", q, self.n)
+
+    def mass_matrix(self, q) -> np.ndarray:
+        """Inertia matrix ``H(q)`` of eq. (1), armature included."""
+        return chain.mass_matrix(self.params, self._q(q))
+
+    def coriolis_matrix(self, q, qd) -> np.ndarray:
+        """Christoffel-form ``C(q, q̇)`` (Property 2.2: ``Ḣ − 2C`` skew)."""
+        return chain.coriolis_matrix(self.params, self._q(q), _vector("qd", qd, self.n))
+
+    def gravity(self, q) -> np.ndarray:
+        """Gravity torques ``g(q)`` of eq. (1)."""
+        return chain.gravity_torque(self.params, self._q(q))
+
+    def nonlinear_effects(self, q, qd) -> np.ndarray:
+        """``N(q, q̇) = C q̇ + D q̇ + g`` of eq. (9)."""
+        return chain.nonlinear_effects(self.params, self._q(q), _vector("qd", qd, self.n))
+
+    def forward_kinematics(self, q) -> np.ndarray:
+        """Task coordinates ``x(q)``."""
+        return chain.forward_kinematics(self.params, self._q(q))
+
+    def tip_position(self, q) -> np.ndarray:
+        """World position of the tool point ``tip`` (3,)."""
+        return chain.tip_position(self.params, self._q(q))
+
+    def jacobian(self, q) -> np.ndarray:
+        """Analytic Jacobian ``J(q)`` of eq. (4)."""
+        return chain.jacobian(self.params, self._q(q))
+
+    def jacobian_dot_qd(self, q, qd) -> np.ndarray:
+        """``J̇(q, q̇) q̇``."""
+        return chain.jacobian_dot_qd(self.params, self._q(q), _vector("qd", qd, self.n))
+
+    def manipulability(self, q) -> float:
+        """``|det J(q)|`` (footnote 1 of the paper: a singularity check)."""
+        return float(chain.manipulability(self.params, self._q(q)))
+
+    def kinetic_energy(self, q, qd) -> float:
+        """``½ q̇ᵀ H(q) q̇``."""
+        qd = _vector("qd", qd, self.n)
+        return float(0.5 * qd @ self.mass_matrix(q) @ qd)
+
+    def potential_energy(self, q) -> float:
+        """Gravitational potential energy."""
+        return float(chain.potential_energy(self.params, self._q(q)))
+
+    def inverse_kinematics(self, x, q_hint=None, *, tol: float = 1e-12) -> np.ndarray:
+        """Joint position reaching the task coordinates ``x``.
+
+        Closed form where the robot has one, with the branch (elbow up/down) chosen to be
+        nearest the hint; a Newton polish to ``tol`` otherwise, started from the hint.
+
+        Raises
+        ------
+        InputError
+            When ``x`` is out of reach or the solution is singular.
+        """
+        x = _vector("x", x, self.n)
+        hint = self.home if q_hint is None else self._q(q_hint)
+        if self.closed_form_ik is not None:
+            q = self.closed_form_ik(self.params, x, hint)
+        else:
+            q, res, _ = chain.inverse_kinematics_newton(self.params, x, hint, tol, 100)
+            if not res < 1e-9:
+                raise InputError(
+                    f"inverse kinematics: target {np.round(x, 6).tolist()} not reached "
+                    f"(residual {res:.2e}); it must lie inside the workspace of {self.name}"
+                )
+        if self.manipulability(q) < 1e-6:
+            raise InputError(
+                f"inverse kinematics: target {np.round(x, 6).tolist()} is singular "
+                f"(manipulability {self.manipulability(q):.2e} < 1e-6)"
+            )
+        return q
+
+    def check_limits(self, q) -> list[str]:
+        """Names of joints outside their published position limits at ``q``."""
+        q = self._q(q)
+        lo, hi = self.position_limits[:, 0], self.position_limits[:, 1]
+        return [self.joint_names[i] for i in range(self.n) if not lo[i] <= q[i] <= hi[i]]
+
+    def to_urdf(self) -> str:
+        """URDF text (armature cannot be stored: set ``model.armature`` after parsing)."""
+        from palpate.robots.export import chain_to_urdf
+
+        return chain_to_urdf(self)
+
+    def to_mjcf(self) -> str:
+        """MJCF text with the armature, damping, gravity and a ``tip`` site."""
+        from palpate.robots.export import chain_to_mjcf
+
+        return chain_to_mjcf(self)

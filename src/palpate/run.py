@@ -1,0 +1,118 @@
+"""Running a scenario: rollout, result object, metrics, atomic output."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+import palpate
+from palpate import loop
+from palpate.metrics import compute_metrics
+from palpate.scenarios.build import Built, build
+from palpate.scenarios.schema import Scenario
+
+
+@dataclass
+class RunResult:
+    """The outcome of one closed-loop run.
+
+    Attributes
+    ----------
+    built : Built
+        The scenario and every derived parameter.
+    log : loop.Log
+        Time series truncated to the samples that were run.
+    status : int
+        ``palpate.loop.OK`` or the reason the run stopped early.
+    message : str
+        Human-readable status with the time it happened.
+    metrics : dict
+        The metrics of :func:`palpate.metrics.compute_metrics`.
+    """
+
+    built: Built
+    log: loop.Log
+    status: int
+    message: str
+    metrics: dict = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        """True when the run reached its end."""
+        return self.status == loop.OK
+
+    def to_dataset(self):
+        """The time series as an ``xarray.Dataset`` with units and the resolved scenario."""
+        from palpate.report import to_dataset
+
+        return to_dataset(self)
+
+    def plot(self, out_dir) -> list[Path]:
+        """Write the figures (equivalents of the paper's) into ``out_dir``."""
+        from palpate.report import plot_all
+
+        return plot_all(self, Path(out_dir))
+
+
+def truncate(log: loop.Log, k: int) -> loop.Log:
+    """The first ``k`` samples of every series."""
+    return loop.Log(*(a[:k] for a in log))
+
+
+def simulate(built: Built, plant: str | None = None) -> RunResult:
+    """Run the closed loop of a built scenario on its plant (``rigid`` or ``mujoco``)."""
+    kind = plant or built.scenario.plant.type
+    start = time.perf_counter()
+    if kind == "mujoco":
+        from palpate.sim.mujoco_plant import simulate_mujoco
+
+        status, k, log = simulate_mujoco(built)
+    else:
+        log = loop.allocate_log(built.n_samples, built.robot.n)
+        status, k, _, _ = loop.rollout(
+            built.plant, built.sensor, built.controller, built.plant_state, built.sensor_state,
+            built.controller_state, built.noise, built.substeps, built.robot.velocity_limits,
+            built.scenario.plant.max_saturation_s, log)
+    wall = time.perf_counter() - start
+    log = truncate(log, k)
+    message = loop.STATUS_TEXT[status]
+    if status != loop.OK:
+        message = f"stopped at t = {log.t[-1]:.4f} s: {message}"
+    result = RunResult(built, log, status, message)
+    result.metrics = compute_metrics(result, wall_time_s=wall, plant=kind)
+    return result
+
+
+def run_scenario(sc: Scenario, plant: str | None = None) -> RunResult:
+    """Build and simulate a scenario."""
+    return simulate(build(sc), plant)
+
+
+def write_json_atomic(path: Path, payload) -> None:
+    """Write JSON via a temporary file and an atomic rename (never a half-written file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with os.fdopen(fd, "w") as fh:
+        json.dump(payload, fh, indent=2, default=_json_default)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def _json_default(obj):
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"not JSON serializable: {type(obj)}")
+
+
+def version() -> str:
+    """The palpate version string."""
+    return palpate.__version__

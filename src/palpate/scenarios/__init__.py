@@ -1,0 +1,90 @@
+"""Scenarios: built-in TOML files and user files, validated by pydantic, with overrides."""
+
+from __future__ import annotations
+
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from pydantic import ValidationError
+
+from palpate.errors import InputError
+from palpate.scenarios.schema import Scenario
+
+__all__ = ["Scenario", "apply_overrides", "builtin_names", "load_scenario", "parse_override"]
+
+
+def _builtin_dir():
+    return resources.files("palpate.scenarios") / "builtin"
+
+
+def builtin_names() -> list[str]:
+    """Names of the built-in scenarios."""
+    return sorted(p.name[:-5] for p in _builtin_dir().iterdir() if p.name.endswith(".toml"))
+
+
+def _read_toml(text: str, origin: str) -> dict[str, Any]:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise InputError(f"{origin}: not valid TOML: {err}") from None
+
+
+def _raw(name_or_path: str) -> tuple[dict[str, Any], str]:
+    if name_or_path in builtin_names():
+        text = (_builtin_dir() / f"{name_or_path}.toml").read_text()
+        return _read_toml(text, name_or_path), name_or_path
+    path = Path(name_or_path)
+    if not path.is_file():
+        raise InputError(f"scenario {name_or_path!r} is neither a built-in "
+                         f"({', '.join(builtin_names())}) nor a file")
+    return _read_toml(path.read_text(), str(path)), str(path)
+
+
+def parse_override(item: str) -> tuple[list[str], Any]:
+    """``"a.b.c=value"`` -> (["a", "b", "c"], value), the value read as TOML when it parses."""
+    key, sep, text = item.partition("=")
+    if not sep or not key.strip():
+        raise InputError(f"--set {item!r}: expected dotted.key=value")
+    try:
+        value = tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = text
+    return key.strip().split("."), value
+
+
+def apply_overrides(raw: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    """A copy of ``raw`` with every ``dotted.key=value`` applied."""
+    out = _deep_copy(raw)
+    for item in overrides:
+        keys, value = parse_override(item)
+        node = out
+        for k in keys[:-1]:
+            node = node.setdefault(k, {})
+            if not isinstance(node, dict):
+                raise InputError(f"--set {item!r}: {k!r} is not a table")
+        node[keys[-1]] = value
+    return out
+
+
+def _deep_copy(d):
+    return {k: _deep_copy(v) if isinstance(v, dict) else v for k, v in d.items()}
+
+
+def validate(raw: dict[str, Any], origin: str = "scenario") -> Scenario:
+    """A :class:`Scenario` from a plain dict, with pydantic errors turned into one line each."""
+    try:
+        return Scenario.model_validate(raw)
+    except ValidationError as err:
+        lines = []
+        for e in err.errors():
+            where = ".".join(str(p) for p in e["loc"])
+            lines.append(f"{origin}: {where}: {e['msg']}")
+        raise InputError("; ".join(lines)) from None
+
+
+def load_scenario(name_or_path: str, overrides: list[str] | None = None) -> Scenario:
+    """A built-in scenario by name or a TOML file, with ``--set`` overrides applied."""
+    raw, origin = _raw(name_or_path)
+    return validate(apply_overrides(raw, overrides or []), origin)

@@ -1,0 +1,268 @@
+"""From a validated :class:`Scenario` to the frozen kernel parameters and initial states."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from palpate import surfaces
+from palpate.control import estimators, planner
+from palpate.control.controller import ControllerParams, ControllerState, initial_state
+from palpate.control.observer import gains_from_poles
+from palpate.errors import InputError
+from palpate.robots import RobotModel, from_urdf, load
+from palpate.robots.chain import ChainParams
+from palpate.scenarios.schema import Scenario
+from palpate.sim import rigid, sensor
+from palpate.sim.contact import surface_terms
+
+START_TOLERANCE_M = 1e-6
+SINGULAR_RATIO = 1e-2  # manipulability along the plan relative to the start
+
+
+@dataclass(frozen=True)
+class Built:
+    """Everything a rollout needs, derived once from a scenario."""
+
+    scenario: Scenario
+    robot: RobotModel
+    surface: surfaces.Surface
+    plant: rigid.RigidPlantParams
+    sensor: sensor.SensorParams
+    controller: ControllerParams
+    plant_state: rigid.PlantState
+    sensor_state: sensor.SensorState
+    controller_state: ControllerState
+    noise: np.ndarray  # (K, n) measurement noise samples
+    n_samples: int
+    substeps: int
+    x0: np.ndarray
+    q0: np.ndarray
+    model_factors: np.ndarray  # controller model scale factor per parameter group
+
+
+def _per_joint(name: str, value, n: int) -> np.ndarray:
+    arr = np.broadcast_to(np.asarray(value, dtype=float), (n,)).copy() if np.ndim(value) == 0 \
+        else np.asarray(value, dtype=float)
+    if arr.shape != (n,):
+        raise InputError(f"{name} must hold {n} values (one per joint), got {arr.size}")
+    return arr
+
+
+def load_robot(spec) -> RobotModel:
+    """The scenario's robot model."""
+    if spec.urdf:
+        return from_urdf(spec.urdf, tip_frame=spec.tip_frame, task=spec.task)
+    return load(spec.name)
+
+
+def _row_index(robot: RobotModel, name: str, field: str) -> int:
+    if name not in robot.task_names:
+        raise InputError(f"{field}: unknown task coordinate {name!r}; allowed: "
+                         f"{', '.join(robot.task_names)}")
+    return robot.task_names.index(name)
+
+
+def _surface_at(robot: RobotModel, surface, q):
+    phi, normal3, _, _, _ = surface_terms(robot.params, surface.params, q, np.zeros(robot.n))
+    normal = np.array([normal3[c] if c < 3 else 0.0 for c in robot.params.task_rows])
+    return phi, normal
+
+
+def _solve_row(sc: Scenario, robot: RobotModel, normal: np.ndarray) -> int:
+    solved = [k for k, r in sc.task.rows.items() if r.type == "solved"]
+    if len(solved) > 1:
+        raise InputError(f"task.rows: only one row may be 'solved', got {solved}")
+    if solved:
+        return _row_index(robot, solved[0], "task.rows")
+    return int(np.argmax(np.abs(normal)))
+
+
+def _start(sc: Scenario, robot: RobotModel, surface):
+    """Start pose on the surface (projected along the solved row when asked)."""
+    if len(sc.task.start) != robot.n:
+        raise InputError(f"task.start must hold {robot.n} task coordinates "
+                         f"({', '.join(robot.task_names)}), got {len(sc.task.start)}")
+    hint = robot.home if sc.task.start_hint is None else _per_joint(
+        "task.start_hint", sc.task.start_hint, robot.n)
+    x0 = np.asarray(sc.task.start, dtype=float)
+    q0 = robot.inverse_kinematics(x0, hint)
+    phi, normal = _surface_at(robot, surface, q0)
+    c = _solve_row(sc, robot, normal)
+    if sc.task.project_start:
+        for _ in range(50):
+            if abs(phi) < 1e-13:
+                break
+            if abs(normal[c]) < 1e-6:
+                raise InputError(f"task.start: cannot project along {robot.task_names[c]}, "
+                                 "the surface normal has no component on it")
+            x0[c] -= phi / normal[c]
+            q0 = robot.inverse_kinematics(x0, q0)
+            phi, normal = _surface_at(robot, surface, q0)
+    if abs(phi) > START_TOLERANCE_M:
+        raise InputError(f"task.start is {phi:.3e} m off the surface (allowed: "
+                         f"{START_TOLERANCE_M:g} m); set task.project_start = true to project it")
+    surface.check_contact_point(robot.tip_position(q0))
+    return x0, q0, normal, c
+
+
+def _initial_normal(sc: Scenario, robot: RobotModel, normal: np.ndarray) -> np.ndarray:
+    t = sc.task
+    if t.initial_normal is not None:
+        v = _per_joint("task.initial_normal", t.initial_normal, robot.n)
+        if not np.linalg.norm(v) > 0:
+            raise InputError("task.initial_normal must be a non-zero vector")
+        return v / np.linalg.norm(v)
+    i = _row_index(robot, t.initial_normal_plane[0], "task.initial_normal_plane")
+    j = _row_index(robot, t.initial_normal_plane[1], "task.initial_normal_plane")
+    a = np.deg2rad(t.initial_normal_rotation_deg)
+    v = normal.copy()
+    v[i] = np.cos(a) * normal[i] - np.sin(a) * normal[j]
+    v[j] = np.sin(a) * normal[i] + np.cos(a) * normal[j]
+    return v / np.linalg.norm(v)
+
+
+def _plane_rows(robot: RobotModel, row: int) -> np.ndarray:
+    axis = robot.params.task_rows[row] - 3
+    if axis < 0:
+        raise InputError(f"task.rows.{robot.task_names[row]}: 'normal' is only for angle rows")
+    plane = [(axis + 1) % 3, (axis + 2) % 3]
+    codes = list(robot.params.task_rows)
+    if not all(c in codes for c in plane):
+        raise InputError(f"task.rows.{robot.task_names[row]}: 'normal' needs the two position "
+                         "coordinates of its plane among the task coordinates")
+    return np.array([codes.index(c) for c in plane], dtype=np.int64)
+
+
+def planner_params(sc: Scenario, robot: RobotModel, x0, J_hat0, solve_row) -> planner.PlannerParams:
+    """The planner arrays: row kinds and piecewise-quintic profiles (profile 0 is λ_d)."""
+    n = robot.n
+    for name in sc.task.rows:
+        _row_index(robot, name, "task.rows")
+    kinds = np.zeros(n, dtype=np.int64)
+    index = -np.ones(n, dtype=np.int64)
+    center = np.zeros(n)
+    radius = np.zeros(n)
+    profiles = [list(sc.task.force)]
+    plane = np.zeros(2, dtype=np.int64)
+    normal_angle0 = 0.0
+    orientation0 = 0.0
+    kind_of = {"quintic": planner.QUINTIC, "hold": planner.QUINTIC, "circle_cos": planner.COS,
+               "circle_sin": planner.SIN, "solved": planner.SOLVED, "normal": planner.NORMAL}
+    for r, name in enumerate(robot.task_names):
+        spec = sc.task.rows.get(name)
+        kind = spec.type if spec is not None else "hold"
+        if r == solve_row:
+            kind = "solved"
+        elif kind == "solved":
+            raise InputError(f"task.rows.{name}: only the solved row may be 'solved'")
+        kinds[r] = kind_of[kind]
+        if kind == "hold":
+            profiles.append([(0.0, sc.task.duration, x0[r], x0[r])])
+        elif kind in ("quintic", "circle_cos", "circle_sin"):
+            profiles.append(list(spec.segments))
+            center[r], radius[r] = spec.center, spec.radius
+        elif kind == "normal":
+            plane = _plane_rows(robot, r)
+            normal_angle0 = float(np.arctan2(-J_hat0[plane[1]], -J_hat0[plane[0]]))
+            orientation0 = float(x0[r])
+            continue
+        else:
+            continue
+        index[r] = len(profiles) - 1
+    packed, counts = planner.pack_profiles(profiles)
+    return planner.PlannerParams(
+        eta=sc.controller.eta, solve_row=int(solve_row), row_kind=kinds, row_profile=index,
+        row_center=center, row_radius=radius, plane_rows=plane, normal_angle0=normal_angle0,
+        orientation0=orientation0, profiles=packed, n_segments=counts, force_profile=0)
+
+
+def perturbed_model(params: ChainParams, scale: float, rng: np.random.Generator):
+    """Controller model with masses, COMs, inertias, armature and damping scaled by 1 + U(−e, e)."""
+    n = params.mass.shape[0]
+    f = 1.0 + rng.uniform(-scale, scale, size=(5, n))
+    perturbed = params._replace(
+        mass=params.mass * f[0],
+        com=params.com * f[1][:, None],
+        inertia=params.inertia * f[2][:, None, None],
+        armature=params.armature * f[3],
+        damping=params.damping * f[4],
+    )
+    return perturbed, f
+
+
+def _check_plan(robot: RobotModel, P: planner.PlannerParams, x0, q0, J_hat0, duration):
+    """Footnote 1: the planned path (on the initial tangent-plane guess) avoids singularities."""
+    m0 = robot.manipulability(q0)
+    q = q0.copy()
+    zero = np.zeros(robot.n)
+    for t in np.linspace(0.0, duration, 201):
+        x_d, xd_d = planner.offline_rows(P, t, J_hat0, zero)
+        x_d, _ = planner.solve_tangent_plane(P, x_d, xd_d, x0, zero, J_hat0, zero)
+        try:
+            q = robot.inverse_kinematics(x_d, q)
+        except InputError as err:
+            raise InputError(f"task: the planned path is not feasible at t = {t:.2f} s: {err}") \
+                from None
+        m = robot.manipulability(q)
+        if m < SINGULAR_RATIO * m0:
+            raise InputError(f"task: the planned path nears a singularity at t = {t:.2f} s "
+                             f"(manipulability {m:.2e} < {SINGULAR_RATIO:g} x start {m0:.2e})")
+
+
+def controller_params(sc: Scenario, model: ChainParams, plan: planner.PlannerParams, n: int):
+    """The frozen controller parameters."""
+    c = sc.controller
+    gains = {k: _per_joint(f"controller.{k}", getattr(c, k), n) for k in ("Kp", "Kv", "Ki")}
+    variant = estimators.PROJECTED if c.estimator == "projected" else estimators.LOWPASS
+    return ControllerParams(
+        robot=model, T=c.T, obs_gains=gains_from_poles(sc.observer.poles, sc.observer.p),
+        Kp=gains["Kp"], Kv=gains["Kv"], Ki=gains["Ki"], kFi=c.kFi, gamma=c.gamma, eps=c.eps,
+        estimator_variant=variant, signed_force=c.signed_force, free_motion=c.free_motion,
+        planner=plan)
+
+
+def build(sc: Scenario) -> Built:
+    """Validate the scenario against its robot and surface and derive every parameter."""
+    robot = load_robot(sc.robot)
+    surface = surfaces.from_spec(sc.surface)
+    n = robot.n
+    x0, q0, normal, c = _start(sc, robot, surface)
+    J_hat0 = _initial_normal(sc, robot, normal)
+    plan = planner_params(sc, robot, x0, J_hat0, c)
+    _check_plan(robot, plan, x0, q0, J_hat0, sc.task.duration)
+
+    seeds = np.random.SeedSequence(sc.seed).spawn(2)
+    model, factors = perturbed_model(robot.params, sc.model_error.scale,
+                                     np.random.default_rng(seeds[0]))
+    ctrl = controller_params(sc, model, plan, n)
+
+    n_samples = round(sc.task.duration / sc.controller.T)
+    if abs(n_samples * sc.controller.T - sc.task.duration) > 1e-9 * sc.task.duration:
+        raise InputError(f"task.duration = {sc.task.duration} s must be a whole number of "
+                         f"samples of controller.T = {sc.controller.T} s")
+    noise_std = _per_joint("sensor.noise_std", sc.sensor.noise_std, n)
+    noise = np.random.default_rng(seeds[1]).normal(size=(n_samples, n)) * noise_std
+    adapter = sensor.OPENHAPTICS if sc.sensor.adapter == "openhaptics" else sensor.IDENTITY
+    if adapter == sensor.OPENHAPTICS and n != 3:
+        raise InputError("sensor.adapter = 'openhaptics' needs a 3-joint robot")
+    sens = sensor.SensorParams(_per_joint("sensor.resolution", sc.sensor.resolution, n),
+                               int(sc.sensor.delay), adapter)
+    limits = robot.torque_limits if sc.plant.saturate else np.full(n, np.inf)
+    alpha, beta = sc.plant.baumgarte
+    plant = rigid.RigidPlantParams(
+        robot=robot.params, surface=surface.params, dt=sc.controller.T / sc.plant.substeps,
+        alpha=float(alpha), beta=float(beta), project=sc.plant.project,
+        on_separation=rigid.STOP if sc.plant.on_separation == "stop" else rigid.FREE,
+        torque_limit=np.asarray(limits, dtype=float))
+    # the controller starts from what its encoders read, not from the true pose
+    y0 = sensor.from_driver(adapter, sensor.quantize(sensor.to_driver(adapter, q0),
+                                                     sens.resolution))
+    sensor_state = sensor.SensorState(y0.copy())
+    return Built(
+        scenario=sc, robot=robot, surface=surface, plant=plant, sensor=sens, controller=ctrl,
+        plant_state=rigid.PlantState(q0.copy(), np.zeros(n), rigid.IN_CONTACT),
+        sensor_state=sensor_state, controller_state=initial_state(ctrl, y0, J_hat0),
+        noise=noise, n_samples=n_samples, substeps=sc.plant.substeps, x0=x0, q0=q0,
+        model_factors=factors)

@@ -1,0 +1,163 @@
+"""Scenario files: typed, validated once at the edge (pydantic), every default here.
+
+A scenario is a TOML file whose tables mirror these models; unknown keys are rejected.
+Built-in scenarios live in ``palpate/scenarios/builtin/*.toml`` and only state what differs
+from the defaults below.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+PositiveFloat = Annotated[float, Field(gt=0)]
+Segment = tuple[float, float, float, float]
+
+
+class Strict(BaseModel):
+    """Base: unknown keys are errors, instances are frozen."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class RobotSpec(Strict):
+    """Which robot: a built-in name, or a URDF with its tip frame and task coordinates."""
+
+    name: str = "crs-a465-planar"
+    urdf: str | None = None
+    tip_frame: str = "tip"
+    task: tuple[str, ...] = ()
+
+
+class RowSpec(Strict):
+    """How one task coordinate is planned (see :mod:`palpate.control.planner`).
+
+    ``quintic``: piecewise rest-to-rest quintic segments ``[t0, t1, v0, v1]``; ``hold``: the
+    start value; ``solved``: from eq. (28); ``normal``: turned with the estimated normal;
+    ``circle_cos`` / ``circle_sin``: ``center + radius·cos/sin(angle(t))`` with ``angle`` the
+    quintic segments (in rad).
+    """
+
+    type: Literal["quintic", "hold", "solved", "normal", "circle_cos", "circle_sin"] = "hold"
+    segments: tuple[Segment, ...] = ()
+    center: float = 0.0
+    radius: float = 0.0
+
+    @model_validator(mode="after")
+    def _segments_present(self):
+        needs = self.type in ("quintic", "circle_cos", "circle_sin")
+        if needs and not self.segments:
+            raise ValueError(f"type {self.type!r} needs at least one segment [t0, t1, v0, v1]")
+        for s in self.segments:
+            if not s[1] > s[0]:
+                raise ValueError(f"segment {list(s)}: t1 must be > t0")
+        return self
+
+
+class TaskSpec(Strict):
+    """The task: start pose, row profiles, desired force and initial normal guess."""
+
+    duration: PositiveFloat = 25.0
+    start: tuple[float, ...] = ()
+    project_start: bool = False
+    start_hint: tuple[float, ...] | None = None
+    rows: dict[str, RowSpec] = Field(default_factory=dict)
+    force: tuple[Segment, ...] = ((0.0, 1.0, 10.0, 10.0),)
+    initial_normal: tuple[float, ...] | None = None
+    initial_normal_rotation_deg: float = 0.0
+    initial_normal_plane: tuple[str, str] = ("x", "y")
+
+    @field_validator("force")
+    @classmethod
+    def _force_positive(cls, segs):
+        if not segs:
+            raise ValueError("at least one segment [t0, t1, v0, v1] is needed")
+        for s in segs:
+            if not (s[2] > 0 and s[3] > 0):
+                raise ValueError(
+                    f"segment {list(s)}: the desired force must stay > 0 N on its whole profile"
+                )
+            if not s[1] > s[0]:
+                raise ValueError(f"segment {list(s)}: t1 must be > t0")
+        return segs
+
+
+class ObserverSpec(Strict):
+    """GPI observer (16)-(21): Taylor order and poles (one value = all equal)."""
+
+    p: Annotated[int, Field(ge=1)] = 2
+    poles: float | tuple[float, ...] = -50.0
+
+
+class ControllerSpec(Strict):
+    """Control law (29)-(34), estimator (24) and filter (27) settings."""
+
+    T: PositiveFloat = 1e-3
+    Kp: tuple[PositiveFloat, ...] = (4000.0, 4000.0, 200.0)
+    Kv: tuple[PositiveFloat, ...] = (100.0, 100.0, 10.0)
+    Ki: tuple[PositiveFloat, ...] = (100.0, 100.0, 100.0)
+    kFi: Annotated[float, Field(ge=0)] = 2.0
+    gamma: Annotated[float, Field(ge=0)] = 0.6
+    eps: PositiveFloat = 1e-4
+    eta: PositiveFloat = 500.0
+    estimator: Literal["projected", "lowpass"] = "projected"
+    signed_force: bool = False
+    free_motion: bool = False
+
+
+class MujocoSpec(Strict):
+    """Realism knobs of the MuJoCo plant (used when ``plant.type = "mujoco"``)."""
+
+    friction: Annotated[float, Field(ge=0)] = 0.2
+    stiffness: PositiveFloat = 3.0e4
+    damping_ratio: PositiveFloat = 1.0
+    joint_coulomb: tuple[float, ...] = (0.0, 0.0, 0.0)
+    joint_viscous: tuple[float, ...] = (0.0, 0.0, 0.0)
+    timestep: PositiveFloat = 2.5e-4
+
+
+class PlantSpec(Strict):
+    """The simulated plant."""
+
+    type: Literal["rigid", "mujoco"] = "rigid"
+    substeps: Annotated[int, Field(ge=1)] = 1
+    baumgarte: tuple[float, float] = (20.0, 20.0)
+    project: bool = True
+    on_separation: Literal["stop", "free"] = "stop"
+    saturate: bool = True
+    max_saturation_s: PositiveFloat = 0.5
+    mujoco: MujocoSpec = Field(default_factory=MujocoSpec)
+
+
+class SensorSpec(Strict):
+    """Encoder resolution [rad, driver units], noise std [rad], delay [samples], adapter."""
+
+    resolution: float | tuple[float, ...] = 0.0
+    noise_std: float | tuple[float, ...] = 0.0
+    delay: Annotated[int, Field(ge=0, le=1)] = 0
+    adapter: Literal["identity", "openhaptics"] = "identity"
+
+
+class ModelErrorSpec(Strict):
+    """Controller model error: inertial and friction parameters scaled by ``1 + U(−e, e)``."""
+
+    scale: Annotated[float, Field(ge=0, lt=1)] = 0.0
+
+
+class Scenario(Strict):
+    """A complete, reproducible run (the seed is part of it)."""
+
+    name: str = "custom"
+    description: str = ""
+    seed: Annotated[int, Field(ge=0)] = 0
+    settle_time_s: Annotated[float, Field(ge=0)] = 2.0
+    robot: RobotSpec = Field(default_factory=RobotSpec)
+    surface: dict[str, Any] = Field(
+        default_factory=lambda: {"type": "circle", "center": [0.15, 0.0], "radius": 0.1})
+    task: TaskSpec = Field(default_factory=TaskSpec)
+    observer: ObserverSpec = Field(default_factory=ObserverSpec)
+    controller: ControllerSpec = Field(default_factory=ControllerSpec)
+    plant: PlantSpec = Field(default_factory=PlantSpec)
+    sensor: SensorSpec = Field(default_factory=SensorSpec)
+    model_error: ModelErrorSpec = Field(default_factory=ModelErrorSpec)

@@ -1,0 +1,87 @@
+"""The sensor layer: the only source of what a controller may see.
+
+A reading is the joint position sampled at ``t_k``, passed through the device's driver
+convention, corrupted by additive noise, quantized at the encoder resolution, optionally
+delayed by one sample, and mapped back to palpate's joint convention:
+
+``y_k = from_driver(quantize(to_driver(q(t_k)) + w_k))`` (delayed by ``delay`` samples).
+
+Noise samples ``w_k`` are drawn beforehand from the scenario's seed and passed in, so the
+compiled and the reference paths see the same numbers.
+
+Driver conventions (``adapter``): ``IDENTITY``; ``OPENHAPTICS`` for the Geomagic Touch,
+whose HDAPI reports the waist with the opposite sign and an absolute elbow angle:
+``j1 = −q1``, ``j2 = q2``, ``j3 = q2 + q3`` (so ``q3 = j3 − j2``).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+IDENTITY = 0
+OPENHAPTICS = 1
+
+
+class SensorParams(NamedTuple):
+    """Frozen sensor parameters."""
+
+    resolution: np.ndarray  # (n,) encoder step in driver joint units [rad] (0: none)
+    delay: int  # samples of delay (0 or 1)
+    adapter: int  # IDENTITY or OPENHAPTICS
+
+
+class SensorState(NamedTuple):
+    """The reading held for the delay."""
+
+    held: np.ndarray
+
+
+class Measurement(NamedTuple):
+    """What a controller receives at each sample: time and joint positions, nothing else."""
+
+    t: float
+    q: np.ndarray
+
+
+@njit(cache=True)
+def to_driver(adapter, q):
+    """palpate joint convention -> device driver convention."""
+    if adapter == OPENHAPTICS:
+        return np.array([-q[0], q[1], q[1] + q[2]])
+    return q.copy()
+
+
+@njit(cache=True)
+def from_driver(adapter, raw):
+    """Device driver convention -> palpate joint convention."""
+    if adapter == OPENHAPTICS:
+        return np.array([-raw[0], raw[1], raw[2] - raw[1]])
+    return raw.copy()
+
+
+@njit(cache=True)
+def quantize(values, resolution):
+    """Round each value to its encoder step (a zero step leaves it untouched)."""
+    out = values.copy()
+    for i in range(values.shape[0]):
+        if resolution[i] > 0.0:
+            out[i] = np.round(values[i] / resolution[i]) * resolution[i]
+    return out
+
+
+@njit(cache=True)
+def sense(P, state, q_true, noise):
+    """One reading from the true joint positions; returns ``(state, y)``."""
+    raw = quantize(to_driver(P.adapter, q_true) + noise, P.resolution)
+    y = from_driver(P.adapter, raw)
+    if P.delay > 0:
+        return SensorState(y), state.held
+    return state, y
+
+
+def ideal_sensor(n: int) -> SensorParams:
+    """A sensor that returns the exact joint positions."""
+    return SensorParams(np.zeros(n), 0, IDENTITY)
