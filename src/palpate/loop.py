@@ -53,7 +53,7 @@ class Log(NamedTuple):
     qd: np.ndarray  # (K, n) true
     y: np.ndarray  # (K, n) reading
     tau: np.ndarray  # (K, n) command
-    lam: np.ndarray  # (K,) true contact force (with τ_k)
+    lam: np.ndarray  # (K,) true contact force at t_k⁻ (τ_{k−1} held)
     phi: np.ndarray  # (K,) constraint value
     normal: np.ndarray  # (K, n) true J_φx in task coordinates
     lam_hat: np.ndarray  # (K,)
@@ -131,11 +131,13 @@ def rollout(plant, sensor, ctrl, plant_state, sensor_state, ctrl_state, noise, s
     """
     n_samples = log.t.shape[0]
     saturated_for = 0.0
+    # λ logged at t_k is the force just before τ_k takes over (λ(t_k⁻), with τ_{k−1}):
+    # the estimate at t_k can only know the past torques
+    lam = rigid.contact_force(plant, plant_state, ctrl_state.tau)
     for k in range(n_samples):
         t = k * ctrl.T
         sensor_state, y = sense(sensor, sensor_state, plant_state.q, noise[k])
         ctrl_state, tau, est = controller_step(ctrl, ctrl_state, t, y)
-        lam = rigid.contact_force(plant, plant_state, tau)
         phi, normal3, _, _, _ = surface_terms(plant.robot, plant.surface, plant_state.q,
                                               plant_state.qd)
         x = chain.forward_kinematics(plant.robot, plant_state.q)
@@ -145,7 +147,7 @@ def rollout(plant, sensor, ctrl, plant_state, sensor_state, ctrl_state, noise, s
                                        est, saturated_for, ctrl.T, max_saturation_s)
         if status != OK:
             return status, k + 1, plant_state, ctrl_state
-        plant_state, _, separated = rigid.sample_step(plant, plant_state, tau, substeps)
+        plant_state, lam, separated = rigid.sample_step(plant, plant_state, tau, substeps)
         if separated and plant.on_separation == rigid.STOP:
             return LOST_CONTACT, k + 1, plant_state, ctrl_state
     return OK, n_samples, plant_state, ctrl_state

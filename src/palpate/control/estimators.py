@@ -21,6 +21,7 @@ import numpy as np
 from numba import njit
 
 from palpate.robots import chain
+from palpate.small import dot, matvec, solve
 
 PROJECTED = 0  # eq. (24) with Q̂x
 LOWPASS = 1  # Remark 3.1 reading
@@ -31,15 +32,15 @@ def force_vector(robot, q, zhat1):
     """``f̂ = J⁻ᵀ(q) H(q) ẑ1`` (eq. (22) with the estimate)."""
     H = chain.mass_matrix(robot, q)
     J = chain.jacobian(robot, q)
-    return np.linalg.solve(J.T, H @ zhat1)
+    return solve(J.T.copy(), matvec(H, zhat1))
 
 
 @njit(cache=True)
 def force_estimate(f_hat, J_hat, signed):
     """``λ̂`` of eq. (23) (``‖f̂‖``), or the signed ``Ĵ_φx f̂``."""
     if signed:
-        return J_hat @ f_hat
-    return np.sqrt(f_hat @ f_hat)
+        return dot(J_hat, f_hat)
+    return np.sqrt(dot(f_hat, f_hat))
 
 
 @njit(cache=True)
@@ -48,12 +49,12 @@ def normal_rate(f_hat, lam_hat, J_hat, gamma, eps, variant):
     scale = gamma / (abs(lam_hat) + eps)
     if variant == LOWPASS:
         return scale * f_hat - gamma * J_hat
-    Qx = np.eye(J_hat.shape[0]) - np.outer(J_hat, J_hat)  # eq. (26)
-    return scale * (Qx @ f_hat)
+    # Q̂x f̂ with Q̂x = I − Ĵ_φxᵀ Ĵ_φx (eq. (26))
+    return scale * (f_hat - J_hat * dot(J_hat, f_hat))
 
 
 @njit(cache=True)
 def normal_step(J_hat, rate, T):
     """Forward-Euler step of the normal estimate, renormalized (‖Ĵ_φx‖ = 1, eq. (25))."""
     J_new = J_hat + T * rate
-    return J_new / np.sqrt(J_new @ J_new)
+    return J_new / np.sqrt(dot(J_new, J_new))

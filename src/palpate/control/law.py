@@ -14,8 +14,9 @@ a plain PID on the joints.
 
 from __future__ import annotations
 
-import numpy as np
 from numba import njit
+
+from palpate.small import dot, tmatvec
 
 
 @njit(cache=True)
@@ -24,7 +25,8 @@ def hybrid_torque(J, J_hat, e1, qd_hat, qd_d, int_e1, lam_d, dF, Kp, Kv, Ki, kFi
     tau = -Kp * e1 - Kv * (qd_hat - qd_d)
     if free_motion:
         return tau - Ki * int_e1
-    J_phi = J.T @ J_hat  # (30), as a vector (the row Ĵ_φ transposed)
-    J_pinv = J_phi / (J_phi @ J_phi)  # (31)
-    Q = np.eye(J.shape[0]) - np.outer(J_pinv, J_phi)  # (32)
-    return tau - Q @ (Ki * int_e1) - J_phi * lam_d + J_pinv * (kFi * dF)
+    J_phi = tmatvec(J, J_hat)  # (30), as a vector (the row Ĵ_φ transposed)
+    J_pinv = J_phi / dot(J_phi, J_phi)  # (31)
+    integral = Ki * int_e1
+    projected = integral - J_pinv * dot(J_phi, integral)  # Q̂ K_i ∫e1 with Q̂ of (32)
+    return tau - projected - J_phi * lam_d + J_pinv * (kFi * dF)

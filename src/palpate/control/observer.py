@@ -27,6 +27,7 @@ from numba import njit
 
 from palpate.errors import InputError
 from palpate.robots import chain
+from palpate.small import solve
 
 
 def gains_from_poles(poles, p: int) -> np.ndarray:
@@ -69,7 +70,7 @@ def observer_derivative(robot, gains, xhat, y, tau):
     H = chain.mass_matrix(robot, y)
     N = chain.nonlinear_effects(robot, y, xhat[1])
     d[0] = xhat[1] + gains[p + 1] * err
-    d[1] = np.linalg.solve(H, tau - N) + xhat[2] + gains[p] * err
+    d[1] = solve(H, tau - N) + xhat[2] + gains[p] * err
     for i in range(1, p):
         d[1 + i] = xhat[2 + i] + gains[p - i] * err
     d[p + 1] = gains[0] * err

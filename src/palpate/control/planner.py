@@ -24,6 +24,7 @@ import numpy as np
 from numba import njit
 
 from palpate.robots import chain
+from palpate.small import solve
 
 QUINTIC = 0
 COS = 1
@@ -162,7 +163,7 @@ def plan(P, robot, t, x, x_a, J_hat, J_rate, q_hint):
     x_d, xd_d = offline_rows(P, t, J_hat, J_rate)
     x_d, xd_d = solve_tangent_plane(P, x_d, xd_d, x_a, xa_rate, J_hat, J_rate)
     q_d, res, _ = chain.inverse_kinematics_newton(robot, x_d, q_hint, IK_TOL, IK_MAX_ITER)
-    qd_d = np.linalg.solve(chain.jacobian(robot, q_d), xd_d)
+    qd_d = solve(chain.jacobian(robot, q_d), xd_d)
     lam_d, _ = profile_value(P.profiles, P.n_segments, P.force_profile, t)
     return Reference(x_d, xd_d, q_d, qd_d, lam_d, res), xa_rate
 

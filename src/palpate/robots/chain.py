@@ -32,6 +32,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from palpate.small import dot, matmul, matvec, solve
+
 POSITION_ROWS = (0, 1, 2)
 ANGLE_ROWS = (3, 4, 5)
 
@@ -103,14 +105,14 @@ def link_frames(P, q):
     R = np.eye(3)
     p = np.zeros(3)
     for i in range(n):
-        p = p + R @ P.joint_xyz[i]
-        Rj = R @ P.joint_rot[i]
+        p = p + matvec(R, P.joint_xyz[i])
+        Rj = matmul(R, P.joint_rot[i])
         origins[i] = p
-        axes[i] = Rj @ P.joint_axis[i]
-        R = Rj @ _axis_rotation(P.joint_axis[i], q[i])
+        axes[i] = matvec(Rj, P.joint_axis[i])
+        R = matmul(Rj, _axis_rotation(P.joint_axis[i], q[i]))
         rots[i] = R
-    tip = p + R @ P.tip_xyz
-    return origins, axes, rots, tip, R @ P.tip_rot
+    tip = p + matvec(R, P.tip_xyz)
+    return origins, axes, rots, tip, matmul(R, P.tip_rot)
 
 
 @njit(cache=True)
@@ -118,7 +120,7 @@ def _com_world(P, origins, rots):
     n = origins.shape[0]
     c = np.empty((n, 3))
     for i in range(n):
-        c[i] = origins[i] + rots[i] @ P.com[i]
+        c[i] = origins[i] + matvec(rots[i], P.com[i])
     return c
 
 
@@ -133,19 +135,33 @@ def point_jacobian(origins, axes, point, last):
 
 
 @njit(cache=True)
+def world_inertia(R, inertia):
+    """``R I Rᵀ``: a link inertia expressed in the base frame."""
+    return matmul(matmul(R, inertia), R.T.copy())
+
+
+@njit(cache=True)
 def mass_matrix(P, q):
-    """Inertia matrix ``H(q)`` of eq. (1), armature included."""
+    """Inertia matrix ``H(q)`` of eq. (1), armature included.
+
+    ``H_jk = Σ_{i ≥ j,k} m_i Jv_i[:, j]·Jv_i[:, k] + z_j · (I_i^w z_k)``.
+    """
     n = q.shape[0]
     origins, axes, rots, _, _ = link_frames(P, q)
     coms = _com_world(P, origins, rots)
-    H = np.diag(P.armature.copy())
+    H = np.zeros((n, n))
+    for j in range(n):
+        H[j, j] = P.armature[j]
     for i in range(n):
         Jv = point_jacobian(origins, axes, coms[i], i)
-        Iw = rots[i] @ P.inertia[i] @ rots[i].T
-        Jw = np.zeros((3, n))
+        Iw = world_inertia(rots[i], P.inertia[i])
         for j in range(i + 1):
-            Jw[:, j] = axes[j]
-        H += P.mass[i] * (Jv.T @ Jv) + Jw.T @ Iw @ Jw
+            Iz = matvec(Iw, axes[j])
+            for k in range(j, i + 1):
+                v = P.mass[i] * dot(Jv[:, j], Jv[:, k]) + dot(axes[k], Iz)
+                H[j, k] += v
+                if k != j:
+                    H[k, j] += v
     return H
 
 
@@ -216,23 +232,56 @@ def coriolis_matrix(P, q, qd):
 
 
 @njit(cache=True)
-def gravity_torque(P, q):
-    """Gravity vector ``g(q)`` of eq. (1) (the torque that gravity must be balanced by)."""
+def inverse_dynamics(P, q, qd, qdd):
+    """Recursive Newton-Euler: ``H q̈ + C q̇ + g`` (no friction), in the base frame.
+
+    Gravity enters as a base acceleration ``−g``; the forward pass propagates angular and
+    origin accelerations, the backward pass the link wrenches about each joint origin.
+    """
     n = q.shape[0]
     origins, axes, rots, _, _ = link_frames(P, q)
     coms = _com_world(P, origins, rots)
-    g = np.zeros(n)
+    forces = np.zeros((n, 3))
+    moments = np.zeros((n, 3))
+    w = np.zeros(3)
+    wd = np.zeros(3)
+    a = -P.gravity.copy()
+    prev = origins[0]
     for i in range(n):
-        Jv = point_jacobian(origins, axes, coms[i], i)
-        g -= P.mass[i] * (Jv.T @ P.gravity)
-    return g
+        d = origins[i] - prev
+        a = a + _cross(wd, d) + _cross(w, _cross(w, d))
+        w_new = w + axes[i] * qd[i]
+        wd = wd + axes[i] * qdd[i] + _cross(w, axes[i]) * qd[i]
+        w = w_new
+        r = coms[i] - origins[i]
+        ac = a + _cross(wd, r) + _cross(w, _cross(w, r))
+        Iw = world_inertia(rots[i], P.inertia[i])
+        forces[i] = P.mass[i] * ac
+        moments[i] = matvec(Iw, wd) + _cross(w, matvec(Iw, w)) + _cross(r, forces[i])
+        prev = origins[i]
+    tau = np.zeros(n)
+    f = np.zeros(3)
+    m = np.zeros(3)
+    for i in range(n - 1, -1, -1):
+        if i < n - 1:
+            m = m + _cross(origins[i + 1] - origins[i], f)
+        f = f + forces[i]
+        m = m + moments[i]
+        tau[i] = dot(m, axes[i]) + P.armature[i] * qdd[i]
+    return tau
+
+
+@njit(cache=True)
+def gravity_torque(P, q):
+    """Gravity vector ``g(q)`` of eq. (1) (the torque that gravity must be balanced by)."""
+    zero = np.zeros(q.shape[0])
+    return inverse_dynamics(P, q, zero, zero)
 
 
 @njit(cache=True)
 def nonlinear_effects(P, q, qd):
-    """``N(q, q̇) = C(q, q̇) q̇ + D q̇ + g(q)`` of eq. (9)."""
-    C = coriolis_matrix(P, q, qd)
-    return C @ qd + P.damping * qd + gravity_torque(P, q)
+    """``N(q, q̇) = C(q, q̇) q̇ + D q̇ + g(q)`` of eq. (9), by Newton-Euler."""
+    return inverse_dynamics(P, q, qd, np.zeros(q.shape[0])) + P.damping * qd
 
 
 @njit(cache=True)
@@ -242,7 +291,7 @@ def potential_energy(P, q):
     coms = _com_world(P, origins, rots)
     u = 0.0
     for i in range(q.shape[0]):
-        u -= P.mass[i] * (P.gravity @ coms[i])
+        u -= P.mass[i] * dot(P.gravity, coms[i])
     return u
 
 
@@ -257,7 +306,7 @@ def forward_kinematics(P, q):
         if code < 3:
             x[r] = tip[code]
         else:
-            x[r] = P.angle_offset[r] + P.angle_sign[r] @ q
+            x[r] = P.angle_offset[r] + dot(P.angle_sign[r], q)
     return x
 
 
@@ -341,15 +390,15 @@ def inverse_kinematics_newton(P, x, q0, tol, max_iter):
     it = 0
     for it in range(max_iter):
         err = x - forward_kinematics(P, q)
-        res = np.sqrt(err @ err)
+        res = np.sqrt(dot(err, err))
         if res < tol:
             return q, res, it
         J = jacobian(P, q)
-        dq = np.linalg.solve(J, err)
+        dq = solve(J, err)
         # a bounded step keeps far-away targets from jumping to another branch
-        step = np.sqrt(dq @ dq)
+        step = np.sqrt(dot(dq, dq))
         if step > 0.5:
             dq *= 0.5 / step
         q = q + dq
     err = x - forward_kinematics(P, q)
-    return q, np.sqrt(err @ err), it + 1
+    return q, np.sqrt(dot(err, err)), it + 1

@@ -12,10 +12,10 @@ twice-differentiated constraint ``J_φ q̈ + J̇_φ q̇ = −2α φ̇ − β² �
 
 from __future__ import annotations
 
-import numpy as np
 from numba import njit
 
 from palpate.robots import chain
+from palpate.small import dot, matvec, quad, solve, tmatvec
 from palpate.surfaces import surface_eval
 
 
@@ -36,10 +36,10 @@ def surface_terms(R, S, q, qd):
     origins, axes, _, tip, _ = chain.link_frames(R, q)
     phi, normal, hess = surface_eval(S, tip)
     Jv = chain.point_jacobian(origins, axes, tip, n - 1)
-    J_phi = normal @ Jv
-    pdot = Jv @ qd
+    J_phi = tmatvec(Jv, normal)
+    pdot = matvec(Jv, qd)
     acc_bias = chain.point_acceleration_bias(origins, axes, tip, qd)
-    return phi, normal, J_phi, J_phi @ qd, pdot @ hess @ pdot + normal @ acc_bias
+    return phi, normal, J_phi, dot(J_phi, qd), quad(pdot, hess, pdot) + dot(normal, acc_bias)
 
 
 @njit(cache=True)
@@ -48,10 +48,10 @@ def contact_solve(H, h, tau, J_phi, Jdot_phi_qd, phi, phidot, alpha, beta):
 
     Satisfies ``H q̈ + h = τ + J_φᵀ λ`` and ``J_φ q̈ = −J̇_φ q̇ − 2α φ̇ − β² φ``.
     """
-    Hinv_f = np.linalg.solve(H, tau - h)
-    Hinv_Jt = np.linalg.solve(H, J_phi)
-    inertia = J_phi @ Hinv_Jt
-    lam = -(J_phi @ Hinv_f + Jdot_phi_qd + 2.0 * alpha * phidot + beta * beta * phi) / inertia
+    Hinv_f = solve(H, tau - h)
+    Hinv_Jt = solve(H, J_phi)
+    inertia = dot(J_phi, Hinv_Jt)
+    lam = -(dot(J_phi, Hinv_f) + Jdot_phi_qd + 2.0 * alpha * phidot + beta * beta * phi) / inertia
     return Hinv_f + Hinv_Jt * lam, lam
 
 
@@ -61,5 +61,5 @@ def impact_map(H, J_phi, qd):
 
     Zeroes the normal tool velocity and changes the momentum ``H q̇`` only along ``J_φᵀ``.
     """
-    Hinv_Jt = np.linalg.solve(H, J_phi)
-    return qd - Hinv_Jt * ((J_phi @ qd) / (J_phi @ Hinv_Jt))
+    Hinv_Jt = solve(H, J_phi)
+    return qd - Hinv_Jt * (dot(J_phi, qd) / dot(J_phi, Hinv_Jt))

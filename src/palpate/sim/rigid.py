@@ -22,6 +22,7 @@ from numba import njit
 from palpate.robots import chain
 from palpate.robots.chain import ChainParams
 from palpate.sim.contact import contact_solve, impact_map, surface_terms
+from palpate.small import dot, solve
 from palpate.surfaces import SurfaceParams
 
 STOP = 0
@@ -66,7 +67,7 @@ def accelerations(P, q, qd, tau, contact):
     if contact == IN_CONTACT:
         phi, _, J_phi, phidot, jdqd = surface_terms(P.robot, P.surface, q, qd)
         return contact_solve(H, h, tau, J_phi, jdqd, phi, phidot, P.alpha, P.beta)
-    return np.linalg.solve(H, tau - h), 0.0
+    return solve(H, tau - h), 0.0
 
 
 @njit(cache=True)
@@ -92,8 +93,8 @@ def project_onto_constraint(P, q, qd):
     for _ in range(3):
         phi, _, J_phi, _, _ = surface_terms(P.robot, P.surface, q, qd)
         H = chain.mass_matrix(P.robot, q)
-        Hinv_Jt = np.linalg.solve(H, J_phi)
-        q = q - Hinv_Jt * (phi / (J_phi @ Hinv_Jt))
+        Hinv_Jt = solve(H, J_phi)
+        q = q - Hinv_Jt * (phi / dot(J_phi, Hinv_Jt))
         if abs(phi) < 1e-14:
             break
     H = chain.mass_matrix(P.robot, q)

@@ -1,0 +1,517 @@
+"""The MuJoCo plant: the same closed loop on a soft-contact physics engine.
+
+The robot comes from :meth:`palpate.robots.model.RobotModel.to_mjcf` (same kinematics,
+inertias, armature, damping, torque motors limited to ``±τ_max``); the surface is added
+as native MuJoCo geometry and only the tool sphere ``tip_geom`` may touch it (one
+explicit contact ``<pair>``). Nothing of MuJoCo reaches the controller: per sample it gets
+the sensor reading ``y_k`` of ``data.qpos`` and nothing else.
+
+Geometry (φ > 0 in free space, outward normal)
+    The tool is a sphere of radius :data:`TIP_RADIUS_M` centred at the ``tip`` site. To make
+    the tool *point* touch when it reaches φ = 0, every surface is built offset inward by
+    that radius: plane → MuJoCo plane through ``point − ρ n``; circle / cylinder → cylinder
+    of radius ``r − ρ`` along the axis (half-length twice the robot's reach); sphere →
+    sphere of radius ``r − ρ``; sine wave → height field of the inward offset curve
+    (never a mesh). Free space must be outside cylinders and spheres; expressions are not
+    supported.
+
+Contact (knobs ``plant.mujoco``)
+    Friction: Coulomb ``μ = friction`` (elliptic cone, ``condim = 3``; ``condim = 1`` when
+    ``μ = 0``). Normal compliance: MuJoCo's soft constraint with a constant impedance
+    ``d`` (:data:`IMPEDANCE`, ``solimp = (d, d, …)``) and ``solref = (timeconst,
+    dampratio)`` chosen so the *static* contact stiffness is ``k = stiffness`` [N/m]:
+    in equilibrium MuJoCo's constraint gives ``R f = k_ref r`` with ``R = (1 − d)/d · Â``,
+    ``k_ref = 1/(d · timeconst² · dampratio²)`` and ``Â = 1/m̂`` its approximation of the
+    inverse effective mass at the tip, hence ``f / r = m̂ ω² / (1 − d)`` with
+    ``ω = 1/(timeconst · dampratio)``. So ``ω = sqrt((1 − d) k / m̂)``,
+    ``timeconst = 1/(ζ ω)``, ``dampratio = ζ = damping_ratio``: the penetration under a
+    push λ is ``λ/k``, and the constraint-space transient is a spring of stiffness ``k``
+    with damping ratio ``ζ``. ``m̂ = 1/body_invweight0`` of the tool body: the constant
+    that MuJoCo itself uses in ``R`` (computed at ``qpos0 = 0``; it is not the exact
+    effective mass ``1/(J_φ H⁻¹ J_φᵀ)`` at the contact, which only changes the transient,
+    not the static stiffness).
+
+Joints
+    Unmodelled Coulomb friction ``frictionloss = joint_coulomb`` and viscous friction
+    ``joint_viscous`` added to the model damping (the controller knows neither).
+
+Time
+    ``timestep`` [s] must divide the control period ``T``: ``m = T / timestep`` MuJoCo
+    steps per sample with the torque held (``implicitfast`` integrator). The run starts at
+    rest at the scenario's start pose, exactly at zero penetration (no pre-load): the
+    contact force builds up within the first milliseconds.
+
+Logged ground truth of sample ``k`` (same :func:`palpate.loop.record` as the rigid plant)
+    ``λ_k``: MuJoCo's normal force between tool and surface (``mj_contactForce``, summed over
+    the tool–surface contacts) from the forward pass at ``(q_k, q̇_k, τ_k)``, i.e. of the
+    first step of the sample; ``φ_k``: the surface's own φ at the ``tip`` site;
+    the true normal: the surface normal there; ``q̇_k = data.qvel``.
+    No tool–surface contact for more than :data:`LOST_CONTACT_S` stops the run with
+    ``palpate.loop.LOST_CONTACT``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import mujoco
+import numpy as np
+
+from palpate import loop
+from palpate.control.controller import controller_step
+from palpate.errors import InputError
+from palpate.robots import chain
+from palpate.robots.export import rotation_to_quat
+from palpate.sim.sensor import sense
+from palpate.surfaces import Circle, Cylinder, Plane, SineWave, Sphere, Surface, surface_eval
+
+if TYPE_CHECKING:
+    from palpate.robots.model import RobotModel
+    from palpate.scenarios.build import Built
+    from palpate.scenarios.schema import MujocoSpec
+
+TIP_RADIUS_M = 0.002  # tool sphere radius [m]
+IMPEDANCE = 0.95  # constant solimp impedance d (0 < d < 1)
+SOLIMP_WIDTH = 0.001  # solimp width [m] (irrelevant with d0 = dmax)
+LOST_CONTACT_S = 0.05  # longest time without tool–surface contact [s]
+SURFACE_GEOM = "surface"
+TIP_GEOM = "tip_geom"
+TIP_SITE = "tip"
+HFIELD = "surface_hfield"
+HFIELD_MAX_SPACING = 5e-4  # m, at most this between height-field samples
+HFIELD_SAMPLES_PER_WAVELENGTH = 100
+HFIELD_MAX_SAMPLES = 20001
+SOLVER_TOLERANCE = 1e-10
+SOLVER_ITERATIONS = 100
+STEP_RATIO_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class ContactSetting:
+    """The MuJoCo contact parameters derived from the ``plant.mujoco`` knobs.
+
+    Attributes
+    ----------
+    stiffness : float
+        Static normal stiffness ``k`` [N/m] (penetration = λ/k).
+    damping_ratio : float
+        Damping ratio ``ζ`` of the constraint-space transient.
+    impedance : float
+        Constant MuJoCo impedance ``d`` (``solimp[0] = solimp[1]``).
+    effective_mass : float
+        ``m̂ = 1/Â`` [kg], MuJoCo's approximate effective mass of the tool body.
+    timeconst, dampratio : float
+        The ``solref`` pair.
+    friction : float
+        Coulomb coefficient ``μ``.
+    """
+
+    stiffness: float
+    damping_ratio: float
+    impedance: float
+    effective_mass: float
+    timeconst: float
+    dampratio: float
+    friction: float
+
+    @property
+    def solref(self) -> np.ndarray:
+        """``(timeconst, dampratio)``."""
+        return np.array([self.timeconst, self.dampratio])
+
+    @property
+    def solimp(self) -> np.ndarray:
+        """``(d, d, width, 0.5, 2)``: a constant impedance."""
+        return np.array([self.impedance, self.impedance, SOLIMP_WIDTH, 0.5, 2.0])
+
+
+def contact_setting(stiffness: float, damping_ratio: float, effective_mass: float,
+                    friction: float, impedance: float = IMPEDANCE) -> ContactSetting:
+    """``solref``/``solimp`` giving a static contact stiffness ``k`` (see the module docstring).
+
+    Parameters
+    ----------
+    stiffness : float
+        Normal stiffness [N/m], > 0.
+    damping_ratio : float
+        Damping ratio, > 0.
+    effective_mass : float
+        MuJoCo's effective mass ``m̂`` of the tool body [kg], > 0.
+    friction : float
+        Coulomb coefficient, >= 0.
+    impedance : float, default :data:`IMPEDANCE`
+        Constant impedance ``d`` in (0, 1).
+
+    Returns
+    -------
+    ContactSetting
+        With ``timeconst = 1/(ζ ω)``, ``ω = sqrt((1 − d) k / m̂)``, ``dampratio = ζ``.
+    """
+    if not (stiffness > 0 and damping_ratio > 0 and effective_mass > 0):
+        raise InputError("plant.mujoco: stiffness, damping_ratio and the effective mass "
+                         "must be > 0")
+    if not 0.0 < impedance < 1.0:
+        raise InputError(f"contact impedance must be in (0, 1), got {impedance}")
+    omega = np.sqrt((1.0 - impedance) * stiffness / effective_mass)
+    return ContactSetting(
+        stiffness=float(stiffness), damping_ratio=float(damping_ratio),
+        impedance=float(impedance), effective_mass=float(effective_mass),
+        timeconst=float(1.0 / (damping_ratio * omega)), dampratio=float(damping_ratio),
+        friction=float(friction))
+
+
+# --- surface geometry -------------------------------------------------------------------
+def _frame_with_z(z: np.ndarray, x_hint: np.ndarray | None = None) -> np.ndarray:
+    """A rotation matrix whose third column is the unit vector ``z``."""
+    z = np.asarray(z, dtype=float) / np.linalg.norm(z)
+    if x_hint is None:
+        x_hint = np.eye(3)[int(np.argmin(np.abs(z)))]
+    x = x_hint - (x_hint @ z) * z
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+def _reach(robot: RobotModel) -> float:
+    """An upper bound of the distance of the tool point from the base origin [m]."""
+    P = robot.params
+    return float(np.linalg.norm(P.joint_xyz, axis=1).sum() + np.linalg.norm(P.tip_xyz))
+
+
+def _sine_offset_heights(surface: SineWave, s_grid: np.ndarray, rho: float) -> np.ndarray:
+    """Heights (along ``up``) of the sine wave's inward offset curve by ``rho`` on ``s_grid``."""
+    k = float(np.linalg.norm(surface.wave_vector))
+    A = surface.amplitude
+    if k == 0.0 or A == 0.0:
+        return np.full_like(s_grid, -rho)
+    if rho * abs(A) * k * k >= 1.0:
+        raise InputError(f"surface: the sine wave's smallest radius of curvature "
+                         f"{1.0 / (abs(A) * k * k):.4g} m is below the tool radius {rho} m")
+    # dense parametric offset curve σ -> (σ + ρ h'/w, h − ρ/w), w = sqrt(1 + h'^2)
+    step = (s_grid[1] - s_grid[0]) / 4.0
+    sigma = np.arange(s_grid[0] - 2 * rho, s_grid[-1] + 2 * rho + step, step)
+    h = A * np.sin(k * sigma + surface.phase)
+    dh = A * k * np.cos(k * sigma + surface.phase)
+    w = np.sqrt(1.0 + dh * dh)
+    return np.interp(s_grid, sigma + rho * dh / w, h - rho / w)
+
+
+def add_surface(spec: mujoco.MjSpec, surface: Surface, rho: float, reach: float) -> None:
+    """Add the surface, offset inward by the tool radius ``rho``, as geom ``surface``.
+
+    Parameters
+    ----------
+    spec : mujoco.MjSpec
+        The model being assembled.
+    surface : Surface
+        A palpate surface (plane, circle, cylinder, sphere or sine wave).
+    rho : float
+        Tool sphere radius [m].
+    reach : float
+        Robot reach [m]: sizes the cylinder length and the height-field patch.
+
+    Raises
+    ------
+    InputError
+        For expressions, "inside" free space, or a body smaller than the tool.
+    """
+    side = getattr(surface, "side", "outside")
+    if side != "outside":
+        raise InputError(f"surface: free space 'inside' ({surface.describe()}) is not "
+                         "supported on the mujoco plant; use the rigid plant")
+    g = spec.worldbody.add_geom()
+    g.name = SURFACE_GEOM
+    g.contype = 0
+    g.conaffinity = 0
+    g.group = 0
+    g.rgba = [0.55, 0.75, 0.55, 0.6]
+    if isinstance(surface, Plane):
+        n = np.asarray(surface.unit_normal)
+        g.type = mujoco.mjtGeom.mjGEOM_PLANE
+        g.pos = np.asarray(surface.point) - rho * n
+        g.quat = rotation_to_quat(_frame_with_z(n))
+        g.size = [reach, reach, 0.01 * reach]
+    elif isinstance(surface, Circle | Cylinder):
+        cyl = surface.cylinder if isinstance(surface, Circle) else surface
+        if not cyl.radius > rho:
+            raise InputError(f"surface: radius {cyl.radius} m must exceed the tool radius "
+                             f"{rho} m on the mujoco plant")
+        axis = np.asarray(cyl.axis)
+        # centre the finite cylinder at the point of its axis nearest the robot base
+        c = np.asarray(cyl.center)
+        g.type = mujoco.mjtGeom.mjGEOM_CYLINDER
+        g.pos = c - (c @ axis) * axis
+        g.quat = rotation_to_quat(_frame_with_z(axis))
+        g.size = [cyl.radius - rho, 2.0 * reach, 0.0]
+    elif isinstance(surface, Sphere):
+        if not surface.radius > rho:
+            raise InputError(f"surface: radius {surface.radius} m must exceed the tool radius "
+                             f"{rho} m on the mujoco plant")
+        g.type = mujoco.mjtGeom.mjGEOM_SPHERE
+        g.pos = np.asarray(surface.center)
+        g.size = [surface.radius - rho, 0.0, 0.0]
+    elif isinstance(surface, SineWave):
+        _add_sine_hfield(spec, g, surface, rho, reach)
+    else:
+        raise InputError(f"surface type {surface.type_name!r} is not supported on the mujoco "
+                         "plant (plane, circle, cylinder, sphere, sine_wave are)")
+
+
+def _add_sine_hfield(spec: mujoco.MjSpec, g, surface: SineWave, rho: float,
+                     reach: float) -> None:
+    """A height field of the inward-offset sine wave around the robot base."""
+    up = np.asarray(surface.up)
+    kvec = np.asarray(surface.wave_vector)
+    k = float(np.linalg.norm(kvec))
+    along = kvec / k if k > 0 else _frame_with_z(up)[:, 0]
+    R = _frame_with_z(up, along)
+    o = np.asarray(surface.origin)
+    half = 1.1 * reach
+    spacing = HFIELD_MAX_SPACING if k == 0 else min(
+        HFIELD_MAX_SPACING, 2 * np.pi / k / HFIELD_SAMPLES_PER_WAVELENGTH)
+    ncol = int(min(HFIELD_MAX_SAMPLES, np.ceil(2 * half / spacing) + 1))
+    # patch centred on the base origin's projection, wave coordinate s = k̂·(x − o)
+    s_c = float(R[:, 0] @ (-o))
+    y_c = float(R[:, 1] @ (-o))
+    s_grid = s_c + np.linspace(-half, half, ncol)
+    z = _sine_offset_heights(surface, s_grid, rho)
+    z_min = float(z.min())
+    elevation = max(float(z.max()) - z_min, 1e-9)
+    nrow = 3  # constant across the wave: three rows are exact
+    data = np.tile((z - z_min) / elevation, (nrow, 1))
+    hf = spec.add_hfield()
+    hf.name = HFIELD
+    hf.nrow = nrow
+    hf.ncol = ncol
+    hf.size = [half, half, elevation, 0.2 * reach]
+    hf.userdata = data.ravel().tolist()
+    g.type = mujoco.mjtGeom.mjGEOM_HFIELD
+    g.hfieldname = HFIELD
+    g.pos = o + s_c * R[:, 0] + y_c * R[:, 1] + z_min * up
+    g.quat = rotation_to_quat(R)
+
+
+# --- the plant ----------------------------------------------------------------------------
+@dataclass
+class MujocoPlant:
+    """A compiled MuJoCo model of robot + surface, with the ids the loop needs.
+
+    Attributes
+    ----------
+    model, data : mujoco.MjModel, mujoco.MjData
+        The physics (ground truth; never given to the controller).
+    n : int
+        Number of robot joints (``qpos[:n]``).
+    substeps : int
+        MuJoCo steps per control sample.
+    contact : ContactSetting
+        Contact parameters in use.
+    tip_site, tip_geom, surface_geom : int
+        MuJoCo ids.
+    """
+
+    model: mujoco.MjModel
+    data: mujoco.MjData
+    n: int
+    substeps: int
+    contact: ContactSetting
+    tip_site: int
+    tip_geom: int
+    surface_geom: int
+
+    def normal_force(self) -> tuple[float, int]:
+        """Normal force of the tool on the surface and the number of tool–surface contacts.
+
+        Returns
+        -------
+        lam : float
+            Sum over tool–surface contacts of the normal component of
+            ``mj_contactForce`` (contact frame, first component) [N], from the last
+            forward pass.
+        count : int
+            Number of those contacts.
+        """
+        d = self.data
+        lam = 0.0
+        count = 0
+        buf = np.zeros(6)
+        pair = {self.tip_geom, self.surface_geom}
+        for i in range(d.ncon):
+            c = d.contact[i]
+            if {int(c.geom1), int(c.geom2)} == pair:
+                mujoco.mj_contactForce(self.model, d, i, buf)
+                lam += float(buf[0])
+                count += 1
+        return lam, count
+
+    def tip_position(self) -> np.ndarray:
+        """World position of the ``tip`` site from the last forward pass."""
+        return self.data.site_xpos[self.tip_site].copy()
+
+
+def steps_per_sample(T: float, timestep: float) -> int:
+    """The integer number of MuJoCo steps per control sample.
+
+    Raises
+    ------
+    InputError
+        When ``T / timestep`` is not an integer.
+    """
+    m = round(T / timestep)
+    if m < 1 or abs(m * timestep - T) > STEP_RATIO_TOL * T:
+        raise InputError(f"plant.mujoco.timestep = {timestep} s must divide controller.T = "
+                         f"{T} s into a whole number of steps")
+    return int(m)
+
+
+def _per_joint(name: str, value, n: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    if arr.shape != (n,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
+        raise InputError(f"plant.mujoco.{name} must hold {n} finite values >= 0, "
+                         f"got {np.ravel(arr).tolist()}")
+    return arr
+
+
+def make_plant(robot: RobotModel, surface: Surface, knobs: MujocoSpec, T: float,
+               q0: np.ndarray, saturate: bool = True,
+               tip_radius: float = TIP_RADIUS_M) -> MujocoPlant:
+    """Assemble and compile robot + surface, set the contact, start at rest at ``q0``.
+
+    Parameters
+    ----------
+    robot : RobotModel
+        The true robot (the plant, not the controller's perturbed model).
+    surface : Surface
+        The true surface.
+    knobs : MujocoSpec
+        ``plant.mujoco`` of the scenario.
+    T : float
+        Control period [s].
+    q0 : ndarray (n,)
+        Start configuration.
+    saturate : bool, default True
+        Limit the motor torques to ``±robot.torque_limits``.
+    tip_radius : float, default :data:`TIP_RADIUS_M`
+        Tool sphere radius [m].
+
+    Returns
+    -------
+    MujocoPlant
+        With ``qpos = q0``, ``qvel = 0`` and kinematics computed.
+    """
+    n = robot.n
+    substeps = steps_per_sample(T, knobs.timestep)
+    coulomb = _per_joint("joint_coulomb", knobs.joint_coulomb, n)
+    viscous = _per_joint("joint_viscous", knobs.joint_viscous, n)
+    spec = mujoco.MjSpec.from_string(robot.to_mjcf())
+    spec.option.timestep = knobs.timestep
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    spec.option.solver = mujoco.mjtSolver.mjSOL_NEWTON
+    spec.option.tolerance = SOLVER_TOLERANCE
+    spec.option.iterations = SOLVER_ITERATIONS
+    for name, fl, dv in zip(robot.joint_names, coulomb, viscous, strict=True):
+        j = spec.joint(name)
+        j.frictionloss = float(fl)
+        damping = np.atleast_1d(np.array(j.damping, dtype=float))
+        damping[0] += float(dv)  # MuJoCo 4 stores a damping polynomial: add to the linear term
+        j.damping = damping if np.ndim(j.damping) else float(damping[0])
+    if not saturate:
+        for a in spec.actuators:
+            a.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+    tip = spec.geom(TIP_GEOM)
+    tip.size = [tip_radius, 0.0, 0.0]
+    add_surface(spec, surface, tip_radius, _reach(robot))
+    pair = spec.add_pair()
+    pair.geomname1 = SURFACE_GEOM
+    pair.geomname2 = TIP_GEOM
+    pair.condim = 3 if knobs.friction > 0 else 1
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    tip_geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, TIP_GEOM)
+    tip_body = int(model.geom_bodyid[tip_geom])
+    setting = contact_setting(knobs.stiffness, knobs.damping_ratio,
+                              1.0 / float(model.body_invweight0[tip_body, 0]), knobs.friction)
+    if setting.timeconst < 2.0 * knobs.timestep:
+        raise InputError(
+            f"plant.mujoco: stiffness {knobs.stiffness:g} N/m gives a contact time constant "
+            f"{setting.timeconst:.3g} s < 2 x timestep; lower the stiffness or the timestep")
+    model.pair_solref[0] = setting.solref
+    model.pair_solimp[0] = setting.solimp
+    model.pair_friction[0] = [knobs.friction, knobs.friction, 0.0, 0.0, 0.0]
+    mujoco.mj_resetData(model, data)
+    data.qpos[:n] = q0
+    data.qvel[:] = 0.0
+    mujoco.mj_forward(model, data)
+    return MujocoPlant(
+        model=model, data=data, n=n, substeps=substeps, contact=setting,
+        tip_site=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, TIP_SITE),
+        tip_geom=tip_geom,
+        surface_geom=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, SURFACE_GEOM))
+
+
+def plant_from_built(built: Built) -> MujocoPlant:
+    """The MuJoCo plant of a built scenario, at rest at its start pose."""
+    sc = built.scenario
+    return make_plant(built.robot, built.surface, sc.plant.mujoco, sc.controller.T,
+                      built.plant_state.q, saturate=sc.plant.saturate)
+
+
+def simulate_mujoco(built: Built) -> tuple[int, int, loop.Log]:
+    """Run the closed loop of a built scenario on the MuJoCo plant.
+
+    Parameters
+    ----------
+    built : Built
+        From :func:`palpate.scenarios.build.build`.
+
+    Returns
+    -------
+    status : int
+        ``palpate.loop.OK`` or the reason the run stopped.
+    samples : int
+        Number of samples logged.
+    log : loop.Log
+        Full-length log (rows past ``samples`` are NaN).
+    """
+    sc = built.scenario
+    plant = plant_from_built(built)
+    model, data, n, m = plant.model, plant.data, plant.n, plant.substeps
+    T = sc.controller.T
+    log = loop.allocate_log(built.n_samples, n)
+    robot = built.robot.params
+    S = built.surface.params
+    torque_limit = built.plant.torque_limit
+    velocity_limit = built.robot.velocity_limits
+    max_sat = sc.plant.max_saturation_s
+    sensor_state = built.sensor_state
+    ctrl_state = built.controller_state
+    saturated_for = 0.0
+    without_contact = 0.0
+    dt = model.opt.timestep
+    for k in range(built.n_samples):
+        t = k * T
+        q = data.qpos[:n].copy()
+        qd = data.qvel[:n].copy()
+        sensor_state, y = sense(built.sensor, sensor_state, q, built.noise[k])
+        ctrl_state, tau, est = controller_step(built.controller, ctrl_state, t, y)
+        data.ctrl[:n] = tau if np.all(np.isfinite(tau)) else 0.0
+        for j in range(m):
+            mujoco.mj_step(model, data)
+            lam, count = plant.normal_force()  # of the forward pass at the step's start
+            without_contact = 0.0 if count else without_contact + dt
+            if j == 0:
+                tip = plant.tip_position()
+                phi, normal3, _ = surface_eval(S, tip)
+                loop.record(log, k, t, q, qd, y, tau, lam, phi,
+                            loop.task_normal(robot, normal3), est, ctrl_state.xhat[1],
+                            chain.forward_kinematics(robot, q))
+                status, saturated_for = loop.health(tau, qd, torque_limit, velocity_limit,
+                                                    est, saturated_for, T, max_sat)
+                if status != loop.OK:
+                    return status, k + 1, log
+            if without_contact > LOST_CONTACT_S:
+                return loop.LOST_CONTACT, k + 1, log
+    return loop.OK, built.n_samples, log

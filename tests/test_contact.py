@@ -1,0 +1,278 @@
+"""Rigid-contact plant: multiplier identities, signs, drift, energy, impact, separation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from palpate import surfaces
+from palpate.robots import chain, load
+from palpate.sim import contact, rigid, sensor
+
+
+def _plant(robot, surface, *, dt=1e-3, project=True, on_separation=rigid.STOP, damping=None):
+    params = robot.params if damping is None else robot.params._replace(damping=damping)
+    return rigid.RigidPlantParams(
+        params, surface.params, dt, 20.0, 20.0, project, on_separation, np.full(robot.n, np.inf)
+    )
+
+
+def _on_surface(robot, surface, q_guess):
+    """A configuration whose tip lies on the surface (tip projected, then IK)."""
+    x = robot.forward_kinematics(q_guess)
+    p = surface.project(robot.tip_position(q_guess))
+    rows = robot.params.task_rows
+    for r, code in enumerate(rows):
+        if code < 3:
+            x[r] = p[code]
+    return robot.inverse_kinematics(x, q_guess)
+
+
+def _push_torque(robot, surface, q, force):
+    """Torque holding the arm still while pushing with ``force`` along −n (into the surface)."""
+    _, normal, J_phi, _, _ = contact.surface_terms(robot.params, surface.params, q, np.zeros(3))
+    return robot.gravity(q) - J_phi * force, normal
+
+
+def test_contact_solve_identities():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        A = rng.normal(size=(3, 3))
+        H = A @ A.T + 3 * np.eye(3)
+        h, tau, J_phi = rng.normal(size=(3, 3))
+        jdqd, phi, phidot = rng.normal(size=3)
+        qdd, lam = contact.contact_solve(H, h, tau, J_phi, jdqd, phi, phidot, 20.0, 30.0)
+        np.testing.assert_allclose(H @ qdd + h, tau + J_phi * lam, atol=1e-12)
+        assert J_phi @ qdd == pytest.approx(-jdqd - 40.0 * phidot - 900.0 * phi, abs=1e-12)
+
+
+CASES = [
+    (
+        "crs-a465-planar",
+        surfaces.Plane(normal=(0, 1, 0), point=(0, 0.09, 0)),
+        np.array([1.6, -2.3, -0.85]),
+    ),
+    (
+        "crs-a465-planar",
+        surfaces.Circle(center=(0.15, 0.0), radius=0.1),
+        np.array([1.6, -2.3, -0.85]),
+    ),
+    (
+        "geomagic-touch",
+        surfaces.Plane(normal=(0, 0, 1), point=(0, 0, 0.06)),
+        np.array([0.0, 0.35, -1.25]),
+    ),
+    (
+        "geomagic-touch",
+        surfaces.Plane(normal=(0.3, 0.2, 1.0), point=(0.2, 0, 0.07)),
+        np.array([0.1, 0.35, -1.25]),
+    ),
+    (
+        "geomagic-touch",
+        surfaces.Sphere(center=(0.2, 0.0, -0.02), radius=0.09),
+        np.array([0.0, 0.35, -1.25]),
+    ),
+    (
+        "geomagic-touch",
+        surfaces.Cylinder(center=(0.2, 0, -0.03), axis=(0, 1, 0), radius=0.1),
+        np.array([0.0, 0.35, -1.25]),
+    ),
+    (
+        "geomagic-touch",
+        surfaces.SineWave(
+            origin=(0, 0, 0.06), up=(0, 0, 1), wave_vector=(40.0, 0, 0), amplitude=0.005
+        ),
+        np.array([0.0, 0.35, -1.25]),
+    ),
+    (
+        "geomagic-touch",
+        surfaces.Expression("z - 0.06 - 2*(x - 0.2)**2"),
+        np.array([0.0, 0.35, -1.25]),
+    ),
+]
+
+
+@pytest.mark.parametrize(("name", "surface", "q_guess"), CASES)
+def test_static_push_sign_and_value(name, surface, q_guess):
+    """λ of a static push equals the pushed force; pulling gives λ < 0; n points outward."""
+    robot = load(name)
+    q = _on_surface(robot, surface, q_guess)
+    plant = _plant(robot, surface)
+    state = rigid.PlantState(q, np.zeros(3), rigid.IN_CONTACT)
+    for force in (0.5, 3.0, 10.0):
+        tau, normal = _push_torque(robot, surface, q, force)
+        assert rigid.contact_force(plant, state, tau) == pytest.approx(force, rel=1e-9)
+        pull, _ = _push_torque(robot, surface, q, -force)
+        assert rigid.contact_force(plant, state, pull) == pytest.approx(-force, rel=1e-9)
+        tip = robot.tip_position(q)
+        assert surface.value(tip + 1e-4 * normal) > 0 > surface.value(tip - 1e-4 * normal)
+        # held still: the constrained acceleration vanishes
+        qdd, _ = rigid.accelerations(plant, q, np.zeros(3), tau, rigid.IN_CONTACT)
+        np.testing.assert_allclose(qdd, 0.0, atol=1e-9)
+
+
+def _sliding_run(plant, robot, q0, seconds, project=True):
+    """Push with 10 N while a sinusoidal torque slides the tool.
+
+    Returns the largest tip excursion from the start and the largest ``|φ|``.
+    """
+    state = rigid.PlantState(q0, np.zeros(3), rigid.IN_CONTACT)
+    worst = 0.0
+    excursion = 0.0
+    for k in range(int(round(seconds / plant.dt))):
+        t = k * plant.dt
+        tau, _ = _push_torque(robot, _SURFACE, state.q, 10.0)
+        slide = np.array([1.0, -0.5, 0.1]) * np.sin(2 * np.pi * 0.25 * t) - 3.0 * state.qd
+        state, lam, separated = rigid.sample_step(
+            plant, state, tau + _tangential(plant, state, slide), 1
+        )
+        assert not separated
+        phi, *_ = contact.surface_terms(robot.params, plant.surface, state.q, state.qd)
+        worst = max(worst, abs(phi))
+        excursion = max(
+            excursion, np.linalg.norm(robot.tip_position(state.q) - robot.tip_position(q0))
+        )
+    return excursion, worst
+
+
+_SURFACE = surfaces.Circle(center=(0.15, 0.0), radius=0.1)
+
+
+def _tangential(plant, state, tau):
+    """The part of ``τ`` that leaves λ unchanged (``J_φ H⁻¹ τ = 0``)."""
+    _, _, J_phi, _, _ = contact.surface_terms(plant.robot, plant.surface, state.q, state.qd)
+    Hinv = np.linalg.inv(chain.mass_matrix(plant.robot, state.q))
+    return tau - J_phi * (J_phi @ Hinv @ tau) / (J_phi @ Hinv @ J_phi)
+
+
+@pytest.mark.slow
+def test_constraint_drift_below_1e9_over_20s():
+    robot = load("crs-a465-planar")
+    q0 = _on_surface(robot, _SURFACE, np.array([1.6, -2.3, -0.85]))
+    excursion, worst = _sliding_run(_plant(robot, _SURFACE), robot, q0, 20.0)
+    assert excursion > 0.03  # the tool really slid along the arc
+    assert worst < 1e-9
+
+
+def test_baumgarte_alone_keeps_drift_small():
+    robot = load("crs-a465-planar")
+    q0 = _on_surface(robot, _SURFACE, np.array([1.6, -2.3, -0.85]))
+    _, worst = _sliding_run(_plant(robot, _SURFACE, project=False), robot, q0, 2.0)
+    assert worst < 1e-8
+
+
+def _energy(params, state):
+    return rigid.total_energy(params, state)
+
+
+# the light Touch elbow swings at ~7 rad/s: RK4 at 1 ms drifts 5e-8 (test_robots.py shows the
+# h^4 scaling), so its plant runs two substeps per millisecond
+@pytest.mark.parametrize(("name", "dt"), [("crs-a465-planar", 1e-3), ("geomagic-touch", 5e-4)])
+def test_free_motion_energy_balance(name, dt):
+    """D = 0, τ = 0, free motion for 10 s: |E − E0| ≤ 1e-8 × max kinetic energy."""
+    robot = load(name)
+    far = surfaces.Plane(
+        normal=(0, 0, 1) if name == "geomagic-touch" else (0, 1, 0), point=(0, -10.0, -10.0)
+    )
+    plant = _plant(robot, far, damping=np.zeros(3), dt=dt)
+    state = rigid.PlantState(robot.home.copy(), np.array([0.5, -0.3, 0.8]), rigid.FREE_MOTION)
+    e0 = _energy(plant.robot, state)
+    drift = 0.0
+    kmax = 0.0
+    for _ in range(int(round(10.0 / dt))):
+        state = rigid.plant_step(plant, state, np.zeros(3))
+        H = chain.mass_matrix(plant.robot, state.q)
+        kmax = max(kmax, 0.5 * state.qd @ H @ state.qd)
+        drift = max(drift, abs(_energy(plant.robot, state) - e0))
+    assert state.contact == rigid.FREE_MOTION
+    assert drift <= 1e-8 * kmax, f"energy drift {drift:.3e} vs kinetic {kmax:.3e}"
+
+
+def test_constrained_frictionless_motion_conserves_energy():
+    """The frictionless constraint does no work: kinetic energy is kept while sliding.
+
+    No gravity, no friction, no torque; the tool slides inside a pipe, which must push it
+    (λ > 0) to bend its path.
+    """
+    robot = load("crs-a465-planar")
+    q0 = np.array([1.6, -2.3, -0.85])
+    tip = robot.tip_position(q0)
+    pipe = surfaces.Circle(center=(tip[0], tip[1] + 0.1), radius=0.1, side="inside")
+    plant = _plant(robot, pipe, damping=np.zeros(3), project=False)
+    plant = plant._replace(robot=plant.robot._replace(gravity=np.zeros(3)))
+    _, _, J_phi, _, _ = contact.surface_terms(plant.robot, plant.surface, q0, np.zeros(3))
+    qd0 = contact.impact_map(chain.mass_matrix(plant.robot, q0), J_phi, np.array([0.3, -0.2, 0.1]))
+    state = rigid.PlantState(q0, qd0, rigid.IN_CONTACT)
+    e0 = _energy(plant.robot, state)
+    worst = 0.0
+    for _ in range(2000):
+        state, lam, separated = rigid.sample_step(plant, state, np.zeros(3), 1)
+        assert not separated and lam > 0
+        worst = max(worst, abs(_energy(plant.robot, state) - e0))
+    assert worst < 1e-8 * e0
+
+
+def test_impact_map_zeroes_normal_velocity_and_acts_along_constraint():
+    robot = load("geomagic-touch")
+    rng = np.random.default_rng(5)
+    surface = surfaces.Plane(normal=(0, 0, 1), point=(0, 0, 0.06))
+    q = _on_surface(robot, surface, robot.home)
+    _, _, J_phi, _, _ = contact.surface_terms(robot.params, surface.params, q, np.zeros(3))
+    H = robot.mass_matrix(q)
+    for _ in range(10):
+        qd = rng.normal(size=3)
+        qd_plus = contact.impact_map(H, J_phi, qd)
+        assert J_phi @ qd_plus == pytest.approx(0.0, abs=1e-12)
+        dp = H @ (qd_plus - qd)
+        # the momentum jump is parallel to J_φᵀ
+        assert np.linalg.norm(np.cross(dp, J_phi)) < 1e-12 * max(1.0, np.linalg.norm(dp))
+
+
+def test_separation_stop_and_free_with_recontact():
+    robot = load("crs-a465-planar")
+    q0 = _on_surface(robot, _SURFACE, np.array([1.6, -2.3, -0.85]))
+    pull, _ = _push_torque(robot, _SURFACE, q0, -5.0)
+    state = rigid.PlantState(q0, np.zeros(3), rigid.IN_CONTACT)
+    stopped, lam, separated = rigid.sample_step(_plant(robot, _SURFACE), state, pull, 1)
+    assert separated and lam < 0 and stopped.contact == rigid.IN_CONTACT
+
+    free = _plant(robot, _SURFACE, on_separation=rigid.FREE)
+    state, _, separated = rigid.sample_step(free, state, pull, 20)
+    assert separated and state.contact == rigid.FREE_MOTION
+    assert _SURFACE.value(robot.tip_position(state.q)) > 0
+    # push back toward the surface: re-contact, inelastic impact
+    for _ in range(400):
+        push, _ = _push_torque(robot, _SURFACE, state.q, 5.0)
+        state, _, _ = rigid.sample_step(free, state, push, 1)
+        if state.contact == rigid.IN_CONTACT:
+            break
+    assert state.contact == rigid.IN_CONTACT
+    _, _, J_phi, phidot, _ = contact.surface_terms(robot.params, _SURFACE.params, state.q, state.qd)
+    assert abs(phidot) < 1e-10
+    assert abs(_SURFACE.value(robot.tip_position(state.q))) < 1e-12
+
+
+def test_torque_saturation():
+    tau = np.array([5.0, -50.0, 0.1])
+    np.testing.assert_array_equal(
+        rigid.saturate(tau, np.array([1.0, 10.0, 1.0])), [1.0, -10.0, 0.1]
+    )
+
+
+def test_sensor_quantization_delay_and_openhaptics_adapter():
+    q = np.array([0.3, 0.5, -1.1])
+    raw = sensor.to_driver(sensor.OPENHAPTICS, q)
+    np.testing.assert_allclose(raw, [-0.3, 0.5, 0.5 - 1.1])
+    np.testing.assert_allclose(sensor.from_driver(sensor.OPENHAPTICS, raw), q)
+    res = np.full(3, 1e-3)
+    P = sensor.SensorParams(res, 0, sensor.OPENHAPTICS)
+    _, y = sensor.sense(P, sensor.SensorState(np.zeros(3)), q, np.zeros(3))
+    # quantized in driver units: the relative elbow is the difference of two counts
+    counts = sensor.to_driver(sensor.OPENHAPTICS, y) / 1e-3
+    np.testing.assert_allclose(counts, np.round(counts), atol=1e-9)
+    assert np.max(np.abs(y - q)) <= 2e-3
+    delayed = sensor.SensorParams(np.zeros(3), 1, sensor.IDENTITY)
+    st, y1 = sensor.sense(delayed, sensor.SensorState(q.copy()), q + 1.0, np.zeros(3))
+    np.testing.assert_allclose(y1, q)
+    _, y2 = sensor.sense(delayed, st, q + 2.0, np.zeros(3))
+    np.testing.assert_allclose(y2, q + 1.0)
