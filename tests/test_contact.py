@@ -119,11 +119,11 @@ def _sliding_run(plant, robot, q0, seconds, project=True):
     state = rigid.PlantState(q0, np.zeros(3), rigid.IN_CONTACT)
     worst = 0.0
     excursion = 0.0
-    for k in range(int(round(seconds / plant.dt))):
+    for k in range(round(seconds / plant.dt)):
         t = k * plant.dt
         tau, _ = _push_torque(robot, _SURFACE, state.q, 10.0)
         slide = np.array([1.0, -0.5, 0.1]) * np.sin(2 * np.pi * 0.25 * t) - 3.0 * state.qd
-        state, lam, separated = rigid.sample_step(
+        state, _lam, separated = rigid.sample_step(
             plant, state, tau + _tangential(plant, state, slide), 1
         )
         assert not separated
@@ -179,7 +179,7 @@ def test_free_motion_energy_balance(name, dt):
     e0 = _energy(plant.robot, state)
     drift = 0.0
     kmax = 0.0
-    for _ in range(int(round(10.0 / dt))):
+    for _ in range(round(10.0 / dt)):
         state = rigid.plant_step(plant, state, np.zeros(3))
         H = chain.mass_matrix(plant.robot, state.q)
         kmax = max(kmax, 0.5 * state.qd @ H @ state.qd)
@@ -247,7 +247,7 @@ def test_separation_stop_and_free_with_recontact():
         if state.contact == rigid.IN_CONTACT:
             break
     assert state.contact == rigid.IN_CONTACT
-    _, _, J_phi, phidot, _ = contact.surface_terms(robot.params, _SURFACE.params, state.q, state.qd)
+    _, _, _J_phi, phidot, _ = contact.surface_terms(robot.params, _SURFACE.params, state.q, state.qd)
     assert abs(phidot) < 1e-10
     assert abs(_SURFACE.value(robot.tip_position(state.q))) < 1e-12
 
