@@ -247,7 +247,7 @@ def test_separation_stop_and_free_with_recontact():
         if state.contact == rigid.IN_CONTACT:
             break
     assert state.contact == rigid.IN_CONTACT
-    _, _, _J_phi, phidot, _ = contact.surface_terms(robot.params, _SURFACE.params, state.q, state.qd)
+    _, _, _, phidot, _ = contact.surface_terms(robot.params, _SURFACE.params, state.q, state.qd)
     assert abs(phidot) < 1e-10
     assert abs(_SURFACE.value(robot.tip_position(state.q))) < 1e-12
 

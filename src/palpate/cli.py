@@ -130,6 +130,20 @@ def parser() -> argparse.ArgumentParser:
     rb.add_argument("--urdf")
     rb.add_argument("--mjcf")
     rb.set_defaults(func=cmd_robot)
+    sw = sub.add_parser("sweep", help="run or resume a parameter sweep (TOML sweep file)")
+    sw.add_argument("sweep_file", help="sweep TOML file (see docs/sweeps.md)")
+    sw.add_argument("--out", help="output directory (default palpate-out/sweep-NAME/); "
+                    "rerunning into it resumes")
+    sw.add_argument("--workers", type=int, help="parallel runs (default: every core)")
+    sw.add_argument("--backend", choices=["local", "ray"], default="local")
+    sw.add_argument("--address", help="Ray cluster address (default: a local cluster)")
+    sw.add_argument("--timeseries", action="store_true", help="also write NetCDF per run")
+    sw.add_argument("--no-figures", action="store_true", help="skip the summary figures")
+    sw.set_defaults(func=lambda a: __import__("palpate.sweep").sweep.cmd_sweep(a))
+    bn = sub.add_parser("bench", help="benchmark the kernels, the controller and start-up")
+    bn.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    bn.add_argument("--quick", action="store_true", help="short horizons (CI)")
+    bn.set_defaults(func=lambda a: __import__("palpate.bench").bench.cmd_bench(a))
     return p
 
 

@@ -433,7 +433,8 @@ def make_plant(robot: RobotModel, surface: Surface, knobs: MujocoSpec, T: float,
     tip_geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, TIP_GEOM)
     tip_body = int(model.geom_bodyid[tip_geom])
     setting = contact_setting(knobs.stiffness, knobs.damping_ratio,
-                              1.0 / float(model.body_invweight0[tip_body, 0]), knobs.friction)
+                              1.0 / float(model.body_invweight0[tip_body, 0]), knobs.friction,
+                              IMPEDANCE)
     if setting.timeconst < 2.0 * knobs.timestep:
         raise InputError(
             f"plant.mujoco: stiffness {knobs.stiffness:g} N/m gives a contact time constant "
