@@ -161,6 +161,32 @@ def _plane(p: np.ndarray, x: np.ndarray, n: np.ndarray, hess: np.ndarray) -> flo
 
 
 @njit(cache=True, error_model="numpy")
+def _radial(w0, w1, w2, r, side, a0, a1, a2, n, hess) -> float:
+    """Signed distance ``side·(ρ − r)`` from the radial offset ``w`` (ρ = ‖w‖).
+
+    Shared by the cylinder (unit axis ``a``) and the sphere (``a = 0``): the Hessian of the
+    distance is ``side·(I − aaᵀ − uuᵀ)/ρ`` with ``u = w/ρ``.
+    """
+    rho = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    phi = side * (rho - r)
+    if not rho > _TINY:
+        _zero_outputs(n, hess)
+        return phi
+    n[0] = w0 / rho
+    n[1] = w1 / rho
+    n[2] = w2 / rho
+    a = (a0, a1, a2)
+    scale = side / rho
+    for i in range(3):
+        for j in range(3):
+            delta = 1.0 if i == j else 0.0
+            hess[i, j] = scale * (delta - a[i] * a[j] - n[i] * n[j])
+    for i in range(3):
+        n[i] *= side
+    return phi
+
+
+@njit(cache=True, error_model="numpy")
 def _cylinder(p: np.ndarray, x: np.ndarray, n: np.ndarray, hess: np.ndarray) -> float:
     r = p[6]
     side = p[7]
@@ -172,22 +198,7 @@ def _cylinder(p: np.ndarray, x: np.ndarray, n: np.ndarray, hess: np.ndarray) -> 
     w0 = v0 - s * p[3]
     w1 = v1 - s * p[4]
     w2 = v2 - s * p[5]
-    rho = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
-    phi = side * (rho - r)
-    if not rho > _TINY:
-        _zero_outputs(n, hess)
-        return phi
-    n[0] = w0 / rho
-    n[1] = w1 / rho
-    n[2] = w2 / rho
-    scale = side / rho
-    for i in range(3):
-        for j in range(3):
-            delta = 1.0 if i == j else 0.0
-            hess[i, j] = scale * (delta - p[3 + i] * p[3 + j] - n[i] * n[j])
-    for i in range(3):
-        n[i] *= side
-    return phi
+    return _radial(w0, w1, w2, r, side, p[3], p[4], p[5], n, hess)
 
 
 @njit(cache=True, error_model="numpy")
@@ -197,22 +208,7 @@ def _sphere(p: np.ndarray, x: np.ndarray, n: np.ndarray, hess: np.ndarray) -> fl
     v0 = x[0] - p[0]
     v1 = x[1] - p[1]
     v2 = x[2] - p[2]
-    rho = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
-    phi = side * (rho - r)
-    if not rho > _TINY:
-        _zero_outputs(n, hess)
-        return phi
-    n[0] = v0 / rho
-    n[1] = v1 / rho
-    n[2] = v2 / rho
-    scale = side / rho
-    for i in range(3):
-        for j in range(3):
-            delta = 1.0 if i == j else 0.0
-            hess[i, j] = scale * (delta - n[i] * n[j])
-    for i in range(3):
-        n[i] *= side
-    return phi
+    return _radial(v0, v1, v2, r, side, 0.0, 0.0, 0.0, n, hess)
 
 
 @njit(cache=True, error_model="numpy")
