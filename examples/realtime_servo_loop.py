@@ -1,0 +1,46 @@
+"""Drive palpate's controller from your own servo loop (here: the rigid plant in Python).
+
+The controller object is what a real arm's 1 kHz loop would call: it receives the time and
+the joint reading, nothing else, and returns the torque in a preallocated buffer.
+
+Run: ``python examples/realtime_servo_loop.py [--seconds 1.0]``
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+import palpate
+from palpate.scenarios import load_scenario
+from palpate.scenarios.build import build
+from palpate.sim import rigid, sensor
+
+
+def main(seconds: float) -> float:
+    """Run ``seconds`` of the paper's simulation sample by sample; returns the last λ error."""
+    scenario = load_scenario("paper-simulation", [f"task.duration={seconds}"])
+    built = build(scenario)  # the "hardware": plant, encoders
+    controller = palpate.Controller(scenario)  # what runs on the robot's computer
+    plant_state, sensor_state = built.plant_state, built.sensor_state
+    lam = 0.0
+    for k in range(built.n_samples):
+        t = k * scenario.controller.T
+        sensor_state, q_read = sensor.sense(built.sensor, sensor_state, plant_state.q,
+                                            np.zeros(built.robot.n))
+        tau = controller.step(t, q_read)
+        plant_state, lam, separated = rigid.sample_step(built.plant, plant_state, tau,
+                                                        built.substeps)
+        if separated:
+            raise SystemExit(f"lost contact at t = {t:.3f} s")
+    lam_d = controller.estimates.reference.lam_d
+    print(f"after {seconds} s: λ = {lam:.4f} N (λ_d = {lam_d} N), "
+          f"λ̂ = {controller.estimates.lam_hat:.4f} N")
+    return lam - lam_d
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=1.0)
+    main(parser.parse_args().seconds)
