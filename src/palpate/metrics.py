@@ -81,4 +81,7 @@ def compute_metrics(result, *, wall_time_s: float, plant: str) -> dict:
         mj = sc.plant.mujoco
         metrics["friction_coefficient"] = mj.friction
         metrics["model_error"] = sc.model_error.scale
+        # soft contact: how deep the tool point sits below φ = 0 (after the settling time)
+        metrics["mean_penetration_m"] = (float(np.mean(np.maximum(-log.phi[after], 0.0)))
+                                         if after.any() else float("nan"))
     return {k: (_finite_or_none(v) if isinstance(v, float) else v) for k, v in metrics.items()}

@@ -179,12 +179,18 @@ def planner_params(sc: Scenario, robot: RobotModel, x0, J_hat0, solve_row) -> pl
 
 
 def perturbed_model(params: ChainParams, scale: float, rng: np.random.Generator):
-    """Controller model with masses, COMs, inertias, armature and damping scaled by 1 + U(−e, e)."""
+    """Controller model error: each link's inertial and friction parameters off by 1 + U(−e, e).
+
+    The factors apply to the identifiable quantities: mass ``m``, first moment ``m c`` (so the
+    gravity parameters are off by at most ``e``, not ``2e``), inertia about the COM, armature
+    and viscous friction. Returns the perturbed parameters and the (5, n) factors.
+    """
     n = params.mass.shape[0]
     f = 1.0 + rng.uniform(-scale, scale, size=(5, n))
+    mass = params.mass * f[0]
     perturbed = params._replace(
-        mass=params.mass * f[0],
-        com=params.com * f[1][:, None],
+        mass=mass,
+        com=params.com * (f[1] / f[0])[:, None],
         inertia=params.inertia * f[2][:, None, None],
         armature=params.armature * f[3],
         damping=params.damping * f[4],

@@ -31,6 +31,16 @@ Contact (knobs ``plant.mujoco``)
     effective mass ``1/(J_φ H⁻¹ J_φᵀ)`` at the contact, which only changes the transient,
     not the static stiffness).
 
+    Friction dimensions get their own reference ``solreffriction = (0.2 s, 1)`` and
+    ``impratio = 10``. MuJoCo's convex soft contact lifts a sliding tool off the surface
+    at a rate that grows with the friction damping ``b_f`` (the lift ``≈ μ b_f v_t/k_ref``,
+    relative to the static penetration ``μ b_f v_t d m̂ / ((1 − d) λ)``); with the default
+    ``b_f = b`` of the normal reference that exceeded the penetration ``λ/k`` and the tool
+    hopped off for single steps (chatter) whenever ``k ≳ 5e3 N/m`` on the Touch at
+    μ = 0.2. The long friction time constant (``b_f ≈ 10.5 s⁻¹``) keeps the lift at ≈ 20 %
+    of the penetration; the larger ``impratio`` keeps the friction's creep (soft stick
+    below ≈ 0.5 mm/s) small.
+
 Joints
     Unmodelled Coulomb friction ``frictionloss = joint_coulomb`` and viscous friction
     ``joint_viscous`` added to the model damping (the controller knows neither).
@@ -38,8 +48,10 @@ Joints
 Time
     ``timestep`` [s] must divide the control period ``T``: ``m = T / timestep`` MuJoCo
     steps per sample with the torque held (``implicitfast`` integrator). The run starts at
-    rest at the scenario's start pose, exactly at zero penetration (no pre-load): the
-    contact force builds up within the first milliseconds.
+    rest at the scenario's start pose, exactly at zero penetration (no pre-load). The
+    first sample already carries the force of the first command (the impedance ``d``
+    transmits a push at once); the penetration settles to ``λ/k`` with the contact time
+    constant.
 
 Logged ground truth of sample ``k`` (same :func:`palpate.loop.record` as the rigid plant)
     ``λ_k``: MuJoCo's normal force between tool and surface (``mj_contactForce``, summed over
@@ -73,6 +85,8 @@ if TYPE_CHECKING:
 
 TIP_RADIUS_M = 0.002  # tool sphere radius [m]
 IMPEDANCE = 0.95  # constant solimp impedance d (0 < d < 1)
+FRICTION_TIMECONST_S = 0.2  # solreffriction time constant [s] (see the module docstring)
+IMPRATIO = 10.0  # friction-to-normal impedance ratio (R_friction = R_normal / impratio)
 SOLIMP_WIDTH = 0.001  # solimp width [m] (irrelevant with d0 = dmax)
 LOST_CONTACT_S = 0.05  # longest time without tool–surface contact [s]
 SURFACE_GEOM = "surface"
@@ -352,6 +366,18 @@ class MujocoPlant:
 def steps_per_sample(T: float, timestep: float) -> int:
     """The integer number of MuJoCo steps per control sample.
 
+    Parameters
+    ----------
+    T : float
+        Control period [s].
+    timestep : float
+        MuJoCo time step [s].
+
+    Returns
+    -------
+    int
+        ``T / timestep``.
+
     Raises
     ------
     InputError
@@ -364,7 +390,7 @@ def steps_per_sample(T: float, timestep: float) -> int:
     return int(m)
 
 
-def _per_joint(name: str, value, n: int) -> np.ndarray:
+def _per_joint(name: str, value: float | tuple[float, ...], n: int) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
@@ -412,6 +438,7 @@ def make_plant(robot: RobotModel, surface: Surface, knobs: MujocoSpec, T: float,
     spec.option.solver = mujoco.mjtSolver.mjSOL_NEWTON
     spec.option.tolerance = SOLVER_TOLERANCE
     spec.option.iterations = SOLVER_ITERATIONS
+    spec.option.impratio = IMPRATIO
     for name, fl, dv in zip(robot.joint_names, coulomb, viscous, strict=True):
         j = spec.joint(name)
         j.frictionloss = float(fl)
@@ -441,6 +468,7 @@ def make_plant(robot: RobotModel, surface: Surface, knobs: MujocoSpec, T: float,
             f"{setting.timeconst:.3g} s < 2 x timestep; lower the stiffness or the timestep")
     model.pair_solref[0] = setting.solref
     model.pair_solimp[0] = setting.solimp
+    model.pair_solreffriction[0] = [FRICTION_TIMECONST_S, 1.0]
     model.pair_friction[0] = [knobs.friction, knobs.friction, 0.0, 0.0, 0.0]
     mujoco.mj_resetData(model, data)
     data.qpos[:n] = q0
@@ -515,4 +543,15 @@ def simulate_mujoco(built: Built) -> tuple[int, int, loop.Log]:
                     return status, k + 1, log
             if without_contact > LOST_CONTACT_S:
                 return loop.LOST_CONTACT, k + 1, log
+        if diverged(data):
+            return loop.NOT_FINITE, k + 1, log
     return loop.OK, built.n_samples, log
+
+
+_BAD_STATE = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+              mujoco.mjtWarning.mjWARN_BADQACC)
+
+
+def diverged(data: mujoco.MjData) -> bool:
+    """True when MuJoCo flagged a non-finite or huge state (and reset it)."""
+    return any(data.warning[int(w)].number > 0 for w in _BAD_STATE)

@@ -1,0 +1,373 @@
+"""The MuJoCo plant: geometry, contact physics against palpate's rigid model, closed loops.
+
+Independent physics: MuJoCo's soft-contact solver is compared with palpate's exact
+multiplier (:func:`palpate.sim.rigid.contact_force`) in a static push and with the rigid
+plant along the paper's Sec. 4.1 task; the Sec. 4.2 emulation is checked against the
+analytic decay of the normal-estimate error. Measured numbers are printed (``pytest -s``).
+Durations (2 cores): the whole file takes about a minute.
+"""
+
+from __future__ import annotations
+
+import json
+
+import mujoco
+import numpy as np
+import pytest
+
+from palpate import cli, loop
+from palpate.errors import InputError
+from palpate.metrics import angle_between_deg
+from palpate.robots import load
+from palpate.run import run_scenario
+from palpate.scenarios import load_scenario
+from palpate.scenarios.build import build
+from palpate.scenarios.schema import MujocoSpec
+from palpate.sim import mujoco_plant as mp
+from palpate.sim import rigid
+from palpate.sim.contact import surface_terms
+from palpate.surfaces import Circle, Cylinder, Expression, Plane, SineWave, Sphere
+
+TOUCH_START = np.array([0.2, 0.0, 0.06])  # a reachable Touch tool point on z = 0.06
+
+
+def rms(values: np.ndarray) -> float:
+    """Root mean square."""
+    return float(np.sqrt(np.mean(np.square(values))))
+
+
+def touch_plant(surface, q, **knobs):
+    """The Touch against ``surface``, at rest at ``q``."""
+    return mp.make_plant(load("geomagic-touch"), surface, MujocoSpec(**knobs), 1e-3, q)
+
+
+def min_contact_distance(plant: mp.MujocoPlant) -> float | None:
+    """Smallest tool–surface contact distance of the last forward pass (None: no contact)."""
+    d = plant.data
+    pair = {plant.tip_geom, plant.surface_geom}
+    dists = [float(d.contact[i].dist) for i in range(d.ncon)
+             if {int(d.contact[i].geom1), int(d.contact[i].geom2)} == pair]
+    return min(dists) if dists else None
+
+
+# --- geometry: the tool *point* touches where φ = 0 ------------------------------------
+SURFACES = {
+    "plane": (Plane((0.0, 0.6, 0.8), TOUCH_START), 1e-9),
+    "circle": (Circle((0.2, 0.0), 0.06, plane="xz"), 1e-7),
+    "cylinder": (Cylinder((0.2, 0.0, 0.0), (0.0, 1.0, 0.0), 0.06), 1e-7),
+    "sphere": (Sphere((0.2, 0.0, 0.0), 0.06), 1e-9),
+    "sine_wave": (SineWave((0.0, 0.0, 0.06), (0.0, 0.0, 1.0),
+                           (2 * np.pi / 0.05, 0.0, 0.0), 0.004, 0.3), 2e-6),
+}
+
+
+def _point_on(surface) -> np.ndarray:
+    """The surface point above (or at) the Touch start point."""
+    if isinstance(surface, Plane):
+        return TOUCH_START.copy()
+    return surface.project(TOUCH_START + np.array([0.0, 0.0, 0.01]))
+
+
+@pytest.mark.parametrize("kind", list(SURFACES))
+def test_surface_geometry_is_offset_by_the_tool_radius(kind: str) -> None:
+    surface, tol = SURFACES[kind]
+    robot = load("geomagic-touch")
+    p = _point_on(surface)
+    n = surface.normal(p)
+    for gap in (1e-3, 1e-4, -1e-4, -3e-4):
+        q = robot.inverse_kinematics(p + gap * n, robot.home)
+        plant = touch_plant(surface, q, friction=0.3)
+        # p + gap·n lies at distance |gap| from the surface (φ of the sine wave is only a
+        # first-order distance)
+        assert abs(surface.value(plant.tip_position()) - gap) < 0.01 * abs(gap)
+        dist = min_contact_distance(plant)
+        print(f"\n{kind}: φ = {gap:+.0e} m -> MuJoCo contact distance {dist}")
+        if gap > 0:
+            assert dist is None
+        else:
+            assert dist is not None and abs(dist - gap) < tol
+
+
+def test_unsupported_surfaces_are_input_errors() -> None:
+    q = load("geomagic-touch").inverse_kinematics(TOUCH_START)
+    with pytest.raises(InputError, match="not supported on the mujoco plant"):
+        touch_plant(Expression("z - 0.06"), q)
+    with pytest.raises(InputError, match="inside"):
+        touch_plant(Sphere((0.2, 0.0, 0.06), 0.05, side="inside"), q)
+    with pytest.raises(InputError, match="whole number"):
+        touch_plant(Plane((0, 0, 1), TOUCH_START), q, timestep=3e-4)
+    with pytest.raises(InputError, match="time constant"):
+        touch_plant(Plane((0, 0, 1), TOUCH_START), q, stiffness=1e9)
+
+
+def test_joint_friction_torque_limits_and_contact_parameters() -> None:
+    robot = load("geomagic-touch")
+    q = robot.inverse_kinematics(TOUCH_START)
+    plant = touch_plant(Plane((0, 0, 1), TOUCH_START), q, joint_coulomb=(0.01, 0.02, 0.03),
+                        joint_viscous=(0.1, 0.2, 0.3), stiffness=2e4, damping_ratio=0.8,
+                        friction=0.25)
+    m, d = plant.model, plant.data
+    np.testing.assert_allclose(m.dof_frictionloss, [0.01, 0.02, 0.03])
+    np.testing.assert_allclose(m.dof_damping, robot.damping + np.array([0.1, 0.2, 0.3]))
+    np.testing.assert_allclose(m.actuator_ctrlrange[:, 1], robot.torque_limits)
+    d.ctrl[:] = 10.0 * robot.torque_limits
+    mujoco.mj_forward(m, d)
+    np.testing.assert_allclose(d.qfrc_actuator, robot.torque_limits)  # saturation
+    assert m.pair_friction[0, 0] == 0.25 and m.pair_dim[0] == 3
+    s = plant.contact
+    omega = 1.0 / (s.timeconst * s.dampratio)
+    assert s.dampratio == 0.8
+    # the static stiffness m̂ ω² / (1 − d) is the requested one
+    assert abs(s.effective_mass * omega**2 / (1.0 - s.impedance) - 2e4) < 1e-6 * 2e4
+    assert plant.substeps == round(1e-3 / MujocoSpec().timestep)
+
+
+# --- static push: MuJoCo's force equals palpate's multiplier ----------------------------
+PUSHES = {
+    # robot, tool point, plane normal, push λ0 [N], contact stiffness [N/m], holding spring
+    "geomagic-touch": (TOUCH_START + np.array([0.0, 0.02, 0.0]), (0.0, 0.0, 1.0), 1.0, 3e4, 2.0),
+    "crs-a465-planar": (np.array([0.45, 0.1, -1.2]), (0.3, 1.0, 0.0), 10.0, 1e6, 300.0),
+}
+
+
+@pytest.mark.parametrize("name", list(PUSHES))
+@pytest.mark.parametrize("friction", [0.0, 0.5])
+def test_static_push_force_equals_the_rigid_multiplier(name: str, friction: float) -> None:
+    """A constant torque ``τ0 = g(q0) − J_φᵀ λ0`` pushes the tool against a plane.
+
+    A constant torque alone is an unstable equilibrium under gravity, so weak joint
+    springs centred at ``q0`` (MuJoCo ``stiffness``/``springref``, a tip stiffness ≪ the
+    contact's) hold the arm; after 2 s the state is static and MuJoCo's normal force is
+    compared with the rigid multiplier at MuJoCo's state with the same total torque.
+    """
+    x0, normal, lam0, stiffness, spring = PUSHES[name]
+    robot = load(name)
+    q0 = robot.inverse_kinematics(x0, robot.home)
+    plane = Plane(normal, robot.tip_position(q0))
+    plant = mp.make_plant(robot, plane, MujocoSpec(friction=friction, stiffness=stiffness),
+                          1e-3, q0)
+    m, d = plant.model, plant.data
+    m.jnt_stiffness[:] = spring
+    m.qpos_spring[:] = q0
+    m.dof_damping[:] += 0.05 * spring
+    _, _, J_phi, _, _ = surface_terms(robot.params, plane.params, q0, np.zeros(robot.n))
+    tau0 = robot.gravity(q0) - J_phi * lam0
+    d.ctrl[:] = tau0
+    for _ in range(round(2.0 / m.opt.timestep)):
+        mujoco.mj_step(m, d)
+    mujoco.mj_forward(m, d)
+    lam_mj, count = plant.normal_force()
+    q, qd = d.qpos.copy(), d.qvel.copy()
+    P = rigid.RigidPlantParams(robot.params, plane.params, 1e-3, 0.0, 0.0, True, rigid.STOP,
+                               np.full(robot.n, np.inf))
+    lam_rigid = rigid.contact_force(P, rigid.PlantState(q, qd, rigid.IN_CONTACT),
+                                    tau0 - spring * (q - q0))
+    lam_nominal = rigid.contact_force(P, rigid.PlantState(q0, np.zeros(robot.n),
+                                                          rigid.IN_CONTACT), tau0)
+    penetration = -plane.value(plant.tip_position())
+    print(f"\n{name}, μ = {friction}: MuJoCo λ = {lam_mj:.6f} N, rigid λ at MuJoCo's state = "
+          f"{lam_rigid:.6f} N, requested {lam_nominal:.6f} N; penetration {penetration:.3e} m "
+          f"(λ/k = {lam_mj / stiffness:.3e} m), |q̇| = {np.abs(qd).max():.1e} rad/s")
+    assert count >= 1
+    assert abs(lam_nominal - lam0) < 1e-9 * lam0
+    assert abs(lam_mj - lam_rigid) < 0.01 * lam_rigid
+    assert abs(lam_mj - lam0) < 0.01 * lam0
+    assert abs(penetration - lam_mj / stiffness) < 0.01 * lam_mj / stiffness
+
+
+# --- the logged λ is MuJoCo's measured force --------------------------------------------
+def test_logged_force_is_mujocos_measured_force() -> None:
+    """Replay the loop by hand: every logged λ is the first step's contact force."""
+    sc = load_scenario("paper-experiment", ["task.duration=0.5", "settle_time_s=0.1"])
+    built = build(sc)
+    status, k, log = mp.simulate_mujoco(built)
+    assert status == loop.OK and k == built.n_samples
+    plant = mp.plant_from_built(built)
+    from palpate.control.controller import controller_step
+    from palpate.sim.sensor import sense
+
+    s_state, c_state = built.sensor_state, built.controller_state
+    for j in range(k):
+        s_state, y = sense(built.sensor, s_state, plant.data.qpos.copy(), built.noise[j])
+        c_state, tau, _ = controller_step(built.controller, c_state, j * sc.controller.T, y)
+        plant.data.ctrl[:] = tau
+        for step in range(plant.substeps):
+            mujoco.mj_step(plant.model, plant.data)
+            if step == 0:
+                # independent of mj_contactForce: the solver's normal row of each contact
+                d = plant.data
+                normal = sum(d.efc_force[d.contact[i].efc_address] for i in range(d.ncon))
+                assert log.lam[j] == pytest.approx(normal, rel=1e-9, abs=1e-12)
+    result = run_scenario(sc)
+    after = result.log.t >= sc.settle_time_s
+    assert result.metrics["plant"] == "mujoco"
+    np.testing.assert_array_equal(result.log.lam, log.lam)
+    assert result.metrics["rms_force_error_N"] == pytest.approx(rms((log.lam - log.lam_d)[after]))
+    assert result.metrics["rms_force_estimation_error_N"] == pytest.approx(
+        rms((log.lam_hat - log.lam)[after]))
+    assert result.metrics["min_contact_force_N"] == pytest.approx(float(log.lam.min()))
+
+
+def test_no_contact_for_50_ms_is_lost_contact(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A controller that lifts the tool ends the run 50 ms after the contact opens."""
+    sc = load_scenario("paper-experiment", ["task.duration=1.0"])
+    built = build(sc)
+    robot = built.robot
+
+    real_step = mp.controller_step
+
+    def lifting(P, state, t, y):
+        state, _, est = real_step(P, state, t, y)
+        return state, robot.gravity(y) + robot.jacobian(y).T @ np.array([0.0, 0.0, 0.3]), est
+
+    monkeypatch.setattr(mp, "controller_step", lifting)
+    status, k, log = mp.simulate_mujoco(built)
+    lost = np.flatnonzero(log.lam[:k] == 0.0)
+    print(f"\nlifted: status {loop.STATUS_TEXT[status]!r} at t = {log.t[k - 1]:.3f} s, "
+          f"first sample without force t = {log.t[lost[0]]:.3f} s")
+    assert status == loop.LOST_CONTACT
+    assert 0.05 - 1e-9 <= log.t[k - 1] - log.t[lost[0]] <= 0.05 + 2 * sc.controller.T
+
+
+# --- cross-validation with the rigid plant on the paper's simulation --------------------
+def test_paper_simulation_on_mujoco_agrees_with_the_rigid_plant() -> None:
+    """Sec. 4.1 (CRS on the circle, 25 s): frictionless, very stiff MuJoCo vs rigid."""
+    rigid_run = run_scenario(load_scenario("paper-simulation", ['plant.type="rigid"']))
+    mj_run = run_scenario(load_scenario("paper-simulation", [
+        'plant.type="mujoco"', "plant.mujoco.friction=0.0", "plant.mujoco.stiffness=1e7"]))
+    assert rigid_run.ok and mj_run.ok
+    a, b = rigid_run.log, mj_run.log
+    after = a.t >= 2.0
+    lam_d = float(np.mean(a.lam_d[after]))
+    force_err = rms((b.lam - b.lam_d)[after])
+    force_gap = rms((b.lam - a.lam)[after])
+    path_gap = float(np.linalg.norm((b.x - a.x)[:, :2], axis=1).max())
+    print(f"\nrigid vs MuJoCo (k = 1e7 N/m, μ = 0): RMS(λ−λd) {rms((a.lam - a.lam_d)[after]):.4f}"
+          f" / {force_err:.4f} N, RMS(λ_mj − λ_rigid) {force_gap:.2e} N, max path gap "
+          f"{path_gap * 1e3:.4f} mm, mean penetration "
+          f"{mj_run.metrics['mean_penetration_m']:.2e} m, wall "
+          f"{rigid_run.metrics['wall_time_s']:.1f} / {mj_run.metrics['wall_time_s']:.1f} s")
+    assert force_err < 0.02 * lam_d
+    assert abs(force_err - rms((a.lam - a.lam_d)[after])) < 0.02 * lam_d
+    assert force_gap < 0.02 * lam_d
+    assert path_gap < 1e-3
+
+
+def test_sine_wave_height_field_agrees_with_the_rigid_plant() -> None:
+    """The CRS sliding 5 cm over a sine wave (height field on MuJoCo), 10 s, μ = 0."""
+    overrides = [
+        'surface={type="sine_wave", origin=[0.0, 0.08, 0.0], up=[0.0, 1.0, 0.0], '
+        "wave_vector=[31.41592653589793, 0.0, 0.0], amplitude=0.005}",
+        "task.start=[0.1934, 0.08, -1.5707963267948966]", "task.duration=10.0",
+        "task.rows.x.segments=[[0.0, 10.0, 0.1934, 0.14]]", "task.initial_normal_rotation_deg=0.0"]
+    a = run_scenario(load_scenario("paper-simulation", [*overrides, 'plant.type="rigid"'])).log
+    b = run_scenario(load_scenario("paper-simulation", [
+        *overrides, 'plant.type="mujoco"', "plant.mujoco.friction=0.0",
+        "plant.mujoco.stiffness=1e7"])).log
+    assert len(a.t) == len(b.t) == 10000
+    after = a.t >= 2.0
+    force_gap = rms((b.lam - a.lam)[after])
+    path_gap = float(np.linalg.norm((b.x - a.x)[:, :2], axis=1).max())
+    print(f"\nsine wave, rigid vs MuJoCo height field: RMS(λ−λd) "
+          f"{rms((a.lam - a.lam_d)[after]):.4f} / {rms((b.lam - b.lam_d)[after]):.4f} N, "
+          f"RMS(λ_mj − λ_rigid) {force_gap:.4f} N, max path gap {path_gap * 1e3:.4f} mm")
+    assert force_gap < 0.02 * 10.0
+    assert path_gap < 1e-4
+
+
+# --- the paper's experiment --------------------------------------------------------------
+def test_paper_experiment_ideal_normal_error_halves() -> None:
+    """Friction 0, no model error, 45 s: the normal error ends below half of 26.57°."""
+    result = run_scenario(load_scenario("paper-experiment", [
+        "plant.mujoco.friction=0.0", "model_error.scale=0.0"]))
+    m = result.metrics
+    theta0 = np.radians(m["initial_normal_angle_error_deg"])
+    ideal = np.degrees(2 * np.arctan(np.tan(theta0 / 2) * np.exp(-0.02 * result.log.t[-1])))
+    print(f"\nideal experiment: final normal error {m['final_normal_angle_error_deg']:.2f}° "
+          f"(2·atan(tan(θ0/2)e^(−γt)) = {ideal:.2f}°), RMS force error "
+          f"{m['rms_force_error_N']:.4f} N, estimate error {m['rms_force_estimation_error_N']:.4f}"
+          f" N, position {m['rms_position_error_m'] * 1e3:.2f} mm")
+    assert result.ok
+    assert m["initial_normal_angle_error_deg"] == pytest.approx(26.565, abs=0.01)
+    assert m["final_normal_angle_error_deg"] < 26.565 / 2
+    assert abs(m["final_normal_angle_error_deg"] - ideal) < 1.0
+
+
+@pytest.fixture(scope="module")
+def default_experiment(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """``palpate run paper-experiment`` (default knobs, 45 s, no figures) and its metrics."""
+    out = tmp_path_factory.mktemp("paper-experiment")
+    code = cli.main(["run", "paper-experiment", "--no-figures", "--out", str(out)])
+    metrics = json.loads((out / "metrics.json").read_text())
+    metrics["exit_code"] = code
+    return metrics
+
+
+def test_paper_experiment_with_default_knobs_is_reported(default_experiment: dict) -> None:
+    m = default_experiment
+    print("\npaper-experiment, default knobs: " + ", ".join(
+        f"{k} = {m[k]}" for k in (
+            "rms_force_error_N", "rms_force_estimation_error_N", "rms_position_error_m",
+            "final_normal_angle_error_deg", "mean_penetration_m", "min_contact_force_N",
+            "max_torque_fraction_of_limit", "wall_time_s")))
+    assert m["exit_code"] == 0 and m["status"] == "ok" and m["plant"] == "mujoco"
+    assert m["friction_coefficient"] == 0.2 and m["model_error"] == 0.1
+    assert m["mean_penetration_m"] < 0.5e-3
+    assert max(m["max_torque_fraction_of_limit"]) < 1.0
+    assert m["final_normal_angle_error_deg"] < m["initial_normal_angle_error_deg"]
+
+
+def test_sliding_with_friction_does_not_chatter() -> None:
+    """μ = 0.2 at the default stiffness: the tool stays on the surface while it slides."""
+    result = run_scenario(load_scenario("paper-experiment", ["task.duration=15.0"]))
+    log = result.log
+    after = log.t >= result.built.scenario.settle_time_s
+    without = float(np.mean(log.lam[after] <= 0.0))
+    spread = float(np.std(log.phi[after]))
+    print(f"\nμ = 0.2, k = 3e4 N/m: samples without force {without:.2%}, penetration "
+          f"{-np.mean(log.phi[after]) * 1e6:.1f} ± {spread * 1e6:.1f} µm")
+    assert without == 0.0
+    assert spread < 0.25 * abs(np.mean(log.phi[after]))
+
+
+def test_force_estimation_error_grows_with_friction_and_model_error() -> None:
+    """Same seed, 15 s runs: friction 0 -> 0.2 -> 0.4 and model error 0 -> 0.1 -> 0.2."""
+    base = ["task.duration=15.0", "seed=0"]
+
+    def estimate_error(*extra: str) -> float:
+        return run_scenario(load_scenario("paper-experiment", base + list(extra))) \
+            .metrics["rms_force_estimation_error_N"]
+
+    by_friction = [estimate_error(f"plant.mujoco.friction={mu}") for mu in (0.0, 0.2, 0.4)]
+    by_model = [estimate_error(f"model_error.scale={e}") for e in (0.0, 0.1, 0.2)]
+    print(f"\nRMS force-estimation error [N]: friction 0/0.2/0.4 -> "
+          f"{np.round(by_friction, 4).tolist()}; model error 0/0.1/0.2 -> "
+          f"{np.round(by_model, 4).tolist()}")
+    assert by_friction[0] < by_friction[1] < by_friction[2]
+    assert by_model[0] < by_model[1] < by_model[2]
+
+
+def test_normal_estimate_decays_like_the_analytic_law() -> None:
+    """Friction 0, no model error, 10 s: the angle follows 2·atan(tan(θ0/2)e^(−γt))."""
+    result = run_scenario(load_scenario("paper-experiment", [
+        "task.duration=10.0", "plant.mujoco.friction=0.0", "model_error.scale=0.0"]))
+    log = result.log
+    angle = angle_between_deg(log.J_hat, log.normal)
+    law = np.degrees(2 * np.arctan(np.tan(np.radians(angle[0]) / 2) * np.exp(-0.02 * log.t)))
+    worst = float(np.abs(angle - law)[log.t >= 1.0].max())
+    print(f"\nnormal angle vs law over 1..10 s: max deviation {worst:.3f}°")
+    assert worst < 1.0
+
+
+# --- animation ---------------------------------------------------------------------------
+@pytest.mark.parametrize("scenario", ["paper-experiment", "paper-simulation"])
+def test_animation_writes_a_gif(tmp_path, scenario: str) -> None:
+    from PIL import Image
+
+    from palpate.animate import animate
+
+    result = run_scenario(load_scenario(scenario, ["task.duration=1.0"]))
+    path = animate(result, tmp_path / "run.gif", seconds=1.0)
+    assert path.exists() and path.stat().st_size > 1000
+    with Image.open(path) as im:
+        assert im.n_frames == 15
