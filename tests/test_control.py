@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import inspect
+import json
 import subprocess
 import sys
 
@@ -275,3 +276,18 @@ def test_force_estimation_error_shrinks_as_the_poles_move_left():
         assert r.ok
         errors.append(r.metrics["rms_force_estimation_error_N"])
     assert errors[0] > errors[1] > errors[2], errors
+
+
+def test_cli_diverging_run_reports_writes_and_never_overwrites(tmp_path):
+    out = tmp_path / "div"
+    cmd = [sys.executable, "-m", "palpate.cli", "run", "paper-simulation", "--out", str(out),
+           "--set", "observer.poles=-5.0", "--no-figures"]
+    first = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert first.returncode == 3, first.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["status"] == "stopped" and metrics["message"].startswith("stopped at t = ")
+    assert (out / "timeseries.nc").stat().st_size > 0
+    second = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert second.returncode == 3
+    assert (tmp_path / "div-2" / "metrics.json").exists()
+    assert json.loads((out / "metrics.json").read_text()) == metrics
