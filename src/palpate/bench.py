@@ -1,0 +1,440 @@
+"""``palpate bench``: a timing harness for the kernels, the controller and start-up.
+
+Every number is a median over repeats after a warm-up (``time.perf_counter_ns``), and every
+comparison is a ratio of two measurements made in the same process (or, for start-up, by
+the same process one after the other), so that the machine's speed cancels out:
+
+* closed-loop cost per control step of the compiled :func:`palpate.loop.rollout` against
+  the NumPy reference (the same kernels uncompiled) and against ``rollout.py_func`` (the
+  outer loop in Python calling the compiled kernels);
+* the same closed loop per simulated second against MuJoCo ``mj_step`` on the exported
+  MJCF of the same arm, in free motion and pressed against the paper's circle (gravity held,
+  10 N along the normal, joint springs keeping the pose);
+* the real-time controller step ``palpate.Controller(...).step(t, q)`` called from Python
+  (median and 99th percentile, and the 99th percentile as a fraction of the period);
+* the real-time factor of ``paper-simulation`` (simulated s per wall s, build and metrics
+  included);
+* the cold start of ``palpate run paper-simulation --no-figures`` in a fresh interpreter,
+  with the numba cache and without it (``NUMBA_CACHE_DIR`` set to an empty folder).
+
+``--quick`` shortens every horizon for CI. Timings are reported, never asserted.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+from xml.etree import ElementTree
+
+import numpy as np
+
+__all__ = ["BenchConfig", "measure", "run_bench"]
+
+SCENARIO = "paper-simulation"
+ROBOT = "crs-a465-planar"
+PUSH_FORCE_N = 10.0
+HOLD_STIFFNESS = 50.0  # N m/rad, joint springs holding the pressed pose in MuJoCo
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """Horizons and repeat counts of one benchmark run.
+
+    Attributes
+    ----------
+    rollout_s : float
+        Horizon of the compiled closed loop [s].
+    reference_s : float
+        Horizon of the uncompiled reference and of ``py_func`` [s].
+    mujoco_s : float
+        Simulated time per ``mj_step`` measurement [s].
+    controller_calls : int
+        Timed ``Controller.step`` calls.
+    rtf_duration_s : float or None
+        ``task.duration`` of the real-time-factor run (None: the scenario's own 25 s).
+    cold_duration_s : float or None
+        ``task.duration`` of the cold-start runs (None: the scenario's own).
+    repeats : int
+        Timed repeats of the in-process measurements.
+    cold_repeats : int
+        Timed repeats of each cold start.
+    """
+
+    rollout_s: float
+    reference_s: float
+    mujoco_s: float
+    controller_calls: int
+    rtf_duration_s: float | None
+    cold_duration_s: float | None
+    repeats: int
+    cold_repeats: int
+
+
+FULL = BenchConfig(rollout_s=2.0, reference_s=0.1, mujoco_s=5.0, controller_calls=5000,
+                   rtf_duration_s=None, cold_duration_s=None, repeats=5, cold_repeats=3)
+QUICK = BenchConfig(rollout_s=0.2, reference_s=0.02, mujoco_s=0.5, controller_calls=500,
+                    rtf_duration_s=1.0, cold_duration_s=0.2, repeats=3, cold_repeats=1)
+
+
+def measure(fn: Callable[[], Any], *, warmup: int = 1, repeats: int = 5) -> np.ndarray:
+    """Wall times of ``repeats`` calls of ``fn`` after ``warmup`` untimed calls.
+
+    Parameters
+    ----------
+    fn : callable
+        Called without arguments.
+    warmup : int
+        Untimed calls first (JIT compilation, caches).
+    repeats : int
+        Timed calls.
+
+    Returns
+    -------
+    numpy.ndarray
+        Seconds per call, ``(repeats,)``.
+    """
+    for _ in range(warmup):
+        fn()
+    out = np.empty(repeats)
+    for i in range(repeats):
+        t0 = time.perf_counter_ns()
+        fn()
+        out[i] = (time.perf_counter_ns() - t0) * 1e-9
+    return out
+
+
+# --- the closed loop ---------------------------------------------------------------------
+def _rollout_args(built, loop_module) -> tuple:
+    log = loop_module.allocate_log(built.n_samples, built.robot.n)
+    return (built.plant, built.sensor, built.controller, built.plant_state, built.sensor_state,
+            built.controller_state, built.noise, built.substeps, built.robot.velocity_limits,
+            built.scenario.plant.max_saturation_s, log)
+
+
+def _per_step(fn: Callable, built, loop_module: ModuleType, repeats: int) -> float:
+    """Median seconds per control step of ``fn(*rollout args)`` (fresh log each call)."""
+    def call():
+        status, k, _, _ = fn(*_rollout_args(built, loop_module))
+        if k != built.n_samples:
+            raise RuntimeError(f"benchmark run stopped after {k} samples (status {status})")
+
+    return float(np.median(measure(call, warmup=1, repeats=repeats))) / built.n_samples
+
+
+def bench_rollout(cfg: BenchConfig, results: dict, notes: dict) -> None:
+    """Compiled rollout vs the uncompiled reference and vs ``rollout.py_func``."""
+    from palpate import loop
+    from palpate.scenarios import load_scenario
+    from palpate.scenarios.build import build
+
+    compiled = build(load_scenario(SCENARIO, [f"task.duration={cfg.rollout_s}"]))
+    c = _per_step(loop.rollout, compiled, loop, cfg.repeats)
+    short = build(load_scenario(SCENARIO, [f"task.duration={cfg.reference_s}"]))
+    ref_repeats = max(1, min(3, cfg.repeats))
+    py = _per_step(loop.rollout.py_func, short, loop, ref_repeats)
+
+    from palpate import reference
+
+    ref = _per_step(reference.pure(loop.rollout), short, loop, ref_repeats)
+    notes["reference"] = ("palpate.reference.pure(loop.rollout): the same kernels run "
+                          "uncompiled (Python and NumPy) in this process")
+    notes["py_func"] = ("loop.rollout.py_func: the outer loop in Python, every kernel it "
+                        "calls still compiled (dispatch and unboxing cost per call)")
+    T = compiled.controller.T
+    results["rollout.compiled_us_per_step"] = c * 1e6
+    results["rollout.compiled_wall_s_per_sim_s"] = c / T
+    results["rollout.reference_us_per_step"] = ref * 1e6
+    results["rollout.speedup_vs_reference"] = ref / c
+    results["rollout.py_func_us_per_step"] = py * 1e6
+    results["rollout.speedup_vs_py_func"] = py / c
+
+
+# --- MuJoCo ------------------------------------------------------------------------------
+def _contact_xml(xml: str, center: tuple[float, float], radius: float) -> tuple[str, float]:
+    """The exported MJCF with the paper's circle as a cylinder and the tip sphere colliding."""
+    root = ElementTree.fromstring(xml)
+    tip_radius = 0.0
+    for geom in root.iter("geom"):
+        if geom.get("name") == "tip_geom":
+            geom.set("contype", "1")
+            geom.set("conaffinity", "1")
+            tip_radius = float(geom.get("size", "0").split()[0])
+    world = root.find("worldbody")
+    if world is None or tip_radius == 0.0:
+        raise RuntimeError("exported MJCF has no worldbody or no tip_geom")
+    # the sphere's centre is the tool point: shrink the cylinder so that they just touch
+    ElementTree.SubElement(world, "geom", {
+        "name": "surface", "type": "cylinder", "pos": f"{center[0]} {center[1]} 0",
+        "size": f"{radius - tip_radius} 0.05", "contype": "1", "conaffinity": "1"})
+    return ElementTree.tostring(root, encoding="unicode"), tip_radius
+
+
+def bench_mujoco(cfg: BenchConfig, results: dict, notes: dict) -> None:
+    """``mj_step`` per simulated second, free and pressed on the circle, vs the rollout."""
+    import mujoco
+
+    from palpate.robots import load
+    from palpate.scenarios import load_scenario
+    from palpate.scenarios.build import build
+
+    robot = load(ROBOT)
+    xml = robot.to_mjcf()
+    built = build(load_scenario(SCENARIO, ["task.duration=0.01"]))
+    surface = built.scenario.surface
+    center = (float(surface["center"][0]), float(surface["center"][1]))
+    contact_xml, _ = _contact_xml(xml, center, float(surface["radius"]))
+
+    def setup(text: str, press: bool):
+        m = mujoco.MjModel.from_xml_string(text)
+        d = mujoco.MjData(m)
+        d.qpos[:] = built.q0
+        mujoco.mj_forward(m, d)
+        if press:
+            site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tip")
+            jacp = np.zeros((3, m.nv))
+            mujoco.mj_jacSite(m, d, jacp, None, site)
+            n = d.site_xpos[site][:2] - np.asarray(center)
+            n = np.append(n / np.linalg.norm(n), 0.0)
+            # hold gravity and push the tip into the surface with PUSH_FORCE_N; a passive
+            # joint spring at the start pose keeps the tool angle (the contact leaves it
+            # free) so that the tip stays on the circle for the whole measurement
+            d.qfrc_applied[:] = d.qfrc_bias + jacp.T @ (-PUSH_FORCE_N * n)
+            m.jnt_stiffness[:] = HOLD_STIFFNESS
+            m.qpos_spring[:] = built.q0
+        return m, d
+
+    steps = max(1, round(cfg.mujoco_s / 1e-3))
+    out = {}
+    for name, text, press in (("free", xml, False), ("contact", contact_xml, True)):
+        m, d = setup(text, press)
+        if abs(m.opt.timestep - 1e-3) > 1e-12:
+            notes[f"mujoco_{name}"] = f"timestep {m.opt.timestep} s (from the MJCF)"
+        qpos0 = d.qpos.copy()
+        qfrc = d.qfrc_applied.copy()
+        contacts = []
+
+        def run(m=m, d=d, qpos0=qpos0, qfrc=qfrc, contacts=contacts):
+            mujoco.mj_resetData(m, d)
+            d.qpos[:] = qpos0
+            d.qfrc_applied[:] = qfrc
+            mujoco.mj_step(m, d, nstep=steps)
+            force = np.zeros(6)
+            if d.ncon:
+                mujoco.mj_contactForce(m, d, 0, force)
+            contacts.append((d.ncon, force[0]))
+
+        wall = float(np.median(measure(run, warmup=1, repeats=cfg.repeats)))
+        out[name] = wall / (steps * m.opt.timestep)
+        integrator = {0: "Euler", 1: "RK4", 2: "implicit", 3: "implicitfast"}.get(
+            int(m.opt.integrator), str(m.opt.integrator))
+        notes[f"mujoco_{name}"] = (f"{integrator}, timestep {m.opt.timestep:g} s, "
+                                   f"{steps} steps per repeat; at the end {contacts[-1][0]} "
+                                   f"contacts, normal force {contacts[-1][1]:.3g} N")
+    results["mujoco.free_wall_s_per_sim_s"] = out["free"]
+    results["mujoco.contact_wall_s_per_sim_s"] = out["contact"]
+    rollout = results.get("rollout.compiled_wall_s_per_sim_s")
+    if rollout:
+        results["rollout_over_mujoco.free"] = rollout / out["free"]
+        results["rollout_over_mujoco.contact"] = rollout / out["contact"]
+        notes["rollout_over_mujoco"] = ("wall time of the palpate closed loop (controller, "
+                                        "rigid plant, log) per simulated second over MuJoCo's "
+                                        "plant alone (mj_step, constant torque)")
+
+
+# --- controller, real-time factor --------------------------------------------------------
+def bench_controller(cfg: BenchConfig, results: dict, notes: dict) -> None:
+    """``Controller.step`` from Python, fed the readings of a closed-loop run."""
+    import palpate
+    from palpate import loop
+    from palpate.scenarios import load_scenario
+    from palpate.scenarios.build import build
+
+    T_run = cfg.controller_calls * 1e-3
+    built = build(load_scenario(SCENARIO, [f"task.duration={T_run}"]))
+    args = _rollout_args(built, loop)
+    loop.rollout(*args)
+    log = args[-1]
+    ctrl = palpate.Controller(SCENARIO)
+    warm = min(100, len(log.t) // 10)
+    for k in range(warm):
+        ctrl.step(log.t[k], log.y[k])
+    ctrl = palpate.Controller(SCENARIO)
+    times = np.empty(len(log.t))
+    clock = time.perf_counter_ns
+    for k in range(len(log.t)):
+        t, y = float(log.t[k]), log.y[k]
+        t0 = clock()
+        ctrl.step(t, y)
+        times[k] = clock() - t0
+    times *= 1e-3  # µs
+    period_us = built.controller.T * 1e6
+    results["controller.step_median_us"] = float(np.median(times))
+    results["controller.step_p99_us"] = float(np.percentile(times, 99))
+    results["controller.p99_fraction_of_period"] = float(np.percentile(times, 99)) / period_us
+    notes["controller"] = (f"{len(times)} calls along the readings of a closed-loop run, "
+                           f"period {period_us:g} µs")
+
+
+def bench_real_time_factor(cfg: BenchConfig, results: dict, notes: dict) -> None:
+    """Simulated seconds per wall second of ``run_scenario`` (build and metrics included)."""
+    from palpate.run import run_scenario
+    from palpate.scenarios import load_scenario
+
+    overrides = [] if cfg.rtf_duration_s is None else [f"task.duration={cfg.rtf_duration_s}"]
+    sc = load_scenario(SCENARIO, overrides)
+    run_scenario(load_scenario(SCENARIO, ["task.duration=0.05"]))  # warm-up
+    repeats = max(1, min(3, cfg.repeats))
+    wall = float(np.median(measure(lambda: run_scenario(sc), warmup=0, repeats=repeats)))
+    results["paper_simulation.wall_s"] = wall
+    results["paper_simulation.real_time_factor"] = sc.task.duration / wall
+    notes["paper_simulation"] = f"task.duration = {sc.task.duration:g} s, median of {repeats}"
+
+
+# --- cold start --------------------------------------------------------------------------
+def _cold_start(duration: float | None, env: dict[str, str], workdir: Path, tag: str) -> float:
+    cmd = [sys.executable, "-m", "palpate.cli", "run", SCENARIO, "--no-figures",
+           "--out", str(workdir / tag)]
+    if duration is not None:
+        cmd += ["--set", f"task.duration={duration}"]
+    t0 = time.perf_counter_ns()
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+    wall = (time.perf_counter_ns() - t0) * 1e-9
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} exited with {proc.returncode}:\n{proc.stderr}")
+    return wall
+
+
+def bench_cold_start(cfg: BenchConfig, results: dict, notes: dict) -> None:
+    """``palpate run`` in a fresh interpreter, with the numba cache and with an empty one."""
+    with tempfile.TemporaryDirectory(prefix="palpate-bench-") as tmp:
+        work = Path(tmp)
+        env = dict(os.environ)
+        _cold_start(cfg.cold_duration_s, env, work, "warm-cache")  # make sure it is filled
+        warm = [_cold_start(cfg.cold_duration_s, env, work, f"warm{i}")
+                for i in range(cfg.cold_repeats)]
+        cold = []
+        for i in range(cfg.cold_repeats):
+            cache = work / f"numba-cache-{i}"
+            cache.mkdir()
+            cold.append(_cold_start(cfg.cold_duration_s, {**env, "NUMBA_CACHE_DIR": str(cache)},
+                                    work, f"cold{i}"))
+    results["cold_start.with_cache_s"] = float(np.median(warm))
+    results["cold_start.without_cache_s"] = float(np.median(cold))
+    results["cold_start.without_over_with"] = float(np.median(cold) / np.median(warm))
+    duration = "the scenario's" if cfg.cold_duration_s is None else f"{cfg.cold_duration_s:g} s"
+    notes["cold_start"] = (f"palpate run {SCENARIO} --no-figures, task.duration {duration}, "
+                           f"median of {cfg.cold_repeats}")
+
+
+# --- driver ------------------------------------------------------------------------------
+UNITS = {
+    "rollout.compiled_us_per_step": "µs",
+    "rollout.compiled_wall_s_per_sim_s": "s/s",
+    "rollout.reference_us_per_step": "µs",
+    "rollout.speedup_vs_reference": "×",
+    "rollout.py_func_us_per_step": "µs",
+    "rollout.speedup_vs_py_func": "×",
+    "mujoco.free_wall_s_per_sim_s": "s/s",
+    "mujoco.contact_wall_s_per_sim_s": "s/s",
+    "rollout_over_mujoco.free": "×",
+    "rollout_over_mujoco.contact": "×",
+    "controller.step_median_us": "µs",
+    "controller.step_p99_us": "µs",
+    "controller.p99_fraction_of_period": "1",
+    "paper_simulation.wall_s": "s",
+    "paper_simulation.real_time_factor": "sim s / wall s",
+    "cold_start.with_cache_s": "s",
+    "cold_start.without_cache_s": "s",
+    "cold_start.without_over_with": "×",
+}
+SECTIONS = (bench_rollout, bench_mujoco, bench_controller, bench_real_time_factor,
+            bench_cold_start)
+
+
+def run_bench(quick: bool = False, *, status: Callable[[str], None] | None = None
+              ) -> dict[str, Any]:
+    """Run every benchmark.
+
+    Parameters
+    ----------
+    quick : bool
+        Short horizons and single cold starts (CI).
+    status : callable, optional
+        Called with the name of each section as it starts.
+
+    Returns
+    -------
+    dict
+        ``{"results": {name: number}, "units": {...}, "notes": {...}, "meta": {...}}``; every
+        result is a positive finite number.
+    """
+    import numba
+
+    import palpate
+
+    cfg = QUICK if quick else FULL
+    results: dict[str, float] = {}
+    notes: dict[str, str] = {}
+    t0 = time.perf_counter()
+    for section in SECTIONS:
+        if status is not None:
+            status(section.__name__.removeprefix("bench_").replace("_", " "))
+        section(cfg, results, notes)
+    bad = {k: v for k, v in results.items() if not (math.isfinite(v) and v > 0)}
+    if bad:
+        raise RuntimeError(f"benchmark produced non-positive or non-finite values: {bad}")
+    meta = {
+        "palpate_version": palpate.__version__,
+        "python": platform.python_version(),
+        "numba": numba.__version__,
+        "numpy": np.__version__,
+        "machine": platform.machine(),
+        "processor": platform.processor() or platform.machine(),
+        "cpus": os.cpu_count(),
+        "quick": quick,
+        "config": cfg.__dict__,
+        "total_s": time.perf_counter() - t0,
+        "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+    return {"results": results, "units": {k: UNITS.get(k, "") for k in results},
+            "notes": notes, "meta": meta}
+
+
+def cmd_bench(args) -> int:
+    """``palpate bench [--json FILE] [--quick]``: print a table, optionally write JSON."""
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console(stderr=True)
+    with console.status("benchmarking") as spinner:
+        report = run_bench(args.quick, status=lambda s: spinner.update(f"benchmarking: {s}"))
+    table = Table(title=f"palpate bench{' --quick' if args.quick else ''}")
+    table.add_column("measurement")
+    table.add_column("value", justify="right")
+    table.add_column("unit")
+    for key, value in report["results"].items():
+        table.add_row(key, f"{value:.4g}", report["units"][key])
+    Console().print(table)
+    for key, text in report["notes"].items():
+        print(f"  {key}: {text}")
+    if args.json:
+        from palpate.run import write_json_atomic
+
+        write_json_atomic(Path(args.json), report)
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    print(json.dumps(run_bench("--quick" in sys.argv)["results"], indent=2))

@@ -1,0 +1,347 @@
+"""Sweeps: planning and seeds, resumability after SIGKILL, failure isolation, the Parquet
+table, both backends giving identical records, and the robustness example.
+
+Every sweep here runs a SHORT paper-simulation (``task.duration`` 0.2-0.3 s).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from palpate import sweep
+from palpate.cli import main
+from palpate.errors import InputError
+from palpate.scenarios import parse_override
+
+ROOT = Path(__file__).resolve().parents[1]
+SHORT = {"task.duration": 0.2, "settle_time_s": 0.05}
+
+
+def sweep_dict(**changes) -> dict:
+    """A small sweep over model error (uniform) and the initial normal error (grid)."""
+    raw = {
+        "name": "t",
+        "base": "paper-simulation",
+        "samples": 2,
+        "seed": 11,
+        "overrides": dict(SHORT),
+        "parameters": [
+            {"key": "model_error.scale", "distribution": "uniform", "low": 0.0, "high": 0.3},
+            {"key": "task.initial_normal_rotation_deg", "distribution": "grid",
+             "values": [10.0, 40.0]},
+        ],
+    }
+    raw.update(changes)
+    return raw
+
+
+def write_sweep(path: Path, raw: dict) -> Path:
+    """``raw`` as a TOML sweep file."""
+    import tomli_w
+
+    path.write_text(tomli_w.dumps(raw))
+    return path
+
+
+def deterministic(record: dict) -> dict:
+    """A record without the fields that depend on the machine's load (wall time)."""
+    out = json.loads(json.dumps(record))
+    for key in sweep.NONDETERMINISTIC_METRICS:
+        out.get("metrics", {}).pop(key, None)
+    return out
+
+
+@pytest.fixture(scope="module")
+def reference_sweep(tmp_path_factory) -> tuple[Path, list[dict]]:
+    """The small sweep run once on the local backend with one worker."""
+    folder = tmp_path_factory.mktemp("reference")
+    file = write_sweep(folder / "t.toml", sweep_dict())
+    summary = sweep.run_sweep(file, folder / "out", workers=1, progress=False, figures=False)
+    assert summary.executed == summary.total == 4
+    return file, [deterministic(r) for r in sweep.read_records(folder / "out")]
+
+
+# --- planning ----------------------------------------------------------------------------
+def test_run_seed_sequence_is_the_spawned_child():
+    children = np.random.SeedSequence(123).spawn(9)
+    for i in (0, 4, 8):
+        assert np.array_equal(sweep.run_seed_sequence(123, i).generate_state(4),
+                              children[i].generate_state(4))
+
+
+def test_plan_grid_product_samples_and_seeds():
+    raw = sweep_dict(samples=3, parameters=[
+        {"key": "model_error.scale", "distribution": "uniform", "low": 0.1, "high": 0.2},
+        {"key": "controller.gamma", "distribution": "normal", "mean": 0.6, "std": 0.1},
+        {"key": "controller.kFi", "distribution": "choice", "values": [1.0, 2.0, 3.0]},
+        {"key": "task.initial_normal_rotation_deg", "distribution": "grid",
+         "values": [0.0, 30.0]},
+        {"key": "observer.p", "distribution": "grid", "values": [2, 3, 4]},
+    ])
+    spec, base = sweep.load_sweep(raw)
+    tasks = sweep.plan_runs(spec, base)
+    assert spec.n_runs == len(tasks) == 2 * 3 * 3
+    assert [t.run_id for t in tasks] == list(range(18))
+    # grid point major, sample minor; the last grid varies fastest
+    grid = [(t.parameters["task.initial_normal_rotation_deg"], t.parameters["observer.p"])
+            for t in tasks[::3]]
+    assert grid == [(0.0, 2), (0.0, 3), (0.0, 4), (30.0, 2), (30.0, 3), (30.0, 4)]
+    assert all(0.1 <= t.parameters["model_error.scale"] <= 0.2 for t in tasks)
+    assert {t.parameters["controller.kFi"] for t in tasks} <= {1.0, 2.0, 3.0}
+    assert len({t.seed for t in tasks}) == 18
+    assert all(0 <= t.seed < 2**63 for t in tasks)
+    assert all(f"seed={t.seed}" in t.overrides for t in tasks)
+    # planning is a pure function of the sweep: the same values, and run 5 of a bigger
+    # sweep draws what run 5 of this one draws for the same parameters
+    assert sweep.plan_runs(spec, base) == tasks
+    bigger = sweep.plan_runs(*sweep.load_sweep({**raw, "samples": 30}))
+    assert bigger[5].seed == tasks[5].seed
+
+
+def test_toml_values_read_back_as_written():
+    for value in (0.1, 1e-5, -3, True, "mujoco", [1.0, 2.0], [[0.0, 1.0, 2.0, 3.0]],
+                  {"type": "circle", "radius": 0.1}, float("inf")):
+        keys, back = parse_override(f"a.b={sweep._toml_value(value)}")
+        assert keys == ["a", "b"]
+        assert back == value
+
+
+def test_nested_and_dotted_overrides_are_the_same():
+    a, _ = sweep.load_sweep(sweep_dict(overrides={"task": {"duration": 0.2},
+                                                  "settle_time_s": 0.05}))
+    b, _ = sweep.load_sweep(sweep_dict())
+    assert a.overrides == b.overrides == SHORT
+
+
+@pytest.mark.parametrize(("change", "named"), [
+    ({"sample": 3}, "sample: unknown key"),
+    ({"samples": 0}, "samples"),
+    ({"parameters": [{"key": "controller.gamma", "distribution": "beta"}]}, "parameters.0"),
+    ({"parameters": [{"key": "controller.gamma", "distribution": "uniform", "low": 1.0,
+                      "high": 0.0}]}, "low <= high"),
+    ({"parameters": [{"key": "controller.gamma", "distribution": "uniform", "low": 0.0,
+                      "high": 1.0, "size": 3}]}, "size: unknown key"),
+    ({"parameters": [{"key": "controller.gama", "distribution": "grid", "values": [1.0]}]},
+     "parameters[0].key: unknown scenario key 'controller.gama'"),
+    ({"parameters": [{"key": "seed", "distribution": "grid", "values": [1]}]}, "'seed'"),
+    ({"parameters": [{"key": "settle_time_s", "distribution": "grid", "values": [1.0]}]},
+     "also fixed in [overrides]"),
+    ({"overrides": {"controller.gamma": -1.0}}, "controller.gamma"),
+    ({"base": "no-such-scenario"}, "no-such-scenario"),
+])
+def test_bad_sweep_file_names_the_field(tmp_path, change, named):
+    file = write_sweep(tmp_path / "bad.toml", sweep_dict(**change))
+    with pytest.raises(InputError) as err:
+        sweep.load_sweep(file)
+    assert named in str(err.value)
+
+
+def test_bad_sweep_file_exits_2(tmp_path, capsys):
+    file = write_sweep(tmp_path / "bad.toml", sweep_dict(samplez=1))
+    assert main(["sweep", str(file), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "samplez: unknown key" in err
+    assert "Traceback" not in err
+
+
+def test_out_holding_another_sweep_is_refused(tmp_path, reference_sweep):
+    file, _ = reference_sweep
+    other = write_sweep(tmp_path / "other.toml", sweep_dict(seed=12))
+    with pytest.raises(InputError, match="different sweep"):
+        sweep.run_sweep(other, file.parent / "out", workers=1, progress=False)
+
+
+# --- execution ---------------------------------------------------------------------------
+def test_records_do_not_depend_on_workers(tmp_path, reference_sweep):
+    file, expected = reference_sweep
+    summary = sweep.run_sweep(file, tmp_path / "out", workers=2, progress=False, figures=False)
+    assert summary.executed == 4
+    got = [deterministic(r) for r in sweep.read_records(tmp_path / "out")]
+    assert got == expected
+    assert {r["status"] for r in got} <= {"ok", "stopped"}
+    assert all(r["metrics"]["seed"] == r["seed"] for r in got)
+
+
+def test_ray_backend_gives_the_same_records(tmp_path, reference_sweep):
+    pytest.importorskip("ray")
+    file, expected = reference_sweep
+    summary = sweep.run_sweep(file, tmp_path / "out", workers=2, backend="ray",
+                              progress=False, figures=False)
+    assert summary.executed == 4
+    got = [deterministic(r) for r in sweep.read_records(tmp_path / "out")]
+    assert got == expected
+    import ray
+
+    assert not ray.is_initialized()  # the local cluster was shut down
+
+
+def test_local_ray_cluster_listens_on_loopback_only():
+    ray = pytest.importorskip("ray")
+    switch = os.environ.get(sweep.LOOPBACK_SWITCH)
+    with sweep._ray_session(1, None):
+        assert ray.util.get_node_ip_address() == "127.0.0.1"
+        gcs = ray.get_runtime_context().gcs_address
+        assert gcs.startswith("127.0.0.1:"), gcs
+    assert not ray.is_initialized()
+    assert os.environ.get(sweep.LOOPBACK_SWITCH) == switch  # restored
+
+
+def test_failures_are_recorded_and_the_sweep_finishes(tmp_path):
+    """Negative gamma is invalid: those runs fail with the message, the others run; the
+    CLI writes the table, the time series and the figures and exits 0."""
+    raw = sweep_dict(parameters=[
+        {"key": "controller.gamma", "distribution": "grid", "values": [-0.2, 0.6]},
+        {"key": "model_error.scale", "distribution": "uniform", "low": 0.0, "high": 0.2},
+        {"key": "controller.estimator", "distribution": "choice",
+         "values": ["projected", "lowpass"]},
+    ])
+    file = write_sweep(tmp_path / "fail.toml", raw)
+    out = tmp_path / "out"
+    assert main(["sweep", str(file), "--out", str(out), "--workers", "2",
+                 "--timeseries"]) == 0
+    records = sweep.read_records(out)
+    assert [r["run_id"] for r in records] == [0, 1, 2, 3]
+    failed = [r for r in records if r["status"] == "failed"]
+    assert [r["run_id"] for r in failed] == [0, 1]
+    for r in failed:
+        assert r["parameters"]["controller.gamma"] == -0.2
+        assert "controller.gamma" in r["message"]
+        assert r["message"].startswith("InputError")
+        assert r["metrics"] == {}
+    ran = [r for r in records if r["status"] != "failed"]
+    assert len(ran) == 2
+    assert all(r["metrics"]["steps"] > 0 for r in ran)
+
+    # the Parquet table: a row per run, parameters, seed, status, message, every metric
+    df = pd.read_parquet(out / "results.parquet")
+    assert list(df["run_id"]) == [0, 1, 2, 3]
+    assert list(df.columns[:4]) == ["run_id", "seed", "status", "message"]
+    for key in ("controller.gamma", "model_error.scale", "controller.estimator"):
+        assert key in df.columns
+    assert list(df["status"]) == [r["status"] for r in records]
+    assert list(df["seed"]) == [r["seed"] for r in records]
+    assert list(df["message"]) == [r["message"] for r in records]
+    expected_columns = set()
+    for r in ran:
+        for name, value in r["metrics"].items():
+            if name in ("status", "message", "seed"):
+                continue
+            if isinstance(value, list):
+                expected_columns |= {f"{name}_{i}" for i in range(len(value))}
+            else:
+                expected_columns.add(name)
+    assert expected_columns <= set(df.columns)
+    assert {"max_abs_torque_Nm_0", "max_abs_torque_Nm_1", "max_abs_torque_Nm_2"} <= set(df)
+    for r in ran:
+        row = df[df["run_id"] == r["run_id"]].iloc[0]
+        assert row["rms_force_error_N"] == r["metrics"]["rms_force_error_N"]
+        assert row["max_abs_torque_Nm_2"] == r["metrics"]["max_abs_torque_Nm"][2]
+        assert row["steps"] == r["metrics"]["steps"]
+        assert row["model_error.scale"] == r["parameters"]["model_error.scale"]
+    assert df.loc[df["status"] == "failed", "rms_force_error_N"].isna().all()
+
+    # time series of the runs that ran, and figures
+    import xarray as xr
+
+    for r in ran:
+        with xr.open_dataset(out / "timeseries" / f"{r['run_id']:06d}.nc",
+                             engine="h5netcdf") as ds:
+            assert ds.sizes["time"] == r["metrics"]["steps"]
+    figures = {p.name for p in (out / "figures").iterdir()}
+    assert {"status.png", "histograms.png", "vs_controller_gamma.png",
+            "vs_model_error_scale.png", "vs_controller_estimator.png"} <= figures
+    assert not [p for p in out.rglob(".*") if p.is_file()]  # no temporary files left
+
+
+def _crash_run_1(task: sweep.RunTask) -> sweep.RunOutcome:
+    """Kills its worker process on run 1, runs the others normally."""
+    if task.run_id == 1:
+        os._exit(17)
+    return sweep.execute(task)
+
+
+def test_a_dying_worker_fails_only_its_run():
+    spec, base = sweep.load_sweep(sweep_dict())
+    outcomes: list[sweep.RunOutcome] = []
+    sweep._run_local(sweep.plan_runs(spec, base), 2, outcomes.append, fn=_crash_run_1)
+    by_id = {o.record["run_id"]: o.record for o in outcomes}
+    assert sorted(by_id) == [0, 1, 2, 3]
+    assert len(outcomes) == 4
+    assert by_id[1]["status"] == "failed"
+    assert "worker process died" in by_id[1]["message"]
+    assert all(by_id[i]["status"] != "failed" for i in (0, 2, 3))
+
+
+def test_resume_after_sigkill_loses_and_duplicates_nothing(tmp_path):
+    n = 60
+    raw = sweep_dict(samples=n // 2)
+    file = write_sweep(tmp_path / "kill.toml", raw)
+    out = tmp_path / "out"
+    runs = out / "runs"
+    cmd = [sys.executable, "-m", "palpate.cli", "sweep", str(file), "--out", str(out),
+           "--workers", "2", "--no-figures"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            if runs.is_dir() and len(list(runs.glob("*.json"))) >= 3:
+                break
+            time.sleep(0.005)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the driver and its workers, mid-sweep
+        proc.wait()
+    before = {p.name: p.read_bytes() for p in runs.glob("*.json")}
+    assert 3 <= len(before) < n, "the sweep finished before it could be killed"
+    assert not (out / "results.parquet").exists()
+
+    summary = sweep.run_sweep(file, out, workers=2, progress=False, figures=False)
+    assert summary.skipped == len(before)
+    assert summary.executed == n - len(before)
+    after = {p.name: p.read_bytes() for p in runs.glob("*.json")}
+    assert sorted(after) == [f"{i:06d}.json" for i in range(n)]
+    assert all(after[name] == data for name, data in before.items())  # untouched
+    assert not [p for p in runs.iterdir() if p.name.startswith(".")]
+    df = pd.read_parquet(out / "results.parquet")
+    assert list(df["run_id"]) == list(range(n))
+    # a rerun of a finished sweep executes nothing
+    again = sweep.run_sweep(file, out, workers=2, progress=False, figures=False)
+    assert (again.executed, again.skipped) == (0, n)
+    # and the resumed values are those of an uninterrupted execution of the same runs
+    spec, base = sweep.load_sweep(file)
+    tasks = sweep.plan_runs(spec, base)
+    for name in sorted(before)[:2]:
+        run_id = int(name[:-5])
+        fresh = sweep.execute(tasks[run_id]).record
+        assert deterministic(fresh) == deterministic(json.loads(after[name]))
+
+
+# --- the example -------------------------------------------------------------------------
+def test_robustness_example_runs_at_small_n(tmp_path):
+    script = ROOT / "examples" / "robustness_study.py"
+    proc = subprocess.run(
+        [sys.executable, str(script), "--samples", "4", "--duration", "0.3",
+         "--mujoco-duration", "0.2", "--out", str(tmp_path), "--workers", "2"],
+        capture_output=True, text=True, timeout=600, check=False)
+    assert proc.returncode == 0, proc.stderr
+    rigid = pd.read_parquet(tmp_path / "rigid" / "results.parquet")
+    assert len(rigid) == 4
+    assert {"model_error.scale", "task.initial_normal_rotation_deg"} <= set(rigid.columns)
+    assert (tmp_path / "rigid" / "figures" / "histograms.png").exists()
+    assert (tmp_path / "robustness.png").exists()
+    from palpate.scenarios import builtin_names
+
+    if "paper-experiment" in builtin_names():
+        friction = pd.read_parquet(tmp_path / "friction" / "results.parquet")
+        assert len(friction) >= 1
+        assert "plant.mujoco.friction" in friction.columns
