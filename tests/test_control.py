@@ -207,6 +207,7 @@ def test_realtime_api_matches_the_pure_step():
     ("controller.Kv=[1.0, 2.0]", "3 values"),
     ("robot.name='puma'", "unknown robot"),
     ("bogus.key=1", "bogus"),
+    ("task.rows.x.segments=[[0.0, 20.0, 0.1934, 0.9]]", "not feasible at t = "),
 ])
 def test_bad_scenarios_name_the_field(override, text):
     with pytest.raises(InputError, match=text):

@@ -13,12 +13,21 @@ from palpate import loop
 
 
 def angle_between_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise angle between two arrays of vectors, in degrees (robust near 0 and 180)."""
+    """Row-wise angle between two arrays of vectors in degrees: ``2 atan2(‖â − b̂‖, ‖â + b̂‖)``.
+
+    Accurate near 0° and 180°, where ``arccos`` of a dot product is not.
+    """
     a = a / np.linalg.norm(a, axis=-1, keepdims=True)
     b = b / np.linalg.norm(b, axis=-1, keepdims=True)
-    cross = np.linalg.norm(a[..., :, None] * b[..., None, :] - a[..., None, :] * b[..., :, None],
-                           axis=(-2, -1)) / np.sqrt(2.0)
-    return np.degrees(np.arctan2(cross, np.sum(a * b, axis=-1)))
+    return np.degrees(2.0 * np.arctan2(np.linalg.norm(a - b, axis=-1),
+                                       np.linalg.norm(a + b, axis=-1)))
+
+
+def joints_outside_limits(robot, q: np.ndarray) -> list[str]:
+    """Names of the joints that leave their published position limits anywhere in ``q``."""
+    lo, hi = robot.position_limits[:, 0], robot.position_limits[:, 1]
+    outside = np.any((q < lo) | (q > hi), axis=0) if len(q) else np.zeros(robot.n, bool)
+    return [name for name, out in zip(robot.joint_names, outside, strict=True) if out]
 
 
 def _rms(values: np.ndarray) -> float:
@@ -64,9 +73,7 @@ def compute_metrics(result, *, wall_time_s: float, plant: str) -> dict:
         "max_torque_fraction_of_limit": (np.abs(log.tau).max(axis=0)
                                          / built.robot.torque_limits).tolist()
         if len(log.t) else [],
-        "joints_outside_published_limits": sorted(
-            {name for q in log.q[:: max(1, len(log.q) // 200)]
-             for name in built.robot.check_limits(q)}),
+        "joints_outside_published_limits": joints_outside_limits(built.robot, log.q),
         "steps": len(log.t),
         "sim_time_s": float(len(log.t) * sc.controller.T),
         "wall_time_s": wall_time_s,

@@ -5,13 +5,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from palpate import surfaces
 from palpate.control import estimators, planner
 from palpate.control.controller import ControllerParams, ControllerState, initial_state
 from palpate.control.observer import gains_from_poles
 from palpate.errors import InputError
-from palpate.robots import RobotModel, from_urdf, load
+from palpate.robots import RobotModel, chain, from_urdf, load
 from palpate.robots.chain import ChainParams
 from palpate.scenarios.schema import Scenario
 from palpate.sim import rigid, sensor
@@ -198,23 +199,40 @@ def perturbed_model(params: ChainParams, scale: float, rng: np.random.Generator)
     return perturbed, f
 
 
+@njit(cache=True)
+def _plan_manipulability(robot, P, x0, q0, J_hat0, times):
+    """Manipulability along the planned path on the initial tangent-plane guess.
+
+    Returns ``(manipulability (len(times),), IK residual (len(times),))``, IK continued from
+    one sample to the next so the branch of the start is kept.
+    """
+    zero = np.zeros(x0.shape[0])
+    m = np.empty(times.shape[0])
+    res = np.empty(times.shape[0])
+    q = q0.copy()
+    for i in range(times.shape[0]):
+        x_d, xd_d = planner.offline_rows(P, times[i], J_hat0, zero)
+        x_d, _ = planner.solve_tangent_plane(P, x_d, xd_d, x0, zero, J_hat0, zero)
+        q, res[i], _ = chain.inverse_kinematics_newton(robot, x_d, q, 1e-12, 50)
+        m[i] = chain.manipulability(robot, q)
+    return m, res
+
+
 def _check_plan(robot: RobotModel, P: planner.PlannerParams, x0, q0, J_hat0, duration):
     """Footnote 1: the planned path (on the initial tangent-plane guess) avoids singularities."""
+    times = np.linspace(0.0, duration, 201)
+    m, res = _plan_manipulability(robot.params, P, x0, q0, J_hat0, times)
     m0 = robot.manipulability(q0)
-    q = q0.copy()
-    zero = np.zeros(robot.n)
-    for t in np.linspace(0.0, duration, 201):
-        x_d, xd_d = planner.offline_rows(P, t, J_hat0, zero)
-        x_d, _ = planner.solve_tangent_plane(P, x_d, xd_d, x0, zero, J_hat0, zero)
-        try:
-            q = robot.inverse_kinematics(x_d, q)
-        except InputError as err:
-            raise InputError(f"task: the planned path is not feasible at t = {t:.2f} s: {err}") \
-                from None
-        m = robot.manipulability(q)
-        if m < SINGULAR_RATIO * m0:
-            raise InputError(f"task: the planned path nears a singularity at t = {t:.2f} s "
-                             f"(manipulability {m:.2e} < {SINGULAR_RATIO:g} x start {m0:.2e})")
+    bad_ik = np.flatnonzero(~(res < 1e-9))
+    if bad_ik.size:
+        t = times[bad_ik[0]]
+        raise InputError(f"task: the planned path is not feasible at t = {t:.2f} s (inverse "
+                         f"kinematics residual {res[bad_ik[0]]:.2e} m: out of reach)")
+    low = np.flatnonzero(m < SINGULAR_RATIO * m0)
+    if low.size:
+        t = times[low[0]]
+        raise InputError(f"task: the planned path nears a singularity at t = {t:.2f} s "
+                         f"(manipulability {m[low[0]]:.2e} < {SINGULAR_RATIO:g} x start {m0:.2e})")
 
 
 def controller_params(sc: Scenario, model: ChainParams, plan: planner.PlannerParams, n: int):
