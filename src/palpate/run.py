@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 
-import palpate
 from palpate import loop
 from palpate.metrics import compute_metrics
 from palpate.scenarios.build import Built, build
@@ -111,8 +110,3 @@ def _json_default(obj):
     if isinstance(obj, np.generic):
         return obj.item()
     raise TypeError(f"not JSON serializable: {type(obj)}")
-
-
-def version() -> str:
-    """The palpate version string."""
-    return palpate.__version__
