@@ -292,3 +292,16 @@ def test_cli_diverging_run_reports_writes_and_never_overwrites(tmp_path):
     assert second.returncode == 3
     assert (tmp_path / "div-2" / "metrics.json").exists()
     assert json.loads((out / "metrics.json").read_text()) == metrics
+
+
+def test_orientation_aligned_with_the_estimated_normal():
+    """``rows.rz.type = "normal"``: the tool angle turns exactly as −Ĵ_φx turns."""
+    # (from a 30° wrong guess the fast initial turn of the wrist knocks the tool off the arc)
+    r = run_scenario(load_scenario("paper-simulation", ['task.rows.rz.type="normal"',
+                                                        "task.initial_normal_rotation_deg=0.0",
+                                                        "task.duration=6.0"]))
+    assert r.ok, r.message
+    J = r.log.J_hat
+    turn = np.unwrap(np.arctan2(-J[:, 1], -J[:, 0]))
+    np.testing.assert_allclose(r.log.x_d[:, 2] - r.log.x_d[0, 2], turn - turn[0], atol=1e-12)
+    assert abs(turn[-1] - turn[0]) > np.radians(3.0)  # the estimate really turned
