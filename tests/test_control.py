@@ -305,3 +305,13 @@ def test_orientation_aligned_with_the_estimated_normal():
     turn = np.unwrap(np.arctan2(-J[:, 1], -J[:, 0]))
     np.testing.assert_allclose(r.log.x_d[:, 2] - r.log.x_d[0, 2], turn - turn[0], atol=1e-12)
     assert abs(turn[-1] - turn[0]) > np.radians(3.0)  # the estimate really turned
+
+
+@pytest.mark.parametrize("option", ['controller.estimator="lowpass"',
+                                    "controller.signed_force=true"])
+def test_estimator_options_close_the_loop(option):
+    """The Remark 3.1 low-pass estimator and the signed force estimate both work in the loop."""
+    r = run_scenario(load_scenario("paper-simulation", [option, "task.duration=8.0"]))
+    assert r.ok, r.message
+    assert r.metrics["rms_force_error_N"] < 0.01 * 10.0
+    assert r.metrics["final_normal_angle_error_deg"] < 10.0  # down from 30°
