@@ -9,8 +9,15 @@
     └──────────────────────────────────────────────────────────────────────────────┘
 
 ``t_k = k · T``; the plant covers a sample in an integer number of substeps. The compiled
-:func:`rollout` runs the rigid plant entirely in numba; :func:`rollout_external` drives any
-other plant (MuJoCo) from Python with the same sensor, controller and log.
+:func:`rollout` runs the rigid plant entirely in numba;
+:func:`palpate.sim.mujoco_plant.simulate_mujoco` drives the MuJoCo plant from Python with
+the same sensor, controller and log.
+
+Speed: :func:`rollout` allocates the plant's and the controller's workspaces once and then
+runs every sample in place (:func:`palpate.sim.rigid.sample_step_into`,
+:func:`palpate.control.controller.controller_step_into`); the ground truth it logs at
+``t_k`` (λ, φ, the normal, ``x``) comes from the plant's own evaluation of its state,
+which the next sample's first RK4 stage reuses.
 """
 
 from __future__ import annotations
@@ -20,11 +27,17 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from palpate.control.controller import controller_step
+from palpate.control.controller import (
+    IK_RESIDUAL,
+    controller_buffers,
+    controller_step_into,
+    controller_work,
+    estimates_of,
+    state_of,
+)
 from palpate.robots import chain
 from palpate.sim import rigid
-from palpate.sim.contact import surface_terms
-from palpate.sim.sensor import sense
+from palpate.sim.sensor import sense_into
 
 OK = 0
 NOT_FINITE = 1
@@ -73,47 +86,71 @@ def allocate_log(n_samples: int, n: int) -> Log:
                mat(), mat(), mat(), mat())
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def task_normal_into(robot, normal3, out):
+    """The true ``J_φx`` in task coordinates into ``out`` (position rows; 0 for angle rows)."""
+    for r in range(robot.task_rows.shape[0]):
+        code = robot.task_rows[r]
+        out[r] = normal3[code] if code < 3 else 0.0
+
+
+@njit(cache=True, error_model="numpy")
 def task_normal(robot, normal3):
     """The true ``J_φx`` in task coordinates (position rows; 0 for angle rows)."""
-    n = robot.task_rows.shape[0]
-    out = np.zeros(n)
-    for r in range(n):
-        if robot.task_rows[r] < 3:
-            out[r] = normal3[robot.task_rows[r]]
+    out = np.empty(robot.task_rows.shape[0])
+    task_normal_into(robot, normal3, out)
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def record(log, k, t, q, qd, y, tau, lam, phi, normal, est, qd_hat, x):
     """Write sample ``k`` into the log."""
     log.t[k] = t
-    log.q[k] = q
-    log.qd[k] = qd
-    log.y[k] = y
-    log.tau[k] = tau
     log.lam[k] = lam
     log.phi[k] = phi
-    log.normal[k] = normal
     log.lam_hat[k] = est.lam_hat
     log.lam_d[k] = est.reference.lam_d
-    log.J_hat[k] = est.J_hat
-    log.qd_hat[k] = qd_hat
-    log.x[k] = x
-    log.x_d[k] = est.reference.x_d
-    log.q_d[k] = est.reference.q_d
+    # rows as plain loops: row assignment carries a shape check (a raise path), which keeps
+    # numba from pruning reference counts here
+    for i in range(q.shape[0]):
+        log.q[k, i] = q[i]
+        log.qd[k, i] = qd[i]
+        log.y[k, i] = y[i]
+        log.tau[k, i] = tau[i]
+        log.normal[k, i] = normal[i]
+        log.J_hat[k, i] = est.J_hat[i]
+        log.qd_hat[k, i] = qd_hat[i]
+        log.x[k, i] = x[i]
+        log.x_d[k, i] = est.reference.x_d[i]
+        log.q_d[k, i] = est.reference.q_d[i]
 
 
-@njit(cache=True)
-def health(tau, qd, torque_limit, velocity_limit, est, saturated_for, T, max_saturation_s):
-    """Status of one sample and the updated time spent at the torque limit."""
-    if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(qd))):
+@njit(cache=True, error_model="numpy")
+def _all_finite(v):
+    """``np.all(np.isfinite(v))`` without the temporary."""
+    for i in range(v.shape[0]):
+        if not np.isfinite(v[i]):
+            return False
+    return True
+
+
+@njit(cache=True, error_model="numpy")
+def _health(tau, qd, torque_limit, velocity_limit, ik_residual, saturated_for, T,
+            max_saturation_s):
+    """:func:`health` from the IK residual alone (no Estimates, no temporaries)."""
+    n = tau.shape[0]
+    if not (_all_finite(tau) and _all_finite(qd)):
         return NOT_FINITE, saturated_for
-    if np.any(np.abs(qd) > 10.0 * velocity_limit):
-        return RUNAWAY, saturated_for
-    if not est.reference.ik_residual < IK_FAIL_RESIDUAL:
+    for i in range(n):
+        if abs(qd[i]) > 10.0 * velocity_limit[i]:
+            return RUNAWAY, saturated_for
+    if not ik_residual < IK_FAIL_RESIDUAL:
         return IK_FAILED, saturated_for
-    if np.any(np.abs(tau) >= torque_limit):
+    at_limit = False
+    for i in range(n):
+        if abs(tau[i]) >= torque_limit[i]:
+            at_limit = True
+    if at_limit:
         saturated_for += T
         if saturated_for > max_saturation_s:
             return SATURATED, saturated_for
@@ -122,7 +159,14 @@ def health(tau, qd, torque_limit, velocity_limit, est, saturated_for, T, max_sat
     return OK, saturated_for
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def health(tau, qd, torque_limit, velocity_limit, est, saturated_for, T, max_saturation_s):
+    """Status of one sample and the updated time spent at the torque limit."""
+    return _health(tau, qd, torque_limit, velocity_limit, est.reference.ik_residual,
+                   saturated_for, T, max_saturation_s)
+
+
+@njit(cache=True, error_model="numpy")
 def rollout(plant, sensor, ctrl, plant_state, sensor_state, ctrl_state, noise, substeps,
             velocity_limit, max_saturation_s, log):
     """Run the rigid-plant closed loop for ``len(log.t)`` samples, filling ``log``.
@@ -130,24 +174,45 @@ def rollout(plant, sensor, ctrl, plant_state, sensor_state, ctrl_state, noise, s
     Returns ``(status, samples_done, plant_state, ctrl_state)``.
     """
     n_samples = log.t.shape[0]
+    n = plant_state.q.shape[0]
+    plant_work = rigid.plant_work(n)
+    ctrl_work = controller_work(n, ctrl_state.xhat.shape[0] - 2)
+    ctrl_buf = controller_buffers(ctrl_state)
+    held = sensor_state.held.copy()
+    y = np.empty(n)
+    x = np.empty(n)
+    normal = np.empty(n)
+    # NamedTuple fields are read once, outside the loop (each read costs a reference count)
+    q, qd, held_tau, terms = plant_work.q, plant_work.qd, plant_work.tau, plant_work.terms
+    robot, torque_limit, T = plant.robot, plant.torque_limit, ctrl.T
+    frames, normal3 = plant_work.chain, plant_work.normal
+    tau, qd_hat, scalars = ctrl_buf.tau, ctrl_buf.xhat[1], ctrl_buf.scalars
+    q[:] = plant_state.q
+    qd[:] = plant_state.qd
+    contact = plant_state.contact
+    rigid.saturate_into(ctrl_state.tau, torque_limit, held_tau)
+    rigid.evaluate_into(plant, plant_work, q, qd, contact)
     saturated_for = 0.0
     # λ logged at t_k is the force just before τ_k takes over (λ(t_k⁻), with τ_{k−1}):
     # the estimate at t_k can only know the past torques
-    lam = rigid.contact_force(plant, plant_state, ctrl_state.tau)
+    lam = rigid.contact_force_from(plant, plant_work, contact)
     for k in range(n_samples):
-        t = k * ctrl.T
-        sensor_state, y = sense(sensor, sensor_state, plant_state.q, noise[k])
-        ctrl_state, tau, est = controller_step(ctrl, ctrl_state, t, y)
-        phi, normal3, _, _, _ = surface_terms(plant.robot, plant.surface, plant_state.q,
-                                              plant_state.qd)
-        x = chain.forward_kinematics(plant.robot, plant_state.q)
-        record(log, k, t, plant_state.q, plant_state.qd, y, tau, lam, phi,
-               task_normal(plant.robot, normal3), est, ctrl_state.xhat[1], x)
-        status, saturated_for = health(tau, plant_state.qd, plant.torque_limit, velocity_limit,
-                                       est, saturated_for, ctrl.T, max_saturation_s)
+        t = k * T
+        sense_into(sensor, held, q, noise[k], y)
+        controller_step_into(ctrl, ctrl_work, ctrl_buf, t, y)
+        # the plant work holds the evaluation of the state at t_k (frames, φ, normal)
+        chain.task_coordinates_from(robot, frames, q, x)
+        task_normal_into(robot, normal3, normal)
+        record(log, k, t, q, qd, y, tau, lam, terms[rigid.PHI], normal, estimates_of(ctrl_buf),
+               qd_hat, x)
+        status, saturated_for = _health(tau, qd, torque_limit, velocity_limit,
+                                        scalars[IK_RESIDUAL], saturated_for, T, max_saturation_s)
         if status != OK:
-            return status, k + 1, plant_state, ctrl_state
-        plant_state, lam, separated = rigid.sample_step(plant, plant_state, tau, substeps)
+            return status, k + 1, rigid.PlantState(q, qd, contact), state_of(ctrl_buf)
+        rigid.saturate_into(tau, torque_limit, held_tau)
+        contact, lam, separated = rigid.sample_step_into(plant, plant_work, contact, substeps,
+                                                         True)
         if separated and plant.on_separation == rigid.STOP:
-            return LOST_CONTACT, k + 1, plant_state, ctrl_state
-    return OK, n_samples, plant_state, ctrl_state
+            return LOST_CONTACT, k + 1, rigid.PlantState(q, qd, contact), state_of(ctrl_buf)
+    # the workspaces are local: the returned states may share their arrays
+    return OK, n_samples, rigid.PlantState(q, qd, contact), state_of(ctrl_buf)

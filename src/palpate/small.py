@@ -4,6 +4,12 @@ Inside numba, ``@`` and ``np.linalg.solve`` call BLAS/LAPACK, whose per-call ove
 dominates for the 3x3 systems of a manipulator step (a reference profile: ~1 µs per call,
 hundreds of calls per closed-loop step). These loops are exact equivalents for tiny
 matrices; they are not meant for large ones.
+
+The ``*_inplace`` solvers write into caller-owned buffers: a numba array allocation costs
+about 30 ns, as much as the arithmetic of a 3x3 solve, so the hot path allocates nothing.
+They, the copies and :func:`dot` are inlined into their callers (``inline="always"``),
+which keeps those callers free of calls (see :mod:`palpate.robots.chain` on why that
+matters).
 """
 
 from __future__ import annotations
@@ -12,7 +18,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def dot(a, b):
     """``a · b`` for 1-D arrays."""
     s = 0.0
@@ -21,7 +27,7 @@ def dot(a, b):
     return s
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def matvec(A, x):
     """``A x``."""
     m, n = A.shape
@@ -34,7 +40,7 @@ def matvec(A, x):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def tmatvec(A, x):
     """``Aᵀ x``."""
     m, n = A.shape
@@ -46,7 +52,7 @@ def tmatvec(A, x):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def matmul(A, B):
     """``A B``."""
     m, k = A.shape
@@ -60,21 +66,20 @@ def matmul(A, B):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def quad(x, A, y):
     """``xᵀ A y``."""
     return dot(x, matvec(A, y))
 
 
-@njit(cache=True)
-def solve(A, b):
-    """``A⁻¹ b`` by Gaussian elimination with partial pivoting (A is not modified).
+@njit(cache=True, error_model="numpy", inline="always")
+def solve_inplace(M, x):
+    """Overwrite ``x`` with ``M⁻¹ x`` by Gaussian elimination with partial pivoting.
 
-    A singular matrix gives inf/NaN entries, which the callers' health checks catch.
+    ``M`` is destroyed (it holds the eliminated factors on return). A singular matrix gives
+    inf/NaN entries, which the callers' health checks catch.
     """
-    n = b.shape[0]
-    M = A.copy()
-    x = b.copy()
+    n = x.shape[0]
     for c in range(n):
         p = c
         big = abs(M[c, c])
@@ -91,9 +96,70 @@ def solve(A, b):
             for j in range(c, n):
                 M[r, j] -= f * M[c, j]
             x[r] -= f * x[c]
+    _back_substitute(M, x)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def solve2_inplace(M, x, y):
+    """:func:`solve_inplace` for two right-hand sides sharing one elimination of ``M``.
+
+    Each of ``x`` and ``y`` sees exactly the operations of its own :func:`solve_inplace`,
+    so the results are bit-identical to two separate solves at half the elimination cost.
+    """
+    n = x.shape[0]
+    for c in range(n):
+        p = c
+        big = abs(M[c, c])
+        for r in range(c + 1, n):
+            if abs(M[r, c]) > big:
+                big = abs(M[r, c])
+                p = r
+        if p != c:
+            for j in range(n):
+                M[c, j], M[p, j] = M[p, j], M[c, j]
+            x[c], x[p] = x[p], x[c]
+            y[c], y[p] = y[p], y[c]
+        for r in range(c + 1, n):
+            f = M[r, c] / M[c, c]
+            for j in range(c, n):
+                M[r, j] -= f * M[c, j]
+            x[r] -= f * x[c]
+            y[r] -= f * y[c]
+    _back_substitute(M, x)
+    _back_substitute(M, y)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _back_substitute(M, x):
+    """Solve the upper-triangular part of ``M`` against ``x`` in place."""
+    n = x.shape[0]
     for c in range(n - 1, -1, -1):
         s = x[c]
         for j in range(c + 1, n):
             s -= M[c, j] * x[j]
         x[c] = s / M[c, c]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def copy_vector(src, dst):
+    """``dst[:] = src`` as a plain loop (slice assignment carries a shape check that can
+    raise, which keeps numba from pruning reference counts in the caller)."""
+    for i in range(src.shape[0]):
+        dst[i] = src[i]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def copy_matrix(src, dst):
+    """``dst[:, :] = src`` as a plain loop (see :func:`copy_vector`)."""
+    for i in range(src.shape[0]):
+        for j in range(src.shape[1]):
+            dst[i, j] = src[i, j]
+
+
+@njit(cache=True, error_model="numpy")
+def solve(A, b):
+    """``A⁻¹ b`` by Gaussian elimination with partial pivoting (A is not modified)."""
+    M = A.copy()
+    x = b.copy()
+    solve_inplace(M, x)
     return x

@@ -18,6 +18,15 @@
 
 The step sees only a :class:`~palpate.sim.sensor.Measurement` (time and joint positions)
 and its own state, which holds its past command: no plant state type reaches it.
+
+Speed: :func:`controller_step_into` updates the state in preallocated
+:class:`ControllerBuffers` and evaluates the frames at the reading once for ``H``, ``N``,
+``J`` and ``x`` (the IK reuses the workspace for its own iterates). :func:`controller_step`
+is the pure wrapper (fresh arrays in, fresh arrays out) over the same kernels. The real-time
+:class:`Controller` holds parameters, workspace and buffers in one numba StructRef, because
+numba unboxes every array argument of a call from Python separately (about 0.1 µs each,
+some 60 arrays here): a StructRef is unboxed once. (Views rebuilt from flat buffers inside
+the compiled call were measured at about 1 µs more per call, mostly ``reshape``.)
 """
 
 from __future__ import annotations
@@ -25,12 +34,21 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.experimental import structref
 
 from palpate.control import estimators, law, observer, planner
 from palpate.control.planner import PlannerParams
+from palpate.errors import InputError
 from palpate.robots import chain
-from palpate.robots.chain import ChainParams
+from palpate.robots.chain import ChainParams, ChainWork
+from palpate.small import copy_vector
+
+# entries of ControllerBuffers.scalars
+DF = 0
+LAM_HAT = 1
+LAM_D = 2
+IK_RESIDUAL = 3
 
 
 class ControllerParams(NamedTuple):
@@ -72,36 +90,165 @@ class Estimates(NamedTuple):
     reference: planner.Reference
 
 
-@njit(cache=True)
-def controller_step(P, state, t, y):
-    """One control sample at time ``t`` from the reading ``y``; returns (state, τ, Estimates)."""
-    xhat = observer.observer_step(P.robot, P.obs_gains, P.T, state.xhat, y, state.tau)
-    f_hat = estimators.force_vector(P.robot, y, xhat[2])
-    lam_hat = estimators.force_estimate(f_hat, state.J_hat, P.signed_force)
-    rate = estimators.normal_rate(f_hat, lam_hat, state.J_hat, P.gamma, P.eps,
-                                  P.estimator_variant)
-    J_hat = estimators.normal_step(state.J_hat, rate, P.T)
-    x = chain.forward_kinematics(P.robot, y)
-    ref, xa_rate = planner.plan(P.planner, P.robot, t, x, state.x_a, J_hat, rate, state.q_d)
-    e1 = y - ref.q_d
-    J = chain.jacobian(P.robot, y)
-    lam_d = ref.lam_d
+class ControllerWork(NamedTuple):
+    """Scratch of one controller step (allocate once with :func:`controller_work`)."""
+
+    chain: ChainWork  # frames at the reading, then at the IK iterates
+    H: np.ndarray  # (n, n) H(q1) at the reading
+    N: np.ndarray  # (n,) N(q1, q̂2)
+    J: np.ndarray  # (n, n) J(q1)
+    d: np.ndarray  # (p + 2, n) observer right-hand side
+    M: np.ndarray  # (n, n) elimination scratch
+    v: np.ndarray  # (n,) solve scratch
+    f_hat: np.ndarray  # (n,) task force vector f̂
+    rate: np.ndarray  # (n,) d/dt Ĵ_φx
+    xa_rate: np.ndarray  # (n,) rate of filter (27)
+    e1: np.ndarray  # (n,) joint error q1 − q_d
+    J_phi: np.ndarray  # (n,) Ĵ_φᵀ of (30)
+    err: np.ndarray  # (n,) IK task error
+    dq: np.ndarray  # (n,) IK Newton step
+
+
+class ControllerBuffers(NamedTuple):
+    """A :class:`ControllerState` and the latest :class:`Estimates`, held in arrays that
+    :func:`controller_step_into` updates in place (scalars in ``scalars``)."""
+
+    xhat: np.ndarray  # (p + 2, n)
+    J_hat: np.ndarray  # (n,)
+    x_a: np.ndarray  # (n,)
+    int_e1: np.ndarray  # (n,)
+    tau: np.ndarray  # (n,)
+    q_d: np.ndarray  # (n,)
+    x: np.ndarray  # (n,) task coordinates at the reading
+    x_d: np.ndarray  # (n,)
+    xd_d: np.ndarray  # (n,)
+    qd_d: np.ndarray  # (n,)
+    scalars: np.ndarray  # (4,) ΔF̄, λ̂, λ_d, IK residual (indices DF, LAM_HAT, LAM_D, IK_RESIDUAL)
+
+
+@njit(cache=True, error_model="numpy")
+def controller_work(n, p):
+    """A zeroed :class:`ControllerWork` for ``n`` joints and observer order ``p``."""
+    return ControllerWork(chain.chain_work(n), np.zeros((n, n)), np.zeros(n), np.zeros((n, n)),
+                          np.zeros((p + 2, n)), np.zeros((n, n)), np.zeros(n), np.zeros(n),
+                          np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n),
+                          np.zeros(n))
+
+
+@njit(cache=True, error_model="numpy")
+def controller_buffers(state):
+    """Fresh :class:`ControllerBuffers` holding a copy of ``state`` (estimates zero)."""
+    n = state.tau.shape[0]
+    scalars = np.zeros(4)
+    scalars[DF] = state.dF
+    return ControllerBuffers(state.xhat.copy(), state.J_hat.copy(), state.x_a.copy(),
+                             state.int_e1.copy(), state.tau.copy(), state.q_d.copy(),
+                             np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), scalars)
+
+
+@njit(cache=True, error_model="numpy")
+def state_of(B):
+    """The :class:`ControllerState` held in ``B`` (arrays shared with ``B``)."""
+    return ControllerState(B.xhat, B.J_hat, B.x_a, B.int_e1, B.scalars[DF], B.tau, B.q_d)
+
+
+@njit(cache=True, error_model="numpy")
+def estimates_of(B):
+    """The :class:`Estimates` held in ``B`` (arrays shared with ``B``)."""
+    ref = planner.Reference(B.x_d, B.xd_d, B.q_d, B.qd_d, B.scalars[LAM_D],
+                            B.scalars[IK_RESIDUAL])
+    return Estimates(B.scalars[LAM_HAT], B.J_hat, B.x, ref)
+
+
+@njit(cache=True, error_model="numpy")
+def controller_step_into(P, W, B, t, y):
+    """:func:`controller_step` in place: the state in ``B`` advances one sample and ``B``
+    receives the new command ``B.tau`` and the estimates."""
+    robot = P.robot
+    C = W.chain
+    # everything at the reading q1 = y from one evaluation of the frames
+    chain.frames_into(robot, y, C)
+    chain.bodies_into(robot, C)
+    chain.mass_matrix_into(robot, C, W.H)
+    chain.newton_euler_into(robot, C, B.xhat[1], C.zero, True, W.N)
+    chain.tip_jacobian_into(C)
+    chain.task_jacobian_from(robot, C, W.J)
+    chain.task_coordinates_from(robot, C, y, B.x)
+    # observer (16)-(21), with the torque held over the last sample
+    observer.observer_derivative_into(P.obs_gains, B.xhat, y, B.tau, W.H, W.N, W.M, W.v, W.d)
+    observer.observer_step_into(P.T, B.xhat, W.d)
+    # force (23) and normal (24)-(26) estimates; both read the previous Ĵ_φx
+    estimators.force_vector_into(W.H, W.J, B.xhat[2], W.M, W.f_hat)
+    lam_hat = estimators.force_estimate(W.f_hat, B.J_hat, P.signed_force)
+    estimators.normal_rate_into(W.f_hat, lam_hat, B.J_hat, P.gamma, P.eps,
+                                P.estimator_variant, W.rate)
+    estimators.normal_step_into(B.J_hat, W.rate, P.T, B.J_hat)
+    # reference: filter (27), tangent plane (28), IK from the previous q_d
+    lam_d_ref, ik_res = planner.plan_into(P.planner, robot, C, t, B.x, B.x_a, B.J_hat, W.rate,
+                                          B.q_d, B.x_d, B.xd_d, B.qd_d, W.xa_rate, W.M, W.err,
+                                          W.dq)
+    n = y.shape[0]
+    e1, q_d = W.e1, B.q_d
+    for i in range(n):
+        e1[i] = y[i] - q_d[i]
+    lam_d = lam_d_ref
     kFi = P.kFi
     if P.free_motion:
         lam_d = 0.0
         kFi = 0.0
-    tau = law.hybrid_torque(J, J_hat, e1, xhat[1], ref.qd_d, state.int_e1, lam_d, state.dF,
-                            P.Kp, P.Kv, P.Ki, kFi, P.free_motion)
-    new_state = ControllerState(
-        xhat,
-        J_hat,
-        state.x_a + P.T * xa_rate,
-        state.int_e1 + P.T * e1,
-        state.dF + P.T * (lam_hat - lam_d),
-        tau,
-        ref.q_d,
-    )
-    return new_state, tau, Estimates(lam_hat, J_hat, x, ref)
+    dF = B.scalars[DF]
+    int_e1 = B.int_e1
+    law.hybrid_torque_into(W.J, B.J_hat, e1, B.xhat[1], B.qd_d, int_e1, lam_d, dF, P.Kp,
+                           P.Kv, P.Ki, kFi, P.free_motion, W.J_phi, B.tau)
+    # the integrators advance after the law, which reads their previous values
+    T = P.T
+    x_a, xa_rate = B.x_a, W.xa_rate
+    for i in range(n):
+        x_a[i] = x_a[i] + T * xa_rate[i]
+        int_e1[i] = int_e1[i] + T * e1[i]
+    scalars = B.scalars
+    scalars[DF] = dF + T * (lam_hat - lam_d)
+    scalars[LAM_HAT] = lam_hat
+    scalars[LAM_D] = lam_d_ref
+    scalars[IK_RESIDUAL] = ik_res
+
+
+@njit(cache=True, error_model="numpy")
+def controller_step(P, state, t, y):
+    """One control sample at time ``t`` from the reading ``y``; returns (state, τ, Estimates)."""
+    B = controller_buffers(state)
+    controller_step_into(P, controller_work(y.shape[0], state.xhat.shape[0] - 2), B, t, y)
+    return state_of(B), B.tau, estimates_of(B)
+
+
+@structref.register
+class _HandleType(types.StructRef):
+    """numba type of :class:`_Handle`."""
+
+
+class _Handle(structref.StructRefProxy):
+    """Parameters, workspace and buffers of one :class:`Controller`, held by numba.
+
+    A call from Python then passes one object: numba unboxes every array argument of a
+    call separately (about 0.1 µs each, some 60 arrays here), a StructRef once. The
+    arrays are shared with the Python side (no copies).
+    """
+
+
+structref.define_proxy(_Handle, _HandleType, ["params", "work", "buffers"])
+
+
+@njit(cache=True, error_model="numpy")
+def _new_handle(params, work, buffers):
+    return _Handle(params, work, buffers)
+
+
+@njit(cache=True, error_model="numpy")
+def _handle_step(handle, t, y, tau_out):
+    """:func:`controller_step_into` on a :class:`_Handle`, the command copied to ``tau_out``
+    (the call path of :meth:`Controller.step`)."""
+    controller_step_into(handle.params, handle.work, handle.buffers, t, y)
+    copy_vector(handle.buffers.tau, tau_out)
 
 
 def initial_state(P: ControllerParams, q0: np.ndarray, J_hat0: np.ndarray) -> ControllerState:
@@ -123,8 +270,11 @@ def initial_state(P: ControllerParams, q0: np.ndarray, J_hat0: np.ndarray) -> Co
 class Controller:
     """Real-time API for a user's own servo loop: ``tau = controller.step(t, q_measured)``.
 
-    A thin wrapper over :func:`controller_step` that keeps the state between calls and
-    writes the torque into a preallocated buffer (the returned array is that buffer).
+    The same kernels as :func:`controller_step`, with the state kept between calls in
+    preallocated :class:`ControllerBuffers` updated in place (through a numba-held
+    handle, see :class:`_Handle`) and the torque written into a preallocated buffer (the
+    returned array is that buffer). ``state`` and ``estimates`` return copies; the
+    parameters are used as given at construction.
 
     Parameters
     ----------
@@ -150,13 +300,43 @@ class Controller:
 
     def _init(self, params: ControllerParams, state: ControllerState) -> None:
         self.params = params
-        self.state = state
-        self.tau = np.zeros(state.tau.shape[0])
-        self.estimates: Estimates | None = None
+        n = state.tau.shape[0]
+        self._buffers: ControllerBuffers = controller_buffers(state)
+        work = controller_work(n, state.xhat.shape[0] - 2)
+        self._handle = _new_handle(params, work, self._buffers)
+        self._stepped = False
+        self.tau = np.zeros(n)
+
+    @property
+    def state(self) -> ControllerState:
+        """A copy of the current :class:`ControllerState`."""
+        B = self._buffers
+        return ControllerState(B.xhat.copy(), B.J_hat.copy(), B.x_a.copy(), B.int_e1.copy(),
+                               float(B.scalars[DF]), B.tau.copy(), B.q_d.copy())
+
+    @state.setter
+    def state(self, state: ControllerState) -> None:
+        B = self._buffers
+        for name in ("xhat", "J_hat", "x_a", "int_e1", "tau", "q_d"):
+            getattr(B, name)[...] = getattr(state, name)
+        B.scalars[DF] = state.dF
+
+    @property
+    def estimates(self) -> Estimates | None:
+        """A copy of the :class:`Estimates` of the last step (None before the first)."""
+        if not self._stepped:
+            return None
+        B = self._buffers
+        ref = planner.Reference(B.x_d.copy(), B.xd_d.copy(), B.q_d.copy(), B.qd_d.copy(),
+                                float(B.scalars[LAM_D]), float(B.scalars[IK_RESIDUAL]))
+        return Estimates(float(B.scalars[LAM_HAT]), B.J_hat.copy(), B.x.copy(), ref)
 
     def step(self, t: float, q_measured: np.ndarray) -> np.ndarray:
         """Advance one sample with the joint positions read at ``t``; returns ``τ``."""
-        self.state, tau, self.estimates = controller_step(
-            self.params, self.state, float(t), np.asarray(q_measured, dtype=float))
-        self.tau[:] = tau
+        q = np.ascontiguousarray(q_measured, dtype=np.float64)
+        if q.shape != self.tau.shape:
+            # the compiled step does not check bounds
+            raise InputError(f"q_measured must have shape {self.tau.shape}, got {q.shape}")
+        _handle_step(self._handle, float(t), q, self.tau)
+        self._stepped = True
         return self.tau

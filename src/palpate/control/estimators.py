@@ -21,21 +21,36 @@ import numpy as np
 from numba import njit
 
 from palpate.robots import chain
-from palpate.small import dot, matvec, solve
+from palpate.small import dot, solve_inplace
 
 PROJECTED = 0  # eq. (24) with Q̂x
 LOWPASS = 1  # Remark 3.1 reading
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def force_vector_into(H, J, zhat1, M, out):
+    """``f̂ = J⁻ᵀ H ẑ1`` into ``out`` from ``H(q)`` and ``J(q)``; ``M`` (n, n) is scratch."""
+    n = zhat1.shape[0]
+    for r in range(n):
+        s = 0.0
+        for c in range(n):
+            M[r, c] = J[c, r]
+            s += H[r, c] * zhat1[c]
+        out[r] = s
+    solve_inplace(M, out)
+
+
+@njit(cache=True, error_model="numpy")
 def force_vector(robot, q, zhat1):
     """``f̂ = J⁻ᵀ(q) H(q) ẑ1`` (eq. (22) with the estimate)."""
-    H = chain.mass_matrix(robot, q)
-    J = chain.jacobian(robot, q)
-    return solve(J.T.copy(), matvec(H, zhat1))
+    n = q.shape[0]
+    out = np.empty(n)
+    force_vector_into(chain.mass_matrix(robot, q), chain.jacobian(robot, q), zhat1,
+                      np.empty((n, n)), out)
+    return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def force_estimate(f_hat, J_hat, signed):
     """``λ̂`` of eq. (23) (``‖f̂‖``), or the signed ``Ĵ_φx f̂``."""
     if signed:
@@ -43,18 +58,42 @@ def force_estimate(f_hat, J_hat, signed):
     return np.sqrt(dot(f_hat, f_hat))
 
 
-@njit(cache=True)
-def normal_rate(f_hat, lam_hat, J_hat, gamma, eps, variant):
-    """``d/dt Ĵ_φxᵀ`` of eq. (24) (or its Remark 3.1 variant)."""
+@njit(cache=True, error_model="numpy")
+def normal_rate_into(f_hat, lam_hat, J_hat, gamma, eps, variant, out):
+    """:func:`normal_rate` into ``out``."""
     scale = gamma / (abs(lam_hat) + eps)
     if variant == LOWPASS:
-        return scale * f_hat - gamma * J_hat
+        for i in range(f_hat.shape[0]):
+            out[i] = scale * f_hat[i] - gamma * J_hat[i]
+        return
     # Q̂x f̂ with Q̂x = I − Ĵ_φxᵀ Ĵ_φx (eq. (26))
-    return scale * (f_hat - J_hat * dot(J_hat, f_hat))
+    along = dot(J_hat, f_hat)
+    for i in range(f_hat.shape[0]):
+        out[i] = scale * (f_hat[i] - J_hat[i] * along)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def normal_rate(f_hat, lam_hat, J_hat, gamma, eps, variant):
+    """``d/dt Ĵ_φxᵀ`` of eq. (24) (or its Remark 3.1 variant)."""
+    out = np.empty(f_hat.shape[0])
+    normal_rate_into(f_hat, lam_hat, J_hat, gamma, eps, variant, out)
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def normal_step_into(J_hat, rate, T, out):
+    """:func:`normal_step` into ``out`` (which may be ``J_hat`` itself)."""
+    n = J_hat.shape[0]
+    for i in range(n):
+        out[i] = J_hat[i] + T * rate[i]
+    norm = np.sqrt(dot(out, out))
+    for i in range(n):
+        out[i] = out[i] / norm
+
+
+@njit(cache=True, error_model="numpy")
 def normal_step(J_hat, rate, T):
     """Forward-Euler step of the normal estimate, renormalized (‖Ĵ_φx‖ = 1, eq. (25))."""
-    J_new = J_hat + T * rate
-    return J_new / np.sqrt(dot(J_new, J_new))
+    out = np.empty(J_hat.shape[0])
+    normal_step_into(J_hat, rate, T, out)
+    return out

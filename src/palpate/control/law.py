@@ -14,19 +14,43 @@ a plain PID on the joints.
 
 from __future__ import annotations
 
+import numpy as np
 from numba import njit
 
-from palpate.small import dot, tmatvec
+from palpate.small import dot
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def hybrid_torque_into(J, J_hat, e1, qd_hat, qd_d, int_e1, lam_d, dF, Kp, Kv, Ki, kFi,
+                       free_motion, J_phi, tau):
+    """:func:`hybrid_torque` into ``tau``; ``J_phi`` (n,) receives ``Ĵ_φᵀ`` of (30)."""
+    n = e1.shape[0]
+    for i in range(n):
+        tau[i] = -Kp[i] * e1[i] - Kv[i] * (qd_hat[i] - qd_d[i])
+    if free_motion:
+        for i in range(n):
+            tau[i] = tau[i] - Ki[i] * int_e1[i]
+        return
+    for j in range(n):  # (30), as a vector (the row Ĵ_φ transposed)
+        s = 0.0
+        for i in range(n):
+            s += J[i, j] * J_hat[i]
+        J_phi[j] = s
+    norm2 = dot(J_phi, J_phi)
+    along = 0.0  # Ĵ_φ K_i ∫e1
+    for i in range(n):
+        along += J_phi[i] * (Ki[i] * int_e1[i])
+    for i in range(n):
+        J_pinv = J_phi[i] / norm2  # (31)
+        projected = Ki[i] * int_e1[i] - J_pinv * along  # Q̂ K_i ∫e1 with Q̂ of (32)
+        tau[i] = tau[i] - projected - J_phi[i] * lam_d + J_pinv * (kFi * dF)
+
+
+@njit(cache=True, error_model="numpy")
 def hybrid_torque(J, J_hat, e1, qd_hat, qd_d, int_e1, lam_d, dF, Kp, Kv, Ki, kFi, free_motion):
     """Torque of eq. (29) from the estimate-based terms; ``J`` is ``J(q1)`` at the reading."""
-    tau = -Kp * e1 - Kv * (qd_hat - qd_d)
-    if free_motion:
-        return tau - Ki * int_e1
-    J_phi = tmatvec(J, J_hat)  # (30), as a vector (the row Ĵ_φ transposed)
-    J_pinv = J_phi / dot(J_phi, J_phi)  # (31)
-    integral = Ki * int_e1
-    projected = integral - J_pinv * dot(J_phi, integral)  # Q̂ K_i ∫e1 with Q̂ of (32)
-    return tau - projected - J_phi * lam_d + J_pinv * (kFi * dF)
+    n = e1.shape[0]
+    tau = np.empty(n)
+    hybrid_torque_into(J, J_hat, e1, qd_hat, qd_d, int_e1, lam_d, dF, Kp, Kv, Ki, kFi,
+                       free_motion, np.empty(n), tau)
+    return tau

@@ -27,7 +27,7 @@ from numba import njit
 
 from palpate.errors import InputError
 from palpate.robots import chain
-from palpate.small import solve
+from palpate.small import copy_matrix, solve_inplace
 
 
 def gains_from_poles(poles, p: int) -> np.ndarray:
@@ -61,23 +61,45 @@ def gains_from_poles(poles, p: int) -> np.ndarray:
     return coeffs.real[1:][::-1].copy()
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def observer_derivative_into(gains, xhat, y, tau, H, N, M, v, d):
+    """Right-hand side of eqs. (16)-(21) into ``d``, from ``H = H(q1)`` and
+    ``N = N(q1, q̂2)`` at the reading ``q1 = y``; ``M`` (n, n) and ``v`` (n,) are scratch."""
+    p = xhat.shape[0] - 2
+    n = y.shape[0]
+    copy_matrix(H, M)
+    for i in range(n):
+        v[i] = tau[i] - N[i]
+    solve_inplace(M, v)  # H⁻¹(τ − N)
+    for i in range(n):
+        err = y[i] - xhat[0, i]
+        d[0, i] = xhat[1, i] + gains[p + 1] * err
+        d[1, i] = v[i] + xhat[2, i] + gains[p] * err
+        for r in range(1, p):
+            d[1 + r, i] = xhat[2 + r, i] + gains[p - r] * err
+        d[p + 1, i] = gains[0] * err
+
+
+@njit(cache=True, error_model="numpy")
 def observer_derivative(robot, gains, xhat, y, tau):
     """Right-hand side of eqs. (16)-(21) at the measurement ``y`` and torque ``τ``."""
-    p = xhat.shape[0] - 2
-    err = y - xhat[0]
+    n = y.shape[0]
     d = np.empty_like(xhat)
     H = chain.mass_matrix(robot, y)
     N = chain.nonlinear_effects(robot, y, xhat[1])
-    d[0] = xhat[1] + gains[p + 1] * err
-    d[1] = solve(H, tau - N) + xhat[2] + gains[p] * err
-    for i in range(1, p):
-        d[1 + i] = xhat[2 + i] + gains[p - i] * err
-    d[p + 1] = gains[0] * err
+    observer_derivative_into(gains, xhat, y, tau, H, N, np.empty((n, n)), np.empty(n), d)
     return d
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def observer_step_into(T, xhat, d):
+    """The forward-Euler update ``x̂ ← x̂ + T d`` in place (see the module docstring)."""
+    for r in range(xhat.shape[0]):
+        for i in range(xhat.shape[1]):
+            xhat[r, i] = xhat[r, i] + T * d[r, i]
+
+
+@njit(cache=True, error_model="numpy")
 def observer_step(robot, gains, T, xhat, y, tau_prev):
     """One forward-Euler sample of the observer (see the module docstring)."""
     return xhat + T * observer_derivative(robot, gains, xhat, y, tau_prev)

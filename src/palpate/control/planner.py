@@ -24,7 +24,7 @@ import numpy as np
 from numba import njit
 
 from palpate.robots import chain
-from palpate.small import solve
+from palpate.small import copy_vector, solve_inplace
 
 QUINTIC = 0
 COS = 1
@@ -64,7 +64,7 @@ class Reference(NamedTuple):
     ik_residual: float
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def quintic(t, t0, t1, v0, v1):
     """Rest-to-rest quintic from ``v0`` at ``t0`` to ``v1`` at ``t1``: (value, rate)."""
     if t <= t0:
@@ -78,7 +78,7 @@ def quintic(t, t0, t1, v0, v1):
     return v0 + (v1 - v0) * shape, (v1 - v0) * slope
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def profile_value(profiles, n_segments, index, t):
     """Value and rate of a piecewise-quintic profile (held between and after segments)."""
     segs = profiles[index]
@@ -93,7 +93,7 @@ def profile_value(profiles, n_segments, index, t):
     return segs[m - 1, 3], 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _planar_angle(J_hat, J_rate, rows):
     """Angle of −Ĵ_φx in the plane of two task rows, and its rate."""
     a = -J_hat[rows[0]]
@@ -104,14 +104,16 @@ def _planar_angle(J_hat, J_rate, rows):
     return np.arctan2(b, a), (a * db - b * da) / r2
 
 
-@njit(cache=True)
-def offline_rows(P, t, J_hat, J_rate):
-    """Desired value and rate of every row except the solved one."""
-    n = P.row_kind.shape[0]
-    x_d = np.zeros(n)
-    xd_d = np.zeros(n)
-    for r in range(n):
-        kind = P.row_kind[r]
+@njit(cache=True, error_model="numpy")
+def offline_rows_into(P, t, J_hat, J_rate, x_d, xd_d):
+    """:func:`offline_rows` into ``x_d``, ``xd_d`` (the solved row is set to 0)."""
+    row_kind, row_profile = P.row_kind, P.row_profile
+    center, radius = P.row_center, P.row_radius
+    profiles, n_segments = P.profiles, P.n_segments
+    for r in range(row_kind.shape[0]):
+        kind = row_kind[r]
+        x_d[r] = 0.0
+        xd_d[r] = 0.0
         if kind == SOLVED:
             continue
         if kind == NORMAL:
@@ -121,20 +123,29 @@ def offline_rows(P, t, J_hat, J_rate):
             x_d[r] = P.orientation0 + turn
             xd_d[r] = rate
             continue
-        s, sd = profile_value(P.profiles, P.n_segments, P.row_profile[r], t)
+        s, sd = profile_value(profiles, n_segments, row_profile[r], t)
         if kind == COS:
-            x_d[r] = P.row_center[r] + P.row_radius[r] * np.cos(s)
-            xd_d[r] = -P.row_radius[r] * np.sin(s) * sd
+            x_d[r] = center[r] + radius[r] * np.cos(s)
+            xd_d[r] = -radius[r] * np.sin(s) * sd
         elif kind == SIN:
-            x_d[r] = P.row_center[r] + P.row_radius[r] * np.sin(s)
-            xd_d[r] = P.row_radius[r] * np.cos(s) * sd
+            x_d[r] = center[r] + radius[r] * np.sin(s)
+            xd_d[r] = radius[r] * np.cos(s) * sd
         else:
             x_d[r] = s
             xd_d[r] = sd
+
+
+@njit(cache=True, error_model="numpy")
+def offline_rows(P, t, J_hat, J_rate):
+    """Desired value and rate of every row except the solved one."""
+    n = P.row_kind.shape[0]
+    x_d = np.zeros(n)
+    xd_d = np.zeros(n)
+    offline_rows_into(P, t, J_hat, J_rate, x_d, xd_d)
     return x_d, xd_d
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def solve_tangent_plane(P, x_d, xd_d, x_a, xa_rate, J_hat, J_rate):
     """Fill the solved row from (28) and its analytic time derivative."""
     c = P.solve_row
@@ -152,19 +163,45 @@ def solve_tangent_plane(P, x_d, xd_d, x_a, xa_rate, J_hat, J_rate):
     return x_d, xd_d
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
+def plan_into(P, robot, W, t, x, x_a, J_hat, J_rate, q_d, x_d, xd_d, qd_d, xa_rate, M, err,
+              dq):
+    """:func:`plan` into caller buffers; returns ``(λ_d, ik_residual)``.
+
+    ``q_d`` holds the IK hint on entry and the joint reference on return; ``W`` is the
+    robot's :class:`~palpate.robots.chain.ChainWork` (left at the frames of ``q_d``);
+    ``M`` (n, n), ``err`` and ``dq`` (n,) are scratch.
+    """
+    eta = P.eta
+    for i in range(x.shape[0]):
+        xa_rate[i] = eta * (x[i] - x_a[i])
+    offline_rows_into(P, t, J_hat, J_rate, x_d, xd_d)
+    solve_tangent_plane(P, x_d, xd_d, x_a, xa_rate, J_hat, J_rate)
+    res, _ = chain.inverse_kinematics_into(robot, W, x_d, q_d, IK_TOL, IK_MAX_ITER, M, err, dq)
+    # q̇_d = J(q_d)⁻¹ ẋ_d, with the frames the IK left at q_d
+    chain.tip_jacobian_into(W)
+    chain.task_jacobian_from(robot, W, M)
+    copy_vector(xd_d, qd_d)
+    solve_inplace(M, qd_d)
+    lam_d, _ = profile_value(P.profiles, P.n_segments, P.force_profile, t)
+    return lam_d, res
+
+
+@njit(cache=True, error_model="numpy")
 def plan(P, robot, t, x, x_a, J_hat, J_rate, q_hint):
     """Reference at one sample; returns ``(Reference, ẋ_a)`` (the rate of filter (27)).
 
     ``x`` is the tip position computed from the newest measurement and ``x_a`` the state
     of filter (27).
     """
-    xa_rate = P.eta * (x - x_a)
-    x_d, xd_d = offline_rows(P, t, J_hat, J_rate)
-    x_d, xd_d = solve_tangent_plane(P, x_d, xd_d, x_a, xa_rate, J_hat, J_rate)
-    q_d, res, _ = chain.inverse_kinematics_newton(robot, x_d, q_hint, IK_TOL, IK_MAX_ITER)
-    qd_d = solve(chain.jacobian(robot, q_d), xd_d)
-    lam_d, _ = profile_value(P.profiles, P.n_segments, P.force_profile, t)
+    n = x.shape[0]
+    q_d = q_hint.copy()
+    x_d = np.empty(n)
+    xd_d = np.empty(n)
+    qd_d = np.empty(n)
+    xa_rate = np.empty(n)
+    lam_d, res = plan_into(P, robot, chain.chain_work(n), t, x, x_a, J_hat, J_rate, q_d, x_d,
+                           xd_d, qd_d, xa_rate, np.empty((n, n)), np.empty(n), np.empty(n))
     return Reference(x_d, xd_d, q_d, qd_d, lam_d, res), xa_rate
 
 

@@ -23,6 +23,21 @@ component x, y, z in the base frame, and 3, 4, 5 for a planar orientation angle 
 base x, y or z axis, allowed only when every joint axis is parallel to that base axis
 (the angle is then ``angle_offset[r] + Σ_i s_i q_i`` and its analytic Jacobian row is
 ``ω · axis``).
+
+Speed: every kernel that needs the placement of the links at ``q`` reads it from a
+:class:`ChainWork`, filled once per configuration by :func:`frames_into` (kinematics) and
+:func:`bodies_into` (world COMs and inertias), so ``H``, ``N``, ``J``, ``J̇q̇`` and the
+contact terms of one plant evaluation share a single forward pass. The ``*_into`` kernels
+write into caller-owned buffers and allocate nothing (a numba allocation costs about as
+much as a 3x3 product); the public kernels (:func:`mass_matrix`, :func:`jacobian`, ...) are
+thin wrappers that allocate a workspace and return new arrays, with the same arithmetic in
+the same order, hence bit-identical results.
+
+The ``*_into`` kernels are *leaves*: they call no other compiled function (small helpers
+are inlined), and keep 3-vectors and 3x3 products in scalar locals. In numba a function
+that calls another pays a reference-count update (an atomic operation, a few ns) per array
+held in its NamedTuple arguments on every call, and scratch arrays alias the outputs,
+which forces reloads; leaves avoid both.
 """
 
 from __future__ import annotations
@@ -32,7 +47,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from palpate.small import dot, matmul, matvec, solve
+from palpate.small import copy_vector, dot, matmul, matvec, solve_inplace
 
 POSITION_ROWS = (0, 1, 2)
 ANGLE_ROWS = (3, 4, 5)
@@ -57,7 +72,35 @@ class ChainParams(NamedTuple):
     angle_sign: np.ndarray  # (n, n) d(angle row r)/d q_j for angle rows (0 elsewhere)
 
 
-@njit(cache=True)
+class ChainWork(NamedTuple):
+    """One chain at one configuration (allocate once with :func:`chain_work`).
+
+    ``origins`` .. ``tip`` are filled by :func:`frames_into`, ``coms`` and ``inertias`` by
+    :func:`bodies_into`, ``Jv`` by :func:`tip_jacobian_into`; the rest is scratch.
+    """
+
+    origins: np.ndarray  # (n, 3) joint origins o_i
+    axes: np.ndarray  # (n, 3) joint axes z_i in the world frame
+    rots: np.ndarray  # (n, 3, 3) link rotations R_i (after the joint rotation)
+    tip: np.ndarray  # (3,) tool point
+    coms: np.ndarray  # (n, 3) link centres of mass in the world frame
+    inertias: np.ndarray  # (n, 3, 3) link inertias R_i I_i R_iᵀ about the COM, world frame
+    Jv: np.ndarray  # (3, n) linear Jacobian of the tool point
+    Jc: np.ndarray  # (3, n) linear Jacobian of one link's COM (mass matrix scratch)
+    forces: np.ndarray  # (n, 3) Newton-Euler link forces
+    moments: np.ndarray  # (n, 3) Newton-Euler link moments about the COM
+    zero: np.ndarray  # (n,) zeros (the q̈ = 0 of the bias forces); never written
+
+
+@njit(cache=True, error_model="numpy")
+def chain_work(n):
+    """A zeroed :class:`ChainWork` for an ``n``-joint chain."""
+    return ChainWork(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3, 3)), np.zeros(3),
+                     np.zeros((n, 3)), np.zeros((n, 3, 3)), np.zeros((3, n)), np.zeros((3, n)),
+                     np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n))
+
+
+@njit(cache=True, error_model="numpy")
 def _cross(a, b):
     out = np.empty(3)
     out[0] = a[1] * b[2] - a[2] * b[1]
@@ -66,27 +109,98 @@ def _cross(a, b):
     return out
 
 
-@njit(cache=True)
-def _axis_rotation(axis, angle):
-    """Rodrigues' rotation matrix about a unit axis."""
-    c = np.cos(angle)
-    s = np.sin(angle)
-    x, y, z = axis[0], axis[1], axis[2]
-    v = 1.0 - c
-    R = np.empty((3, 3))
-    R[0, 0] = c + x * x * v
-    R[0, 1] = x * y * v - z * s
-    R[0, 2] = x * z * v + y * s
-    R[1, 0] = y * x * v + z * s
-    R[1, 1] = c + y * y * v
-    R[1, 2] = y * z * v - x * s
-    R[2, 0] = z * x * v - y * s
-    R[2, 1] = z * y * v + x * s
-    R[2, 2] = c + z * z * v
-    return R
+@njit(cache=True, error_model="numpy", inline="always")
+def _cross3(a0, a1, a2, b0, b1, b2):
+    """``a × b`` on scalar components (no array)."""
+    return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
+def _mul33(a00, a01, a02, a10, a11, a12, a20, a21, a22,
+           b00, b01, b02, b10, b11, b12, b20, b21, b22):
+    """The 3x3 product ``A B`` on scalar entries (row-major), summed in the order of
+    :func:`palpate.small.matmul`."""
+    return (a00 * b00 + a01 * b10 + a02 * b20, a00 * b01 + a01 * b11 + a02 * b21,
+            a00 * b02 + a01 * b12 + a02 * b22, a10 * b00 + a11 * b10 + a12 * b20,
+            a10 * b01 + a11 * b11 + a12 * b21, a10 * b02 + a11 * b12 + a12 * b22,
+            a20 * b00 + a21 * b10 + a22 * b20, a20 * b01 + a21 * b11 + a22 * b21,
+            a20 * b02 + a21 * b12 + a22 * b22)
+
+
+@njit(cache=True, error_model="numpy")
+def frames_into(P, q, W):
+    """World placement of every joint frame and of the tool point at ``q``, into ``W``.
+
+    Fills ``W.origins``, ``W.axes``, ``W.rots`` and ``W.tip`` (see :func:`link_frames`):
+    ``o_i = o_{i−1} + R_{i−1} p_i``, ``z_i = R_{i−1} R^j_i a_i`` and
+    ``R_i = R_{i−1} R^j_i Rot(a_i, q_i)`` (Rodrigues).
+    """
+    xyz, jrot, jax, tip_xyz = P.joint_xyz, P.joint_rot, P.joint_axis, P.tip_xyz
+    origins, axes, rots, tip = W.origins, W.axes, W.rots, W.tip
+    # the parent frame (base: identity at the origin)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+    p0 = p1 = p2 = 0.0
+    for i in range(q.shape[0]):
+        x0, x1, x2 = xyz[i, 0], xyz[i, 1], xyz[i, 2]
+        p0 += r00 * x0 + r01 * x1 + r02 * x2
+        p1 += r10 * x0 + r11 * x1 + r12 * x2
+        p2 += r20 * x0 + r21 * x1 + r22 * x2
+        origins[i, 0] = p0
+        origins[i, 1] = p1
+        origins[i, 2] = p2
+        # joint frame at q_i = 0 and its world axis
+        j00, j01, j02, j10, j11, j12, j20, j21, j22 = _mul33(
+            r00, r01, r02, r10, r11, r12, r20, r21, r22,
+            jrot[i, 0, 0], jrot[i, 0, 1], jrot[i, 0, 2], jrot[i, 1, 0], jrot[i, 1, 1],
+            jrot[i, 1, 2], jrot[i, 2, 0], jrot[i, 2, 1], jrot[i, 2, 2])
+        x, y, z = jax[i, 0], jax[i, 1], jax[i, 2]
+        axes[i, 0] = j00 * x + j01 * y + j02 * z
+        axes[i, 1] = j10 * x + j11 * y + j12 * z
+        axes[i, 2] = j20 * x + j21 * y + j22 * z
+        # Rodrigues' rotation about the unit axis (x, y, z)
+        c = np.cos(q[i])
+        s = np.sin(q[i])
+        v = 1.0 - c
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _mul33(
+            j00, j01, j02, j10, j11, j12, j20, j21, j22,
+            c + x * x * v, x * y * v - z * s, x * z * v + y * s,
+            y * x * v + z * s, c + y * y * v, y * z * v - x * s,
+            z * x * v - y * s, z * y * v + x * s, c + z * z * v)
+        rots[i, 0, 0], rots[i, 0, 1], rots[i, 0, 2] = r00, r01, r02
+        rots[i, 1, 0], rots[i, 1, 1], rots[i, 1, 2] = r10, r11, r12
+        rots[i, 2, 0], rots[i, 2, 1], rots[i, 2, 2] = r20, r21, r22
+    t0, t1, t2 = tip_xyz[0], tip_xyz[1], tip_xyz[2]
+    tip[0] = p0 + (r00 * t0 + r01 * t1 + r02 * t2)
+    tip[1] = p1 + (r10 * t0 + r11 * t1 + r12 * t2)
+    tip[2] = p2 + (r20 * t0 + r21 * t1 + r22 * t2)
+
+
+@njit(cache=True, error_model="numpy")
+def bodies_into(P, W):
+    """World COMs ``c_i = o_i + R_i c_i^l`` and inertias ``R_i I_i R_iᵀ`` (in the order of
+    :func:`world_inertia`) from the frames in ``W``."""
+    com, inertia = P.com, P.inertia
+    origins, rots, coms, inertias = W.origins, W.rots, W.coms, W.inertias
+    for i in range(com.shape[0]):
+        r00, r01, r02 = rots[i, 0, 0], rots[i, 0, 1], rots[i, 0, 2]
+        r10, r11, r12 = rots[i, 1, 0], rots[i, 1, 1], rots[i, 1, 2]
+        r20, r21, r22 = rots[i, 2, 0], rots[i, 2, 1], rots[i, 2, 2]
+        c0, c1, c2 = com[i, 0], com[i, 1], com[i, 2]
+        coms[i, 0] = origins[i, 0] + (r00 * c0 + r01 * c1 + r02 * c2)
+        coms[i, 1] = origins[i, 1] + (r10 * c0 + r11 * c1 + r12 * c2)
+        coms[i, 2] = origins[i, 2] + (r20 * c0 + r21 * c1 + r22 * c2)
+        t00, t01, t02, t10, t11, t12, t20, t21, t22 = _mul33(
+            r00, r01, r02, r10, r11, r12, r20, r21, r22,
+            inertia[i, 0, 0], inertia[i, 0, 1], inertia[i, 0, 2], inertia[i, 1, 0],
+            inertia[i, 1, 1], inertia[i, 1, 2], inertia[i, 2, 0], inertia[i, 2, 1],
+            inertia[i, 2, 2])
+        (inertias[i, 0, 0], inertias[i, 0, 1], inertias[i, 0, 2], inertias[i, 1, 0],
+         inertias[i, 1, 1], inertias[i, 1, 2], inertias[i, 2, 0], inertias[i, 2, 1],
+         inertias[i, 2, 2]) = _mul33(t00, t01, t02, t10, t11, t12, t20, t21, t22,
+                                     r00, r10, r20, r01, r11, r21, r02, r12, r22)
+
+
+@njit(cache=True, error_model="numpy")
 def link_frames(P, q):
     """World placement of every joint frame and of the tool point.
 
@@ -99,23 +213,12 @@ def link_frames(P, q):
     tip_rot : (3, 3) tool frame rotation
     """
     n = q.shape[0]
-    origins = np.empty((n, 3))
-    axes = np.empty((n, 3))
-    rots = np.empty((n, 3, 3))
-    R = np.eye(3)
-    p = np.zeros(3)
-    for i in range(n):
-        p = p + matvec(R, P.joint_xyz[i])
-        Rj = matmul(R, P.joint_rot[i])
-        origins[i] = p
-        axes[i] = matvec(Rj, P.joint_axis[i])
-        R = matmul(Rj, _axis_rotation(P.joint_axis[i], q[i]))
-        rots[i] = R
-    tip = p + matvec(R, P.tip_xyz)
-    return origins, axes, rots, tip, matmul(R, P.tip_rot)
+    W = chain_work(n)
+    frames_into(P, q, W)
+    return W.origins, W.axes, W.rots, W.tip, matmul(W.rots[n - 1], P.tip_rot)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _com_world(P, origins, rots):
     n = origins.shape[0]
     c = np.empty((n, 3))
@@ -124,48 +227,90 @@ def _com_world(P, origins, rots):
     return c
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
+def _point_jacobian_into(origins, axes, p0, p1, p2, last, Jv):
+    """Linear velocity Jacobian of the point ``p`` of link ``last`` into ``Jv`` (3, n):
+    column ``j ≤ last`` is ``z_j × (p − o_j)``, the others zero."""
+    for j in range(origins.shape[0]):
+        if j <= last:
+            c0, c1, c2 = _cross3(axes[j, 0], axes[j, 1], axes[j, 2],
+                                 p0 - origins[j, 0], p1 - origins[j, 1], p2 - origins[j, 2])
+        else:
+            c0 = c1 = c2 = 0.0
+        Jv[0, j] = c0
+        Jv[1, j] = c1
+        Jv[2, j] = c2
+
+
+@njit(cache=True, error_model="numpy")
 def point_jacobian(origins, axes, point, last):
     """Linear velocity Jacobian (3, n) of a point attached to link ``last``."""
-    n = origins.shape[0]
-    Jv = np.zeros((3, n))
-    for j in range(last + 1):
-        Jv[:, j] = _cross(axes[j], point - origins[j])
+    Jv = np.zeros((3, origins.shape[0]))
+    _point_jacobian_into(origins, axes, point[0], point[1], point[2], last, Jv)
     return Jv
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def tip_jacobian_into(W):
+    """The tool point's linear Jacobian ``J_v`` into ``W.Jv`` (frames in ``W``)."""
+    tip, origins = W.tip, W.origins
+    _point_jacobian_into(origins, W.axes, tip[0], tip[1], tip[2], origins.shape[0] - 1, W.Jv)
+
+
+@njit(cache=True, error_model="numpy")
 def world_inertia(R, inertia):
     """``R I Rᵀ``: a link inertia expressed in the base frame."""
     return matmul(matmul(R, inertia), R.T.copy())
 
 
-@njit(cache=True)
-def mass_matrix(P, q):
-    """Inertia matrix ``H(q)`` of eq. (1), armature included.
+@njit(cache=True, error_model="numpy")
+def mass_matrix_into(P, W, H):
+    """Inertia matrix ``H(q)`` of eq. (1) into ``H`` from the frames and bodies in ``W``.
 
-    ``H_jk = Σ_{i ≥ j,k} m_i Jv_i[:, j]·Jv_i[:, k] + z_j · (I_i^w z_k)``.
+    ``H_jk = Σ_{i ≥ j,k} m_i Jv_i[:, j]·Jv_i[:, k] + z_j · (I_i^w z_k)``, armature on the
+    diagonal.
     """
-    n = q.shape[0]
-    origins, axes, rots, _, _ = link_frames(P, q)
-    coms = _com_world(P, origins, rots)
-    H = np.zeros((n, n))
+    # fields are read in place (W.axes[j, 0], ...): binding them to locals here makes numba
+    # keep reference counts it otherwise prunes
+    n = P.mass.shape[0]
     for j in range(n):
-        H[j, j] = P.armature[j]
+        for k in range(n):
+            H[j, k] = P.armature[j] if j == k else 0.0
     for i in range(n):
-        Jv = point_jacobian(origins, axes, coms[i], i)
-        Iw = world_inertia(rots[i], P.inertia[i])
+        # columns j ≤ i of link i's COM Jacobian (the others are zero and never read)
+        c0, c1, c2 = W.coms[i, 0], W.coms[i, 1], W.coms[i, 2]
         for j in range(i + 1):
-            Iz = matvec(Iw, axes[j])
+            W.Jc[0, j], W.Jc[1, j], W.Jc[2, j] = _cross3(
+                W.axes[j, 0], W.axes[j, 1], W.axes[j, 2],
+                c0 - W.origins[j, 0], c1 - W.origins[j, 1], c2 - W.origins[j, 2])
+        for j in range(i + 1):
+            z0, z1, z2 = W.axes[j, 0], W.axes[j, 1], W.axes[j, 2]
+            Iz0 = W.inertias[i, 0, 0] * z0 + W.inertias[i, 0, 1] * z1 + W.inertias[i, 0, 2] * z2
+            Iz1 = W.inertias[i, 1, 0] * z0 + W.inertias[i, 1, 1] * z1 + W.inertias[i, 1, 2] * z2
+            Iz2 = W.inertias[i, 2, 0] * z0 + W.inertias[i, 2, 1] * z1 + W.inertias[i, 2, 2] * z2
             for k in range(j, i + 1):
-                v = P.mass[i] * dot(Jv[:, j], Jv[:, k]) + dot(axes[k], Iz)
-                H[j, k] += v
-                if k != j:
-                    H[k, j] += v
+                H[j, k] += (P.mass[i] * (W.Jc[0, j] * W.Jc[0, k] + W.Jc[1, j] * W.Jc[1, k]
+                                         + W.Jc[2, j] * W.Jc[2, k])
+                            + (W.axes[k, 0] * Iz0 + W.axes[k, 1] * Iz1 + W.axes[k, 2] * Iz2))
+    # the lower triangle received the same sums in the same order: mirror it
+    for j in range(n):
+        for k in range(j + 1, n):
+            H[k, j] = H[j, k]
+
+
+@njit(cache=True, error_model="numpy")
+def mass_matrix(P, q):
+    """Inertia matrix ``H(q)`` of eq. (1), armature included (see :func:`mass_matrix_into`)."""
+    n = q.shape[0]
+    W = chain_work(n)
+    frames_into(P, q, W)
+    bodies_into(P, W)
+    H = np.empty((n, n))
+    mass_matrix_into(P, W, H)
     return H
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def mass_matrix_derivatives(P, q):
     """Analytic partial derivatives ``dH[k] = ∂H/∂q_k`` (n, n, n).
 
@@ -208,7 +353,7 @@ def mass_matrix_derivatives(P, q):
     return dH
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def coriolis_from_derivatives(dH, qd):
     """Christoffel-form ``C(q, q̇)`` from ``∂H/∂q`` (Property 2.2 holds by construction).
 
@@ -225,146 +370,272 @@ def coriolis_from_derivatives(dH, qd):
     return C
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def coriolis_matrix(P, q, qd):
     """Coriolis/centripetal matrix ``C(q, q̇)`` in Christoffel form."""
     return coriolis_from_derivatives(mass_matrix_derivatives(P, q), qd)
 
 
-@njit(cache=True)
-def inverse_dynamics(P, q, qd, qdd):
-    """Recursive Newton-Euler: ``H q̈ + C q̇ + g`` (no friction), in the base frame.
+@njit(cache=True, error_model="numpy")
+def newton_euler_into(P, W, qd, qdd, damped, tau):
+    """Recursive Newton-Euler ``H q̈ + C q̇ + g`` (``+ D q̇`` when ``damped``) into ``tau``,
+    from the frames and bodies in ``W``.
 
     Gravity enters as a base acceleration ``−g``; the forward pass propagates angular and
     origin accelerations, the backward pass the link wrenches about each joint origin.
     """
-    n = q.shape[0]
-    origins, axes, rots, _, _ = link_frames(P, q)
-    coms = _com_world(P, origins, rots)
-    forces = np.zeros((n, 3))
-    moments = np.zeros((n, 3))
-    w = np.zeros(3)
-    wd = np.zeros(3)
-    a = -P.gravity.copy()
-    prev = origins[0]
+    mass, armature, gravity, damping = P.mass, P.armature, P.gravity, P.damping
+    o, z, com, Iw, F, Mo = W.origins, W.axes, W.coms, W.inertias, W.forces, W.moments
+    n = qd.shape[0]
+    w0 = w1 = w2 = 0.0  # ω
+    e0 = e1 = e2 = 0.0  # ω̇
+    a0, a1, a2 = -gravity[0], -gravity[1], -gravity[2]  # origin acceleration
     for i in range(n):
-        d = origins[i] - prev
-        a = a + _cross(wd, d) + _cross(w, _cross(w, d))
-        w_new = w + axes[i] * qd[i]
-        wd = wd + axes[i] * qdd[i] + _cross(w, axes[i]) * qd[i]
-        w = w_new
-        r = coms[i] - origins[i]
-        ac = a + _cross(wd, r) + _cross(w, _cross(w, r))
-        Iw = world_inertia(rots[i], P.inertia[i])
-        forces[i] = P.mass[i] * ac
-        moments[i] = matvec(Iw, wd) + _cross(w, matvec(Iw, w)) + _cross(r, forces[i])
-        prev = origins[i]
-    tau = np.zeros(n)
-    f = np.zeros(3)
-    m = np.zeros(3)
-    for i in range(n - 1, -1, -1):
-        if i < n - 1:
-            m = m + _cross(origins[i + 1] - origins[i], f)
-        f = f + forces[i]
-        m = m + moments[i]
-        tau[i] = dot(m, axes[i]) + P.armature[i] * qdd[i]
+        prev = max(i - 1, 0)  # the base link sees no lever from the previous origin
+        d0, d1, d2 = o[i, 0] - o[prev, 0], o[i, 1] - o[prev, 1], o[i, 2] - o[prev, 2]
+        x0, x1, x2 = _cross3(e0, e1, e2, d0, d1, d2)
+        y0, y1, y2 = _cross3(w0, w1, w2, d0, d1, d2)
+        y0, y1, y2 = _cross3(w0, w1, w2, y0, y1, y2)
+        a0, a1, a2 = a0 + x0 + y0, a1 + x1 + y1, a2 + x2 + y2
+        # ω̇ ← ω̇ + z q̈ + (ω × z) q̇ with the ω of the parent, then ω ← ω + z q̇
+        x0, x1, x2 = _cross3(w0, w1, w2, z[i, 0], z[i, 1], z[i, 2])
+        e0 = e0 + z[i, 0] * qdd[i] + x0 * qd[i]
+        e1 = e1 + z[i, 1] * qdd[i] + x1 * qd[i]
+        e2 = e2 + z[i, 2] * qdd[i] + x2 * qd[i]
+        w0 = w0 + z[i, 0] * qd[i]
+        w1 = w1 + z[i, 1] * qd[i]
+        w2 = w2 + z[i, 2] * qd[i]
+        # COM acceleration and the link wrench
+        r0, r1, r2 = com[i, 0] - o[i, 0], com[i, 1] - o[i, 1], com[i, 2] - o[i, 2]
+        x0, x1, x2 = _cross3(e0, e1, e2, r0, r1, r2)
+        y0, y1, y2 = _cross3(w0, w1, w2, r0, r1, r2)
+        y0, y1, y2 = _cross3(w0, w1, w2, y0, y1, y2)
+        m = mass[i]
+        f0, f1, f2 = m * (a0 + x0 + y0), m * (a1 + x1 + y1), m * (a2 + x2 + y2)
+        F[i, 0] = f0
+        F[i, 1] = f1
+        F[i, 2] = f2
+        u0 = Iw[i, 0, 0] * w0 + Iw[i, 0, 1] * w1 + Iw[i, 0, 2] * w2
+        u1 = Iw[i, 1, 0] * w0 + Iw[i, 1, 1] * w1 + Iw[i, 1, 2] * w2
+        u2 = Iw[i, 2, 0] * w0 + Iw[i, 2, 1] * w1 + Iw[i, 2, 2] * w2
+        x0, x1, x2 = _cross3(w0, w1, w2, u0, u1, u2)
+        y0, y1, y2 = _cross3(r0, r1, r2, f0, f1, f2)
+        Mo[i, 0] = (Iw[i, 0, 0] * e0 + Iw[i, 0, 1] * e1 + Iw[i, 0, 2] * e2) + x0 + y0
+        Mo[i, 1] = (Iw[i, 1, 0] * e0 + Iw[i, 1, 1] * e1 + Iw[i, 1, 2] * e2) + x1 + y1
+        Mo[i, 2] = (Iw[i, 2, 0] * e0 + Iw[i, 2, 1] * e1 + Iw[i, 2, 2] * e2) + x2 + y2
+    # backward pass; the last link (peeled off) carries no child wrench
+    last = n - 1
+    f0, f1, f2 = 0.0 + F[last, 0], 0.0 + F[last, 1], 0.0 + F[last, 2]
+    m0, m1, m2 = 0.0 + Mo[last, 0], 0.0 + Mo[last, 1], 0.0 + Mo[last, 2]
+    tau[last] = (m0 * z[last, 0] + m1 * z[last, 1] + m2 * z[last, 2]) + armature[last] * qdd[last]
+    for i in range(n - 2, -1, -1):
+        x0, x1, x2 = _cross3(o[i + 1, 0] - o[i, 0], o[i + 1, 1] - o[i, 1],
+                             o[i + 1, 2] - o[i, 2], f0, f1, f2)
+        m0, m1, m2 = m0 + x0, m1 + x1, m2 + x2
+        f0, f1, f2 = f0 + F[i, 0], f1 + F[i, 1], f2 + F[i, 2]
+        m0, m1, m2 = m0 + Mo[i, 0], m1 + Mo[i, 1], m2 + Mo[i, 2]
+        tau[i] = (m0 * z[i, 0] + m1 * z[i, 1] + m2 * z[i, 2]) + armature[i] * qdd[i]
+    if damped:
+        for i in range(n):
+            tau[i] = tau[i] + damping[i] * qd[i]
+
+
+@njit(cache=True, error_model="numpy")
+def inverse_dynamics_into(P, W, qd, qdd, tau):
+    """Recursive Newton-Euler ``H q̈ + C q̇ + g`` (no friction) into ``tau`` (frames and
+    bodies in ``W``; see :func:`newton_euler_into`)."""
+    newton_euler_into(P, W, qd, qdd, False, tau)
+
+
+@njit(cache=True, error_model="numpy")
+def nonlinear_effects_into(P, W, qd, out):
+    """``N(q, q̇) = C(q, q̇) q̇ + D q̇ + g(q)`` of eq. (9) into ``out`` (frames, bodies in W)."""
+    newton_euler_into(P, W, qd, W.zero, True, out)
+
+
+@njit(cache=True, error_model="numpy")
+def _dynamics_work(P, q):
+    """A fresh workspace with the frames and bodies at ``q``."""
+    W = chain_work(q.shape[0])
+    frames_into(P, q, W)
+    bodies_into(P, W)
+    return W
+
+
+@njit(cache=True, error_model="numpy")
+def inverse_dynamics(P, q, qd, qdd):
+    """Recursive Newton-Euler: ``H q̈ + C q̇ + g`` (no friction), in the base frame."""
+    tau = np.empty(q.shape[0])
+    newton_euler_into(P, _dynamics_work(P, q), qd, qdd, False, tau)
     return tau
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def gravity_torque(P, q):
     """Gravity vector ``g(q)`` of eq. (1) (the torque that gravity must be balanced by)."""
     zero = np.zeros(q.shape[0])
     return inverse_dynamics(P, q, zero, zero)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def nonlinear_effects(P, q, qd):
     """``N(q, q̇) = C(q, q̇) q̇ + D q̇ + g(q)`` of eq. (9), by Newton-Euler."""
-    return inverse_dynamics(P, q, qd, np.zeros(q.shape[0])) + P.damping * qd
+    W = _dynamics_work(P, q)
+    out = np.empty(q.shape[0])
+    newton_euler_into(P, W, qd, W.zero, True, out)
+    return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def potential_energy(P, q):
     """Gravitational potential energy ``−Σ m_i g·c_i``."""
-    origins, _axes, rots, _, _ = link_frames(P, q)
-    coms = _com_world(P, origins, rots)
+    W = _dynamics_work(P, q)
     u = 0.0
     for i in range(q.shape[0]):
-        u -= P.mass[i] * dot(P.gravity, coms[i])
+        u -= P.mass[i] * (P.gravity[0] * W.coms[i, 0] + P.gravity[1] * W.coms[i, 1]
+                          + P.gravity[2] * W.coms[i, 2])
     return u
 
 
-@njit(cache=True)
-def forward_kinematics(P, q):
-    """Task coordinates ``x(q)`` (eq. (3)): tip position rows and planar angle rows."""
+@njit(cache=True, error_model="numpy")
+def task_coordinates_from(P, W, q, x):
+    """Task coordinates ``x(q)`` (eq. (3)) into ``x`` from the frames in ``W``."""
+    rows, offset, sign, tip = P.task_rows, P.angle_offset, P.angle_sign, W.tip
     n = q.shape[0]
-    _, _, _, tip, _ = link_frames(P, q)
-    x = np.empty(n)
     for r in range(n):
-        code = P.task_rows[r]
+        code = rows[r]
         if code < 3:
             x[r] = tip[code]
         else:
-            x[r] = P.angle_offset[r] + dot(P.angle_sign[r], q)
+            s = 0.0
+            for j in range(n):
+                s += sign[r, j] * q[j]
+            x[r] = offset[r] + s
+
+
+@njit(cache=True, error_model="numpy")
+def forward_kinematics(P, q):
+    """Task coordinates ``x(q)`` (eq. (3)): tip position rows and planar angle rows."""
+    W = chain_work(q.shape[0])
+    frames_into(P, q, W)
+    x = np.empty(q.shape[0])
+    task_coordinates_from(P, W, q, x)
     return x
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def tip_position(P, q):
     """World position (3,) of the tool point."""
-    _, _, _, tip, _ = link_frames(P, q)
-    return tip
+    W = chain_work(q.shape[0])
+    frames_into(P, q, W)
+    return W.tip
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def task_jacobian_from(P, W, J):
+    """Analytic Jacobian ``J(q)`` of eq. (4) into ``J`` from ``W.Jv`` (the tip Jacobian)."""
+    rows, sign, Jv = P.task_rows, P.angle_sign, W.Jv
+    n = J.shape[0]
+    for r in range(n):
+        code = rows[r]
+        for j in range(n):
+            J[r, j] = Jv[code, j] if code < 3 else sign[r, j]
+
+
+@njit(cache=True, error_model="numpy")
 def jacobian(P, q):
     """Analytic Jacobian ``J(q) = ∂x/∂q`` of eq. (4) (n, n)."""
     n = q.shape[0]
-    origins, axes, _, tip, _ = link_frames(P, q)
-    Jv = point_jacobian(origins, axes, tip, n - 1)
+    W = chain_work(n)
+    frames_into(P, q, W)
+    tip_jacobian_into(W)
     J = np.empty((n, n))
-    for r in range(n):
-        code = P.task_rows[r]
-        if code < 3:
-            J[r] = Jv[code]
-        else:
-            J[r] = P.angle_sign[r]
+    task_jacobian_from(P, W, J)
     return J
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
+def _acceleration_bias(origins, axes, p0, p1, p2, v0, v1, v2, qd):
+    """World acceleration of the point ``p`` (velocity ``v``) of the last link at ``q̈ = 0``.
+
+    Uses ``d/dt (z_j × (p − o_j)) = ż_j × (p − o_j) + z_j × (ṗ − ȯ_j)`` with
+    ``ż_j = ω_{j−1} × z_j``. Returns the three components.
+    """
+    w0 = w1 = w2 = 0.0
+    acc0 = acc1 = acc2 = 0.0
+    for j in range(qd.shape[0]):
+        # ȯ_j, the velocity of joint j's origin
+        od0 = od1 = od2 = 0.0
+        for k in range(j):
+            c0, c1, c2 = _cross3(axes[k, 0], axes[k, 1], axes[k, 2], origins[j, 0] - origins[k, 0],
+                                 origins[j, 1] - origins[k, 1], origins[j, 2] - origins[k, 2])
+            od0 += c0 * qd[k]
+            od1 += c1 * qd[k]
+            od2 += c2 * qd[k]
+        zd0, zd1, zd2 = _cross3(w0, w1, w2, axes[j, 0], axes[j, 1], axes[j, 2])
+        c0, c1, c2 = _cross3(zd0, zd1, zd2, p0 - origins[j, 0], p1 - origins[j, 1],
+                             p2 - origins[j, 2])
+        d0, d1, d2 = _cross3(axes[j, 0], axes[j, 1], axes[j, 2], v0 - od0, v1 - od1, v2 - od2)
+        acc0 += (c0 + d0) * qd[j]
+        acc1 += (c1 + d1) * qd[j]
+        acc2 += (c2 + d2) * qd[j]
+        w0 = w0 + axes[j, 0] * qd[j]
+        w1 = w1 + axes[j, 1] * qd[j]
+        w2 = w2 + axes[j, 2] * qd[j]
+    return acc0, acc1, acc2
+
+
+@njit(cache=True, error_model="numpy")
+def tip_velocity(W, qd):
+    """The tool point velocity ``ṗ = J_v q̇`` (three components) from ``W.Jv``."""
+    Jv = W.Jv
+    v0 = v1 = v2 = 0.0
+    for k in range(qd.shape[0]):
+        v0 += Jv[0, k] * qd[k]
+        v1 += Jv[1, k] * qd[k]
+        v2 += Jv[2, k] * qd[k]
+    return v0, v1, v2
+
+
+@njit(cache=True, error_model="numpy")
+def tip_acceleration_bias(W, v0, v1, v2, qd):
+    """``J̇_v q̇`` of the tool point (three components), its velocity ``v`` given."""
+    tip = W.tip
+    return _acceleration_bias(W.origins, W.axes, tip[0], tip[1], tip[2], v0, v1, v2, qd)
+
+
+@njit(cache=True, error_model="numpy")
 def point_acceleration_bias(origins, axes, point, qd):
     """World acceleration (3,) of a point of the last link at ``q̈ = 0`` (``J̇_v q̇``).
 
     Uses ``d/dt (z_j × (p − o_j)) = ż_j × (p − o_j) + z_j × (ṗ − ȯ_j)`` with
     ``ż_j = ω_{j−1} × z_j``.
     """
-    n = qd.shape[0]
-    point_vel = np.zeros(3)
-    for k in range(n):
-        point_vel += _cross(axes[k], point - origins[k]) * qd[k]
-    w = np.zeros(3)
-    acc = np.zeros(3)
-    for j in range(n):
-        odot = np.zeros(3)
-        for k in range(j):
-            odot += _cross(axes[k], origins[j] - origins[k]) * qd[k]
-        zdot = _cross(w, axes[j])
-        acc += (_cross(zdot, point - origins[j]) + _cross(axes[j], point_vel - odot)) * qd[j]
-        w = w + axes[j] * qd[j]
+    v0 = v1 = v2 = 0.0
+    for k in range(qd.shape[0]):
+        c0, c1, c2 = _cross3(axes[k, 0], axes[k, 1], axes[k, 2], point[0] - origins[k, 0],
+                             point[1] - origins[k, 1], point[2] - origins[k, 2])
+        v0 += c0 * qd[k]
+        v1 += c1 * qd[k]
+        v2 += c2 * qd[k]
+    acc = np.empty(3)
+    acc[0], acc[1], acc[2] = _acceleration_bias(origins, axes, point[0], point[1], point[2],
+                                                v0, v1, v2, qd)
     return acc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def jacobian_dot_qd(P, q, qd):
     """``J̇(q, q̇) q̇``: the task acceleration at ``q̈ = 0``.
 
     Angle rows are linear in ``q``, so their term is zero.
     """
     n = q.shape[0]
-    origins, axes, _, tip, _ = link_frames(P, q)
-    acc = point_acceleration_bias(origins, axes, tip, qd)
+    W = chain_work(n)
+    frames_into(P, q, W)
+    tip_jacobian_into(W)
+    v0, v1, v2 = tip_velocity(W, qd)
+    acc = tip_acceleration_bias(W, v0, v1, v2, qd)
     out = np.zeros(n)
     for r in range(n):
         code = P.task_rows[r]
@@ -373,32 +644,57 @@ def jacobian_dot_qd(P, q, qd):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def manipulability(P, q):
     """Yoshikawa manipulability ``|det J(q)|`` of the square analytic Jacobian."""
     return abs(np.linalg.det(jacobian(P, q)))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
+def inverse_kinematics_into(P, W, x, q, tol, max_iter, J, err, dq):
+    """:func:`inverse_kinematics_newton` in place: ``q`` holds the start on entry and the
+    result on return; ``W`` holds the frames at the returned ``q``. ``J`` (n, n), ``err``
+    and ``dq`` (n,) are scratch.
+
+    Returns ``(residual_norm, iterations)``.
+    """
+    n = q.shape[0]
+    res = np.inf
+    it = 0
+    for it in range(max_iter):
+        frames_into(P, q, W)
+        task_coordinates_from(P, W, q, err)
+        for r in range(n):
+            err[r] = x[r] - err[r]
+        res = np.sqrt(dot(err, err))
+        if res < tol:
+            return res, it
+        tip_jacobian_into(W)
+        task_jacobian_from(P, W, J)
+        copy_vector(err, dq)
+        solve_inplace(J, dq)
+        # a bounded step keeps far-away targets from jumping to another branch
+        step = np.sqrt(dot(dq, dq))
+        if step > 0.5:
+            for i in range(n):
+                dq[i] *= 0.5 / step
+        for i in range(n):
+            q[i] = q[i] + dq[i]
+    frames_into(P, q, W)
+    task_coordinates_from(P, W, q, err)
+    for r in range(n):
+        err[r] = x[r] - err[r]
+    return np.sqrt(dot(err, err)), it + 1
+
+
+@njit(cache=True, error_model="numpy")
 def inverse_kinematics_newton(P, x, q0, tol, max_iter):
     """Task-space Newton iteration from ``q0`` (the branch of ``q0`` is kept).
 
     Returns ``(q, residual_norm, iterations)``; the caller decides what a failure means.
     """
+    n = q0.shape[0]
     q = q0.copy()
-    res = np.inf
-    it = 0
-    for it in range(max_iter):
-        err = x - forward_kinematics(P, q)
-        res = np.sqrt(dot(err, err))
-        if res < tol:
-            return q, res, it
-        J = jacobian(P, q)
-        dq = solve(J, err)
-        # a bounded step keeps far-away targets from jumping to another branch
-        step = np.sqrt(dot(dq, dq))
-        if step > 0.5:
-            dq *= 0.5 / step
-        q = q + dq
-    err = x - forward_kinematics(P, q)
-    return q, np.sqrt(dot(err, err)), it + 1
+    res, it = inverse_kinematics_into(P, chain_work(n), x, q, tol, max_iter, np.empty((n, n)),
+                                      np.empty(n), np.empty(n))
+    return q, res, it

@@ -12,14 +12,57 @@ twice-differentiated constraint ``J_φ q̈ + J̇_φ q̇ = −2α φ̇ − β² �
 
 from __future__ import annotations
 
+import numpy as np
 from numba import njit
 
 from palpate.robots import chain
-from palpate.small import dot, matvec, quad, solve, tmatvec
-from palpate.surfaces import surface_eval
+from palpate.small import copy_matrix, copy_vector, dot, solve2_inplace, solve_inplace
+from palpate.surfaces import surface_eval_into
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def constraint_jacobian_into(Jv, normal, J_phi):
+    """``J_φ = nᵀ J_v`` (eq. (4) with ``‖J_φx‖ = 1``) into ``J_phi``."""
+    for j in range(J_phi.shape[0]):
+        J_phi[j] = Jv[0, j] * normal[0] + Jv[1, j] * normal[1] + Jv[2, j] * normal[2]
+
+
+@njit(cache=True, error_model="numpy")
+def surface_position_into(S, W, normal, hess, J_phi):
+    """Position-level constraint terms at the frames of ``W`` (tip Jacobian in ``W.Jv``).
+
+    Writes the outward unit normal ``n`` (3,), the distance Hessian ``∇²φ`` (3, 3) and
+    ``J_φ = nᵀ J_v`` (n,); returns ``φ`` at the tool point.
+    """
+    phi = surface_eval_into(S, W.tip, normal, hess)
+    constraint_jacobian_into(W.Jv, normal, J_phi)
+    return phi
+
+
+@njit(cache=True, error_model="numpy")
+def surface_velocity(W, normal, hess, J_phi, qd):
+    """Velocity-level constraint terms ``(φ̇, J̇_φ q̇)`` with the position terms given.
+
+    ``φ̇ = J_φ q̇`` and ``J̇_φ q̇ = ṗᵀ ∇²φ ṗ + nᵀ J̇_v q̇`` (``ṗ = J_v q̇``).
+    """
+    Jv, tip = W.Jv, W.tip
+    v0 = v1 = v2 = 0.0
+    phidot = 0.0
+    for k in range(qd.shape[0]):
+        v0 += Jv[0, k] * qd[k]
+        v1 += Jv[1, k] * qd[k]
+        v2 += Jv[2, k] * qd[k]
+        phidot += J_phi[k] * qd[k]
+    b0, b1, b2 = chain._acceleration_bias(W.origins, W.axes, tip[0], tip[1], tip[2], v0, v1, v2,
+                                          qd)
+    hv0 = hess[0, 0] * v0 + hess[0, 1] * v1 + hess[0, 2] * v2
+    hv1 = hess[1, 0] * v0 + hess[1, 1] * v1 + hess[1, 2] * v2
+    hv2 = hess[2, 0] * v0 + hess[2, 1] * v1 + hess[2, 2] * v2
+    curvature = v0 * hv0 + v1 * hv1 + v2 * hv2
+    return phidot, curvature + (normal[0] * b0 + normal[1] * b1 + normal[2] * b2)
+
+
+@njit(cache=True, error_model="numpy")
 def surface_terms(R, S, q, qd):
     """Constraint quantities at ``(q, q̇)``.
 
@@ -32,34 +75,68 @@ def surface_terms(R, S, q, qd):
     phidot : float ``J_φ q̇``.
     Jdot_phi_qd : float ``J̇_φ q̇ = ṗᵀ ∇²φ ṗ + nᵀ J̇_v q̇``.
     """
-    n = q.shape[0]
-    origins, axes, _, tip, _ = chain.link_frames(R, q)
-    phi, normal, hess = surface_eval(S, tip)
-    Jv = chain.point_jacobian(origins, axes, tip, n - 1)
-    J_phi = tmatvec(Jv, normal)
-    pdot = matvec(Jv, qd)
-    acc_bias = chain.point_acceleration_bias(origins, axes, tip, qd)
-    return phi, normal, J_phi, dot(J_phi, qd), quad(pdot, hess, pdot) + dot(normal, acc_bias)
+    W = chain.chain_work(q.shape[0])
+    chain.frames_into(R, q, W)
+    chain.tip_jacobian_into(W)
+    normal = np.empty(3)
+    hess = np.empty((3, 3))
+    J_phi = np.empty(q.shape[0])
+    phi = surface_position_into(S, W, normal, hess, J_phi)
+    phidot, jdqd = surface_velocity(W, normal, hess, J_phi, qd)
+    return phi, normal, J_phi, phidot, jdqd
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
+def contact_solve_into(H, h, tau, J_phi, Jdot_phi_qd, phi, phidot, alpha, beta, M, g, qdd):
+    """:func:`contact_solve` into ``qdd`` with scratch ``M`` (n, n) and ``g`` (n,); returns λ.
+
+    On return ``g`` holds ``H⁻¹ J_φᵀ``. Inlined into its callers, which keeps them free
+    of calls.
+    """
+    n = qdd.shape[0]
+    copy_matrix(H, M)
+    for i in range(n):
+        qdd[i] = tau[i] - h[i]
+        g[i] = J_phi[i]
+    solve2_inplace(M, qdd, g)  # qdd ← H⁻¹(τ − h), g ← H⁻¹ J_φᵀ
+    inertia = dot(J_phi, g)
+    lam = -(dot(J_phi, qdd) + Jdot_phi_qd + 2.0 * alpha * phidot + beta * beta * phi) / inertia
+    for i in range(n):
+        qdd[i] = qdd[i] + g[i] * lam
+    return lam
+
+
+@njit(cache=True, error_model="numpy")
 def contact_solve(H, h, tau, J_phi, Jdot_phi_qd, phi, phidot, alpha, beta):
     """Constrained acceleration and multiplier: ``(H, h, τ, J_φ, J̇_φq̇, ...) -> (q̈, λ)``.
 
     Satisfies ``H q̈ + h = τ + J_φᵀ λ`` and ``J_φ q̈ = −J̇_φ q̇ − 2α φ̇ − β² φ``.
     """
-    Hinv_f = solve(H, tau - h)
-    Hinv_Jt = solve(H, J_phi)
-    inertia = dot(J_phi, Hinv_Jt)
-    lam = -(dot(J_phi, Hinv_f) + Jdot_phi_qd + 2.0 * alpha * phidot + beta * beta * phi) / inertia
-    return Hinv_f + Hinv_Jt * lam, lam
+    n = h.shape[0]
+    qdd = np.empty(n)
+    lam = contact_solve_into(H, h, tau, J_phi, Jdot_phi_qd, phi, phidot, alpha, beta,
+                             np.empty((n, n)), np.empty(n), qdd)
+    return qdd, lam
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def impact_map_into(H, J_phi, qd, M, g, out):
+    """:func:`impact_map` into ``out`` (may be ``qd`` itself) with scratch ``M``, ``g``."""
+    copy_matrix(H, M)
+    copy_vector(J_phi, g)
+    solve_inplace(M, g)  # H⁻¹ J_φᵀ
+    scale = dot(J_phi, qd) / dot(J_phi, g)
+    for i in range(qd.shape[0]):
+        out[i] = qd[i] - g[i] * scale
+
+
+@njit(cache=True, error_model="numpy")
 def impact_map(H, J_phi, qd):
     """Inelastic impact ``q̇⁺ = (I − H⁻¹J_φᵀ(J_φH⁻¹J_φᵀ)⁻¹J_φ) q̇⁻``.
 
     Zeroes the normal tool velocity and changes the momentum ``H q̇`` only along ``J_φᵀ``.
     """
-    Hinv_Jt = solve(H, J_phi)
-    return qd - Hinv_Jt * (dot(J_phi, qd) / dot(J_phi, Hinv_Jt))
+    n = qd.shape[0]
+    out = np.empty(n)
+    impact_map_into(H, J_phi, qd, np.empty((n, n)), np.empty(n), out)
+    return out

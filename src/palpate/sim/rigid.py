@@ -10,6 +10,13 @@ Unilateral contact: when the multiplier turns negative the tool leaves the surfa
 ``on_separation = STOP`` the rollout stops and reports it; with ``FREE`` the plant continues
 in free motion, detects re-contact (``φ ≤ 0`` at the end of a substep), projects onto the
 surface and applies the inelastic impact map.
+
+Speed: the compiled loop keeps the state in a :class:`PlantWork` and updates it in place.
+Everything of eq. (1)-(2) that does not depend on τ (``H``, ``h``, the contact terms) is
+evaluated once per state and kept with it: the first RK4 stage of a substep, the
+separation check before it and the multiplier logged after it all reuse that evaluation,
+and the last projection step's frames and ``H`` are those of the new state. The public
+functions below are wrappers around the same kernels and give bit-identical results.
 """
 
 from __future__ import annotations
@@ -20,16 +27,26 @@ import numpy as np
 from numba import njit
 
 from palpate.robots import chain
-from palpate.robots.chain import ChainParams
-from palpate.sim.contact import contact_solve, impact_map, surface_terms
-from palpate.small import dot, solve
-from palpate.surfaces import SurfaceParams
+from palpate.robots.chain import ChainParams, ChainWork
+from palpate.sim.contact import (
+    constraint_jacobian_into,
+    contact_solve_into,
+    impact_map_into,
+    surface_velocity,
+)
+from palpate.small import copy_matrix, copy_vector, dot, solve_inplace
+from palpate.surfaces import SurfaceParams, surface_eval_into
 
 STOP = 0
 FREE = 1
 
 FREE_MOTION = 0
 IN_CONTACT = 1
+
+# entries of PlantWork.terms
+PHI = 0
+PHIDOT = 1
+JDOT_PHI_QD = 2
 
 
 class RigidPlantParams(NamedTuple):
@@ -53,97 +70,315 @@ class PlantState(NamedTuple):
     contact: int  # IN_CONTACT or FREE_MOTION
 
 
-@njit(cache=True)
+class PlantWork(NamedTuple):
+    """The plant state, updated in place, with its evaluation and the integrator's scratch.
+
+    ``chain`` .. ``terms`` hold the τ-independent terms of eq. (1)-(2) at the last
+    evaluated state (see :func:`evaluate_into`); ``phidot`` and ``J̇_φ q̇`` in ``terms`` are
+    valid only when that evaluation was in contact.
+    """
+
+    q: np.ndarray  # (n,) joint positions
+    qd: np.ndarray  # (n,) joint velocities
+    tau: np.ndarray  # (n,) held torque, saturated
+    chain: ChainWork  # frames and bodies at the evaluated configuration
+    H: np.ndarray  # (n, n) inertia matrix
+    h: np.ndarray  # (n,) N(q, q̇)
+    normal: np.ndarray  # (3,) outward unit normal at the tool point
+    hess: np.ndarray  # (3, 3) distance Hessian at the tool point
+    J_phi: np.ndarray  # (n,) constraint Jacobian nᵀ J_v
+    terms: np.ndarray  # (3,) φ, φ̇, J̇_φ q̇
+    M: np.ndarray  # (n, n) elimination scratch
+    g: np.ndarray  # (n,) H⁻¹ J_φᵀ scratch
+    a1: np.ndarray  # (n,) RK4: acceleration at the state
+    qs: np.ndarray  # (n,) RK4: stage positions
+    vs: np.ndarray  # (n,) RK4: stage velocities
+    acc: np.ndarray  # (n,) RK4: stage acceleration
+    sum_v: np.ndarray  # (n,) RK4: q̇ + 2 v2 + 2 v3 + v4 so far
+    sum_a: np.ndarray  # (n,) RK4: a1 + 2 a2 + 2 a3 + a4 so far
+
+
+@njit(cache=True, error_model="numpy")
+def plant_work(n):
+    """A zeroed :class:`PlantWork` for an ``n``-joint robot."""
+    return PlantWork(np.zeros(n), np.zeros(n), np.zeros(n), chain.chain_work(n),
+                     np.zeros((n, n)), np.zeros(n), np.zeros(3), np.zeros((3, 3)), np.zeros(n),
+                     np.zeros(3), np.zeros((n, n)), np.zeros(n), np.zeros(n), np.zeros(n),
+                     np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n))
+
+
+@njit(cache=True, error_model="numpy")
+def saturate_into(tau, limit, out):
+    """Clip each torque to ``±limit`` into ``out`` (NaN stays NaN, as in NumPy)."""
+    for i in range(tau.shape[0]):
+        v = tau[i]
+        if v < -limit[i]:
+            v = -limit[i]
+        elif v > limit[i]:
+            v = limit[i]
+        out[i] = v
+
+
+@njit(cache=True, error_model="numpy")
 def saturate(tau, limit):
     """Clip each torque to ``±limit``."""
-    return np.minimum(np.maximum(tau, -limit), limit)
+    out = np.empty(tau.shape[0])
+    saturate_into(tau, limit, out)
+    return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def _evaluate_position(P, W, q):
+    """Frames, bodies, ``H``, tip Jacobian and the surface position terms at ``q``; ``φ``.
+
+    (The sample loop, :func:`sample_step_into`, does the same inline: see its docstring.)
+    """
+    R, S, C = P.robot, P.surface, W.chain
+    chain.frames_into(R, q, C)
+    chain.bodies_into(R, C)
+    chain.mass_matrix_into(R, C, W.H)
+    chain.tip_jacobian_into(C)
+    phi = surface_eval_into(S, C.tip, W.normal, W.hess)
+    constraint_jacobian_into(C.Jv, W.normal, W.J_phi)
+    W.terms[PHI] = phi
+    return phi
+
+
+@njit(cache=True, error_model="numpy")
+def _evaluate_velocity(P, W, qd, contact):
+    """``h = N(q, q̇)`` and, in contact, ``φ̇``, ``J̇_φ q̇`` (position terms already in W)."""
+    C = W.chain
+    chain.newton_euler_into(P.robot, C, qd, C.zero, True, W.h)
+    if contact == IN_CONTACT:
+        W.terms[PHIDOT], W.terms[JDOT_PHI_QD] = surface_velocity(C, W.normal, W.hess, W.J_phi,
+                                                                 qd)
+
+
+@njit(cache=True, error_model="numpy")
+def evaluate_into(P, W, q, qd, contact):
+    """Everything of eq. (1)-(2) at ``(q, q̇)`` that does not depend on τ, into ``W``."""
+    _evaluate_position(P, W, q)
+    _evaluate_velocity(P, W, qd, contact)
+
+
+@njit(cache=True, error_model="numpy")
+def accelerations_from(P, W, tau, contact, qdd):
+    """:func:`accelerations` at the state evaluated in ``W``: ``q̈`` into ``qdd``; returns λ."""
+    return _accelerations(W.H, W.h, W.J_phi, W.terms, tau, contact, P.alpha, P.beta, W.M, W.g,
+                          qdd)
+
+
+@njit(cache=True, error_model="numpy")
+def _accelerations(H, h, J_phi, terms, tau, contact, alpha, beta, M, g, qdd):
+    """``q̈`` of eq. (1) into ``qdd`` and λ (0 in free motion) from the τ-independent terms."""
+    if contact == IN_CONTACT:
+        return contact_solve_into(H, h, tau, J_phi, terms[JDOT_PHI_QD], terms[PHI],
+                                  terms[PHIDOT], alpha, beta, M, g, qdd)
+    copy_matrix(H, M)
+    for i in range(qdd.shape[0]):
+        qdd[i] = tau[i] - h[i]
+    solve_inplace(M, qdd)
+    return 0.0
+
+
+@njit(cache=True, error_model="numpy")
 def accelerations(P, q, qd, tau, contact):
     """``(q̈, λ)`` of eq. (1): constrained when in contact, free (λ = 0) otherwise."""
-    H = chain.mass_matrix(P.robot, q)
-    h = chain.nonlinear_effects(P.robot, q, qd)
-    if contact == IN_CONTACT:
-        phi, _, J_phi, phidot, jdqd = surface_terms(P.robot, P.surface, q, qd)
-        return contact_solve(H, h, tau, J_phi, jdqd, phi, phidot, P.alpha, P.beta)
-    return solve(H, tau - h), 0.0
+    n = q.shape[0]
+    W = plant_work(n)
+    evaluate_into(P, W, q, qd, contact)
+    qdd = np.empty(n)
+    lam = accelerations_from(P, W, tau, contact, qdd)
+    return qdd, lam
 
 
-@njit(cache=True)
-def _rk4(P, q, qd, tau, contact, dt):
-    a1, _ = accelerations(P, q, qd, tau, contact)
-    q2 = q + 0.5 * dt * qd
-    v2 = qd + 0.5 * dt * a1
-    a2, _ = accelerations(P, q2, v2, tau, contact)
-    q3 = q + 0.5 * dt * v2
-    v3 = qd + 0.5 * dt * a2
-    a3, _ = accelerations(P, q3, v3, tau, contact)
-    q4 = q + dt * v3
-    v4 = qd + dt * a3
-    a4, _ = accelerations(P, q4, v4, tau, contact)
-    q_new = q + dt / 6.0 * (qd + 2.0 * v2 + 2.0 * v3 + v4)
-    qd_new = qd + dt / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-    return q_new, qd_new
+@njit(cache=True, error_model="numpy")
+def _project_into(P, W):
+    """:func:`project_onto_constraint` of ``(W.q, W.q̇)`` in place, ``W`` evaluated at the
+    position ``W.q`` on entry (:func:`_evaluate_position`) and at the projected one on
+    return."""
+    q, g, M, H, J_phi = W.q, W.g, W.M, W.H, W.J_phi
+    phi = W.terms[PHI]
+    for _ in range(3):
+        copy_matrix(H, M)
+        copy_vector(J_phi, g)
+        solve_inplace(M, g)
+        scale = phi / dot(J_phi, g)
+        for i in range(q.shape[0]):
+            q[i] = q[i] - g[i] * scale
+        converged = abs(phi) < 1e-14
+        phi = _evaluate_position(P, W, q)
+        if converged:
+            break
+    impact_map_into(H, J_phi, W.qd, M, g, W.qd)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def project_onto_constraint(P, q, qd):
     """Mass-weighted projection onto ``φ(q) = 0`` (Newton) and ``J_φ q̇ = 0``."""
-    for _ in range(3):
-        phi, _, J_phi, _, _ = surface_terms(P.robot, P.surface, q, qd)
-        H = chain.mass_matrix(P.robot, q)
-        Hinv_Jt = solve(H, J_phi)
-        q = q - Hinv_Jt * (phi / dot(J_phi, Hinv_Jt))
-        if abs(phi) < 1e-14:
-            break
-    H = chain.mass_matrix(P.robot, q)
-    _, _, J_phi, _, _ = surface_terms(P.robot, P.surface, q, qd)
-    return q, impact_map(H, J_phi, qd)
+    W = plant_work(q.shape[0])
+    copy_vector(q, W.q)
+    copy_vector(qd, W.qd)
+    _evaluate_position(P, W, W.q)
+    _project_into(P, W)
+    return W.q, W.qd
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def _load_into(P, W, state, tau):
+    """Copy a state and the saturated torque into ``W`` and evaluate it."""
+    copy_vector(state.q, W.q)
+    copy_vector(state.qd, W.qd)
+    saturate_into(tau, P.torque_limit, W.tau)
+    evaluate_into(P, W, W.q, W.qd, state.contact)
+
+
+@njit(cache=True, error_model="numpy")
 def plant_step(P, state, tau):
     """Advance one substep ``dt`` with the torque ``τ`` held; returns the new state."""
-    tau = saturate(tau, P.torque_limit)
-    q, qd = _rk4(P, state.q, state.qd, tau, state.contact, P.dt)
-    contact = state.contact
+    W = plant_work(state.q.shape[0])
+    _load_into(P, W, state, tau)
+    contact, _, _ = sample_step_into(P, W, state.contact, 1, False)
+    return PlantState(W.q, W.qd, contact)
+
+
+@njit(cache=True, error_model="numpy")
+def contact_force_from(P, W, contact):
+    """True multiplier λ at the state evaluated in ``W`` for the torque ``W.tau``."""
     if contact == IN_CONTACT:
-        if P.project:
-            q, qd = project_onto_constraint(P, q, qd)
-    else:
-        phi, _, _, _, _ = surface_terms(P.robot, P.surface, q, qd)
-        if phi <= 0.0:
-            # re-contact: the tool is put back on the surface, the impact is inelastic
-            q, qd = project_onto_constraint(P, q, qd)
-            contact = IN_CONTACT
-    return PlantState(q, qd, contact)
+        return accelerations_from(P, W, W.tau, contact, W.acc)
+    return 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def contact_force(P, state, tau):
     """True multiplier ``λ`` at the state for the held torque (0 in free motion)."""
-    tau = saturate(tau, P.torque_limit)
-    _, lam = accelerations(P, state.q, state.qd, tau, state.contact)
-    return lam
+    W = plant_work(state.q.shape[0])
+    _load_into(P, W, state, tau)
+    return contact_force_from(P, W, state.contact)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def sample_step_into(P, W, contact, substeps, check_separation):
+    """``substeps`` RK4 substeps of the state in ``W`` (evaluated there), torque ``W.tau``:
+    :func:`sample_step` in place (``check_separation``) or :func:`plant_step` (not).
+
+    One function on purpose: a numba function that calls others pays a reference-count
+    update per array of its NamedTuple arguments on every call (~0.25 µs for ``(P, W)``),
+    so the stages, the projection and the evaluations are loops here over leaf kernels
+    (:mod:`palpate.robots.chain`, :func:`surface_eval_into`) instead of nested calls. Each
+    *position evaluation* (frames, bodies, ``H``, ``J_v``, ``φ``, ``n``, ``∇²φ``, ``J_φ``)
+    and *velocity evaluation* (``h = N``, ``φ̇``, ``J̇_φ q̇``) is the one of
+    :func:`evaluate_into`.
+
+    With ``check_separation`` (a sample), a negative multiplier at the start of a substep
+    means separation (:func:`sample_step`); without (:func:`plant_step`), the contact mode
+    is kept. Returns ``(contact, lam, separated)`` with λ at the end (0 in free motion);
+    ``W`` ends evaluated at the new state (on a STOP separation, at the unchanged state).
+    """
+    R, S, C = P.robot, P.surface, W.chain
+    q, qd, tau = W.q, W.qd, W.tau
+    H, h, normal, hess, J_phi, terms, M, g = W.H, W.h, W.normal, W.hess, W.J_phi, W.terms, W.M, W.g
+    a1, qs, vs, acc, sum_v, sum_a = W.a1, W.qs, W.vs, W.acc, W.sum_v, W.sum_a
+    alpha, beta, dt = P.alpha, P.beta, P.dt
+    n = q.shape[0]
+    separated = False
+    for _ in range(substeps):
+        lam = _accelerations(H, h, J_phi, terms, tau, contact, alpha, beta, M, g, a1)
+        if check_separation and contact == IN_CONTACT and lam < 0.0:
+            separated = True
+            if P.on_separation == STOP:
+                return contact, lam, separated
+            contact = FREE_MOTION
+            _accelerations(H, h, J_phi, terms, tau, contact, alpha, beta, M, g, a1)
+        # --- classical RK4; stage k evaluates at (q + c_k dt v_{k−1}, q̇ + c_k dt a_{k−1}),
+        # and the sums accumulate in the order of q̇ + 2 v2 + 2 v3 + v4
+        for stage in range(3):
+            step = dt if stage == 2 else 0.5 * dt
+            for i in range(n):
+                if stage == 0:
+                    qs[i] = q[i] + step * qd[i]
+                    vs[i] = qd[i] + step * a1[i]
+                else:
+                    qs[i] = q[i] + step * vs[i]
+                    vs[i] = qd[i] + step * acc[i]
+            chain.frames_into(R, qs, C)  # position evaluation at qs
+            chain.bodies_into(R, C)
+            chain.mass_matrix_into(R, C, H)
+            chain.tip_jacobian_into(C)
+            terms[PHI] = surface_eval_into(S, C.tip, normal, hess)
+            constraint_jacobian_into(C.Jv, normal, J_phi)
+            chain.newton_euler_into(R, C, vs, C.zero, True, h)  # velocity evaluation at vs
+            if contact == IN_CONTACT:
+                terms[PHIDOT], terms[JDOT_PHI_QD] = surface_velocity(C, normal, hess, J_phi, vs)
+            _accelerations(H, h, J_phi, terms, tau, contact, alpha, beta, M, g, acc)
+            for i in range(n):
+                if stage == 0:
+                    sum_v[i] = qd[i] + 2.0 * vs[i]
+                    sum_a[i] = a1[i] + 2.0 * acc[i]
+                elif stage == 1:
+                    sum_v[i] = sum_v[i] + 2.0 * vs[i]
+                    sum_a[i] = sum_a[i] + 2.0 * acc[i]
+        sixth = dt / 6.0
+        for i in range(n):
+            q[i] = q[i] + sixth * (sum_v[i] + vs[i])
+            qd[i] = qd[i] + sixth * (sum_a[i] + acc[i])
+        # --- position evaluation at the new q
+        chain.frames_into(R, q, C)
+        chain.bodies_into(R, C)
+        chain.mass_matrix_into(R, C, H)
+        chain.tip_jacobian_into(C)
+        phi = surface_eval_into(S, C.tip, normal, hess)
+        constraint_jacobian_into(C.Jv, normal, J_phi)
+        # in contact: back onto φ = 0; in free motion φ ≤ 0 is a re-contact, put back on
+        # the surface with an inelastic impact
+        if (contact == IN_CONTACT and P.project) or (contact == FREE_MOTION and phi <= 0.0):
+            for _newton in range(3):  # mass-weighted Newton steps on φ(q) = 0
+                copy_matrix(H, M)
+                copy_vector(J_phi, g)
+                solve_inplace(M, g)
+                scale = phi / dot(J_phi, g)
+                moved = False
+                for i in range(n):
+                    q_new = q[i] - g[i] * scale
+                    # (an exact zero may have flipped its sign, which == does not see)
+                    moved = moved or q_new != q[i] or q_new == 0.0
+                    q[i] = q_new
+                converged = abs(phi) < 1e-14
+                # position evaluation at the projected q; a step below round-off leaves q
+                # unchanged (often, once converged) and the evaluation with it
+                if moved:
+                    chain.frames_into(R, q, C)
+                    chain.bodies_into(R, C)
+                    chain.mass_matrix_into(R, C, H)
+                    chain.tip_jacobian_into(C)
+                    phi = surface_eval_into(S, C.tip, normal, hess)
+                    constraint_jacobian_into(C.Jv, normal, J_phi)
+                if converged:
+                    break
+            impact_map_into(H, J_phi, qd, M, g, qd)  # J_φ q̇ = 0
+            contact = IN_CONTACT
+        terms[PHI] = phi
+        chain.newton_euler_into(R, C, qd, C.zero, True, h)  # velocity evaluation at q̇
+        if contact == IN_CONTACT:
+            terms[PHIDOT], terms[JDOT_PHI_QD] = surface_velocity(C, normal, hess, J_phi, qd)
+    lam = 0.0
+    if contact == IN_CONTACT:
+        lam = _accelerations(H, h, J_phi, terms, tau, contact, alpha, beta, M, g, acc)
+    return contact, lam, separated
+
+
+@njit(cache=True, error_model="numpy")
 def sample_step(P, state, tau, substeps):
     """Advance one control sample (``substeps`` RK4 steps, torque held).
 
     Returns ``(state, lam, separated)``: the multiplier at the end of the sample and
     whether the tool left the surface during it (λ < 0 in contact).
     """
-    separated = False
-    for _ in range(substeps):
-        if state.contact == IN_CONTACT and contact_force(P, state, tau) < 0.0:
-            separated = True
-            if P.on_separation == STOP:
-                return state, contact_force(P, state, tau), separated
-            state = PlantState(state.q, state.qd, FREE_MOTION)
-        state = plant_step(P, state, tau)
-    return state, contact_force(P, state, tau), separated
+    W = plant_work(state.q.shape[0])
+    _load_into(P, W, state, tau)
+    contact, lam, separated = sample_step_into(P, W, state.contact, substeps, True)
+    return PlantState(W.q, W.qd, contact), lam, separated
 
 
 def total_energy(robot, state: PlantState) -> float:

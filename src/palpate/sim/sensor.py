@@ -46,7 +46,7 @@ class Measurement(NamedTuple):
     q: np.ndarray
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def to_driver(adapter, q):
     """palpate joint convention -> device driver convention."""
     if adapter == OPENHAPTICS:
@@ -54,7 +54,7 @@ def to_driver(adapter, q):
     return q.copy()
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def from_driver(adapter, raw):
     """Device driver convention -> palpate joint convention."""
     if adapter == OPENHAPTICS:
@@ -62,7 +62,7 @@ def from_driver(adapter, raw):
     return raw.copy()
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def quantize(values, resolution):
     """Round each value to its encoder step (a zero step leaves it untouched)."""
     out = values.copy()
@@ -72,13 +72,52 @@ def quantize(values, resolution):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def _reading_into(P, q_true, noise, y):
+    """``y = from_driver(quantize(to_driver(q) + w))`` without temporaries."""
+    n = q_true.shape[0]
+    resolution = P.resolution
+    if P.adapter == OPENHAPTICS:
+        j1 = -q_true[0] + noise[0]
+        j2 = q_true[1] + noise[1]
+        j3 = (q_true[1] + q_true[2]) + noise[2]
+        j1 = _quantized(j1, resolution[0])
+        j2 = _quantized(j2, resolution[1])
+        j3 = _quantized(j3, resolution[2])
+        y[0] = -j1
+        y[1] = j2
+        y[2] = j3 - j2
+        return
+    for i in range(n):
+        y[i] = _quantized(q_true[i] + noise[i], resolution[i])
+
+
+@njit(cache=True, error_model="numpy")
+def _quantized(value, step):
+    """One value rounded to its encoder step (a zero step leaves it untouched)."""
+    if step > 0.0:
+        return np.round(value / step) * step
+    return value
+
+
+@njit(cache=True, error_model="numpy")
+def sense_into(P, held, q_true, noise, y):
+    """:func:`sense` in place: the reading into ``y``, the held reading updated in ``held``."""
+    _reading_into(P, q_true, noise, y)
+    if P.delay > 0:  # give out the held reading, hold the new one
+        for i in range(y.shape[0]):
+            y[i], held[i] = held[i], y[i]
+
+
+@njit(cache=True, error_model="numpy")
 def sense(P, state, q_true, noise):
     """One reading from the true joint positions; returns ``(state, y)``."""
-    raw = quantize(to_driver(P.adapter, q_true) + noise, P.resolution)
-    y = from_driver(P.adapter, raw)
+    y = np.empty(q_true.shape[0])
     if P.delay > 0:
-        return SensorState(y), state.held
+        held = state.held.copy()
+        sense_into(P, held, q_true, noise, y)
+        return SensorState(held), y
+    sense_into(P, state.held, q_true, noise, y)
     return state, y
 
 

@@ -1,0 +1,453 @@
+"""The allocation-free fast paths against the public kernels and straightforward references.
+
+The hot path runs ``*_into`` kernels on preallocated workspaces (one frames evaluation per
+configuration shared by ``H``, ``N``, ``J``, ``J̇q̇`` and the contact terms; one plant
+evaluation per state shared by the multiplier, the first RK4 stage and the log). These tests
+check that it computes exactly what the plain composition of the public kernels computes,
+sample by sample, and that the leaves satisfy their defining identities. Speed itself is
+measured by benchmarks, not here.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import palpate
+from palpate import loop, surfaces
+from palpate.control import controller as ctl
+from palpate.control import estimators, law, observer, planner
+from palpate.errors import InputError
+from palpate.robots import chain, load
+from palpate.robots.chain import ChainParams
+from palpate.scenarios import load_scenario
+from palpate.scenarios.build import build
+from palpate.sim import contact, rigid, sensor
+from palpate.small import copy_matrix, copy_vector, solve, solve2_inplace, solve_inplace
+
+RNG = np.random.default_rng(11)
+
+
+def _rotation(rng):
+    Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    return Q * np.sign(np.linalg.det(Q))
+
+
+def _generic_chain(n: int, seed: int) -> ChainParams:
+    """A random spatial chain (random frames, axes and inertias) to exercise every term."""
+    rng = np.random.default_rng(seed)
+    axes = rng.normal(size=(n, 3))
+    axes /= np.linalg.norm(axes, axis=1)[:, None]
+    inertia = []
+    for _ in range(n):
+        A = 0.05 * rng.normal(size=(3, 3))
+        inertia.append(A @ A.T + 0.01 * np.eye(3))
+    return ChainParams(
+        0.2 * rng.normal(size=(n, 3)), np.array([_rotation(rng) for _ in range(n)]), axes,
+        rng.uniform(0.5, 2.0, n), 0.1 * rng.normal(size=(n, 3)), np.array(inertia),
+        rng.uniform(0.0, 0.1, n), rng.uniform(0.0, 0.5, n), np.array([0.0, 0.0, -9.81]),
+        np.array([0.1, 0.02, 0.03]), _rotation(rng), np.array([0, 1, 2, 0, 1, 2][:n]),
+        np.zeros(n), np.zeros((n, n)))
+
+
+ROBOTS = {
+    "crs-a465-planar": load("crs-a465-planar").params,
+    "geomagic-touch": load("geomagic-touch").params,
+    "generic-5": _generic_chain(5, 3),
+}
+
+
+def _work_at(P, q):
+    W = chain.chain_work(q.shape[0])
+    chain.frames_into(P, q, W)
+    chain.bodies_into(P, W)
+    chain.tip_jacobian_into(W)
+    return W
+
+
+# --- small linear algebra ------------------------------------------------------------------
+def test_inplace_solves_are_bit_identical_to_solve():
+    for n in (1, 3, 6):
+        A = RNG.normal(size=(n, n)) + n * np.eye(n)
+        b, c = RNG.normal(size=(2, n))
+        M, x = A.copy(), b.copy()
+        solve_inplace(M, x)
+        np.testing.assert_array_equal(x, solve(A, b))
+        M, x, y = A.copy(), b.copy(), c.copy()
+        solve2_inplace(M, x, y)
+        np.testing.assert_array_equal(x, solve(A, b))
+        np.testing.assert_array_equal(y, solve(A, c))
+        np.testing.assert_allclose(A @ x, b, atol=1e-12)
+
+
+def test_copies():
+    src = RNG.normal(size=(3, 4))
+    dst = np.zeros((3, 4))
+    copy_matrix(src, dst)
+    np.testing.assert_array_equal(dst, src)
+    v = np.zeros(4)
+    copy_vector(src[1], v)
+    np.testing.assert_array_equal(v, src[1])
+
+
+# --- chain leaves ---------------------------------------------------------------------------
+@pytest.mark.parametrize("name", ROBOTS)
+def test_frames_match_an_independent_composition(name):
+    P = ROBOTS[name]
+    n = P.mass.shape[0]
+    q = RNG.normal(size=n)
+    W = _work_at(P, q)
+    R, p = np.eye(3), np.zeros(3)
+    for i in range(n):
+        p = p + R @ P.joint_xyz[i]
+        Rj = R @ P.joint_rot[i]
+        a = P.joint_axis[i]
+        K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+        R = Rj @ (np.eye(3) + np.sin(q[i]) * K + (1 - np.cos(q[i])) * K @ K)
+        np.testing.assert_allclose(W.origins[i], p, atol=1e-14)
+        np.testing.assert_allclose(W.axes[i], Rj @ a, atol=1e-14)
+        np.testing.assert_allclose(W.rots[i], R, atol=1e-14)
+        np.testing.assert_allclose(W.coms[i], p + R @ P.com[i], atol=1e-14)
+        np.testing.assert_allclose(W.inertias[i], R @ P.inertia[i] @ R.T, atol=1e-14)
+    np.testing.assert_allclose(W.tip, p + R @ P.tip_xyz, atol=1e-14)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_mass_matrix_into_is_the_composite_of_link_jacobians(name):
+    P = ROBOTS[name]
+    n = P.mass.shape[0]
+    q = RNG.normal(size=n)
+    W = _work_at(P, q)
+    H = np.empty((n, n))
+    chain.mass_matrix_into(P, W, H)
+    ref = np.diag(P.armature).astype(float)
+    for i in range(n):
+        Jv = chain.point_jacobian(W.origins, W.axes, W.coms[i], i)
+        Jw = np.zeros((3, n))
+        Jw[:, : i + 1] = W.axes[: i + 1].T
+        ref += P.mass[i] * Jv.T @ Jv + Jw.T @ W.inertias[i] @ Jw
+    np.testing.assert_allclose(H, ref, rtol=1e-12, atol=1e-14)
+    np.testing.assert_array_equal(H, H.T)
+    np.testing.assert_array_equal(H, chain.mass_matrix(P, q))
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_newton_euler_into_is_h_qdd_plus_c_qd_plus_g(name):
+    P = ROBOTS[name]
+    n = P.mass.shape[0]
+    q, qd, qdd = RNG.normal(size=(3, n))
+    W = _work_at(P, q)
+    tau = np.empty(n)
+    chain.newton_euler_into(P, W, qd, qdd, False, tau)
+    H = chain.mass_matrix(P, q)
+    C = chain.coriolis_matrix(P, q, qd)
+    g = chain.gravity_torque(P, q)
+    np.testing.assert_allclose(tau, H @ qdd + C @ qd + g, rtol=1e-10, atol=1e-10)
+    damped = np.empty(n)
+    chain.newton_euler_into(P, W, qd, W.zero, True, damped)
+    np.testing.assert_array_equal(damped, chain.nonlinear_effects(P, q, qd))
+    np.testing.assert_allclose(damped, C @ qd + g + P.damping * qd, rtol=1e-10, atol=1e-10)
+    np.testing.assert_array_equal(W.zero, 0.0)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_task_terms_from_one_frames_evaluation(name):
+    P = ROBOTS[name]
+    n = P.mass.shape[0]
+    q, qd = RNG.normal(size=(2, n))
+    W = _work_at(P, q)
+    x, J = np.empty(n), np.empty((n, n))
+    chain.task_coordinates_from(P, W, q, x)
+    chain.task_jacobian_from(P, W, J)
+    np.testing.assert_array_equal(x, chain.forward_kinematics(P, q))
+    np.testing.assert_array_equal(J, chain.jacobian(P, q))
+    v = np.array(chain.tip_velocity(W, qd))
+    np.testing.assert_allclose(v, W.Jv @ qd, rtol=1e-14, atol=1e-15)
+    bias = np.array(chain.tip_acceleration_bias(W, *v, qd))
+    np.testing.assert_array_equal(bias, chain.point_acceleration_bias(W.origins, W.axes, W.tip,
+                                                                      qd))
+    # J̇ q̇ by central differences of J(q(t)) q̇ along q(t) = q + t q̇
+    h = 1e-6
+    fd = (chain.point_jacobian(*chain.link_frames(P, q + h * qd)[:2],
+                               chain.tip_position(P, q + h * qd), n - 1)
+          - chain.point_jacobian(*chain.link_frames(P, q - h * qd)[:2],
+                                 chain.tip_position(P, q - h * qd), n - 1)) @ qd / (2 * h)
+    np.testing.assert_allclose(bias, fd, rtol=1e-6, atol=1e-8)
+
+
+def test_inverse_kinematics_into_in_place():
+    P = ROBOTS["crs-a465-planar"]
+    q0 = np.array([1.6, -2.3, -0.85])
+    x = chain.forward_kinematics(P, q0 + 0.05)
+    q_ref, res_ref, it_ref = chain.inverse_kinematics_newton(P, x, q0, 1e-12, 20)
+    q = q0.copy()
+    W = chain.chain_work(3)
+    res, it = chain.inverse_kinematics_into(P, W, x, q, 1e-12, 20, np.empty((3, 3)),
+                                            np.empty(3), np.empty(3))
+    np.testing.assert_array_equal(q, q_ref)
+    assert (res, it) == (res_ref, it_ref) and res < 1e-12
+    # the workspace is left at the frames of the solution
+    np.testing.assert_array_equal(W.tip, chain.tip_position(P, q))
+
+
+# --- contact --------------------------------------------------------------------------------
+@pytest.mark.parametrize("surface", [
+    surfaces.Circle(center=(0.15, 0.0), radius=0.1),
+    surfaces.Plane(normal=(0, 1, 0), point=(0, 0.09, 0)),
+    surfaces.Sphere(center=(0.1, 0.05, 0.0), radius=0.2),
+])
+def test_surface_terms_split_into_position_and_velocity(surface):
+    P = ROBOTS["crs-a465-planar"]
+    q, qd = np.array([1.6, -2.3, -0.85]), RNG.normal(size=3)
+    W = _work_at(P, q)
+    normal, hess, J_phi = np.empty(3), np.empty((3, 3)), np.empty(3)
+    phi = contact.surface_position_into(surface.params, W, normal, hess, J_phi)
+    phidot, jdqd = contact.surface_velocity(W, normal, hess, J_phi, qd)
+    ref = contact.surface_terms(P, surface.params, q, qd)
+    assert phi == ref[0] and phidot == ref[3] and jdqd == ref[4]
+    np.testing.assert_array_equal(normal, ref[1])
+    np.testing.assert_array_equal(J_phi, ref[2])
+    # φ̇ and φ̈ along q(t) = q + t q̇ + t² q̈/2 with q̈ = 0: φ̈ = J̇_φ q̇
+    h = 1e-5
+    values = [surface.value(chain.tip_position(P, q + s * h * qd)) for s in (-1, 0, 1)]
+    assert phidot == pytest.approx((values[2] - values[0]) / (2 * h), rel=1e-6, abs=1e-9)
+    assert jdqd == pytest.approx((values[2] - 2 * values[1] + values[0]) / h**2, rel=1e-4,
+                                 abs=1e-4)
+
+
+def test_contact_solve_and_impact_into():
+    for _ in range(10):
+        A = RNG.normal(size=(3, 3))
+        H = A @ A.T + 3 * np.eye(3)
+        h, tau, J_phi, qd = RNG.normal(size=(4, 3))
+        qdd = np.empty(3)
+        lam = contact.contact_solve_into(H, h, tau, J_phi, 0.3, 1e-4, 0.2, 20.0, 20.0,
+                                         np.empty((3, 3)), np.empty(3), qdd)
+        ref_qdd, ref_lam = contact.contact_solve(H, h, tau, J_phi, 0.3, 1e-4, 0.2, 20.0, 20.0)
+        np.testing.assert_array_equal(qdd, ref_qdd)
+        assert lam == ref_lam
+        out = qd.copy()
+        contact.impact_map_into(H, J_phi, out, np.empty((3, 3)), np.empty(3), out)  # aliased
+        np.testing.assert_array_equal(out, contact.impact_map(H, J_phi, qd))
+        assert J_phi @ out == pytest.approx(0.0, abs=1e-12)
+
+
+# --- rigid plant: the in-place sample loop against the plain composition --------------------
+def _reference_sample_step(P, state, tau, substeps):
+    """sample_step written as a composition of public kernels (RK4, projection, impact)."""
+    tau = rigid.saturate(tau, P.torque_limit)
+
+    def project(q, qd):
+        for _ in range(3):
+            phi, _, J_phi, _, _ = contact.surface_terms(P.robot, P.surface, q, qd)
+            g = solve(chain.mass_matrix(P.robot, q), J_phi)
+            q = q - g * (phi / (J_phi @ g))
+            if abs(phi) < 1e-14:
+                break
+        _, _, J_phi, _, _ = contact.surface_terms(P.robot, P.surface, q, qd)
+        return q, contact.impact_map(chain.mass_matrix(P.robot, q), J_phi, qd)
+
+    separated = False
+    for _ in range(substeps):
+        q, qd, c = state
+        if c == rigid.IN_CONTACT and rigid.accelerations(P, q, qd, tau, c)[1] < 0.0:
+            separated = True
+            if P.on_separation == rigid.STOP:
+                return state, rigid.accelerations(P, q, qd, tau, c)[1], separated
+            c = rigid.FREE_MOTION
+        dt = P.dt
+        a1, _ = rigid.accelerations(P, q, qd, tau, c)
+        q2, v2 = q + 0.5 * dt * qd, qd + 0.5 * dt * a1
+        a2, _ = rigid.accelerations(P, q2, v2, tau, c)
+        q3, v3 = q + 0.5 * dt * v2, qd + 0.5 * dt * a2
+        a3, _ = rigid.accelerations(P, q3, v3, tau, c)
+        q4, v4 = q + dt * v3, qd + dt * a3
+        a4, _ = rigid.accelerations(P, q4, v4, tau, c)
+        q = q + dt / 6.0 * (qd + 2.0 * v2 + 2.0 * v3 + v4)
+        qd = qd + dt / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        if c == rigid.IN_CONTACT:
+            if P.project:
+                q, qd = project(q, qd)
+        elif contact.surface_terms(P.robot, P.surface, q, qd)[0] <= 0.0:
+            q, qd = project(q, qd)
+            c = rigid.IN_CONTACT
+        state = rigid.PlantState(q, qd, c)
+    lam = rigid.accelerations(P, state.q, state.qd, tau, state.contact)[1]
+    return state, lam, separated
+
+
+def _on_circle():
+    robot = load("crs-a465-planar")
+    surface = surfaces.Circle(center=(0.15, 0.0), radius=0.1)
+    hint = np.array([1.6, -2.3, -0.85])
+    x = robot.forward_kinematics(hint)
+    x[:2] = surface.project(robot.tip_position(hint))[:2]
+    return robot, surface, robot.inverse_kinematics(x, hint)
+
+
+@pytest.mark.parametrize(("on_separation", "project", "substeps"), [
+    (rigid.STOP, True, 1), (rigid.FREE, True, 3), (rigid.STOP, False, 2)])
+def test_sample_step_into_equals_the_plain_composition(on_separation, project, substeps):
+    robot, surface, q0 = _on_circle()
+    P = rigid.RigidPlantParams(robot.params, surface.params, 1e-3, 20.0, 20.0, project,
+                               on_separation, np.full(3, 40.0))
+    gravity = chain.gravity_torque(robot.params, q0)
+    _, _, J_phi, _, _ = contact.surface_terms(robot.params, surface.params, q0, np.zeros(3))
+    state = rigid.PlantState(q0, np.zeros(3), rigid.IN_CONTACT)
+    W = rigid.plant_work(3)
+    rigid._load_into(P, W, state, gravity)
+    contact_mode = state.contact
+    modes = []
+    for k in range(60):
+        # push, then pull off the surface (separation), then push back (re-contact)
+        force = 5.0 if k < 20 else (-5.0 if k < 26 else 10.0)
+        tau = gravity - J_phi * force + 0.3 * np.sin(0.3 * k)
+        ref_state, ref_lam, ref_sep = _reference_sample_step(P, state, tau, substeps)
+        rigid.saturate_into(tau, P.torque_limit, W.tau)
+        contact_mode, lam, sep = rigid.sample_step_into(P, W, contact_mode, substeps, True)
+        np.testing.assert_array_equal(W.q, ref_state.q)
+        np.testing.assert_array_equal(W.qd, ref_state.qd)
+        assert (contact_mode, lam, sep) == (ref_state.contact, ref_lam, ref_sep)
+        # the public wrapper is the same kernel
+        pub_state, pub_lam, _ = rigid.sample_step(P, state, tau, substeps)
+        np.testing.assert_array_equal(pub_state.q, ref_state.q)
+        assert pub_lam == ref_lam
+        modes.append(contact_mode)
+        if sep and on_separation == rigid.STOP:
+            break
+        state = ref_state
+    assert sep or on_separation == rigid.FREE  # the pull separated the tool
+    if on_separation == rigid.FREE:  # ... which flew free and came back (impact map)
+        assert rigid.FREE_MOTION in modes and modes[-1] == rigid.IN_CONTACT
+
+
+def test_plant_step_and_projection_wrappers():
+    robot, surface, q0 = _on_circle()
+    P = rigid.RigidPlantParams(robot.params, surface.params, 1e-3, 20.0, 20.0, True, rigid.FREE,
+                               np.full(3, np.inf))
+    qd = np.array([0.2, -0.1, 0.3])
+    for c in (rigid.IN_CONTACT, rigid.FREE_MOTION):
+        tau = RNG.normal(size=3)
+        new = rigid.plant_step(P, rigid.PlantState(q0, qd, c), tau)
+        ref, _, _ = _reference_sample_step(
+            P._replace(on_separation=rigid.FREE), rigid.PlantState(q0, qd, c), tau, 1)
+        if c == rigid.FREE_MOTION or ref.contact == rigid.IN_CONTACT:
+            np.testing.assert_array_equal(new.q, ref.q)
+    q, v = rigid.project_onto_constraint(P, q0 + 1e-4, qd)
+    assert abs(surface.value(chain.tip_position(robot.params, q))) < 1e-14
+    _, _, J_phi, _, _ = contact.surface_terms(robot.params, surface.params, q, v)
+    assert J_phi @ v == pytest.approx(0.0, abs=1e-12)
+
+
+# --- sensor and controller ------------------------------------------------------------------
+@pytest.mark.parametrize("adapter", [sensor.IDENTITY, sensor.OPENHAPTICS])
+@pytest.mark.parametrize("delay", [0, 1])
+def test_sense_into(adapter, delay):
+    P = sensor.SensorParams(np.full(3, 1e-3), delay, adapter)
+    q, noise, held0 = RNG.normal(size=(3, 3))
+    held, y = held0.copy(), np.empty(3)
+    sensor.sense_into(P, held, q, noise, y)
+    raw = sensor.quantize(sensor.to_driver(adapter, q) + noise, P.resolution)
+    reading = sensor.from_driver(adapter, raw)
+    np.testing.assert_array_equal(y, held0 if delay else reading)
+    np.testing.assert_array_equal(held, reading if delay else held0)
+
+
+def _reference_controller_step(P, state, t, y):
+    """controller_step as the plain composition of the public blocks."""
+    xhat = observer.observer_step(P.robot, P.obs_gains, P.T, state.xhat, y, state.tau)
+    f_hat = estimators.force_vector(P.robot, y, xhat[2])
+    lam_hat = estimators.force_estimate(f_hat, state.J_hat, P.signed_force)
+    rate = estimators.normal_rate(f_hat, lam_hat, state.J_hat, P.gamma, P.eps,
+                                  P.estimator_variant)
+    J_hat = estimators.normal_step(state.J_hat, rate, P.T)
+    x = chain.forward_kinematics(P.robot, y)
+    ref, xa_rate = planner.plan(P.planner, P.robot, t, x, state.x_a, J_hat, rate, state.q_d)
+    e1 = y - ref.q_d
+    lam_d, kFi = (0.0, 0.0) if P.free_motion else (ref.lam_d, P.kFi)
+    tau = law.hybrid_torque(chain.jacobian(P.robot, y), J_hat, e1, xhat[1], ref.qd_d,
+                            state.int_e1, lam_d, state.dF, P.Kp, P.Kv, P.Ki, kFi, P.free_motion)
+    new = ctl.ControllerState(xhat, J_hat, state.x_a + P.T * xa_rate, state.int_e1 + P.T * e1,
+                              state.dF + P.T * (lam_hat - lam_d), tau, ref.q_d)
+    return new, tau, ctl.Estimates(lam_hat, J_hat, x, ref)
+
+
+@pytest.mark.parametrize("overrides", [
+    [], ["controller.free_motion=true"],
+    ["controller.estimator='lowpass'", "controller.signed_force=true", "observer.p=3"]])
+def test_controller_step_into_equals_the_plain_composition(overrides):
+    built = build(load_scenario("paper-simulation", overrides))
+    P, state = built.controller, built.controller_state
+    W = ctl.controller_work(3, state.xhat.shape[0] - 2)
+    B = ctl.controller_buffers(state)
+    for k in range(25):
+        t = k * P.T
+        y = built.q0 + 1e-4 * np.sin(np.arange(3) + k)
+        state, _, est = _reference_controller_step(P, state, t, y)
+        ctl.controller_step_into(P, W, B, t, y)
+        for a, b in zip(ctl.state_of(B), state, strict=True):
+            np.testing.assert_array_equal(a, b)
+        got = ctl.estimates_of(B)
+        assert got.lam_hat == est.lam_hat
+        for a, b in zip(got.reference, est.reference, strict=True):
+            np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(got.x, est.x)
+
+
+def test_realtime_controller_state_estimates_and_input_check():
+    built = build(load_scenario("paper-simulation"))
+    ctrl = palpate.Controller.from_params(built.controller, built.controller_state)
+    assert ctrl.estimates is None
+    state = built.controller_state
+    for k in range(5):
+        y = built.q0 + 1e-4 * k
+        tau = ctrl.step(k * 1e-3, list(y))  # any sequence is accepted
+        state, ref_tau, est = ctl.controller_step(built.controller, state, k * 1e-3, y)
+        np.testing.assert_array_equal(tau, ref_tau)
+    for a, b in zip(ctrl.state, state, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert ctrl.estimates.lam_hat == est.lam_hat
+    np.testing.assert_array_equal(ctrl.estimates.reference.q_d, est.reference.q_d)
+    # copies: changing them does not touch the controller
+    ctrl.state.xhat[:] = 0.0
+    np.testing.assert_array_equal(ctrl.state.xhat, state.xhat)
+    # the state can be set (e.g. to restart from a saved one)
+    ctrl.state = built.controller_state
+    np.testing.assert_array_equal(ctrl.step(0.0, built.q0),
+                                  ctl.controller_step(built.controller, built.controller_state,
+                                                      0.0, built.q0)[1])
+    with pytest.raises(InputError, match="shape"):
+        ctrl.step(0.0, np.zeros(2))
+
+
+# --- the closed loop ------------------------------------------------------------------------
+@pytest.mark.parametrize("overrides", [
+    ["task.duration=0.08"],
+    ["task.duration=0.06", "sensor.noise_std=1e-6", "seed=3", "plant.substeps=2",
+     "sensor.delay=1", "sensor.resolution=1e-6", "model_error.scale=0.05"]])
+def test_rollout_equals_the_plain_loop(overrides):
+    built = build(load_scenario("paper-simulation", overrides))
+    K = built.n_samples
+    log = loop.allocate_log(K, 3)
+    status, k, plant_state, ctrl_state = loop.rollout(
+        built.plant, built.sensor, built.controller, built.plant_state, built.sensor_state,
+        built.controller_state, built.noise, built.substeps, built.robot.velocity_limits, 0.5,
+        log)
+    assert (status, k) == (loop.OK, K)
+    ref = loop.allocate_log(K, 3)
+    ps, ss, cs = built.plant_state, built.sensor_state, built.controller_state
+    lam = rigid.contact_force(built.plant, ps, cs.tau)
+    for j in range(K):
+        t = j * built.controller.T
+        ss, y = sensor.sense(built.sensor, ss, ps.q, built.noise[j])
+        cs, tau, est = ctl.controller_step(built.controller, cs, t, y)
+        phi, normal3, _, _, _ = contact.surface_terms(built.plant.robot, built.plant.surface,
+                                                      ps.q, ps.qd)
+        loop.record(ref, j, t, ps.q, ps.qd, y, tau, lam, phi,
+                    loop.task_normal(built.plant.robot, normal3), est, cs.xhat[1],
+                    chain.forward_kinematics(built.plant.robot, ps.q))
+        ps, lam, _ = rigid.sample_step(built.plant, ps, tau, built.substeps)
+    for name, a, b in zip(loop.Log._fields, log, ref, strict=True):
+        np.testing.assert_array_equal(a, b, err_msg=name)
+    np.testing.assert_array_equal(plant_state.q, ps.q)
+    np.testing.assert_array_equal(ctrl_state.xhat, cs.xhat)
