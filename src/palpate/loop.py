@@ -49,7 +49,8 @@ RUNAWAY = 5
 STATUS_TEXT = {
     OK: "ok",
     NOT_FINITE: "a state or torque became NaN/inf",
-    LOST_CONTACT: "the tool left the surface (contact force < 0)",
+    LOST_CONTACT: ("the tool left the surface (contact force < 0; on MuJoCo: no contact "
+                   "for 50 ms)"),
     IK_FAILED: "inverse kinematics of the reference failed (target unreachable or singular)",
     SATURATED: "a joint torque stayed at its limit for longer than the allowed time",
     RUNAWAY: "a joint velocity exceeded 10x its limit",

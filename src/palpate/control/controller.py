@@ -16,8 +16,9 @@
                            v
                           τ_k
 
-The step sees only a :class:`~palpate.sim.sensor.Measurement` (time and joint positions)
-and its own state, which holds its past command: no plant state type reaches it.
+The step's inputs are the sample time and the joint reading ``y`` produced by
+:func:`palpate.sim.sensor.sense`, plus its own state, which holds its past command: no
+plant state type (true q̇, λ, normal) reaches it.
 
 Speed: :func:`controller_step_into` updates the state in preallocated
 :class:`ControllerBuffers` and evaluates the frames at the reading once for ``H``, ``N``,

@@ -39,13 +39,6 @@ class SensorState(NamedTuple):
     held: np.ndarray
 
 
-class Measurement(NamedTuple):
-    """What a controller receives at each sample: time and joint positions, nothing else."""
-
-    t: float
-    q: np.ndarray
-
-
 @njit(cache=True, error_model="numpy")
 def to_driver(adapter, q):
     """palpate joint convention -> device driver convention."""
