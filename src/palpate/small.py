@@ -73,6 +73,18 @@ def quad(x, A, y):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def _pivot_row(M, c):
+    """Row at or below ``c`` with the largest ``|M[r, c]|`` (partial pivoting)."""
+    p = c
+    big = abs(M[c, c])
+    for r in range(c + 1, M.shape[0]):
+        if abs(M[r, c]) > big:
+            big = abs(M[r, c])
+            p = r
+    return p
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def solve_inplace(M, x):
     """Overwrite ``x`` with ``M⁻¹ x`` by Gaussian elimination with partial pivoting.
 
@@ -81,12 +93,7 @@ def solve_inplace(M, x):
     """
     n = x.shape[0]
     for c in range(n):
-        p = c
-        big = abs(M[c, c])
-        for r in range(c + 1, n):
-            if abs(M[r, c]) > big:
-                big = abs(M[r, c])
-                p = r
+        p = _pivot_row(M, c)
         if p != c:
             for j in range(n):
                 M[c, j], M[p, j] = M[p, j], M[c, j]
@@ -108,12 +115,7 @@ def solve2_inplace(M, x, y):
     """
     n = x.shape[0]
     for c in range(n):
-        p = c
-        big = abs(M[c, c])
-        for r in range(c + 1, n):
-            if abs(M[r, c]) > big:
-                big = abs(M[r, c])
-                p = r
+        p = _pivot_row(M, c)
         if p != c:
             for j in range(n):
                 M[c, j], M[p, j] = M[p, j], M[c, j]
