@@ -23,7 +23,15 @@ from palpate.robots.chain import ChainParams
 from palpate.scenarios import load_scenario
 from palpate.scenarios.build import build
 from palpate.sim import contact, rigid, sensor
-from palpate.small import copy_matrix, copy_vector, solve, solve2_inplace, solve_inplace
+from palpate.small import (
+    copy_matrix,
+    copy_vector,
+    ldl_factor_into,
+    ldl_solve_inplace,
+    solve,
+    solve_inplace,
+    spd_solve,
+)
 
 RNG = np.random.default_rng(11)
 
@@ -66,18 +74,32 @@ def _work_at(P, q):
 
 
 # --- small linear algebra ------------------------------------------------------------------
-def test_inplace_solves_are_bit_identical_to_solve():
+def test_inplace_solve_is_bit_identical_to_solve():
     for n in (1, 3, 6):
         A = RNG.normal(size=(n, n)) + n * np.eye(n)
-        b, c = RNG.normal(size=(2, n))
+        b = RNG.normal(size=n)
         M, x = A.copy(), b.copy()
         solve_inplace(M, x)
         np.testing.assert_array_equal(x, solve(A, b))
-        M, x, y = A.copy(), b.copy(), c.copy()
-        solve2_inplace(M, x, y)
-        np.testing.assert_array_equal(x, solve(A, b))
-        np.testing.assert_array_equal(y, solve(A, c))
         np.testing.assert_allclose(A @ x, b, atol=1e-12)
+
+
+def test_ldl_solve_of_spd_matrices():
+    for n in (1, 3, 6):
+        G = RNG.normal(size=(n, n))
+        A = G @ G.T + 0.1 * np.eye(n)
+        b = RNG.normal(size=n)
+        L = np.full((n, n), np.nan)  # the upper triangle is neither read nor written
+        ldl_factor_into(A, L)
+        unit = np.tril(L, -1) + np.eye(n)
+        np.testing.assert_allclose(unit @ np.diag(np.diag(L)) @ unit.T, A, rtol=1e-13,
+                                   atol=1e-13)
+        x = b.copy()
+        ldl_solve_inplace(L, x)
+        np.testing.assert_array_equal(x, spd_solve(A, b))
+        np.testing.assert_allclose(x, np.linalg.solve(A, b), rtol=1e-10, atol=1e-12)
+    # not positive definite: a zero pivot gives non-finite results, never a silent answer
+    assert not np.all(np.isfinite(spd_solve(np.zeros((3, 3)), np.ones(3))))
 
 
 def test_copies():
@@ -238,13 +260,16 @@ def _reference_sample_step(P, state, tau, substeps):
     tau = rigid.saturate(tau, P.torque_limit)
 
     def project(q, qd):
+        phi, _, J_phi, _, _ = contact.surface_terms(P.robot, P.surface, q, qd)
         for _ in range(3):
+            g = spd_solve(chain.mass_matrix(P.robot, q), J_phi)
+            q_new = q - g * (phi / (J_phi @ g))
+            if np.array_equal(q_new, q) and not (q_new == 0.0).any():
+                break  # a step below round-off
+            q = q_new
             phi, _, J_phi, _, _ = contact.surface_terms(P.robot, P.surface, q, qd)
-            g = solve(chain.mass_matrix(P.robot, q), J_phi)
-            q = q - g * (phi / (J_phi @ g))
-            if abs(phi) < 1e-14:
+            if abs(phi) < rigid.PROJECTION_TOL:
                 break
-        _, _, J_phi, _, _ = contact.surface_terms(P.robot, P.surface, q, qd)
         return q, contact.impact_map(chain.mass_matrix(P.robot, q), J_phi, qd)
 
     separated = False
@@ -362,13 +387,14 @@ def _reference_controller_step(P, state, t, y):
                                   P.estimator_variant)
     J_hat = estimators.normal_step(state.J_hat, rate, P.T)
     x = chain.forward_kinematics(P.robot, y)
-    ref, xa_rate = planner.plan(P.planner, P.robot, t, x, state.x_a, J_hat, rate, state.q_d)
+    ref, xa_rate = planner.plan(P.planner, P.robot, t, x, state.x_a, J_hat, rate,
+                                state.q_d + P.T * state.qd_d)
     e1 = y - ref.q_d
     lam_d, kFi = (0.0, 0.0) if P.free_motion else (ref.lam_d, P.kFi)
     tau = law.hybrid_torque(chain.jacobian(P.robot, y), J_hat, e1, xhat[1], ref.qd_d,
                             state.int_e1, lam_d, state.dF, P.Kp, P.Kv, P.Ki, kFi, P.free_motion)
     new = ctl.ControllerState(xhat, J_hat, state.x_a + P.T * xa_rate, state.int_e1 + P.T * e1,
-                              state.dF + P.T * (lam_hat - lam_d), tau, ref.q_d)
+                              state.dF + P.T * (lam_hat - lam_d), tau, ref.q_d, ref.qd_d)
     return new, tau, ctl.Estimates(lam_hat, J_hat, x, ref)
 
 

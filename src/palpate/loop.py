@@ -87,7 +87,7 @@ def allocate_log(n_samples: int, n: int) -> Log:
                mat(), mat(), mat(), mat())
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def task_normal_into(robot, normal3, out):
     """The true ``J_φx`` in task coordinates into ``out`` (position rows; 0 for angle rows)."""
     for r in range(robot.task_rows.shape[0]):
@@ -103,7 +103,7 @@ def task_normal(robot, normal3):
     return out
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def record(log, k, t, q, qd, y, tau, lam, phi, normal, est, qd_hat, x):
     """Write sample ``k`` into the log."""
     log.t[k] = t
@@ -126,7 +126,7 @@ def record(log, k, t, q, qd, y, tau, lam, phi, normal, est, qd_hat, x):
         log.q_d[k, i] = est.reference.q_d[i]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _all_finite(v):
     """``np.all(np.isfinite(v))`` without the temporary."""
     for i in range(v.shape[0]):
@@ -135,7 +135,7 @@ def _all_finite(v):
     return True
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _health(tau, qd, torque_limit, velocity_limit, ik_residual, saturated_for, T,
             max_saturation_s):
     """:func:`health` from the IK residual alone (no Estimates, no temporaries)."""

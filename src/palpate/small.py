@@ -107,31 +107,6 @@ def solve_inplace(M, x):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def solve2_inplace(M, x, y):
-    """:func:`solve_inplace` for two right-hand sides sharing one elimination of ``M``.
-
-    Each of ``x`` and ``y`` sees exactly the operations of its own :func:`solve_inplace`,
-    so the results are bit-identical to two separate solves at half the elimination cost.
-    """
-    n = x.shape[0]
-    for c in range(n):
-        p = _pivot_row(M, c)
-        if p != c:
-            for j in range(n):
-                M[c, j], M[p, j] = M[p, j], M[c, j]
-            x[c], x[p] = x[p], x[c]
-            y[c], y[p] = y[p], y[c]
-        for r in range(c + 1, n):
-            f = M[r, c] / M[c, c]
-            for j in range(c, n):
-                M[r, j] -= f * M[c, j]
-            x[r] -= f * x[c]
-            y[r] -= f * y[c]
-    _back_substitute(M, x)
-    _back_substitute(M, y)
-
-
-@njit(cache=True, error_model="numpy", inline="always")
 def _back_substitute(M, x):
     """Solve the upper-triangular part of ``M`` against ``x`` in place."""
     n = x.shape[0]
@@ -140,6 +115,58 @@ def _back_substitute(M, x):
         for j in range(c + 1, n):
             s -= M[c, j] * x[j]
         x[c] = s / M[c, c]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def ldl_factor_into(A, L):
+    """``A = L D Lᵀ`` of a symmetric positive definite ``A`` (read from its lower triangle)
+    into ``L``: unit-lower ``L`` below the diagonal, ``D`` on it; the upper part of ``L``
+    is not written.
+
+    No pivoting is needed for an SPD matrix (the inertia matrix ``H``), so the factor is
+    computed once per configuration and reused for every right-hand side
+    (:func:`ldl_solve_inplace`). A matrix that is not SPD gives a zero or negative pivot
+    and inf/NaN solutions, which the callers' health checks catch.
+    """
+    n = A.shape[0]
+    for j in range(n):
+        d = A[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k] * L[k, k]
+        L[j, j] = d
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k] * L[k, k]
+            L[i, j] = s / d
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def ldl_solve_inplace(L, x):
+    """Overwrite ``x`` with ``A⁻¹ x`` from the factor of :func:`ldl_factor_into`."""
+    n = x.shape[0]
+    for i in range(n):
+        s = x[i]
+        for k in range(i):
+            s -= L[i, k] * x[k]
+        x[i] = s
+    for i in range(n):
+        x[i] = x[i] / L[i, i]
+    for i in range(n - 1, -1, -1):
+        s = x[i]
+        for k in range(i + 1, n):
+            s -= L[k, i] * x[k]
+        x[i] = s
+
+
+@njit(cache=True, error_model="numpy")
+def spd_solve(A, b):
+    """``A⁻¹ b`` for a symmetric positive definite ``A`` by :func:`ldl_factor_into`."""
+    L = np.empty_like(A)
+    x = b.copy()
+    ldl_factor_into(A, L)
+    ldl_solve_inplace(L, x)
+    return x
 
 
 @njit(cache=True, error_model="numpy", inline="always")

@@ -79,7 +79,8 @@ class ControllerState(NamedTuple):
     int_e1: np.ndarray  # (n,) ∫ e1
     dF: float  # ΔF̄ of (34)
     tau: np.ndarray  # (n,) last command
-    q_d: np.ndarray  # (n,) last joint reference (IK hint)
+    q_d: np.ndarray  # (n,) last joint reference
+    qd_d: np.ndarray  # (n,) its rate (with q_d, the IK's starting guess)
 
 
 class Estimates(NamedTuple):
@@ -144,13 +145,14 @@ def controller_buffers(state):
     scalars[DF] = state.dF
     return ControllerBuffers(state.xhat.copy(), state.J_hat.copy(), state.x_a.copy(),
                              state.int_e1.copy(), state.tau.copy(), state.q_d.copy(),
-                             np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), scalars)
+                             np.zeros(n), np.zeros(n), np.zeros(n), state.qd_d.copy(), scalars)
 
 
 @njit(cache=True, error_model="numpy")
 def state_of(B):
     """The :class:`ControllerState` held in ``B`` (arrays shared with ``B``)."""
-    return ControllerState(B.xhat, B.J_hat, B.x_a, B.int_e1, B.scalars[DF], B.tau, B.q_d)
+    return ControllerState(B.xhat, B.J_hat, B.x_a, B.int_e1, B.scalars[DF], B.tau, B.q_d,
+                           B.qd_d)
 
 
 @njit(cache=True, error_model="numpy")
@@ -184,12 +186,16 @@ def controller_step_into(P, W, B, t, y):
     estimators.normal_rate_into(W.f_hat, lam_hat, B.J_hat, P.gamma, P.eps,
                                 P.estimator_variant, W.rate)
     estimators.normal_step_into(B.J_hat, W.rate, P.T, B.J_hat)
-    # reference: filter (27), tangent plane (28), IK from the previous q_d
+    # reference: filter (27), tangent plane (28), IK started from the previous reference
+    # advanced by one sample (q_d + T q̇_d), which leaves Newton one step from convergence
+    n = y.shape[0]
+    q_d, qd_d = B.q_d, B.qd_d
+    for i in range(n):
+        q_d[i] = q_d[i] + P.T * qd_d[i]
     lam_d_ref, ik_res = planner.plan_into(P.planner, robot, C, t, B.x, B.x_a, B.J_hat, W.rate,
                                           B.q_d, B.x_d, B.xd_d, B.qd_d, W.xa_rate, W.M, W.err,
                                           W.dq)
-    n = y.shape[0]
-    e1, q_d = W.e1, B.q_d
+    e1 = W.e1
     for i in range(n):
         e1[i] = y[i] - q_d[i]
     lam_d = lam_d_ref
@@ -265,6 +271,7 @@ def initial_state(P: ControllerParams, q0: np.ndarray, J_hat0: np.ndarray) -> Co
         dF=0.0,
         tau=np.zeros(n),
         q_d=q0.copy(),
+        qd_d=np.zeros(n),
     )
 
 
@@ -313,12 +320,13 @@ class Controller:
         """A copy of the current :class:`ControllerState`."""
         B = self._buffers
         return ControllerState(B.xhat.copy(), B.J_hat.copy(), B.x_a.copy(), B.int_e1.copy(),
-                               float(B.scalars[DF]), B.tau.copy(), B.q_d.copy())
+                               float(B.scalars[DF]), B.tau.copy(), B.q_d.copy(),
+                               B.qd_d.copy())
 
     @state.setter
     def state(self, state: ControllerState) -> None:
         B = self._buffers
-        for name in ("xhat", "J_hat", "x_a", "int_e1", "tau", "q_d"):
+        for name in ("xhat", "J_hat", "x_a", "int_e1", "tau", "q_d", "qd_d"):
             getattr(B, name)[...] = getattr(state, name)
         B.scalars[DF] = state.dF
 

@@ -27,7 +27,7 @@ PROJECTED = 0  # eq. (24) with Q̂x
 LOWPASS = 1  # Remark 3.1 reading
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def force_vector_into(H, J, zhat1, M, out):
     """``f̂ = J⁻ᵀ H ẑ1`` into ``out`` from ``H(q)`` and ``J(q)``; ``M`` (n, n) is scratch."""
     n = zhat1.shape[0]
@@ -50,7 +50,7 @@ def force_vector(robot, q, zhat1):
     return out
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def force_estimate(f_hat, J_hat, signed):
     """``λ̂`` of eq. (23) (``‖f̂‖``), or the signed ``Ĵ_φx f̂``."""
     if signed:
@@ -58,7 +58,7 @@ def force_estimate(f_hat, J_hat, signed):
     return np.sqrt(dot(f_hat, f_hat))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def normal_rate_into(f_hat, lam_hat, J_hat, gamma, eps, variant, out):
     """:func:`normal_rate` into ``out``."""
     scale = gamma / (abs(lam_hat) + eps)
@@ -80,7 +80,7 @@ def normal_rate(f_hat, lam_hat, J_hat, gamma, eps, variant):
     return out
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def normal_step_into(J_hat, rate, T, out):
     """:func:`normal_step` into ``out`` (which may be ``J_hat`` itself)."""
     n = J_hat.shape[0]

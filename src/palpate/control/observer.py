@@ -27,7 +27,7 @@ from numba import njit
 
 from palpate.errors import InputError
 from palpate.robots import chain
-from palpate.small import copy_matrix, solve_inplace
+from palpate.small import ldl_factor_into, ldl_solve_inplace
 
 
 def gains_from_poles(poles, p: int) -> np.ndarray:
@@ -61,16 +61,16 @@ def gains_from_poles(poles, p: int) -> np.ndarray:
     return coeffs.real[1:][::-1].copy()
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def observer_derivative_into(gains, xhat, y, tau, H, N, M, v, d):
     """Right-hand side of eqs. (16)-(21) into ``d``, from ``H = H(q1)`` and
     ``N = N(q1, q̂2)`` at the reading ``q1 = y``; ``M`` (n, n) and ``v`` (n,) are scratch."""
     p = xhat.shape[0] - 2
     n = y.shape[0]
-    copy_matrix(H, M)
+    ldl_factor_into(H, M)
     for i in range(n):
         v[i] = tau[i] - N[i]
-    solve_inplace(M, v)  # H⁻¹(τ − N)
+    ldl_solve_inplace(M, v)  # H⁻¹(τ − N), H symmetric positive definite
     for i in range(n):
         err = y[i] - xhat[0, i]
         d[0, i] = xhat[1, i] + gains[p + 1] * err
@@ -91,7 +91,7 @@ def observer_derivative(robot, gains, xhat, y, tau):
     return d
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def observer_step_into(T, xhat, d):
     """The forward-Euler update ``x̂ ← x̂ + T d`` in place (see the module docstring)."""
     for r in range(xhat.shape[0]):

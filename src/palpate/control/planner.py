@@ -64,7 +64,7 @@ class Reference(NamedTuple):
     ik_residual: float
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def quintic(t, t0, t1, v0, v1):
     """Rest-to-rest quintic from ``v0`` at ``t0`` to ``v1`` at ``t1``: (value, rate)."""
     if t <= t0:
@@ -78,7 +78,7 @@ def quintic(t, t0, t1, v0, v1):
     return v0 + (v1 - v0) * shape, (v1 - v0) * slope
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def profile_value(profiles, n_segments, index, t):
     """Value and rate of a piecewise-quintic profile (held between and after segments)."""
     segs = profiles[index]
@@ -93,7 +93,7 @@ def profile_value(profiles, n_segments, index, t):
     return segs[m - 1, 3], 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _planar_angle(J_hat, J_rate, rows):
     """Angle of −Ĵ_φx in the plane of two task rows, and its rate."""
     a = -J_hat[rows[0]]
@@ -104,7 +104,7 @@ def _planar_angle(J_hat, J_rate, rows):
     return np.arctan2(b, a), (a * db - b * da) / r2
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def offline_rows_into(P, t, J_hat, J_rate, x_d, xd_d):
     """:func:`offline_rows` into ``x_d``, ``xd_d`` (the solved row is set to 0)."""
     row_kind, row_profile = P.row_kind, P.row_profile
@@ -145,7 +145,7 @@ def offline_rows(P, t, J_hat, J_rate):
     return x_d, xd_d
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def solve_tangent_plane(P, x_d, xd_d, x_a, xa_rate, J_hat, J_rate):
     """Fill the solved row from (28) and its analytic time derivative."""
     c = P.solve_row

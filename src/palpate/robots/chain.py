@@ -34,10 +34,13 @@ thin wrappers that allocate a workspace and return new arrays, with the same ari
 the same order, hence bit-identical results.
 
 The ``*_into`` kernels are *leaves*: they call no other compiled function (small helpers
-are inlined), and keep 3-vectors and 3x3 products in scalar locals. In numba a function
-that calls another pays a reference-count update (an atomic operation, a few ns) per array
-held in its NamedTuple arguments on every call, and scratch arrays alias the outputs,
-which forces reloads; leaves avoid both.
+are inlined), and keep 3-vectors and 3x3 products in scalar locals. The ones of the
+closed loop's hot path are themselves inlined into their callers at numba's IR level
+(``inline="always"``): a numba call passes each array of its NamedTuple arguments by value
+(``ChainParams`` and ``ChainWork`` hold 25 arrays), which for a 3-joint arm costs about as
+much as the arithmetic. The price is compile time (a cold start compiles each inlined
+copy), paid once per source version thanks to the on-disk cache
+(:mod:`palpate._jit_cache`).
 """
 
 from __future__ import annotations
@@ -127,7 +130,7 @@ def _mul33(a00, a01, a02, a10, a11, a12, a20, a21, a22,
             a20 * b02 + a21 * b12 + a22 * b22)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def frames_into(P, q, W):
     """World placement of every joint frame and of the tool point at ``q``, into ``W``.
 
@@ -175,7 +178,7 @@ def frames_into(P, q, W):
     tip[2] = p2 + (r20 * t0 + r21 * t1 + r22 * t2)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def bodies_into(P, W):
     """World COMs ``c_i = o_i + R_i c_i^l`` and inertias ``R_i I_i R_iᵀ`` (in the order of
     :func:`world_inertia`) from the frames in ``W``."""
@@ -250,7 +253,7 @@ def point_jacobian(origins, axes, point, last):
     return Jv
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def tip_jacobian_into(W):
     """The tool point's linear Jacobian ``J_v`` into ``W.Jv`` (frames in ``W``)."""
     tip, origins = W.tip, W.origins
@@ -263,7 +266,7 @@ def world_inertia(R, inertia):
     return matmul(matmul(R, inertia), R.T.copy())
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def mass_matrix_into(P, W, H):
     """Inertia matrix ``H(q)`` of eq. (1) into ``H`` from the frames and bodies in ``W``.
 
@@ -376,7 +379,7 @@ def coriolis_matrix(P, q, qd):
     return coriolis_from_derivatives(mass_matrix_derivatives(P, q), qd)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def newton_euler_into(P, W, qd, qdd, damped, tau):
     """Recursive Newton-Euler ``H q̈ + C q̇ + g`` (``+ D q̇`` when ``damped``) into ``tau``,
     from the frames and bodies in ``W``.
@@ -497,7 +500,7 @@ def potential_energy(P, q):
     return u
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def task_coordinates_from(P, W, q, x):
     """Task coordinates ``x(q)`` (eq. (3)) into ``x`` from the frames in ``W``."""
     rows, offset, sign, tip = P.task_rows, P.angle_offset, P.angle_sign, W.tip
@@ -531,7 +534,7 @@ def tip_position(P, q):
     return W.tip
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def task_jacobian_from(P, W, J):
     """Analytic Jacobian ``J(q)`` of eq. (4) into ``J`` from ``W.Jv`` (the tip Jacobian)."""
     rows, sign, Jv = P.task_rows, P.angle_sign, W.Jv

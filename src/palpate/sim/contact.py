@@ -16,11 +16,11 @@ import numpy as np
 from numba import njit
 
 from palpate.robots import chain
-from palpate.small import copy_matrix, copy_vector, dot, solve2_inplace, solve_inplace
+from palpate.small import copy_vector, dot, ldl_factor_into, ldl_solve_inplace
 from palpate.surfaces import surface_eval_into
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def constraint_jacobian_into(Jv, normal, J_phi):
     """``J_φ = nᵀ J_v`` (eq. (4) with ``‖J_φx‖ = 1``) into ``J_phi``."""
     for j in range(J_phi.shape[0]):
@@ -39,7 +39,7 @@ def surface_position_into(S, W, normal, hess, J_phi):
     return phi
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def surface_velocity(W, normal, hess, J_phi, qd):
     """Velocity-level constraint terms ``(φ̇, J̇_φ q̇)`` with the position terms given.
 
@@ -87,23 +87,43 @@ def surface_terms(R, S, q, qd):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def contact_solve_into(H, h, tau, J_phi, Jdot_phi_qd, phi, phidot, alpha, beta, M, g, qdd):
-    """:func:`contact_solve` into ``qdd`` with scratch ``M`` (n, n) and ``g`` (n,); returns λ.
+def constraint_inertia_into(H, J_phi, L, g):
+    """The τ-independent part of (63) at one configuration: ``L`` receives the LDLᵀ factor
+    of ``H``, ``g`` receives ``H⁻¹ J_φᵀ``; returns ``J_φ H⁻¹ J_φᵀ``.
 
-    On return ``g`` holds ``H⁻¹ J_φᵀ``. Inlined into its callers, which keeps them free
-    of calls.
+    Computed once per configuration and shared by every acceleration, projection step and
+    impact at it.
     """
+    ldl_factor_into(H, L)
+    copy_vector(J_phi, g)
+    ldl_solve_inplace(L, g)
+    return dot(J_phi, g)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def constrained_acceleration(L, g, inertia, h, tau, J_phi, Jdot_phi_qd, phi, phidot, alpha,
+                             beta, qdd):
+    """``q̈`` of eq. (1) into ``qdd`` and λ of eq. (63), from the terms of
+    :func:`constraint_inertia_into` (``L``, ``g = H⁻¹J_φᵀ``, ``inertia = J_φ g``)."""
     n = qdd.shape[0]
-    copy_matrix(H, M)
     for i in range(n):
         qdd[i] = tau[i] - h[i]
-        g[i] = J_phi[i]
-    solve2_inplace(M, qdd, g)  # qdd ← H⁻¹(τ − h), g ← H⁻¹ J_φᵀ
-    inertia = dot(J_phi, g)
+    ldl_solve_inplace(L, qdd)  # H⁻¹(τ − h)
     lam = -(dot(J_phi, qdd) + Jdot_phi_qd + 2.0 * alpha * phidot + beta * beta * phi) / inertia
     for i in range(n):
         qdd[i] = qdd[i] + g[i] * lam
     return lam
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def contact_solve_into(H, h, tau, J_phi, Jdot_phi_qd, phi, phidot, alpha, beta, M, g, qdd):
+    """:func:`contact_solve` into ``qdd`` with scratch ``M`` (n, n) and ``g`` (n,); returns λ.
+
+    On return ``M`` holds the LDLᵀ factor of ``H`` and ``g`` holds ``H⁻¹ J_φᵀ``.
+    """
+    inertia = constraint_inertia_into(H, J_phi, M, g)
+    return constrained_acceleration(M, g, inertia, h, tau, J_phi, Jdot_phi_qd, phi, phidot,
+                                    alpha, beta, qdd)
 
 
 @njit(cache=True, error_model="numpy")
@@ -119,15 +139,18 @@ def contact_solve(H, h, tau, J_phi, Jdot_phi_qd, phi, phidot, alpha, beta):
     return qdd, lam
 
 
-@njit(cache=True, error_model="numpy")
-def impact_map_into(H, J_phi, qd, M, g, out):
-    """:func:`impact_map` into ``out`` (may be ``qd`` itself) with scratch ``M``, ``g``."""
-    copy_matrix(H, M)
-    copy_vector(J_phi, g)
-    solve_inplace(M, g)  # H⁻¹ J_φᵀ
-    scale = dot(J_phi, qd) / dot(J_phi, g)
+@njit(cache=True, error_model="numpy", inline="always")
+def impact_from(g, inertia, J_phi, qd, out):
+    """:func:`impact_map` from ``g = H⁻¹J_φᵀ`` and ``inertia = J_φ g`` (``out`` may be ``qd``)."""
+    scale = dot(J_phi, qd) / inertia
     for i in range(qd.shape[0]):
         out[i] = qd[i] - g[i] * scale
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def impact_map_into(H, J_phi, qd, M, g, out):
+    """:func:`impact_map` into ``out`` (may be ``qd`` itself) with scratch ``M``, ``g``."""
+    impact_from(g, constraint_inertia_into(H, J_phi, M, g), J_phi, qd, out)
 
 
 @njit(cache=True, error_model="numpy")

@@ -12,11 +12,12 @@ in free motion, detects re-contact (``φ ≤ 0`` at the end of a substep), proje
 surface and applies the inelastic impact map.
 
 Speed: the compiled loop keeps the state in a :class:`PlantWork` and updates it in place.
-Everything of eq. (1)-(2) that does not depend on τ (``H``, ``h``, the contact terms) is
-evaluated once per state and kept with it: the first RK4 stage of a substep, the
-separation check before it and the multiplier logged after it all reuse that evaluation,
-and the last projection step's frames and ``H`` are those of the new state. The public
-functions below are wrappers around the same kernels and give bit-identical results.
+Everything of eq. (1)-(2) that does not depend on τ (``H`` and its LDLᵀ factor, ``h``,
+the contact terms, ``H⁻¹J_φᵀ`` and ``J_φH⁻¹J_φᵀ``) is evaluated once per state and kept
+with it: the first RK4 stage of a substep, the separation check before it, the multiplier
+logged after it, the projection's Newton step and the impact map all reuse that
+evaluation, so each acceleration costs one triangular solve. The public functions below
+are wrappers around the same kernels and give bit-identical results.
 """
 
 from __future__ import annotations
@@ -29,12 +30,13 @@ from numba import njit
 from palpate.robots import chain
 from palpate.robots.chain import ChainParams, ChainWork
 from palpate.sim.contact import (
+    constrained_acceleration,
+    constraint_inertia_into,
     constraint_jacobian_into,
-    contact_solve_into,
-    impact_map_into,
+    impact_from,
     surface_velocity,
 )
-from palpate.small import copy_matrix, copy_vector, dot, solve_inplace
+from palpate.small import copy_vector, ldl_solve_inplace
 from palpate.surfaces import SurfaceParams, surface_eval_into
 
 STOP = 0
@@ -47,6 +49,9 @@ IN_CONTACT = 1
 PHI = 0
 PHIDOT = 1
 JDOT_PHI_QD = 2
+INERTIA = 3
+
+PROJECTION_TOL = 1e-14  # |φ| [m] at which the position projection stops
 
 
 class RigidPlantParams(NamedTuple):
@@ -73,9 +78,9 @@ class PlantState(NamedTuple):
 class PlantWork(NamedTuple):
     """The plant state, updated in place, with its evaluation and the integrator's scratch.
 
-    ``chain`` .. ``terms`` hold the τ-independent terms of eq. (1)-(2) at the last
-    evaluated state (see :func:`evaluate_into`); ``phidot`` and ``J̇_φ q̇`` in ``terms`` are
-    valid only when that evaluation was in contact.
+    ``chain`` .. ``g`` hold the τ-independent terms of eq. (1)-(2) at the last evaluated
+    state (see :func:`evaluate_into`); ``φ̇`` and ``J̇_φ q̇`` in ``terms`` are valid only
+    when that evaluation was in contact.
     """
 
     q: np.ndarray  # (n,) joint positions
@@ -87,9 +92,9 @@ class PlantWork(NamedTuple):
     normal: np.ndarray  # (3,) outward unit normal at the tool point
     hess: np.ndarray  # (3, 3) distance Hessian at the tool point
     J_phi: np.ndarray  # (n,) constraint Jacobian nᵀ J_v
-    terms: np.ndarray  # (3,) φ, φ̇, J̇_φ q̇
-    M: np.ndarray  # (n, n) elimination scratch
-    g: np.ndarray  # (n,) H⁻¹ J_φᵀ scratch
+    terms: np.ndarray  # (4,) φ, φ̇, J̇_φ q̇, J_φ H⁻¹ J_φᵀ
+    M: np.ndarray  # (n, n) LDLᵀ factor of H
+    g: np.ndarray  # (n,) H⁻¹ J_φᵀ
     a1: np.ndarray  # (n,) RK4: acceleration at the state
     qs: np.ndarray  # (n,) RK4: stage positions
     vs: np.ndarray  # (n,) RK4: stage velocities
@@ -103,7 +108,7 @@ def plant_work(n):
     """A zeroed :class:`PlantWork` for an ``n``-joint robot."""
     return PlantWork(np.zeros(n), np.zeros(n), np.zeros(n), chain.chain_work(n),
                      np.zeros((n, n)), np.zeros(n), np.zeros(3), np.zeros((3, 3)), np.zeros(n),
-                     np.zeros(3), np.zeros((n, n)), np.zeros(n), np.zeros(n), np.zeros(n),
+                     np.zeros(4), np.zeros((n, n)), np.zeros(n), np.zeros(n), np.zeros(n),
                      np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n))
 
 
@@ -127,57 +132,60 @@ def saturate(tau, limit):
     return out
 
 
-@njit(cache=True, error_model="numpy")
-def _evaluate_position(P, W, q):
-    """Frames, bodies, ``H``, tip Jacobian and the surface position terms at ``q``; ``φ``.
-
-    (The sample loop, :func:`sample_step_into`, does the same inline: see its docstring.)
-    """
-    R, S, C = P.robot, P.surface, W.chain
+@njit(cache=True, error_model="numpy", inline="always")
+def _position_terms(R, S, C, q, H, normal, hess, J_phi, M, g, terms):
+    """The *position evaluation* at ``q``: frames and bodies in ``C``, ``H`` and its LDLᵀ
+    factor ``M``, ``J_v``, ``φ``, ``n``, ``∇²φ``, ``J_φ``, ``g = H⁻¹J_φᵀ`` and
+    ``J_φ g``; returns ``φ``."""
     chain.frames_into(R, q, C)
     chain.bodies_into(R, C)
-    chain.mass_matrix_into(R, C, W.H)
+    chain.mass_matrix_into(R, C, H)
     chain.tip_jacobian_into(C)
-    phi = surface_eval_into(S, C.tip, W.normal, W.hess)
-    constraint_jacobian_into(C.Jv, W.normal, W.J_phi)
-    W.terms[PHI] = phi
+    phi = surface_eval_into(S, C.tip, normal, hess)
+    constraint_jacobian_into(C.Jv, normal, J_phi)
+    terms[INERTIA] = constraint_inertia_into(H, J_phi, M, g)
+    terms[PHI] = phi
     return phi
 
 
-@njit(cache=True, error_model="numpy")
-def _evaluate_velocity(P, W, qd, contact):
-    """``h = N(q, q̇)`` and, in contact, ``φ̇``, ``J̇_φ q̇`` (position terms already in W)."""
-    C = W.chain
-    chain.newton_euler_into(P.robot, C, qd, C.zero, True, W.h)
+@njit(cache=True, error_model="numpy", inline="always")
+def _velocity_terms(R, C, qd, contact, normal, hess, J_phi, h, terms):
+    """The *velocity evaluation* at ``q̇`` (position terms in place): ``h = N(q, q̇)`` and,
+    in contact, ``φ̇`` and ``J̇_φ q̇``."""
+    chain.newton_euler_into(R, C, qd, C.zero, True, h)
     if contact == IN_CONTACT:
-        W.terms[PHIDOT], W.terms[JDOT_PHI_QD] = surface_velocity(C, W.normal, W.hess, W.J_phi,
-                                                                 qd)
+        terms[PHIDOT], terms[JDOT_PHI_QD] = surface_velocity(C, normal, hess, J_phi, qd)
+
+
+@njit(cache=True, error_model="numpy")
+def _evaluate_position(P, W, q):
+    """:func:`_position_terms` on ``W``; returns ``φ``."""
+    return _position_terms(P.robot, P.surface, W.chain, q, W.H, W.normal, W.hess, W.J_phi, W.M,
+                           W.g, W.terms)
 
 
 @njit(cache=True, error_model="numpy")
 def evaluate_into(P, W, q, qd, contact):
     """Everything of eq. (1)-(2) at ``(q, q̇)`` that does not depend on τ, into ``W``."""
     _evaluate_position(P, W, q)
-    _evaluate_velocity(P, W, qd, contact)
+    _velocity_terms(P.robot, W.chain, qd, contact, W.normal, W.hess, W.J_phi, W.h, W.terms)
 
 
 @njit(cache=True, error_model="numpy")
 def accelerations_from(P, W, tau, contact, qdd):
     """:func:`accelerations` at the state evaluated in ``W``: ``q̈`` into ``qdd``; returns λ."""
-    return _accelerations(W.H, W.h, W.J_phi, W.terms, tau, contact, P.alpha, P.beta, W.M, W.g,
-                          qdd)
+    return _accelerations(W.M, W.g, W.h, W.J_phi, W.terms, tau, contact, P.alpha, P.beta, qdd)
 
 
-@njit(cache=True, error_model="numpy")
-def _accelerations(H, h, J_phi, terms, tau, contact, alpha, beta, M, g, qdd):
+@njit(cache=True, error_model="numpy", inline="always")
+def _accelerations(M, g, h, J_phi, terms, tau, contact, alpha, beta, qdd):
     """``q̈`` of eq. (1) into ``qdd`` and λ (0 in free motion) from the τ-independent terms."""
     if contact == IN_CONTACT:
-        return contact_solve_into(H, h, tau, J_phi, terms[JDOT_PHI_QD], terms[PHI],
-                                  terms[PHIDOT], alpha, beta, M, g, qdd)
-    copy_matrix(H, M)
+        return constrained_acceleration(M, g, terms[INERTIA], h, tau, J_phi, terms[JDOT_PHI_QD],
+                                        terms[PHI], terms[PHIDOT], alpha, beta, qdd)
     for i in range(qdd.shape[0]):
         qdd[i] = tau[i] - h[i]
-    solve_inplace(M, qdd)
+    ldl_solve_inplace(M, qdd)
     return 0.0
 
 
@@ -192,25 +200,37 @@ def accelerations(P, q, qd, tau, contact):
     return qdd, lam
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _project(R, S, C, q, qd, H, normal, hess, J_phi, M, g, terms):
+    """Mass-weighted projection of ``(q, q̇)`` onto ``φ = 0`` and ``J_φ q̇ = 0`` in place,
+    position-evaluated at ``q`` on entry and at the projected ``q`` on return.
+
+    Newton steps ``Δq = −H⁻¹J_φᵀ φ / (J_φH⁻¹J_φᵀ)`` on ``φ(q) = 0`` (from the drift of one
+    substep, about 1e-12 m, one step lands at round-off), then the impact map on ``q̇``.
+    """
+    phi = terms[PHI]
+    for _ in range(3):
+        scale = phi / terms[INERTIA]
+        moved = False
+        for i in range(q.shape[0]):
+            q_new = q[i] - g[i] * scale
+            # (an exact zero may have flipped its sign, which == does not see)
+            moved = moved or q_new != q[i] or q_new == 0.0
+            q[i] = q_new
+        # a step below round-off leaves q, and so the evaluation, unchanged
+        if not moved:
+            break
+        phi = _position_terms(R, S, C, q, H, normal, hess, J_phi, M, g, terms)
+        if abs(phi) < PROJECTION_TOL:
+            break
+    impact_from(g, terms[INERTIA], J_phi, qd, qd)  # J_φ q̇ = 0
+
+
 @njit(cache=True, error_model="numpy")
 def _project_into(P, W):
-    """:func:`project_onto_constraint` of ``(W.q, W.q̇)`` in place, ``W`` evaluated at the
-    position ``W.q`` on entry (:func:`_evaluate_position`) and at the projected one on
-    return."""
-    q, g, M, H, J_phi = W.q, W.g, W.M, W.H, W.J_phi
-    phi = W.terms[PHI]
-    for _ in range(3):
-        copy_matrix(H, M)
-        copy_vector(J_phi, g)
-        solve_inplace(M, g)
-        scale = phi / dot(J_phi, g)
-        for i in range(q.shape[0]):
-            q[i] = q[i] - g[i] * scale
-        converged = abs(phi) < 1e-14
-        phi = _evaluate_position(P, W, q)
-        if converged:
-            break
-    impact_map_into(H, J_phi, W.qd, M, g, W.qd)
+    """:func:`_project` on ``(W.q, W.q̇)``."""
+    _project(P.robot, P.surface, W.chain, W.q, W.qd, W.H, W.normal, W.hess, W.J_phi, W.M, W.g,
+             W.terms)
 
 
 @njit(cache=True, error_model="numpy")
@@ -263,13 +283,10 @@ def sample_step_into(P, W, contact, substeps, check_separation):
     """``substeps`` RK4 substeps of the state in ``W`` (evaluated there), torque ``W.tau``:
     :func:`sample_step` in place (``check_separation``) or :func:`plant_step` (not).
 
-    One function on purpose: a numba function that calls others pays a reference-count
-    update per array of its NamedTuple arguments on every call (~0.25 µs for ``(P, W)``),
-    so the stages, the projection and the evaluations are loops here over leaf kernels
-    (:mod:`palpate.robots.chain`, :func:`surface_eval_into`) instead of nested calls. Each
-    *position evaluation* (frames, bodies, ``H``, ``J_v``, ``φ``, ``n``, ``∇²φ``, ``J_φ``)
-    and *velocity evaluation* (``h = N``, ``φ̇``, ``J̇_φ q̇``) is the one of
-    :func:`evaluate_into`.
+    The evaluations (:func:`_position_terms`, :func:`_velocity_terms`), the accelerations
+    and the projection are inlined into this one function (``inline="always"``): a numba
+    call passes every array of its NamedTuple arguments by value (about 0.05-0.25 µs for
+    ``(P, W)``), which would cost as much as the arithmetic of a 3-joint evaluation.
 
     With ``check_separation`` (a sample), a negative multiplier at the start of a substep
     means separation (:func:`sample_step`); without (:func:`plant_step`), the contact mode
@@ -284,13 +301,13 @@ def sample_step_into(P, W, contact, substeps, check_separation):
     n = q.shape[0]
     separated = False
     for _ in range(substeps):
-        lam = _accelerations(H, h, J_phi, terms, tau, contact, alpha, beta, M, g, a1)
+        lam = _accelerations(M, g, h, J_phi, terms, tau, contact, alpha, beta, a1)
         if check_separation and contact == IN_CONTACT and lam < 0.0:
             separated = True
             if P.on_separation == STOP:
                 return contact, lam, separated
             contact = FREE_MOTION
-            _accelerations(H, h, J_phi, terms, tau, contact, alpha, beta, M, g, a1)
+            _accelerations(M, g, h, J_phi, terms, tau, contact, alpha, beta, a1)
         # --- classical RK4; stage k evaluates at (q + c_k dt v_{k−1}, q̇ + c_k dt a_{k−1}),
         # and the sums accumulate in the order of q̇ + 2 v2 + 2 v3 + v4
         for stage in range(3):
@@ -302,16 +319,9 @@ def sample_step_into(P, W, contact, substeps, check_separation):
                 else:
                     qs[i] = q[i] + step * vs[i]
                     vs[i] = qd[i] + step * acc[i]
-            chain.frames_into(R, qs, C)  # position evaluation at qs
-            chain.bodies_into(R, C)
-            chain.mass_matrix_into(R, C, H)
-            chain.tip_jacobian_into(C)
-            terms[PHI] = surface_eval_into(S, C.tip, normal, hess)
-            constraint_jacobian_into(C.Jv, normal, J_phi)
-            chain.newton_euler_into(R, C, vs, C.zero, True, h)  # velocity evaluation at vs
-            if contact == IN_CONTACT:
-                terms[PHIDOT], terms[JDOT_PHI_QD] = surface_velocity(C, normal, hess, J_phi, vs)
-            _accelerations(H, h, J_phi, terms, tau, contact, alpha, beta, M, g, acc)
+            _position_terms(R, S, C, qs, H, normal, hess, J_phi, M, g, terms)
+            _velocity_terms(R, C, vs, contact, normal, hess, J_phi, h, terms)
+            _accelerations(M, g, h, J_phi, terms, tau, contact, alpha, beta, acc)
             for i in range(n):
                 if stage == 0:
                     sum_v[i] = qd[i] + 2.0 * vs[i]
@@ -323,48 +333,16 @@ def sample_step_into(P, W, contact, substeps, check_separation):
         for i in range(n):
             q[i] = q[i] + sixth * (sum_v[i] + vs[i])
             qd[i] = qd[i] + sixth * (sum_a[i] + acc[i])
-        # --- position evaluation at the new q
-        chain.frames_into(R, q, C)
-        chain.bodies_into(R, C)
-        chain.mass_matrix_into(R, C, H)
-        chain.tip_jacobian_into(C)
-        phi = surface_eval_into(S, C.tip, normal, hess)
-        constraint_jacobian_into(C.Jv, normal, J_phi)
+        phi = _position_terms(R, S, C, q, H, normal, hess, J_phi, M, g, terms)
         # in contact: back onto φ = 0; in free motion φ ≤ 0 is a re-contact, put back on
         # the surface with an inelastic impact
         if (contact == IN_CONTACT and P.project) or (contact == FREE_MOTION and phi <= 0.0):
-            for _newton in range(3):  # mass-weighted Newton steps on φ(q) = 0
-                copy_matrix(H, M)
-                copy_vector(J_phi, g)
-                solve_inplace(M, g)
-                scale = phi / dot(J_phi, g)
-                moved = False
-                for i in range(n):
-                    q_new = q[i] - g[i] * scale
-                    # (an exact zero may have flipped its sign, which == does not see)
-                    moved = moved or q_new != q[i] or q_new == 0.0
-                    q[i] = q_new
-                converged = abs(phi) < 1e-14
-                # position evaluation at the projected q; a step below round-off leaves q
-                # unchanged (often, once converged) and the evaluation with it
-                if moved:
-                    chain.frames_into(R, q, C)
-                    chain.bodies_into(R, C)
-                    chain.mass_matrix_into(R, C, H)
-                    chain.tip_jacobian_into(C)
-                    phi = surface_eval_into(S, C.tip, normal, hess)
-                    constraint_jacobian_into(C.Jv, normal, J_phi)
-                if converged:
-                    break
-            impact_map_into(H, J_phi, qd, M, g, qd)  # J_φ q̇ = 0
+            _project(R, S, C, q, qd, H, normal, hess, J_phi, M, g, terms)
             contact = IN_CONTACT
-        terms[PHI] = phi
-        chain.newton_euler_into(R, C, qd, C.zero, True, h)  # velocity evaluation at q̇
-        if contact == IN_CONTACT:
-            terms[PHIDOT], terms[JDOT_PHI_QD] = surface_velocity(C, normal, hess, J_phi, qd)
+        _velocity_terms(R, C, qd, contact, normal, hess, J_phi, h, terms)
     lam = 0.0
     if contact == IN_CONTACT:
-        lam = _accelerations(H, h, J_phi, terms, tau, contact, alpha, beta, M, g, acc)
+        lam = _accelerations(M, g, h, J_phi, terms, tau, contact, alpha, beta, acc)
     return contact, lam, separated
 
 

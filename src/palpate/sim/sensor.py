@@ -65,7 +65,7 @@ def quantize(values, resolution):
     return out
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _reading_into(P, q_true, noise, y):
     """``y = from_driver(quantize(to_driver(q) + w))`` without temporaries."""
     n = q_true.shape[0]
@@ -85,7 +85,7 @@ def _reading_into(P, q_true, noise, y):
         y[i] = _quantized(q_true[i] + noise[i], resolution[i])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _quantized(value, step):
     """One value rounded to its encoder step (a zero step leaves it untouched)."""
     if step > 0.0:
@@ -93,7 +93,7 @@ def _quantized(value, step):
     return value
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def sense_into(P, held, q_true, noise, y):
     """:func:`sense` in place: the reading into ``y``, the held reading updated in ``held``."""
     _reading_into(P, q_true, noise, y)

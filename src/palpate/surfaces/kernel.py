@@ -143,16 +143,18 @@ def make_params(
 
 # ----------------------------------------------------------------------------------------
 # Per-kind evaluators: write n (3,) and hess (3, 3) in place, return φ.
+# They are inlined into surface_eval_into (inline="always"): a call per evaluation
+# costs numba reference-count updates comparable to the arithmetic of the plane/radial cases.
 # ----------------------------------------------------------------------------------------
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _zero_outputs(n: np.ndarray, hess: np.ndarray) -> None:
     n[:] = 0.0
     hess[:, :] = 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _plane(p: np.ndarray, x: np.ndarray, n: np.ndarray, hess: np.ndarray) -> float:
     hess[:, :] = 0.0
     for i in range(3):
@@ -160,7 +162,7 @@ def _plane(p: np.ndarray, x: np.ndarray, n: np.ndarray, hess: np.ndarray) -> flo
     return p[0] * x[0] + p[1] * x[1] + p[2] * x[2] - p[3]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _radial(w0, w1, w2, r, side, a0, a1, a2, n, hess) -> float:
     """Signed distance ``side·(ρ − r)`` from the radial offset ``w`` (ρ = ‖w‖).
 
@@ -186,7 +188,7 @@ def _radial(w0, w1, w2, r, side, a0, a1, a2, n, hess) -> float:
     return phi
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _cylinder(p: np.ndarray, x: np.ndarray, n: np.ndarray, hess: np.ndarray) -> float:
     r = p[6]
     side = p[7]
@@ -201,7 +203,7 @@ def _cylinder(p: np.ndarray, x: np.ndarray, n: np.ndarray, hess: np.ndarray) -> 
     return _radial(w0, w1, w2, r, side, p[3], p[4], p[5], n, hess)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _sphere(p: np.ndarray, x: np.ndarray, n: np.ndarray, hess: np.ndarray) -> float:
     r = p[3]
     side = p[4]
@@ -211,7 +213,7 @@ def _sphere(p: np.ndarray, x: np.ndarray, n: np.ndarray, hess: np.ndarray) -> fl
     return _radial(v0, v1, v2, r, side, 0.0, 0.0, 0.0, n, hess)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _sine_wave_raw(p: np.ndarray, x: np.ndarray, grad: np.ndarray, hess: np.ndarray) -> float:
     """Raw φ_r = u·(x−o) − A sin(k·(x−o) + ψ); writes ∇φ_r and H_r."""
     v0 = x[0] - p[0]
@@ -228,7 +230,7 @@ def _sine_wave_raw(p: np.ndarray, x: np.ndarray, grad: np.ndarray, hess: np.ndar
     return p[3] * v0 + p[4] * v1 + p[5] * v2 - amp * s
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _normalize(phi_r: float, n: np.ndarray, hess: np.ndarray) -> float:
     """Turn raw (φ_r, ∇φ_r, H_r) held in (n, hess) into (φ, n, distance Hessian) in place.
 
@@ -258,7 +260,7 @@ def _normalize(phi_r: float, n: np.ndarray, hess: np.ndarray) -> float:
 # ----------------------------------------------------------------------------------------
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def surface_eval_into(S: SurfaceParams, x: np.ndarray, n: np.ndarray, hess: np.ndarray) -> float:
     """Evaluate surface ``S`` at ``x`` into caller-provided buffers (allocation-free
     except the small VM work array of expression surfaces).
