@@ -73,6 +73,13 @@ def _work_at(P, q):
     return W
 
 
+def _random_work(name, draws):
+    """A built-in robot, ``draws`` random joint vectors (rows) and the work at the first."""
+    P = ROBOTS[name]
+    v = RNG.normal(size=(draws, P.mass.shape[0]))
+    return P, v, _work_at(P, v[0])
+
+
 # --- small linear algebra ------------------------------------------------------------------
 def test_inplace_solve_is_bit_identical_to_solve():
     for n in (1, 3, 6):
@@ -115,10 +122,8 @@ def test_copies():
 # --- chain leaves ---------------------------------------------------------------------------
 @pytest.mark.parametrize("name", ROBOTS)
 def test_frames_match_an_independent_composition(name):
-    P = ROBOTS[name]
-    n = P.mass.shape[0]
-    q = RNG.normal(size=n)
-    W = _work_at(P, q)
+    P, (q,), W = _random_work(name, 1)
+    n = q.shape[0]
     R, p = np.eye(3), np.zeros(3)
     for i in range(n):
         p = p + R @ P.joint_xyz[i]
@@ -136,10 +141,8 @@ def test_frames_match_an_independent_composition(name):
 
 @pytest.mark.parametrize("name", ROBOTS)
 def test_mass_matrix_into_is_the_composite_of_link_jacobians(name):
-    P = ROBOTS[name]
-    n = P.mass.shape[0]
-    q = RNG.normal(size=n)
-    W = _work_at(P, q)
+    P, (q,), W = _random_work(name, 1)
+    n = q.shape[0]
     H = np.empty((n, n))
     chain.mass_matrix_into(P, W, H)
     ref = np.diag(P.armature).astype(float)
@@ -155,10 +158,8 @@ def test_mass_matrix_into_is_the_composite_of_link_jacobians(name):
 
 @pytest.mark.parametrize("name", ROBOTS)
 def test_newton_euler_into_is_h_qdd_plus_c_qd_plus_g(name):
-    P = ROBOTS[name]
-    n = P.mass.shape[0]
-    q, qd, qdd = RNG.normal(size=(3, n))
-    W = _work_at(P, q)
+    P, (q, qd, qdd), W = _random_work(name, 3)
+    n = q.shape[0]
     tau = np.empty(n)
     chain.newton_euler_into(P, W, qd, qdd, False, tau)
     H = chain.mass_matrix(P, q)
@@ -174,10 +175,8 @@ def test_newton_euler_into_is_h_qdd_plus_c_qd_plus_g(name):
 
 @pytest.mark.parametrize("name", ROBOTS)
 def test_task_terms_from_one_frames_evaluation(name):
-    P = ROBOTS[name]
-    n = P.mass.shape[0]
-    q, qd = RNG.normal(size=(2, n))
-    W = _work_at(P, q)
+    P, (q, qd), W = _random_work(name, 2)
+    n = q.shape[0]
     x, J = np.empty(n), np.empty((n, n))
     chain.task_coordinates_from(P, W, q, x)
     chain.task_jacobian_from(P, W, J)
