@@ -41,18 +41,6 @@ def matvec(A, x):
 
 
 @njit(cache=True, error_model="numpy")
-def tmatvec(A, x):
-    """``Aᵀ x``."""
-    m, n = A.shape
-    out = np.zeros(n)
-    for i in range(m):
-        xi = x[i]
-        for j in range(n):
-            out[j] += A[i, j] * xi
-    return out
-
-
-@njit(cache=True, error_model="numpy")
 def matmul(A, B):
     """``A B``."""
     m, k = A.shape
@@ -64,12 +52,6 @@ def matmul(A, B):
             for j in range(n):
                 out[i, j] += a * B[p, j]
     return out
-
-
-@njit(cache=True, error_model="numpy")
-def quad(x, A, y):
-    """``xᵀ A y``."""
-    return dot(x, matvec(A, y))
 
 
 @njit(cache=True, error_model="numpy", inline="always")

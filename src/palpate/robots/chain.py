@@ -180,8 +180,8 @@ def frames_into(P, q, W):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def bodies_into(P, W):
-    """World COMs ``c_i = o_i + R_i c_i^l`` and inertias ``R_i I_i R_iᵀ`` (in the order of
-    :func:`world_inertia`) from the frames in ``W``."""
+    """World COMs ``c_i = o_i + R_i c_i^l`` and inertias ``R_i I_i R_iᵀ`` (products in the
+    order of :func:`palpate.small.matmul`) from the frames in ``W``."""
     com, inertia = P.com, P.inertia
     origins, rots, coms, inertias = W.origins, W.rots, W.coms, W.inertias
     for i in range(com.shape[0]):
@@ -258,12 +258,6 @@ def tip_jacobian_into(W):
     """The tool point's linear Jacobian ``J_v`` into ``W.Jv`` (frames in ``W``)."""
     tip, origins = W.tip, W.origins
     _point_jacobian_into(origins, W.axes, tip[0], tip[1], tip[2], origins.shape[0] - 1, W.Jv)
-
-
-@njit(cache=True, error_model="numpy")
-def world_inertia(R, inertia):
-    """``R I Rᵀ``: a link inertia expressed in the base frame."""
-    return matmul(matmul(R, inertia), R.T.copy())
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -441,19 +435,6 @@ def newton_euler_into(P, W, qd, qdd, damped, tau):
     if damped:
         for i in range(n):
             tau[i] = tau[i] + damping[i] * qd[i]
-
-
-@njit(cache=True, error_model="numpy")
-def inverse_dynamics_into(P, W, qd, qdd, tau):
-    """Recursive Newton-Euler ``H q̈ + C q̇ + g`` (no friction) into ``tau`` (frames and
-    bodies in ``W``; see :func:`newton_euler_into`)."""
-    newton_euler_into(P, W, qd, qdd, False, tau)
-
-
-@njit(cache=True, error_model="numpy")
-def nonlinear_effects_into(P, W, qd, out):
-    """``N(q, q̇) = C(q, q̇) q̇ + D q̇ + g(q)`` of eq. (9) into ``out`` (frames, bodies in W)."""
-    newton_euler_into(P, W, qd, W.zero, True, out)
 
 
 @njit(cache=True, error_model="numpy")

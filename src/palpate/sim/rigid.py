@@ -2,7 +2,8 @@
 
 State ``(q, q̇, contact)``; the torque is held (zero-order hold) over each control sample,
 which the plant covers in an integer number of RK4 substeps (``t_k = k · dt``). In contact
-the constraint acceleration comes from :func:`palpate.sim.contact.contact_solve` with
+the constraint acceleration is that of :func:`palpate.sim.contact.contact_solve` (computed
+from the shared factor by :func:`palpate.sim.contact.constrained_acceleration`) with
 Baumgarte terms, and after every substep the state is projected back onto ``φ = 0`` and
 ``J_φ q̇ = 0`` (mass-weighted), which keeps ``|φ|`` at round-off level.
 
