@@ -8,12 +8,15 @@ Keying the whole cache folder by a hash of every palpate source file makes any c
 start from a fresh folder instead.
 
 An explicit ``NUMBA_CACHE_DIR`` is respected as given (the user then owns staleness).
+The setting is process-wide: other ``cache=True`` kernels of the same process (and of
+its child processes, through the environment) are cached in the same folder.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import sys
 from pathlib import Path
 
 ENV = "NUMBA_CACHE_DIR"
@@ -40,10 +43,15 @@ def configure(version: str) -> None:
     """Point numba's cache at :func:`cache_dir` unless the user chose one.
 
     Must run before any palpate kernel is decorated: numba picks the cache location when
-    a ``cache=True`` function is defined.
+    a ``cache=True`` function is defined. If numba is not imported yet, the folder goes
+    into ``NUMBA_CACHE_DIR``, which numba reads when it is imported: ``import palpate``
+    stays free of numba (and worker processes inherit the same folder).
     """
     if os.environ.get(ENV):
         return
-    import numba
-
-    numba.config.CACHE_DIR = str(cache_dir(Path(__file__).parent, version))
+    folder = str(cache_dir(Path(__file__).parent, version))
+    numba = sys.modules.get("numba")
+    if numba is None:
+        os.environ[ENV] = folder
+    else:
+        numba.config.CACHE_DIR = folder
