@@ -53,7 +53,7 @@ def _linear_joint() -> ChainParams:
         armature=np.array([0.06]), damping=np.array([0.3]), gravity=np.zeros(3),
         tip_xyz=np.array([0.4, 0.0, 0.0]), tip_rot=np.eye(3),
         task_rows=np.array([5], dtype=np.int64), angle_offset=np.zeros(1),
-        angle_sign=np.ones((1, 1)))
+        angle_sign=np.ones((1, 1)), joint_ids=(0,))
 
 
 @pytest.mark.parametrize("p", [1, 2, 3])
@@ -94,7 +94,7 @@ def test_normal_rate_is_tangent_so_the_norm_is_invariant():
         J = rng.normal(size=3)
         J /= np.linalg.norm(J)
         f = rng.normal(size=3) * 10
-        lam = estimators.force_estimate(f, J, False)
+        lam = estimators.force_estimate(f, J, False, 3)
         rate = estimators.normal_rate(f, lam, J, 0.6, 1e-4, estimators.PROJECTED)
         assert abs(J @ rate) < 1e-12 * np.linalg.norm(rate)
         J_next = estimators.normal_step(J, rate, 1e-3)
@@ -109,7 +109,7 @@ def test_normal_estimate_converges_to_the_force_direction(variant):
     gamma, T = 0.5, 1e-3
     for _ in range(int(5.0 / T)):
         f = 2.0 * n
-        rate = estimators.normal_rate(f, estimators.force_estimate(f, J, False), J, gamma, 1e-4,
+        rate = estimators.normal_rate(f, estimators.force_estimate(f, J, False, 3), J, gamma, 1e-4,
                                       variant)
         J = estimators.normal_step(J, rate, T)
     angle = np.degrees(np.arccos(np.clip(J @ n, -1, 1)))
@@ -122,8 +122,8 @@ def test_normal_estimate_converges_to_the_force_direction(variant):
 
 def test_signed_force_estimate_sees_the_sign():
     J = np.array([0.0, 1.0, 0.0])
-    assert estimators.force_estimate(-3.0 * J, J, True) == pytest.approx(-3.0)
-    assert estimators.force_estimate(-3.0 * J, J, False) == pytest.approx(3.0)
+    assert estimators.force_estimate(-3.0 * J, J, True, 3) == pytest.approx(-3.0)
+    assert estimators.force_estimate(-3.0 * J, J, False, 3) == pytest.approx(3.0)
 
 
 def test_quintic_profile_and_its_rate():
@@ -152,7 +152,7 @@ def test_tangent_plane_solution_and_its_analytic_rate():
     def solved(t):
         Jt = J + Jr * t
         x_d, xd_d = planner.offline_rows(P, 5.0 + t, Jt, Jr)
-        return planner.solve_tangent_plane(P, x_d, xd_d, x_a + xa_rate * t, xa_rate, Jt, Jr)
+        return planner.solve_tangent_plane(P, x_d, xd_d, x_a + xa_rate * t, xa_rate, Jt, Jr, 3)
 
     x_d, xd_d = solved(0.0)
     assert J @ (x_d - x_a) == pytest.approx(0.0, abs=1e-15)  # eq. (28)

@@ -19,7 +19,7 @@ from numba import njit
 
 from palpate.errors import InputError
 from palpate.robots import chain, from_urdf, load
-from palpate.robots.chain import ChainParams
+from palpate.robots.chain import ChainParams, joint_ids_of
 from palpate.robots.export import rotation_to_quat, rotation_to_rpy
 from palpate.robots.model import RobotModel
 
@@ -475,6 +475,7 @@ def generic_chain(seed: int = 12) -> RobotModel:
         task_rows=np.array([0, 1, 2], dtype=np.int64),
         angle_offset=np.zeros(n),
         angle_sign=np.zeros((n, n)),
+        joint_ids=joint_ids_of(n),
     )
     return RobotModel(
         name="generic", params=params, joint_names=("a", "b", "c"),

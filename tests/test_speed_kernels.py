@@ -10,6 +10,10 @@ measured by benchmarks, not here.
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -24,7 +28,6 @@ from palpate.scenarios import load_scenario
 from palpate.scenarios.build import build
 from palpate.sim import contact, rigid, sensor
 from palpate.small import (
-    copy_matrix,
     copy_vector,
     ldl_factor_into,
     ldl_solve_inplace,
@@ -55,7 +58,7 @@ def _generic_chain(n: int, seed: int) -> ChainParams:
         rng.uniform(0.5, 2.0, n), 0.1 * rng.normal(size=(n, 3)), np.array(inertia),
         rng.uniform(0.0, 0.1, n), rng.uniform(0.0, 0.5, n), np.array([0.0, 0.0, -9.81]),
         np.array([0.1, 0.02, 0.03]), _rotation(rng), np.array([0, 1, 2, 0, 1, 2][:n]),
-        np.zeros(n), np.zeros((n, n)))
+        np.zeros(n), np.zeros((n, n)), chain.joint_ids_of(n))
 
 
 ROBOTS = {
@@ -69,7 +72,7 @@ def _work_at(P, q):
     W = chain.chain_work(q.shape[0])
     chain.frames_into(P, q, W)
     chain.bodies_into(P, W)
-    chain.tip_jacobian_into(W)
+    chain.tip_jacobian_into(P, W)
     return W
 
 
@@ -86,7 +89,7 @@ def test_inplace_solve_is_bit_identical_to_solve():
         A = RNG.normal(size=(n, n)) + n * np.eye(n)
         b = RNG.normal(size=n)
         M, x = A.copy(), b.copy()
-        solve_inplace(M, x)
+        solve_inplace(M, x, n)
         np.testing.assert_array_equal(x, solve(A, b))
         np.testing.assert_allclose(A @ x, b, atol=1e-12)
 
@@ -97,26 +100,23 @@ def test_ldl_solve_of_spd_matrices():
         A = G @ G.T + 0.1 * np.eye(n)
         b = RNG.normal(size=n)
         L = np.full((n, n), np.nan)  # the upper triangle is neither read nor written
-        ldl_factor_into(A, L)
+        ldl_factor_into(A, L, n)
         unit = np.tril(L, -1) + np.eye(n)
         np.testing.assert_allclose(unit @ np.diag(np.diag(L)) @ unit.T, A, rtol=1e-13,
                                    atol=1e-13)
         x = b.copy()
-        ldl_solve_inplace(L, x)
+        ldl_solve_inplace(L, x, n)
         np.testing.assert_array_equal(x, spd_solve(A, b))
         np.testing.assert_allclose(x, np.linalg.solve(A, b), rtol=1e-10, atol=1e-12)
     # not positive definite: a zero pivot gives non-finite results, never a silent answer
     assert not np.all(np.isfinite(spd_solve(np.zeros((3, 3)), np.ones(3))))
 
 
-def test_copies():
+def test_copy_vector_copies_n_entries():
     src = RNG.normal(size=(3, 4))
-    dst = np.zeros((3, 4))
-    copy_matrix(src, dst)
-    np.testing.assert_array_equal(dst, src)
     v = np.zeros(4)
-    copy_vector(src[1], v)
-    np.testing.assert_array_equal(v, src[1])
+    copy_vector(src[1], v, 3)
+    np.testing.assert_array_equal(v, np.append(src[1, :3], 0.0))
 
 
 # --- chain leaves ---------------------------------------------------------------------------
@@ -182,9 +182,9 @@ def test_task_terms_from_one_frames_evaluation(name):
     chain.task_jacobian_from(P, W, J)
     np.testing.assert_array_equal(x, chain.forward_kinematics(P, q))
     np.testing.assert_array_equal(J, chain.jacobian(P, q))
-    v = np.array(chain.tip_velocity(W, qd))
+    v = np.array(chain.tip_velocity(P, W, qd))
     np.testing.assert_allclose(v, W.Jv @ qd, rtol=1e-14, atol=1e-15)
-    bias = np.array(chain.tip_acceleration_bias(W, *v, qd))
+    bias = np.array(chain.tip_acceleration_bias(P, W, *v, qd))
     np.testing.assert_array_equal(bias, chain.point_acceleration_bias(W.origins, W.axes, W.tip,
                                                                       qd))
     # J̇ q̇ by central differences of J(q(t)) q̇ along q(t) = q + t q̇
@@ -222,8 +222,8 @@ def test_surface_terms_split_into_position_and_velocity(surface):
     q, qd = np.array([1.6, -2.3, -0.85]), RNG.normal(size=3)
     W = _work_at(P, q)
     normal, hess, J_phi = np.empty(3), np.empty((3, 3)), np.empty(3)
-    phi = contact.surface_position_into(surface.params, W, normal, hess, J_phi)
-    phidot, jdqd = contact.surface_velocity(W, normal, hess, J_phi, qd)
+    phi = contact.surface_position_into(P, surface.params, W, normal, hess, J_phi)
+    phidot, jdqd = contact.surface_velocity(P, W, normal, hess, J_phi, qd)
     ref = contact.surface_terms(P, surface.params, q, qd)
     assert phi == ref[0] and phidot == ref[3] and jdqd == ref[4]
     np.testing.assert_array_equal(normal, ref[1])
@@ -243,12 +243,12 @@ def test_contact_solve_and_impact_into():
         h, tau, J_phi, qd = RNG.normal(size=(4, 3))
         qdd = np.empty(3)
         lam = contact.contact_solve_into(H, h, tau, J_phi, 0.3, 1e-4, 0.2, 20.0, 20.0,
-                                         np.empty((3, 3)), np.empty(3), qdd)
+                                         np.empty((3, 3)), np.empty(3), qdd, 3)
         ref_qdd, ref_lam = contact.contact_solve(H, h, tau, J_phi, 0.3, 1e-4, 0.2, 20.0, 20.0)
         np.testing.assert_array_equal(qdd, ref_qdd)
         assert lam == ref_lam
         out = qd.copy()
-        contact.impact_map_into(H, J_phi, out, np.empty((3, 3)), np.empty(3), out)  # aliased
+        contact.impact_map_into(H, J_phi, out, np.empty((3, 3)), np.empty(3), out, 3)  # aliased
         np.testing.assert_array_equal(out, contact.impact_map(H, J_phi, qd))
         assert J_phi @ out == pytest.approx(0.0, abs=1e-12)
 
@@ -327,7 +327,7 @@ def test_sample_step_into_equals_the_plain_composition(on_separation, project, s
         force = 5.0 if k < 20 else (-5.0 if k < 26 else 10.0)
         tau = gravity - J_phi * force + 0.3 * np.sin(0.3 * k)
         ref_state, ref_lam, ref_sep = _reference_sample_step(P, state, tau, substeps)
-        rigid.saturate_into(tau, P.torque_limit, W.tau)
+        rigid.saturate_into(tau, P.torque_limit, W.tau, 3)
         contact_mode, lam, sep = rigid.sample_step_into(P, W, contact_mode, substeps, True)
         np.testing.assert_array_equal(W.q, ref_state.q)
         np.testing.assert_array_equal(W.qd, ref_state.qd)
@@ -370,7 +370,7 @@ def test_sense_into(adapter, delay):
     P = sensor.SensorParams(np.full(3, 1e-3), delay, adapter)
     q, noise, held0 = RNG.normal(size=(3, 3))
     held, y = held0.copy(), np.empty(3)
-    sensor.sense_into(P, held, q, noise, y)
+    sensor.sense_into(P, held, q, noise, y, 3)
     raw = sensor.quantize(sensor.to_driver(adapter, q) + noise, P.resolution)
     reading = sensor.from_driver(adapter, raw)
     np.testing.assert_array_equal(y, held0 if delay else reading)
@@ -381,7 +381,7 @@ def _reference_controller_step(P, state, t, y):
     """controller_step as the plain composition of the public blocks."""
     xhat = observer.observer_step(P.robot, P.obs_gains, P.T, state.xhat, y, state.tau)
     f_hat = estimators.force_vector(P.robot, y, xhat[2])
-    lam_hat = estimators.force_estimate(f_hat, state.J_hat, P.signed_force)
+    lam_hat = estimators.force_estimate(f_hat, state.J_hat, P.signed_force, 3)
     rate = estimators.normal_rate(f_hat, lam_hat, state.J_hat, P.gamma, P.eps,
                                   P.estimator_variant)
     J_hat = estimators.normal_step(state.J_hat, rate, P.T)
@@ -470,9 +470,53 @@ def test_rollout_equals_the_plain_loop(overrides):
                                                       ps.q, ps.qd)
         loop.record(ref, j, t, ps.q, ps.qd, y, tau, lam, phi,
                     loop.task_normal(built.plant.robot, normal3), est, cs.xhat[1],
-                    chain.forward_kinematics(built.plant.robot, ps.q))
+                    chain.forward_kinematics(built.plant.robot, ps.q), 3)
         ps, lam, _ = rigid.sample_step(built.plant, ps, tau, built.substeps)
     for name, a, b in zip(loop.Log._fields, log, ref, strict=True):
         np.testing.assert_array_equal(a, b, err_msg=name)
     np.testing.assert_array_equal(plant_state.q, ps.q)
     np.testing.assert_array_equal(ctrl_state.xhat, cs.xhat)
+
+
+_ALLOCATIONS = """
+import gc
+import numpy as np
+from numba.core.runtime import rtsys
+from palpate import loop
+from palpate.scenarios import load_scenario
+from palpate.scenarios.build import build
+
+
+def allocations(duration):
+    built = build(load_scenario("paper-simulation", [f"task.duration={duration}"]))
+    log = loop.allocate_log(built.n_samples, 3)
+    before = rtsys.get_allocation_stats()
+    out = loop.rollout(built.plant, built.sensor, built.controller, built.plant_state,
+                       built.sensor_state, built.controller_state, built.noise,
+                       built.substeps, built.robot.velocity_limits, 0.5, log)
+    assert out[:2] == (loop.OK, built.n_samples), out[:2]
+    during = rtsys.get_allocation_stats()
+    del out
+    gc.collect()
+    after = rtsys.get_allocation_stats()
+    return (during.alloc - before.alloc, after.alloc - before.alloc,
+            after.free - before.free, float(log.q[-1, 0]))
+
+
+allocations(0.01)  # compile
+short, long = allocations(0.02), allocations(0.2)
+print(short, long)
+assert short[0] == long[0] > 0, "allocations grow with the number of samples"
+assert long[1] == long[2], "the rollout leaks NRT allocations"
+assert np.isfinite(long[3])
+"""
+
+
+def test_rollout_allocates_once_and_frees_everything():
+    """The sample loop runs without numba's reference counting (``_nrt=False``): it must
+    allocate nothing per sample, and every workspace the rollout allocates must be freed
+    once its results are dropped (a missing count would leak or free too early)."""
+    env = dict(os.environ, NUMBA_NRT_STATS="1")
+    proc = subprocess.run([sys.executable, "-c", _ALLOCATIONS], env=env, capture_output=True,
+                          text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]

@@ -104,7 +104,7 @@ def task_normal(robot, normal3):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def record(log, k, t, q, qd, y, tau, lam, phi, normal, est, qd_hat, x):
+def record(log, k, t, q, qd, y, tau, lam, phi, normal, est, qd_hat, x, n):
     """Write sample ``k`` into the log."""
     log.t[k] = t
     log.lam[k] = lam
@@ -113,7 +113,7 @@ def record(log, k, t, q, qd, y, tau, lam, phi, normal, est, qd_hat, x):
     log.lam_d[k] = est.reference.lam_d
     # rows as plain loops: row assignment carries a shape check (a raise path), which keeps
     # numba from pruning reference counts here
-    for i in range(q.shape[0]):
+    for i in range(n):
         log.q[k, i] = q[i]
         log.qd[k, i] = qd[i]
         log.y[k, i] = y[i]
@@ -127,9 +127,9 @@ def record(log, k, t, q, qd, y, tau, lam, phi, normal, est, qd_hat, x):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _all_finite(v):
-    """``np.all(np.isfinite(v))`` without the temporary."""
-    for i in range(v.shape[0]):
+def _all_finite(v, n):
+    """``np.all(np.isfinite(v[:n]))`` without the temporary."""
+    for i in range(n):
         if not np.isfinite(v[i]):
             return False
     return True
@@ -137,10 +137,9 @@ def _all_finite(v):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _health(tau, qd, torque_limit, velocity_limit, ik_residual, saturated_for, T,
-            max_saturation_s):
+            max_saturation_s, n):
     """:func:`health` from the IK residual alone (no Estimates, no temporaries)."""
-    n = tau.shape[0]
-    if not (_all_finite(tau) and _all_finite(qd)):
+    if not (_all_finite(tau, n) and _all_finite(qd, n)):
         return NOT_FINITE, saturated_for
     for i in range(n):
         if abs(qd[i]) > 10.0 * velocity_limit[i]:
@@ -164,7 +163,7 @@ def _health(tau, qd, torque_limit, velocity_limit, ik_residual, saturated_for, T
 def health(tau, qd, torque_limit, velocity_limit, est, saturated_for, T, max_saturation_s):
     """Status of one sample and the updated time spent at the torque limit."""
     return _health(tau, qd, torque_limit, velocity_limit, est.reference.ik_residual,
-                   saturated_for, T, max_saturation_s)
+                   saturated_for, T, max_saturation_s, tau.shape[0])
 
 
 @njit(cache=True, error_model="numpy")
@@ -174,24 +173,40 @@ def rollout(plant, sensor, ctrl, plant_state, sensor_state, ctrl_state, noise, s
 
     Returns ``(status, samples_done, plant_state, ctrl_state)``.
     """
-    n_samples = log.t.shape[0]
-    n = plant_state.q.shape[0]
+    n = len(plant.robot.joint_ids)
     plant_work = rigid.plant_work(n)
     ctrl_work = controller_work(n, ctrl_state.xhat.shape[0] - 2)
     ctrl_buf = controller_buffers(ctrl_state)
     held = sensor_state.held.copy()
-    y = np.empty(n)
-    x = np.empty(n)
-    normal = np.empty(n)
-    # NamedTuple fields are read once, outside the loop (each read costs a reference count)
+    plant_work.q[:] = plant_state.q
+    plant_work.qd[:] = plant_state.qd
+    status, done, contact = _run_samples(plant, sensor, ctrl, plant_work, ctrl_work, ctrl_buf,
+                                         held, plant_state.contact, noise, substeps,
+                                         velocity_limit, max_saturation_s, log, np.empty(n),
+                                         np.empty(n), np.empty(n))
+    # the workspaces are local: the returned states may share their arrays
+    return (status, done, rigid.PlantState(plant_work.q, plant_work.qd, contact),
+            state_of(ctrl_buf))
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _run_samples(plant, sensor, ctrl, plant_work, ctrl_work, ctrl_buf, held, contact, noise,
+                 substeps, velocity_limit, max_saturation_s, log, y, x, normal):
+    """The sample loop of :func:`rollout` on its workspaces; returns
+    ``(status, samples_done, contact)``.
+
+    Compiled without numba's reference counting (``_nrt=False``), like the two per-sample
+    kernels it calls: it allocates nothing and returns no array, so no count is needed,
+    and the counts numba otherwise keeps on the arrays of the NamedTuples it unpacks were
+    measured to cost more than the arithmetic (closed loop 4.9 → 2.6 µs per sample).
+    """
+    n_samples = log.t.shape[0]
+    n = len(plant.robot.joint_ids)
     q, qd, held_tau, terms = plant_work.q, plant_work.qd, plant_work.tau, plant_work.terms
     robot, torque_limit, T = plant.robot, plant.torque_limit, ctrl.T
     frames, normal3 = plant_work.chain, plant_work.normal
     tau, qd_hat, scalars = ctrl_buf.tau, ctrl_buf.xhat[1], ctrl_buf.scalars
-    q[:] = plant_state.q
-    qd[:] = plant_state.qd
-    contact = plant_state.contact
-    rigid.saturate_into(ctrl_state.tau, torque_limit, held_tau)
+    rigid.saturate_into(ctrl_buf.tau, torque_limit, held_tau, n)
     rigid.evaluate_into(plant, plant_work, q, qd, contact)
     saturated_for = 0.0
     # λ logged at t_k is the force just before τ_k takes over (λ(t_k⁻), with τ_{k−1}):
@@ -199,21 +214,21 @@ def rollout(plant, sensor, ctrl, plant_state, sensor_state, ctrl_state, noise, s
     lam = rigid.contact_force_from(plant, plant_work, contact)
     for k in range(n_samples):
         t = k * T
-        sense_into(sensor, held, q, noise[k], y)
+        sense_into(sensor, held, q, noise[k], y, n)
         controller_step_into(ctrl, ctrl_work, ctrl_buf, t, y)
         # the plant work holds the evaluation of the state at t_k (frames, φ, normal)
         chain.task_coordinates_from(robot, frames, q, x)
         task_normal_into(robot, normal3, normal)
         record(log, k, t, q, qd, y, tau, lam, terms[rigid.PHI], normal, estimates_of(ctrl_buf),
-               qd_hat, x)
+               qd_hat, x, n)
         status, saturated_for = _health(tau, qd, torque_limit, velocity_limit,
-                                        scalars[IK_RESIDUAL], saturated_for, T, max_saturation_s)
+                                        scalars[IK_RESIDUAL], saturated_for, T, max_saturation_s,
+                                        n)
         if status != OK:
-            return status, k + 1, rigid.PlantState(q, qd, contact), state_of(ctrl_buf)
-        rigid.saturate_into(tau, torque_limit, held_tau)
+            return status, k + 1, contact
+        rigid.saturate_into(tau, torque_limit, held_tau, n)
         contact, lam, separated = rigid.sample_step_into(plant, plant_work, contact, substeps,
                                                          True)
         if separated and plant.on_separation == rigid.STOP:
-            return LOST_CONTACT, k + 1, rigid.PlantState(q, qd, contact), state_of(ctrl_buf)
-    # the workspaces are local: the returned states may share their arrays
-    return OK, n_samples, rigid.PlantState(q, qd, contact), state_of(ctrl_buf)
+            return LOST_CONTACT, k + 1, contact
+    return OK, n_samples, contact

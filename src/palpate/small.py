@@ -10,6 +10,12 @@ about 30 ns, as much as the arithmetic of a 3x3 solve, so the hot path allocates
 They, the copies and :func:`dot` are inlined into their callers (``inline="always"``),
 which keeps those callers free of calls (see :mod:`palpate.robots.chain` on why that
 matters).
+
+Sizes: the inlined kernels take the size ``n`` as an argument instead of reading it from
+an array's shape. The hot path passes the joint count of
+:attr:`palpate.robots.chain.ChainParams.joint_ids`, which numba knows at compile time, so
+LLVM sees loops of fixed trip count and unrolls them (a 3x3 LDLᵀ factor and solve: 43 ns
+with the shape read at run time, 15 ns with a constant ``n``).
 """
 
 from __future__ import annotations
@@ -19,10 +25,10 @@ from numba import njit
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def dot(a, b):
-    """``a · b`` for 1-D arrays."""
+def dot(a, b, n):
+    """``a · b`` over the first ``n`` entries."""
     s = 0.0
-    for i in range(a.shape[0]):
+    for i in range(n):
         s += a[i] * b[i]
     return s
 
@@ -55,11 +61,11 @@ def matmul(A, B):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _pivot_row(M, c):
-    """Row at or below ``c`` with the largest ``|M[r, c]|`` (partial pivoting)."""
+def _pivot_row(M, c, n):
+    """Row at or below ``c`` (of ``n``) with the largest ``|M[r, c]|`` (partial pivoting)."""
     p = c
     big = abs(M[c, c])
-    for r in range(c + 1, M.shape[0]):
+    for r in range(c + 1, n):
         if abs(M[r, c]) > big:
             big = abs(M[r, c])
             p = r
@@ -67,15 +73,15 @@ def _pivot_row(M, c):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def solve_inplace(M, x):
-    """Overwrite ``x`` with ``M⁻¹ x`` by Gaussian elimination with partial pivoting.
+def solve_inplace(M, x, n):
+    """Overwrite ``x`` with ``M⁻¹ x`` by Gaussian elimination with partial pivoting
+    (``M`` is ``n`` by ``n``).
 
     ``M`` is destroyed (it holds the eliminated factors on return). A singular matrix gives
     inf/NaN entries, which the callers' health checks catch.
     """
-    n = x.shape[0]
     for c in range(n):
-        p = _pivot_row(M, c)
+        p = _pivot_row(M, c, n)
         if p != c:
             for j in range(n):
                 M[c, j], M[p, j] = M[p, j], M[c, j]
@@ -85,13 +91,12 @@ def solve_inplace(M, x):
             for j in range(c, n):
                 M[r, j] -= f * M[c, j]
             x[r] -= f * x[c]
-    _back_substitute(M, x)
+    _back_substitute(M, x, n)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _back_substitute(M, x):
+def _back_substitute(M, x, n):
     """Solve the upper-triangular part of ``M`` against ``x`` in place."""
-    n = x.shape[0]
     for c in range(n - 1, -1, -1):
         s = x[c]
         for j in range(c + 1, n):
@@ -100,7 +105,7 @@ def _back_substitute(M, x):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def ldl_factor_into(A, L):
+def ldl_factor_into(A, L, n):
     """``A = L D Lᵀ`` of a symmetric positive definite ``A`` (read from its lower triangle)
     into ``L``: unit-lower ``L`` below the diagonal, ``D`` on it; the upper part of ``L``
     is not written.
@@ -110,7 +115,6 @@ def ldl_factor_into(A, L):
     (:func:`ldl_solve_inplace`). A matrix that is not SPD gives a zero or negative pivot
     and inf/NaN solutions, which the callers' health checks catch.
     """
-    n = A.shape[0]
     for j in range(n):
         d = A[j, j]
         for k in range(j):
@@ -124,9 +128,8 @@ def ldl_factor_into(A, L):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def ldl_solve_inplace(L, x):
+def ldl_solve_inplace(L, x, n):
     """Overwrite ``x`` with ``A⁻¹ x`` from the factor of :func:`ldl_factor_into`."""
-    n = x.shape[0]
     for i in range(n):
         s = x[i]
         for k in range(i):
@@ -146,25 +149,17 @@ def spd_solve(A, b):
     """``A⁻¹ b`` for a symmetric positive definite ``A`` by :func:`ldl_factor_into`."""
     L = np.empty_like(A)
     x = b.copy()
-    ldl_factor_into(A, L)
-    ldl_solve_inplace(L, x)
+    ldl_factor_into(A, L, x.shape[0])
+    ldl_solve_inplace(L, x, x.shape[0])
     return x
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def copy_vector(src, dst):
-    """``dst[:] = src`` as a plain loop (slice assignment carries a shape check that can
-    raise, which keeps numba from pruning reference counts in the caller)."""
-    for i in range(src.shape[0]):
+def copy_vector(src, dst, n):
+    """``dst[:n] = src[:n]`` as a plain loop (slice assignment carries a shape check that
+    can raise, which keeps numba from pruning reference counts in the caller)."""
+    for i in range(n):
         dst[i] = src[i]
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def copy_matrix(src, dst):
-    """``dst[:, :] = src`` as a plain loop (see :func:`copy_vector`)."""
-    for i in range(src.shape[0]):
-        for j in range(src.shape[1]):
-            dst[i, j] = src[i, j]
 
 
 @njit(cache=True, error_model="numpy")
@@ -172,5 +167,5 @@ def solve(A, b):
     """``A⁻¹ b`` by Gaussian elimination with partial pivoting (A is not modified)."""
     M = A.copy()
     x = b.copy()
-    solve_inplace(M, x)
+    solve_inplace(M, x, x.shape[0])
     return x

@@ -28,6 +28,10 @@ is the pure wrapper (fresh arrays in, fresh arrays out) over the same kernels. T
 numba unboxes every array argument of a call from Python separately (about 0.1 µs each,
 some 60 arrays here): a StructRef is unboxed once. (Views rebuilt from flat buffers inside
 the compiled call were measured at about 1 µs more per call, mostly ``reshape``.)
+:func:`controller_step_into` allocates nothing and returns nothing, so it is compiled
+without numba's reference counting (``_nrt=False``): the counts numba keeps on the arrays
+of the NamedTuples it unpacks cost more than the arithmetic (0.81 instead of 1.4 µs per
+step, measured in a compiled loop).
 """
 
 from __future__ import annotations
@@ -148,14 +152,14 @@ def controller_buffers(state):
                              np.zeros(n), np.zeros(n), np.zeros(n), state.qd_d.copy(), scalars)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def state_of(B):
     """The :class:`ControllerState` held in ``B`` (arrays shared with ``B``)."""
     return ControllerState(B.xhat, B.J_hat, B.x_a, B.int_e1, B.scalars[DF], B.tau, B.q_d,
                            B.qd_d)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def estimates_of(B):
     """The :class:`Estimates` held in ``B`` (arrays shared with ``B``)."""
     ref = planner.Reference(B.x_d, B.xd_d, B.q_d, B.qd_d, B.scalars[LAM_D],
@@ -163,32 +167,33 @@ def estimates_of(B):
     return Estimates(B.scalars[LAM_HAT], B.J_hat, B.x, ref)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def controller_step_into(P, W, B, t, y):
     """:func:`controller_step` in place: the state in ``B`` advances one sample and ``B``
     receives the new command ``B.tau`` and the estimates."""
     robot = P.robot
     C = W.chain
+    n = len(robot.joint_ids)
     # everything at the reading q1 = y from one evaluation of the frames
     chain.frames_into(robot, y, C)
     chain.bodies_into(robot, C)
     chain.mass_matrix_into(robot, C, W.H)
     chain.newton_euler_into(robot, C, B.xhat[1], C.zero, True, W.N)
-    chain.tip_jacobian_into(C)
+    chain.tip_jacobian_into(robot, C)
     chain.task_jacobian_from(robot, C, W.J)
     chain.task_coordinates_from(robot, C, y, B.x)
     # observer (16)-(21), with the torque held over the last sample
-    observer.observer_derivative_into(P.obs_gains, B.xhat, y, B.tau, W.H, W.N, W.M, W.v, W.d)
-    observer.observer_step_into(P.T, B.xhat, W.d)
+    observer.observer_derivative_into(P.obs_gains, B.xhat, y, B.tau, W.H, W.N, W.M, W.v, W.d,
+                                      n)
+    observer.observer_step_into(P.T, B.xhat, W.d, n)
     # force (23) and normal (24)-(26) estimates; both read the previous Ĵ_φx
-    estimators.force_vector_into(W.H, W.J, B.xhat[2], W.M, W.f_hat)
-    lam_hat = estimators.force_estimate(W.f_hat, B.J_hat, P.signed_force)
+    estimators.force_vector_into(W.H, W.J, B.xhat[2], W.M, W.f_hat, n)
+    lam_hat = estimators.force_estimate(W.f_hat, B.J_hat, P.signed_force, n)
     estimators.normal_rate_into(W.f_hat, lam_hat, B.J_hat, P.gamma, P.eps,
-                                P.estimator_variant, W.rate)
-    estimators.normal_step_into(B.J_hat, W.rate, P.T, B.J_hat)
+                                P.estimator_variant, W.rate, n)
+    estimators.normal_step_into(B.J_hat, W.rate, P.T, B.J_hat, n)
     # reference: filter (27), tangent plane (28), IK started from the previous reference
     # advanced by one sample (q_d + T q̇_d), which leaves Newton one step from convergence
-    n = y.shape[0]
     q_d, qd_d = B.q_d, B.qd_d
     for i in range(n):
         q_d[i] = q_d[i] + P.T * qd_d[i]
@@ -206,7 +211,7 @@ def controller_step_into(P, W, B, t, y):
     dF = B.scalars[DF]
     int_e1 = B.int_e1
     law.hybrid_torque_into(W.J, B.J_hat, e1, B.xhat[1], B.qd_d, int_e1, lam_d, dF, P.Kp,
-                           P.Kv, P.Ki, kFi, P.free_motion, W.J_phi, B.tau)
+                           P.Kv, P.Ki, kFi, P.free_motion, W.J_phi, B.tau, n)
     # the integrators advance after the law, which reads their previous values
     T = P.T
     x_a, xa_rate = B.x_a, W.xa_rate
@@ -254,8 +259,9 @@ def _new_handle(params, work, buffers):
 def _handle_step(handle, t, y, tau_out):
     """:func:`controller_step_into` on a :class:`_Handle`, the command copied to ``tau_out``
     (the call path of :meth:`Controller.step`)."""
-    controller_step_into(handle.params, handle.work, handle.buffers, t, y)
-    copy_vector(handle.buffers.tau, tau_out)
+    P, W, B = handle.params, handle.work, handle.buffers
+    controller_step_into(P, W, B, t, y)
+    copy_vector(B.tau, tau_out, len(P.robot.joint_ids))
 
 
 def initial_state(P: ControllerParams, q0: np.ndarray, J_hat0: np.ndarray) -> ControllerState:

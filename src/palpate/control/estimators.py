@@ -28,16 +28,15 @@ LOWPASS = 1  # Remark 3.1 reading
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def force_vector_into(H, J, zhat1, M, out):
+def force_vector_into(H, J, zhat1, M, out, n):
     """``f̂ = J⁻ᵀ H ẑ1`` into ``out`` from ``H(q)`` and ``J(q)``; ``M`` (n, n) is scratch."""
-    n = zhat1.shape[0]
     for r in range(n):
         s = 0.0
         for c in range(n):
             M[r, c] = J[c, r]
             s += H[r, c] * zhat1[c]
         out[r] = s
-    solve_inplace(M, out)
+    solve_inplace(M, out, n)
 
 
 @njit(cache=True, error_model="numpy")
@@ -46,29 +45,29 @@ def force_vector(robot, q, zhat1):
     n = q.shape[0]
     out = np.empty(n)
     force_vector_into(chain.mass_matrix(robot, q), chain.jacobian(robot, q), zhat1,
-                      np.empty((n, n)), out)
+                      np.empty((n, n)), out, n)
     return out
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def force_estimate(f_hat, J_hat, signed):
+def force_estimate(f_hat, J_hat, signed, n):
     """``λ̂`` of eq. (23) (``‖f̂‖``), or the signed ``Ĵ_φx f̂``."""
     if signed:
-        return dot(J_hat, f_hat)
-    return np.sqrt(dot(f_hat, f_hat))
+        return dot(J_hat, f_hat, n)
+    return np.sqrt(dot(f_hat, f_hat, n))
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def normal_rate_into(f_hat, lam_hat, J_hat, gamma, eps, variant, out):
+def normal_rate_into(f_hat, lam_hat, J_hat, gamma, eps, variant, out, n):
     """:func:`normal_rate` into ``out``."""
     scale = gamma / (abs(lam_hat) + eps)
     if variant == LOWPASS:
-        for i in range(f_hat.shape[0]):
+        for i in range(n):
             out[i] = scale * f_hat[i] - gamma * J_hat[i]
         return
     # Q̂x f̂ with Q̂x = I − Ĵ_φxᵀ Ĵ_φx (eq. (26))
-    along = dot(J_hat, f_hat)
-    for i in range(f_hat.shape[0]):
+    along = dot(J_hat, f_hat, n)
+    for i in range(n):
         out[i] = scale * (f_hat[i] - J_hat[i] * along)
 
 
@@ -76,17 +75,16 @@ def normal_rate_into(f_hat, lam_hat, J_hat, gamma, eps, variant, out):
 def normal_rate(f_hat, lam_hat, J_hat, gamma, eps, variant):
     """``d/dt Ĵ_φxᵀ`` of eq. (24) (or its Remark 3.1 variant)."""
     out = np.empty(f_hat.shape[0])
-    normal_rate_into(f_hat, lam_hat, J_hat, gamma, eps, variant, out)
+    normal_rate_into(f_hat, lam_hat, J_hat, gamma, eps, variant, out, f_hat.shape[0])
     return out
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def normal_step_into(J_hat, rate, T, out):
+def normal_step_into(J_hat, rate, T, out, n):
     """:func:`normal_step` into ``out`` (which may be ``J_hat`` itself)."""
-    n = J_hat.shape[0]
     for i in range(n):
         out[i] = J_hat[i] + T * rate[i]
-    norm = np.sqrt(dot(out, out))
+    norm = np.sqrt(dot(out, out, n))
     for i in range(n):
         out[i] = out[i] / norm
 
@@ -95,5 +93,5 @@ def normal_step_into(J_hat, rate, T, out):
 def normal_step(J_hat, rate, T):
     """Forward-Euler step of the normal estimate, renormalized (‖Ĵ_φx‖ = 1, eq. (25))."""
     out = np.empty(J_hat.shape[0])
-    normal_step_into(J_hat, rate, T, out)
+    normal_step_into(J_hat, rate, T, out, J_hat.shape[0])
     return out

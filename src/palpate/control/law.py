@@ -22,9 +22,8 @@ from palpate.small import dot
 
 @njit(cache=True, error_model="numpy", inline="always")
 def hybrid_torque_into(J, J_hat, e1, qd_hat, qd_d, int_e1, lam_d, dF, Kp, Kv, Ki, kFi,
-                       free_motion, J_phi, tau):
+                       free_motion, J_phi, tau, n):
     """:func:`hybrid_torque` into ``tau``; ``J_phi`` (n,) receives ``Ĵ_φᵀ`` of (30)."""
-    n = e1.shape[0]
     for i in range(n):
         tau[i] = -Kp[i] * e1[i] - Kv[i] * (qd_hat[i] - qd_d[i])
     if free_motion:
@@ -36,7 +35,7 @@ def hybrid_torque_into(J, J_hat, e1, qd_hat, qd_d, int_e1, lam_d, dF, Kp, Kv, Ki
         for i in range(n):
             s += J[i, j] * J_hat[i]
         J_phi[j] = s
-    norm2 = dot(J_phi, J_phi)
+    norm2 = dot(J_phi, J_phi, n)
     along = 0.0  # Ĵ_φ K_i ∫e1
     for i in range(n):
         along += J_phi[i] * (Ki[i] * int_e1[i])
@@ -52,5 +51,5 @@ def hybrid_torque(J, J_hat, e1, qd_hat, qd_d, int_e1, lam_d, dF, Kp, Kv, Ki, kFi
     n = e1.shape[0]
     tau = np.empty(n)
     hybrid_torque_into(J, J_hat, e1, qd_hat, qd_d, int_e1, lam_d, dF, Kp, Kv, Ki, kFi,
-                       free_motion, np.empty(n), tau)
+                       free_motion, np.empty(n), tau, n)
     return tau

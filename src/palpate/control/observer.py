@@ -62,15 +62,14 @@ def gains_from_poles(poles, p: int) -> np.ndarray:
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def observer_derivative_into(gains, xhat, y, tau, H, N, M, v, d):
+def observer_derivative_into(gains, xhat, y, tau, H, N, M, v, d, n):
     """Right-hand side of eqs. (16)-(21) into ``d``, from ``H = H(q1)`` and
     ``N = N(q1, q̂2)`` at the reading ``q1 = y``; ``M`` (n, n) and ``v`` (n,) are scratch."""
     p = xhat.shape[0] - 2
-    n = y.shape[0]
-    ldl_factor_into(H, M)
+    ldl_factor_into(H, M, n)
     for i in range(n):
         v[i] = tau[i] - N[i]
-    ldl_solve_inplace(M, v)  # H⁻¹(τ − N), H symmetric positive definite
+    ldl_solve_inplace(M, v, n)  # H⁻¹(τ − N), H symmetric positive definite
     for i in range(n):
         err = y[i] - xhat[0, i]
         d[0, i] = xhat[1, i] + gains[p + 1] * err
@@ -87,15 +86,15 @@ def observer_derivative(robot, gains, xhat, y, tau):
     d = np.empty_like(xhat)
     H = chain.mass_matrix(robot, y)
     N = chain.nonlinear_effects(robot, y, xhat[1])
-    observer_derivative_into(gains, xhat, y, tau, H, N, np.empty((n, n)), np.empty(n), d)
+    observer_derivative_into(gains, xhat, y, tau, H, N, np.empty((n, n)), np.empty(n), d, n)
     return d
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def observer_step_into(T, xhat, d):
+def observer_step_into(T, xhat, d, n):
     """The forward-Euler update ``x̂ ← x̂ + T d`` in place (see the module docstring)."""
     for r in range(xhat.shape[0]):
-        for i in range(xhat.shape[1]):
+        for i in range(n):
             xhat[r, i] = xhat[r, i] + T * d[r, i]
 
 

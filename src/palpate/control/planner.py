@@ -146,10 +146,9 @@ def offline_rows(P, t, J_hat, J_rate):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def solve_tangent_plane(P, x_d, xd_d, x_a, xa_rate, J_hat, J_rate):
+def solve_tangent_plane(P, x_d, xd_d, x_a, xa_rate, J_hat, J_rate, n):
     """Fill the solved row from (28) and its analytic time derivative."""
     c = P.solve_row
-    n = x_d.shape[0]
     s = 0.0
     sd = 0.0
     for i in range(n):
@@ -173,16 +172,17 @@ def plan_into(P, robot, W, t, x, x_a, J_hat, J_rate, q_d, x_d, xd_d, qd_d, xa_ra
     ``M`` (n, n), ``err`` and ``dq`` (n,) are scratch.
     """
     eta = P.eta
-    for i in range(x.shape[0]):
+    n = len(robot.joint_ids)
+    for i in range(n):
         xa_rate[i] = eta * (x[i] - x_a[i])
     offline_rows_into(P, t, J_hat, J_rate, x_d, xd_d)
-    solve_tangent_plane(P, x_d, xd_d, x_a, xa_rate, J_hat, J_rate)
+    solve_tangent_plane(P, x_d, xd_d, x_a, xa_rate, J_hat, J_rate, n)
     res, _ = chain.inverse_kinematics_into(robot, W, x_d, q_d, IK_TOL, IK_MAX_ITER, M, err, dq)
     # q̇_d = J(q_d)⁻¹ ẋ_d, with the frames the IK left at q_d
-    chain.tip_jacobian_into(W)
+    chain.tip_jacobian_into(robot, W)
     chain.task_jacobian_from(robot, W, M)
-    copy_vector(xd_d, qd_d)
-    solve_inplace(M, qd_d)
+    copy_vector(xd_d, qd_d, n)
+    solve_inplace(M, qd_d, n)
     lam_d, _ = profile_value(P.profiles, P.n_segments, P.force_profile, t)
     return lam_d, res
 

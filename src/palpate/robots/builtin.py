@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from palpate.errors import InputError
-from palpate.robots.chain import ChainParams
+from palpate.robots.chain import ChainParams, joint_ids_of
 from palpate.robots.model import RobotModel
 
 GRAVITY = 9.81
@@ -92,6 +92,7 @@ def crs_a465_planar() -> RobotModel:
         task_rows=np.array([0, 1, 5], dtype=np.int64),
         angle_offset=np.zeros(n),
         angle_sign=np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [1.0, 1.0, 1.0]]),
+        joint_ids=joint_ids_of(n),
     )
     deg = np.pi / 180.0
     return RobotModel(
@@ -195,6 +196,7 @@ def geomagic_touch() -> RobotModel:
         task_rows=np.array([0, 1, 2], dtype=np.int64),
         angle_offset=np.zeros(n),
         angle_sign=np.zeros((n, n)),
+        joint_ids=joint_ids_of(n),
     )
     return RobotModel(
         name="geomagic-touch",

@@ -41,6 +41,13 @@ closed loop's hot path are themselves inlined into their callers at numba's IR l
 much as the arithmetic. The price is compile time (a cold start compiles each inlined
 copy), paid once per source version thanks to the on-disk cache
 (:mod:`palpate._jit_cache`).
+
+The joint count of the hot kernels is ``n = len(P.joint_ids)``, the length of a tuple,
+which is part of its numba type: every loop over the joints then has a trip count fixed
+at compile time, which LLVM unrolls, and kernels without ``P`` receive that ``n`` as an
+argument. Reading ``n`` from an array's shape instead leaves LLVM generic loops with
+run-time guards: the paper-simulation closed loop was about 1.35x slower that way
+(measured, 3-joint arm). A chain of another length compiles its own copy.
 """
 
 from __future__ import annotations
@@ -73,6 +80,9 @@ class ChainParams(NamedTuple):
     task_rows: np.ndarray  # (n,) int64 task coordinate codes (see module docstring)
     angle_offset: np.ndarray  # (n,) angle at q = 0 for angle rows (0 elsewhere)
     angle_sign: np.ndarray  # (n, n) d(angle row r)/d q_j for angle rows (0 elsewhere)
+    # (0, 1, .., n − 1): a tuple, so that n = len(joint_ids) is known when numba compiles
+    # (see "Speed" in the module docstring); build it with joint_ids_of(n)
+    joint_ids: tuple
 
 
 class ChainWork(NamedTuple):
@@ -93,6 +103,11 @@ class ChainWork(NamedTuple):
     forces: np.ndarray  # (n, 3) Newton-Euler link forces
     moments: np.ndarray  # (n, 3) Newton-Euler link moments about the COM
     zero: np.ndarray  # (n,) zeros (the q̈ = 0 of the bias forces); never written
+
+
+def joint_ids_of(n: int) -> tuple:
+    """The :attr:`ChainParams.joint_ids` of an ``n``-joint chain."""
+    return tuple(range(n))
 
 
 @njit(cache=True, error_model="numpy")
@@ -143,7 +158,7 @@ def frames_into(P, q, W):
     # the parent frame (base: identity at the origin)
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
     p0 = p1 = p2 = 0.0
-    for i in range(q.shape[0]):
+    for i in range(len(P.joint_ids)):
         x0, x1, x2 = xyz[i, 0], xyz[i, 1], xyz[i, 2]
         p0 += r00 * x0 + r01 * x1 + r02 * x2
         p1 += r10 * x0 + r11 * x1 + r12 * x2
@@ -184,7 +199,7 @@ def bodies_into(P, W):
     order of :func:`palpate.small.matmul`) from the frames in ``W``."""
     com, inertia = P.com, P.inertia
     origins, rots, coms, inertias = W.origins, W.rots, W.coms, W.inertias
-    for i in range(com.shape[0]):
+    for i in range(len(P.joint_ids)):
         r00, r01, r02 = rots[i, 0, 0], rots[i, 0, 1], rots[i, 0, 2]
         r10, r11, r12 = rots[i, 1, 0], rots[i, 1, 1], rots[i, 1, 2]
         r20, r21, r22 = rots[i, 2, 0], rots[i, 2, 1], rots[i, 2, 2]
@@ -231,10 +246,10 @@ def _com_world(P, origins, rots):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _point_jacobian_into(origins, axes, p0, p1, p2, last, Jv):
+def _point_jacobian_into(origins, axes, p0, p1, p2, last, Jv, n):
     """Linear velocity Jacobian of the point ``p`` of link ``last`` into ``Jv`` (3, n):
     column ``j ≤ last`` is ``z_j × (p − o_j)``, the others zero."""
-    for j in range(origins.shape[0]):
+    for j in range(n):
         if j <= last:
             c0, c1, c2 = _cross3(axes[j, 0], axes[j, 1], axes[j, 2],
                                  p0 - origins[j, 0], p1 - origins[j, 1], p2 - origins[j, 2])
@@ -249,15 +264,16 @@ def _point_jacobian_into(origins, axes, p0, p1, p2, last, Jv):
 def point_jacobian(origins, axes, point, last):
     """Linear velocity Jacobian (3, n) of a point attached to link ``last``."""
     Jv = np.zeros((3, origins.shape[0]))
-    _point_jacobian_into(origins, axes, point[0], point[1], point[2], last, Jv)
+    _point_jacobian_into(origins, axes, point[0], point[1], point[2], last, Jv,
+                         origins.shape[0])
     return Jv
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def tip_jacobian_into(W):
+def tip_jacobian_into(P, W):
     """The tool point's linear Jacobian ``J_v`` into ``W.Jv`` (frames in ``W``)."""
-    tip, origins = W.tip, W.origins
-    _point_jacobian_into(origins, W.axes, tip[0], tip[1], tip[2], origins.shape[0] - 1, W.Jv)
+    tip, n = W.tip, len(P.joint_ids)
+    _point_jacobian_into(W.origins, W.axes, tip[0], tip[1], tip[2], n - 1, W.Jv, n)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -269,7 +285,7 @@ def mass_matrix_into(P, W, H):
     """
     # fields are read in place (W.axes[j, 0], ...): binding them to locals here makes numba
     # keep reference counts it otherwise prunes
-    n = P.mass.shape[0]
+    n = len(P.joint_ids)
     for j in range(n):
         for k in range(n):
             H[j, k] = P.armature[j] if j == k else 0.0
@@ -383,7 +399,7 @@ def newton_euler_into(P, W, qd, qdd, damped, tau):
     """
     mass, armature, gravity, damping = P.mass, P.armature, P.gravity, P.damping
     o, z, com, Iw, F, Mo = W.origins, W.axes, W.coms, W.inertias, W.forces, W.moments
-    n = qd.shape[0]
+    n = len(P.joint_ids)
     w0 = w1 = w2 = 0.0  # ω
     e0 = e1 = e2 = 0.0  # ω̇
     a0, a1, a2 = -gravity[0], -gravity[1], -gravity[2]  # origin acceleration
@@ -485,7 +501,7 @@ def potential_energy(P, q):
 def task_coordinates_from(P, W, q, x):
     """Task coordinates ``x(q)`` (eq. (3)) into ``x`` from the frames in ``W``."""
     rows, offset, sign, tip = P.task_rows, P.angle_offset, P.angle_sign, W.tip
-    n = q.shape[0]
+    n = len(P.joint_ids)
     for r in range(n):
         code = rows[r]
         if code < 3:
@@ -519,7 +535,7 @@ def tip_position(P, q):
 def task_jacobian_from(P, W, J):
     """Analytic Jacobian ``J(q)`` of eq. (4) into ``J`` from ``W.Jv`` (the tip Jacobian)."""
     rows, sign, Jv = P.task_rows, P.angle_sign, W.Jv
-    n = J.shape[0]
+    n = len(P.joint_ids)
     for r in range(n):
         code = rows[r]
         for j in range(n):
@@ -532,14 +548,14 @@ def jacobian(P, q):
     n = q.shape[0]
     W = chain_work(n)
     frames_into(P, q, W)
-    tip_jacobian_into(W)
+    tip_jacobian_into(P, W)
     J = np.empty((n, n))
     task_jacobian_from(P, W, J)
     return J
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _acceleration_bias(origins, axes, p0, p1, p2, v0, v1, v2, qd):
+def _acceleration_bias(origins, axes, p0, p1, p2, v0, v1, v2, qd, n):
     """World acceleration of the point ``p`` (velocity ``v``) of the last link at ``q̈ = 0``.
 
     Uses ``d/dt (z_j × (p − o_j)) = ż_j × (p − o_j) + z_j × (ṗ − ȯ_j)`` with
@@ -547,7 +563,7 @@ def _acceleration_bias(origins, axes, p0, p1, p2, v0, v1, v2, qd):
     """
     w0 = w1 = w2 = 0.0
     acc0 = acc1 = acc2 = 0.0
-    for j in range(qd.shape[0]):
+    for j in range(n):
         # ȯ_j, the velocity of joint j's origin
         od0 = od1 = od2 = 0.0
         for k in range(j):
@@ -570,11 +586,11 @@ def _acceleration_bias(origins, axes, p0, p1, p2, v0, v1, v2, qd):
 
 
 @njit(cache=True, error_model="numpy")
-def tip_velocity(W, qd):
+def tip_velocity(P, W, qd):
     """The tool point velocity ``ṗ = J_v q̇`` (three components) from ``W.Jv``."""
     Jv = W.Jv
     v0 = v1 = v2 = 0.0
-    for k in range(qd.shape[0]):
+    for k in range(len(P.joint_ids)):
         v0 += Jv[0, k] * qd[k]
         v1 += Jv[1, k] * qd[k]
         v2 += Jv[2, k] * qd[k]
@@ -582,10 +598,11 @@ def tip_velocity(W, qd):
 
 
 @njit(cache=True, error_model="numpy")
-def tip_acceleration_bias(W, v0, v1, v2, qd):
+def tip_acceleration_bias(P, W, v0, v1, v2, qd):
     """``J̇_v q̇`` of the tool point (three components), its velocity ``v`` given."""
     tip = W.tip
-    return _acceleration_bias(W.origins, W.axes, tip[0], tip[1], tip[2], v0, v1, v2, qd)
+    return _acceleration_bias(W.origins, W.axes, tip[0], tip[1], tip[2], v0, v1, v2, qd,
+                              len(P.joint_ids))
 
 
 @njit(cache=True, error_model="numpy")
@@ -604,7 +621,7 @@ def point_acceleration_bias(origins, axes, point, qd):
         v2 += c2 * qd[k]
     acc = np.empty(3)
     acc[0], acc[1], acc[2] = _acceleration_bias(origins, axes, point[0], point[1], point[2],
-                                                v0, v1, v2, qd)
+                                                v0, v1, v2, qd, qd.shape[0])
     return acc
 
 
@@ -617,9 +634,9 @@ def jacobian_dot_qd(P, q, qd):
     n = q.shape[0]
     W = chain_work(n)
     frames_into(P, q, W)
-    tip_jacobian_into(W)
-    v0, v1, v2 = tip_velocity(W, qd)
-    acc = tip_acceleration_bias(W, v0, v1, v2, qd)
+    tip_jacobian_into(P, W)
+    v0, v1, v2 = tip_velocity(P, W, qd)
+    acc = tip_acceleration_bias(P, W, v0, v1, v2, qd)
     out = np.zeros(n)
     for r in range(n):
         code = P.task_rows[r]
@@ -642,7 +659,7 @@ def inverse_kinematics_into(P, W, x, q, tol, max_iter, J, err, dq):
 
     Returns ``(residual_norm, iterations)``.
     """
-    n = q.shape[0]
+    n = len(P.joint_ids)
     res = np.inf
     it = 0
     for it in range(max_iter):
@@ -650,15 +667,15 @@ def inverse_kinematics_into(P, W, x, q, tol, max_iter, J, err, dq):
         task_coordinates_from(P, W, q, err)
         for r in range(n):
             err[r] = x[r] - err[r]
-        res = np.sqrt(dot(err, err))
+        res = np.sqrt(dot(err, err, n))
         if res < tol:
             return res, it
-        tip_jacobian_into(W)
+        tip_jacobian_into(P, W)
         task_jacobian_from(P, W, J)
-        copy_vector(err, dq)
-        solve_inplace(J, dq)
+        copy_vector(err, dq, n)
+        solve_inplace(J, dq, n)
         # a bounded step keeps far-away targets from jumping to another branch
-        step = np.sqrt(dot(dq, dq))
+        step = np.sqrt(dot(dq, dq, n))
         if step > 0.5:
             for i in range(n):
                 dq[i] *= 0.5 / step
@@ -668,7 +685,7 @@ def inverse_kinematics_into(P, W, x, q, tol, max_iter, J, err, dq):
     task_coordinates_from(P, W, q, err)
     for r in range(n):
         err[r] = x[r] - err[r]
-    return np.sqrt(dot(err, err)), it + 1
+    return np.sqrt(dot(err, err, n)), it + 1
 
 
 @njit(cache=True, error_model="numpy")

@@ -29,7 +29,7 @@ import numpy as np
 import pinocchio as pin
 
 from palpate.errors import InputError
-from palpate.robots.chain import ChainParams, manipulability
+from palpate.robots.chain import ChainParams, joint_ids_of, manipulability
 from palpate.robots.model import TASK_CODES, RobotModel
 
 REVOLUTE_TYPES = ("JointModelRX", "JointModelRY", "JointModelRZ",
@@ -206,6 +206,7 @@ def _chain_params(pmodel: pin.Model, tip_id: int, task_rows: np.ndarray,
         task_rows=task_rows,
         angle_offset=offset,
         angle_sign=sign,
+        joint_ids=joint_ids_of(joint_xyz.shape[0]),
     )
 
 

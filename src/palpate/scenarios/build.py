@@ -212,7 +212,8 @@ def _plan_manipulability(robot, P, x0, q0, J_hat0, times):
     q = q0.copy()
     for i in range(times.shape[0]):
         x_d, xd_d = planner.offline_rows(P, times[i], J_hat0, zero)
-        x_d, _ = planner.solve_tangent_plane(P, x_d, xd_d, x0, zero, J_hat0, zero)
+        x_d, _ = planner.solve_tangent_plane(P, x_d, xd_d, x0, zero, J_hat0, zero,
+                                             len(robot.joint_ids))
         q, res[i], _ = chain.inverse_kinematics_newton(robot, x_d, q, 1e-12, 50)
         m[i] = chain.manipulability(robot, q)
     return m, res

@@ -21,26 +21,26 @@ from palpate.surfaces import surface_eval_into
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def constraint_jacobian_into(Jv, normal, J_phi):
+def constraint_jacobian_into(Jv, normal, J_phi, n):
     """``J_φ = nᵀ J_v`` (eq. (4) with ``‖J_φx‖ = 1``) into ``J_phi``."""
-    for j in range(J_phi.shape[0]):
+    for j in range(n):
         J_phi[j] = Jv[0, j] * normal[0] + Jv[1, j] * normal[1] + Jv[2, j] * normal[2]
 
 
-@njit(cache=True, error_model="numpy")
-def surface_position_into(S, W, normal, hess, J_phi):
+@njit(cache=True, error_model="numpy", inline="always")
+def surface_position_into(R, S, W, normal, hess, J_phi):
     """Position-level constraint terms at the frames of ``W`` (tip Jacobian in ``W.Jv``).
 
     Writes the outward unit normal ``n`` (3,), the distance Hessian ``∇²φ`` (3, 3) and
     ``J_φ = nᵀ J_v`` (n,); returns ``φ`` at the tool point.
     """
     phi = surface_eval_into(S, W.tip, normal, hess)
-    constraint_jacobian_into(W.Jv, normal, J_phi)
+    constraint_jacobian_into(W.Jv, normal, J_phi, len(R.joint_ids))
     return phi
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def surface_velocity(W, normal, hess, J_phi, qd):
+def surface_velocity(R, W, normal, hess, J_phi, qd):
     """Velocity-level constraint terms ``(φ̇, J̇_φ q̇)`` with the position terms given.
 
     ``φ̇ = J_φ q̇`` and ``J̇_φ q̇ = ṗᵀ ∇²φ ṗ + nᵀ J̇_v q̇`` (``ṗ = J_v q̇``).
@@ -48,13 +48,14 @@ def surface_velocity(W, normal, hess, J_phi, qd):
     Jv, tip = W.Jv, W.tip
     v0 = v1 = v2 = 0.0
     phidot = 0.0
-    for k in range(qd.shape[0]):
+    n = len(R.joint_ids)
+    for k in range(n):
         v0 += Jv[0, k] * qd[k]
         v1 += Jv[1, k] * qd[k]
         v2 += Jv[2, k] * qd[k]
         phidot += J_phi[k] * qd[k]
     b0, b1, b2 = chain._acceleration_bias(W.origins, W.axes, tip[0], tip[1], tip[2], v0, v1, v2,
-                                          qd)
+                                          qd, n)
     hv0 = hess[0, 0] * v0 + hess[0, 1] * v1 + hess[0, 2] * v2
     hv1 = hess[1, 0] * v0 + hess[1, 1] * v1 + hess[1, 2] * v2
     hv2 = hess[2, 0] * v0 + hess[2, 1] * v1 + hess[2, 2] * v2
@@ -77,53 +78,52 @@ def surface_terms(R, S, q, qd):
     """
     W = chain.chain_work(q.shape[0])
     chain.frames_into(R, q, W)
-    chain.tip_jacobian_into(W)
+    chain.tip_jacobian_into(R, W)
     normal = np.empty(3)
     hess = np.empty((3, 3))
     J_phi = np.empty(q.shape[0])
-    phi = surface_position_into(S, W, normal, hess, J_phi)
-    phidot, jdqd = surface_velocity(W, normal, hess, J_phi, qd)
+    phi = surface_position_into(R, S, W, normal, hess, J_phi)
+    phidot, jdqd = surface_velocity(R, W, normal, hess, J_phi, qd)
     return phi, normal, J_phi, phidot, jdqd
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def constraint_inertia_into(H, J_phi, L, g):
+def constraint_inertia_into(H, J_phi, L, g, n):
     """The τ-independent part of (63) at one configuration: ``L`` receives the LDLᵀ factor
     of ``H``, ``g`` receives ``H⁻¹ J_φᵀ``; returns ``J_φ H⁻¹ J_φᵀ``.
 
     Computed once per configuration and shared by every acceleration, projection step and
     impact at it.
     """
-    ldl_factor_into(H, L)
-    copy_vector(J_phi, g)
-    ldl_solve_inplace(L, g)
-    return dot(J_phi, g)
+    ldl_factor_into(H, L, n)
+    copy_vector(J_phi, g, n)
+    ldl_solve_inplace(L, g, n)
+    return dot(J_phi, g, n)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
 def constrained_acceleration(L, g, inertia, h, tau, J_phi, Jdot_phi_qd, phi, phidot, alpha,
-                             beta, qdd):
+                             beta, qdd, n):
     """``q̈`` of eq. (1) into ``qdd`` and λ of eq. (63), from the terms of
     :func:`constraint_inertia_into` (``L``, ``g = H⁻¹J_φᵀ``, ``inertia = J_φ g``)."""
-    n = qdd.shape[0]
     for i in range(n):
         qdd[i] = tau[i] - h[i]
-    ldl_solve_inplace(L, qdd)  # H⁻¹(τ − h)
-    lam = -(dot(J_phi, qdd) + Jdot_phi_qd + 2.0 * alpha * phidot + beta * beta * phi) / inertia
+    ldl_solve_inplace(L, qdd, n)  # H⁻¹(τ − h)
+    lam = -(dot(J_phi, qdd, n) + Jdot_phi_qd + 2.0 * alpha * phidot + beta * beta * phi) / inertia
     for i in range(n):
         qdd[i] = qdd[i] + g[i] * lam
     return lam
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def contact_solve_into(H, h, tau, J_phi, Jdot_phi_qd, phi, phidot, alpha, beta, M, g, qdd):
+def contact_solve_into(H, h, tau, J_phi, Jdot_phi_qd, phi, phidot, alpha, beta, M, g, qdd, n):
     """:func:`contact_solve` into ``qdd`` with scratch ``M`` (n, n) and ``g`` (n,); returns λ.
 
     On return ``M`` holds the LDLᵀ factor of ``H`` and ``g`` holds ``H⁻¹ J_φᵀ``.
     """
-    inertia = constraint_inertia_into(H, J_phi, M, g)
+    inertia = constraint_inertia_into(H, J_phi, M, g, n)
     return constrained_acceleration(M, g, inertia, h, tau, J_phi, Jdot_phi_qd, phi, phidot,
-                                    alpha, beta, qdd)
+                                    alpha, beta, qdd, n)
 
 
 @njit(cache=True, error_model="numpy")
@@ -135,22 +135,22 @@ def contact_solve(H, h, tau, J_phi, Jdot_phi_qd, phi, phidot, alpha, beta):
     n = h.shape[0]
     qdd = np.empty(n)
     lam = contact_solve_into(H, h, tau, J_phi, Jdot_phi_qd, phi, phidot, alpha, beta,
-                             np.empty((n, n)), np.empty(n), qdd)
+                             np.empty((n, n)), np.empty(n), qdd, n)
     return qdd, lam
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def impact_from(g, inertia, J_phi, qd, out):
+def impact_from(g, inertia, J_phi, qd, out, n):
     """:func:`impact_map` from ``g = H⁻¹J_φᵀ`` and ``inertia = J_φ g`` (``out`` may be ``qd``)."""
-    scale = dot(J_phi, qd) / inertia
-    for i in range(qd.shape[0]):
+    scale = dot(J_phi, qd, n) / inertia
+    for i in range(n):
         out[i] = qd[i] - g[i] * scale
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def impact_map_into(H, J_phi, qd, M, g, out):
+def impact_map_into(H, J_phi, qd, M, g, out, n):
     """:func:`impact_map` into ``out`` (may be ``qd`` itself) with scratch ``M``, ``g``."""
-    impact_from(g, constraint_inertia_into(H, J_phi, M, g), J_phi, qd, out)
+    impact_from(g, constraint_inertia_into(H, J_phi, M, g, n), J_phi, qd, out, n)
 
 
 @njit(cache=True, error_model="numpy")
@@ -161,5 +161,5 @@ def impact_map(H, J_phi, qd):
     """
     n = qd.shape[0]
     out = np.empty(n)
-    impact_map_into(H, J_phi, qd, np.empty((n, n)), np.empty(n), out)
+    impact_map_into(H, J_phi, qd, np.empty((n, n)), np.empty(n), out, n)
     return out

@@ -536,7 +536,7 @@ def simulate_mujoco(built: Built) -> tuple[int, int, loop.Log]:
                 phi, normal3, _ = surface_eval(S, tip)
                 loop.record(log, k, t, q, qd, y, tau, lam, phi,
                             loop.task_normal(robot, normal3), est, ctrl_state.xhat[1],
-                            chain.forward_kinematics(robot, q))
+                            chain.forward_kinematics(robot, q), robot.mass.shape[0])
                 status, saturated_for = loop.health(tau, qd, torque_limit, velocity_limit,
                                                     est, saturated_for, T, max_sat)
                 if status != loop.OK:

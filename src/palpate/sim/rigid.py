@@ -33,12 +33,12 @@ from palpate.robots.chain import ChainParams, ChainWork
 from palpate.sim.contact import (
     constrained_acceleration,
     constraint_inertia_into,
-    constraint_jacobian_into,
     impact_from,
+    surface_position_into,
     surface_velocity,
 )
 from palpate.small import copy_vector, ldl_solve_inplace
-from palpate.surfaces import SurfaceParams, surface_eval_into
+from palpate.surfaces import SurfaceParams
 
 STOP = 0
 FREE = 1
@@ -114,9 +114,9 @@ def plant_work(n):
 
 
 @njit(cache=True, error_model="numpy")
-def saturate_into(tau, limit, out):
+def saturate_into(tau, limit, out, n):
     """Clip each torque to ``±limit`` into ``out`` (NaN stays NaN, as in NumPy)."""
-    for i in range(tau.shape[0]):
+    for i in range(n):
         v = tau[i]
         if v < -limit[i]:
             v = -limit[i]
@@ -129,7 +129,7 @@ def saturate_into(tau, limit, out):
 def saturate(tau, limit):
     """Clip each torque to ``±limit``."""
     out = np.empty(tau.shape[0])
-    saturate_into(tau, limit, out)
+    saturate_into(tau, limit, out, tau.shape[0])
     return out
 
 
@@ -141,10 +141,9 @@ def _position_terms(R, S, C, q, H, normal, hess, J_phi, M, g, terms):
     chain.frames_into(R, q, C)
     chain.bodies_into(R, C)
     chain.mass_matrix_into(R, C, H)
-    chain.tip_jacobian_into(C)
-    phi = surface_eval_into(S, C.tip, normal, hess)
-    constraint_jacobian_into(C.Jv, normal, J_phi)
-    terms[INERTIA] = constraint_inertia_into(H, J_phi, M, g)
+    chain.tip_jacobian_into(R, C)
+    phi = surface_position_into(R, S, C, normal, hess, J_phi)
+    terms[INERTIA] = constraint_inertia_into(H, J_phi, M, g, len(R.joint_ids))
     terms[PHI] = phi
     return phi
 
@@ -155,7 +154,7 @@ def _velocity_terms(R, C, qd, contact, normal, hess, J_phi, h, terms):
     in contact, ``φ̇`` and ``J̇_φ q̇``."""
     chain.newton_euler_into(R, C, qd, C.zero, True, h)
     if contact == IN_CONTACT:
-        terms[PHIDOT], terms[JDOT_PHI_QD] = surface_velocity(C, normal, hess, J_phi, qd)
+        terms[PHIDOT], terms[JDOT_PHI_QD] = surface_velocity(R, C, normal, hess, J_phi, qd)
 
 
 @njit(cache=True, error_model="numpy")
@@ -175,18 +174,19 @@ def evaluate_into(P, W, q, qd, contact):
 @njit(cache=True, error_model="numpy")
 def accelerations_from(P, W, tau, contact, qdd):
     """:func:`accelerations` at the state evaluated in ``W``: ``q̈`` into ``qdd``; returns λ."""
-    return _accelerations(W.M, W.g, W.h, W.J_phi, W.terms, tau, contact, P.alpha, P.beta, qdd)
+    return _accelerations(W.M, W.g, W.h, W.J_phi, W.terms, tau, contact, P.alpha, P.beta, qdd,
+                          len(P.robot.joint_ids))
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _accelerations(M, g, h, J_phi, terms, tau, contact, alpha, beta, qdd):
+def _accelerations(M, g, h, J_phi, terms, tau, contact, alpha, beta, qdd, n):
     """``q̈`` of eq. (1) into ``qdd`` and λ (0 in free motion) from the τ-independent terms."""
     if contact == IN_CONTACT:
         return constrained_acceleration(M, g, terms[INERTIA], h, tau, J_phi, terms[JDOT_PHI_QD],
-                                        terms[PHI], terms[PHIDOT], alpha, beta, qdd)
-    for i in range(qdd.shape[0]):
+                                        terms[PHI], terms[PHIDOT], alpha, beta, qdd, n)
+    for i in range(n):
         qdd[i] = tau[i] - h[i]
-    ldl_solve_inplace(M, qdd)
+    ldl_solve_inplace(M, qdd, n)
     return 0.0
 
 
@@ -210,10 +210,11 @@ def _project(R, S, C, q, qd, H, normal, hess, J_phi, M, g, terms):
     substep, about 1e-12 m, one step lands at round-off), then the impact map on ``q̇``.
     """
     phi = terms[PHI]
+    n = len(R.joint_ids)
     for _ in range(3):
         scale = phi / terms[INERTIA]
         moved = False
-        for i in range(q.shape[0]):
+        for i in range(n):
             q_new = q[i] - g[i] * scale
             # (an exact zero may have flipped its sign, which == does not see)
             moved = moved or q_new != q[i] or q_new == 0.0
@@ -224,7 +225,7 @@ def _project(R, S, C, q, qd, H, normal, hess, J_phi, M, g, terms):
         phi = _position_terms(R, S, C, q, H, normal, hess, J_phi, M, g, terms)
         if abs(phi) < PROJECTION_TOL:
             break
-    impact_from(g, terms[INERTIA], J_phi, qd, qd)  # J_φ q̇ = 0
+    impact_from(g, terms[INERTIA], J_phi, qd, qd, n)  # J_φ q̇ = 0
 
 
 @njit(cache=True, error_model="numpy")
@@ -237,9 +238,10 @@ def _project_into(P, W):
 @njit(cache=True, error_model="numpy")
 def project_onto_constraint(P, q, qd):
     """Mass-weighted projection onto ``φ(q) = 0`` (Newton) and ``J_φ q̇ = 0``."""
-    W = plant_work(q.shape[0])
-    copy_vector(q, W.q)
-    copy_vector(qd, W.qd)
+    n = q.shape[0]
+    W = plant_work(n)
+    copy_vector(q, W.q, n)
+    copy_vector(qd, W.qd, n)
     _evaluate_position(P, W, W.q)
     _project_into(P, W)
     return W.q, W.qd
@@ -248,9 +250,10 @@ def project_onto_constraint(P, q, qd):
 @njit(cache=True, error_model="numpy")
 def _load_into(P, W, state, tau):
     """Copy a state and the saturated torque into ``W`` and evaluate it."""
-    copy_vector(state.q, W.q)
-    copy_vector(state.qd, W.qd)
-    saturate_into(tau, P.torque_limit, W.tau)
+    n = len(P.robot.joint_ids)
+    copy_vector(state.q, W.q, n)
+    copy_vector(state.qd, W.qd, n)
+    saturate_into(tau, P.torque_limit, W.tau, n)
     evaluate_into(P, W, W.q, W.qd, state.contact)
 
 
@@ -279,7 +282,7 @@ def contact_force(P, state, tau):
     return contact_force_from(P, W, state.contact)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def sample_step_into(P, W, contact, substeps, check_separation):
     """``substeps`` RK4 substeps of the state in ``W`` (evaluated there), torque ``W.tau``:
     :func:`sample_step` in place (``check_separation``) or :func:`plant_step` (not).
@@ -288,6 +291,11 @@ def sample_step_into(P, W, contact, substeps, check_separation):
     and the projection are inlined into this one function (``inline="always"``): a numba
     call passes every array of its NamedTuple arguments by value (about 0.05-0.25 µs for
     ``(P, W)``), which would cost as much as the arithmetic of a 3-joint evaluation.
+
+    Compiled without numba's reference counting (``_nrt=False``; it allocates nothing and
+    returns no array): the counts on the arrays of ``P`` and ``W`` that numba keeps around
+    the inlined kernels cost more than their arithmetic (1.5 instead of 3.3 µs per sample,
+    measured on the paper-simulation).
 
     With ``check_separation`` (a sample), a negative multiplier at the start of a substep
     means separation (:func:`sample_step`); without (:func:`plant_step`), the contact mode
@@ -299,16 +307,16 @@ def sample_step_into(P, W, contact, substeps, check_separation):
     H, h, normal, hess, J_phi, terms, M, g = W.H, W.h, W.normal, W.hess, W.J_phi, W.terms, W.M, W.g
     a1, qs, vs, acc, sum_v, sum_a = W.a1, W.qs, W.vs, W.acc, W.sum_v, W.sum_a
     alpha, beta, dt = P.alpha, P.beta, P.dt
-    n = q.shape[0]
+    n = len(R.joint_ids)
     separated = False
     for _ in range(substeps):
-        lam = _accelerations(M, g, h, J_phi, terms, tau, contact, alpha, beta, a1)
+        lam = _accelerations(M, g, h, J_phi, terms, tau, contact, alpha, beta, a1, n)
         if check_separation and contact == IN_CONTACT and lam < 0.0:
             separated = True
             if P.on_separation == STOP:
                 return contact, lam, separated
             contact = FREE_MOTION
-            _accelerations(M, g, h, J_phi, terms, tau, contact, alpha, beta, a1)
+            _accelerations(M, g, h, J_phi, terms, tau, contact, alpha, beta, a1, n)
         # --- classical RK4; stage k evaluates at (q + c_k dt v_{k−1}, q̇ + c_k dt a_{k−1}),
         # and the sums accumulate in the order of q̇ + 2 v2 + 2 v3 + v4
         for stage in range(3):
@@ -322,7 +330,7 @@ def sample_step_into(P, W, contact, substeps, check_separation):
                     vs[i] = qd[i] + step * acc[i]
             _position_terms(R, S, C, qs, H, normal, hess, J_phi, M, g, terms)
             _velocity_terms(R, C, vs, contact, normal, hess, J_phi, h, terms)
-            _accelerations(M, g, h, J_phi, terms, tau, contact, alpha, beta, acc)
+            _accelerations(M, g, h, J_phi, terms, tau, contact, alpha, beta, acc, n)
             for i in range(n):
                 if stage == 0:
                     sum_v[i] = qd[i] + 2.0 * vs[i]
@@ -343,7 +351,7 @@ def sample_step_into(P, W, contact, substeps, check_separation):
         _velocity_terms(R, C, qd, contact, normal, hess, J_phi, h, terms)
     lam = 0.0
     if contact == IN_CONTACT:
-        lam = _accelerations(M, g, h, J_phi, terms, tau, contact, alpha, beta, acc)
+        lam = _accelerations(M, g, h, J_phi, terms, tau, contact, alpha, beta, acc, n)
     return contact, lam, separated
 
 

@@ -66,9 +66,8 @@ def quantize(values, resolution):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _reading_into(P, q_true, noise, y):
+def _reading_into(P, q_true, noise, y, n):
     """``y = from_driver(quantize(to_driver(q) + w))`` without temporaries."""
-    n = q_true.shape[0]
     resolution = P.resolution
     if P.adapter == OPENHAPTICS:
         j1 = -q_true[0] + noise[0]
@@ -94,23 +93,24 @@ def _quantized(value, step):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def sense_into(P, held, q_true, noise, y):
+def sense_into(P, held, q_true, noise, y, n):
     """:func:`sense` in place: the reading into ``y``, the held reading updated in ``held``."""
-    _reading_into(P, q_true, noise, y)
+    _reading_into(P, q_true, noise, y, n)
     if P.delay > 0:  # give out the held reading, hold the new one
-        for i in range(y.shape[0]):
+        for i in range(n):
             y[i], held[i] = held[i], y[i]
 
 
 @njit(cache=True, error_model="numpy")
 def sense(P, state, q_true, noise):
     """One reading from the true joint positions; returns ``(state, y)``."""
-    y = np.empty(q_true.shape[0])
+    n = q_true.shape[0]
+    y = np.empty(n)
     if P.delay > 0:
         held = state.held.copy()
-        sense_into(P, held, q_true, noise, y)
+        sense_into(P, held, q_true, noise, y, n)
         return SensorState(held), y
-    sense_into(P, state.held, q_true, noise, y)
+    sense_into(P, state.held, q_true, noise, y, n)
     return state, y
 
 

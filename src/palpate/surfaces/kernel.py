@@ -279,10 +279,16 @@ def surface_eval_into(S: SurfaceParams, x: np.ndarray, n: np.ndarray, hess: np.n
     Returns
     -------
     float
-        φ(x): exact signed distance (plane, cylinder, sphere) or φ_r/‖∇φ_r‖.
+        φ(x): exact signed distance (plane, cylinder, sphere) or φ_r/‖∇φ_r‖; NaN (with
+        zero outputs) for an unknown kind, which :func:`check_params` rejects at the edge.
+
+    Notes
+    -----
+    No ``raise`` here: this kernel is inlined into the closed loop's hot path, where a
+    raise path keeps numba from pruning the reference counts of every array in scope
+    (measured: a plant position evaluation 307 → 164 ns). :func:`surface_eval` checks
+    the shape of ``x``.
     """
-    if x.shape[0] != 3:
-        raise ValueError("surface_eval: x must have shape (3,)")
     kind = S.kind
     if kind == KIND_PLANE:
         return _plane(S.p, x, n, hess)
@@ -294,9 +300,18 @@ def surface_eval_into(S: SurfaceParams, x: np.ndarray, n: np.ndarray, hess: np.n
         phi_r = _sine_wave_raw(S.p, x, n, hess)
         return _normalize(phi_r, n, hess)
     if kind == KIND_EXPRESSION:
-        phi_r = vm_eval_raw(S.code, S.consts, x, n, hess)
-        return _normalize(phi_r, n, hess)
-    raise ValueError("surface_eval: unknown surface kind")
+        return _expression_eval_into(S, x, n, hess)
+    _zero_outputs(n, hess)
+    return np.nan
+
+
+@njit(cache=True, error_model="numpy")
+def _expression_eval_into(S: SurfaceParams, x: np.ndarray, n: np.ndarray,
+                          hess: np.ndarray) -> float:
+    """The expression kind of :func:`surface_eval_into`, kept out of line: its VM call and
+    work array, inlined, would cost the other kinds' hot path reference counts."""
+    phi_r = vm_eval_raw(S.code, S.consts, x, n, hess)
+    return _normalize(phi_r, n, hess)
 
 
 @njit(cache=True, error_model="numpy")
@@ -319,6 +334,8 @@ def surface_eval(S: SurfaceParams, x: np.ndarray) -> tuple[float, np.ndarray, np
     hess : numpy.ndarray
         Signed-distance Hessian, shape (3, 3), exact on the surface.
     """
+    if x.shape[0] != 3:
+        raise ValueError("surface_eval: x must have shape (3,)")
     n = np.empty(3, dtype=np.float64)
     hess = np.empty((3, 3), dtype=np.float64)
     phi = surface_eval_into(S, x, n, hess)
