@@ -284,10 +284,12 @@ def surface_eval_into(S: SurfaceParams, x: np.ndarray, n: np.ndarray, hess: np.n
 
     Notes
     -----
-    No ``raise`` here: this kernel is inlined into the closed loop's hot path, where a
-    raise path keeps numba from pruning the reference counts of every array in scope
-    (measured: a plant position evaluation 307 → 164 ns). :func:`surface_eval` checks
-    the shape of ``x``.
+    This kernel is inlined into the closed loop's hot path, so it holds no ``raise`` (a
+    raise path keeps numba from pruning reference counts in reference-counted callers;
+    :func:`surface_eval` checks the shape of ``x``) and calls the expression VM out of
+    line (:func:`_expression_eval_into`): inlined, that branch made every surface kind
+    pay for it (frames, ``H``, ``J`` and the circle at one configuration: 313 ns, 197 ns
+    with the VM out of line, measured in a compiled loop).
     """
     kind = S.kind
     if kind == KIND_PLANE:
