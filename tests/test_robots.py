@@ -560,3 +560,18 @@ def test_crs_damping_ratio_at_start() -> None:
     print(f"\nCRS start: diag(H) = {np.diag(H).round(4).tolist()} kg m², "
           f"ζ = {zeta.round(3).tolist()}")
     assert np.all((zeta >= 0.3) & (zeta <= 2.0))
+
+
+def test_joints_outside_limits_flags_excursions_and_nan():
+    from palpate.metrics import joints_outside_limits
+
+    model = load("crs-a465-planar")
+    inside = model.position_limits.mean(axis=1)
+    assert joints_outside_limits(model, inside[None]) == [] == model.check_limits(inside)
+    wide, bad = inside.copy(), inside.copy()
+    wide[1] = model.position_limits[1, 1] + 0.01
+    bad[2] = np.nan
+    names = list(model.joint_names)
+    assert joints_outside_limits(model, np.stack([inside, wide])) == [names[1]]
+    assert joints_outside_limits(model, np.stack([inside, bad])) == [names[2]]
+    assert joints_outside_limits(model, np.empty((0, 3))) == []

@@ -12,7 +12,6 @@ reaction ``λ n`` (length proportional to the force).
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +19,7 @@ from matplotlib.animation import FuncAnimation, PillowWriter
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from palpate.atomic import atomic_output
 from palpate.robots import chain
 from palpate.surfaces import surface_eval
 
@@ -236,14 +236,7 @@ def animate(result, path, *, fps: int = MAX_FPS, seconds: float = VIDEO_SECONDS)
         return [*artists, title]
 
     anim = FuncAnimation(fig, step, frames=len(idx), interval=1000.0 / fps, blit=False)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".gif")
-    os.close(fd)
-    try:
+    with atomic_output(path, suffix=".gif") as tmp:
         anim.save(tmp, writer=PillowWriter(fps=fps), dpi=DPI)
         os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
     return path

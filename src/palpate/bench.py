@@ -33,7 +33,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 from xml.etree import ElementTree
 
@@ -115,17 +114,12 @@ def measure(fn: Callable[[], Any], *, warmup: int = 1, repeats: int = 5) -> np.n
 
 
 # --- the closed loop ---------------------------------------------------------------------
-def _rollout_args(built, loop_module) -> tuple:
-    log = loop_module.allocate_log(built.n_samples, built.robot.n)
-    return (built.plant, built.sensor, built.controller, built.plant_state, built.sensor_state,
-            built.controller_state, built.noise, built.substeps, built.robot.velocity_limits,
-            built.scenario.plant.max_saturation_s, log)
-
-
-def _per_step(fn: Callable, built, loop_module: ModuleType, repeats: int) -> float:
+def _per_step(fn: Callable, built, repeats: int) -> float:
     """Median seconds per control step of ``fn(*rollout args)`` (fresh log each call)."""
+    from palpate.run import rollout_args
+
     def call():
-        status, k, _, _ = fn(*_rollout_args(built, loop_module))
+        status, k, _, _ = fn(*rollout_args(built))
         if k != built.n_samples:
             raise RuntimeError(f"benchmark run stopped after {k} samples (status {status})")
 
@@ -139,14 +133,14 @@ def bench_rollout(cfg: BenchConfig, results: dict, notes: dict) -> None:
     from palpate.scenarios.build import build
 
     compiled = build(load_scenario(SCENARIO, [f"task.duration={cfg.rollout_s}"]))
-    c = _per_step(loop.rollout, compiled, loop, cfg.repeats)
+    c = _per_step(loop.rollout, compiled, cfg.repeats)
     short = build(load_scenario(SCENARIO, [f"task.duration={cfg.reference_s}"]))
     ref_repeats = max(1, min(3, cfg.repeats))
-    py = _per_step(loop.rollout.py_func, short, loop, ref_repeats)
+    py = _per_step(loop.rollout.py_func, short, ref_repeats)
 
     from palpate import reference
 
-    ref = _per_step(reference.pure(loop.rollout), short, loop, ref_repeats)
+    ref = _per_step(reference.pure(loop.rollout), short, ref_repeats)
     notes["reference"] = ("palpate.reference.pure(loop.rollout): the same kernels run "
                           "uncompiled (Python and NumPy) in this process")
     notes["py_func"] = ("loop.rollout.py_func: the outer loop in Python, every kernel it "
@@ -218,8 +212,6 @@ def bench_mujoco(cfg: BenchConfig, results: dict, notes: dict) -> None:
     out = {}
     for name, text, press in (("free", xml, False), ("contact", contact_xml, True)):
         m, d = setup(text, press)
-        if abs(m.opt.timestep - 1e-3) > 1e-12:
-            notes[f"mujoco_{name}"] = f"timestep {m.opt.timestep} s (from the MJCF)"
         qpos0 = d.qpos.copy()
         qfrc = d.qfrc_applied.copy()
         contacts = []
@@ -257,12 +249,13 @@ def bench_controller(cfg: BenchConfig, results: dict, notes: dict) -> None:
     """``Controller.step`` from Python, fed the readings of a closed-loop run."""
     import palpate
     from palpate import loop
+    from palpate.run import rollout_args
     from palpate.scenarios import load_scenario
     from palpate.scenarios.build import build
 
     T_run = cfg.controller_calls * 1e-3
     built = build(load_scenario(SCENARIO, [f"task.duration={T_run}"]))
-    args = _rollout_args(built, loop)
+    args = rollout_args(built)
     loop.rollout(*args)
     log = args[-1]
     ctrl = palpate.Controller(SCENARIO)

@@ -24,9 +24,11 @@ def angle_between_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def joints_outside_limits(robot, q: np.ndarray) -> list[str]:
-    """Names of the joints that leave their published position limits anywhere in ``q``."""
+    """Names of the joints that leave their published position limits anywhere in ``q``
+    (a NaN counts as outside: a run that diverged did not stay within its limits)."""
     lo, hi = robot.position_limits[:, 0], robot.position_limits[:, 1]
-    outside = np.any((q < lo) | (q > hi), axis=0) if len(q) else np.zeros(robot.n, bool)
+    inside = (q >= lo) & (q <= hi)
+    outside = np.any(~inside, axis=0) if len(q) else np.zeros(robot.n, bool)
     return [name for name, out in zip(robot.joint_names, outside, strict=True) if out]
 
 

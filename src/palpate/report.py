@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import matplotlib
@@ -13,6 +11,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import palpate
+from palpate.atomic import atomic_output
 from palpate.metrics import angle_between_deg
 
 UNITS = {"x": "m", "y": "m", "z": "m", "rx": "rad", "ry": "rad", "rz": "rad"}
@@ -57,10 +56,8 @@ def to_dataset(result):
 
 def write_netcdf_atomic(result, path: Path) -> None:
     """Write the dataset to ``path`` through a temporary file and an atomic rename."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    to_dataset(result).to_netcdf(tmp, engine="h5netcdf")
-    os.replace(tmp, path)
+    with atomic_output(path) as tmp:
+        to_dataset(result).to_netcdf(tmp, engine="h5netcdf")
 
 
 def _save(fig, path: Path) -> Path:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -12,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from palpate import loop
+from palpate.atomic import atomic_output
 from palpate.metrics import compute_metrics
 from palpate.scenarios.build import Built, build
 from palpate.scenarios.schema import Scenario
@@ -73,11 +73,9 @@ def simulate(built: Built, plant: str | None = None) -> RunResult:
 
         status, k, log = simulate_mujoco(built)
     else:
-        log = loop.allocate_log(built.n_samples, built.robot.n)
-        status, k, _, _ = loop.rollout(
-            built.plant, built.sensor, built.controller, built.plant_state, built.sensor_state,
-            built.controller_state, built.noise, built.substeps, built.robot.velocity_limits,
-            built.scenario.plant.max_saturation_s, log)
+        args = rollout_args(built)
+        status, k, _, _ = loop.rollout(*args)
+        log = args[-1]
     wall = time.perf_counter() - start
     log = truncate(log, k)
     message = loop.STATUS_TEXT[status]
@@ -88,6 +86,15 @@ def simulate(built: Built, plant: str | None = None) -> RunResult:
     return result
 
 
+def rollout_args(built: Built) -> tuple:
+    """The arguments of :func:`palpate.loop.rollout` for a built scenario, with a fresh log
+    (the last one)."""
+    return (built.plant, built.sensor, built.controller, built.plant_state, built.sensor_state,
+            built.controller_state, built.noise, built.substeps, built.robot.velocity_limits,
+            built.scenario.plant.max_saturation_s,
+            loop.allocate_log(built.n_samples, built.robot.n))
+
+
 def run_scenario(sc: Scenario, plant: str | None = None) -> RunResult:
     """Build and simulate a scenario."""
     return simulate(build(sc), plant)
@@ -95,13 +102,10 @@ def run_scenario(sc: Scenario, plant: str | None = None) -> RunResult:
 
 def write_json_atomic(path: Path, payload) -> None:
     """Write JSON via a temporary file and an atomic rename (never a half-written file)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as fh:
+    with atomic_output(path) as tmp, open(tmp, "w") as fh:
         json.dump(payload, fh, indent=2, default=_json_default)
         fh.flush()
         os.fsync(fh.fileno())
-    os.replace(tmp, path)
 
 
 def _json_default(obj):

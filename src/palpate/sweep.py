@@ -45,7 +45,6 @@ import json
 import math
 import os
 import sys
-import tempfile
 import time
 import traceback
 from collections import deque
@@ -57,6 +56,7 @@ from typing import Annotated, Any, Literal, Union, get_args, get_origin
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from palpate.atomic import atomic_output
 from palpate.errors import InputError
 
 __all__ = [
@@ -824,17 +824,8 @@ def _write_outcome(out: Path, outcome: RunOutcome) -> None:
 
     run_id = outcome.record["run_id"]
     if outcome.dataset is not None:
-        path = _timeseries_path(out, run_id)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        os.close(fd)
-        try:
+        with atomic_output(_timeseries_path(out, run_id)) as tmp:
             outcome.dataset.to_netcdf(tmp, engine="h5netcdf")
-            os.replace(tmp, path)
-        except BaseException:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
-            raise
     write_json_atomic(_record_path(out, run_id), outcome.record)
 
 
@@ -1064,16 +1055,8 @@ def write_table(table, path: Path) -> None:
     """Write a Parquet file through a temporary file and an atomic rename."""
     import pyarrow.parquet as pq
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
+    with atomic_output(path) as tmp:
         pq.write_table(table, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
 
 
 def load_results(out: str | os.PathLike):
