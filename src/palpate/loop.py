@@ -14,7 +14,8 @@
 the same sensor, controller and log.
 
 Speed: :func:`rollout` allocates the plant's and the controller's workspaces once and then
-runs every sample in place (:func:`palpate.sim.rigid.sample_step_into`,
+:func:`_run_samples`, compiled without reference counting, runs every sample in place
+(:func:`palpate.sim.rigid.sample_step_into`,
 :func:`palpate.control.controller.controller_step_into`); the ground truth it logs at
 ``t_k`` (λ, φ, the normal, ``x``) comes from the plant's own evaluation of its state,
 which the next sample's first RK4 stage reuses.
