@@ -319,7 +319,7 @@ def test_sample_step_into_equals_the_plain_composition(on_separation, project, s
     _, _, J_phi, _, _ = contact.surface_terms(robot.params, surface.params, q0, np.zeros(3))
     state = rigid.PlantState(q0, np.zeros(3), rigid.IN_CONTACT)
     W = rigid.plant_work(3)
-    rigid._load_into(P, W, state, gravity)
+    rigid.load_into(P, W, state, gravity)
     contact_mode = state.contact
     modes = []
     for k in range(60):

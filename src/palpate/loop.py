@@ -179,8 +179,7 @@ def rollout(plant, sensor, ctrl, plant_state, sensor_state, ctrl_state, noise, s
     ctrl_work = controller_work(n, ctrl_state.xhat.shape[0] - 2)
     ctrl_buf = controller_buffers(ctrl_state)
     held = sensor_state.held.copy()
-    plant_work.q[:] = plant_state.q
-    plant_work.qd[:] = plant_state.qd
+    rigid.load_into(plant, plant_work, plant_state, ctrl_state.tau)
     status, done, contact = _run_samples(plant, sensor, ctrl, plant_work, ctrl_work, ctrl_buf,
                                          held, plant_state.contact, noise, substeps,
                                          velocity_limit, max_saturation_s, log, np.empty(n),
@@ -193,8 +192,8 @@ def rollout(plant, sensor, ctrl, plant_state, sensor_state, ctrl_state, noise, s
 @njit(cache=True, error_model="numpy", _nrt=False)
 def _run_samples(plant, sensor, ctrl, plant_work, ctrl_work, ctrl_buf, held, contact, noise,
                  substeps, velocity_limit, max_saturation_s, log, y, x, normal):
-    """The sample loop of :func:`rollout` on its workspaces; returns
-    ``(status, samples_done, contact)``.
+    """The sample loop of :func:`rollout` on its workspaces (the plant work loaded and
+    evaluated at the start state); returns ``(status, samples_done, contact)``.
 
     Compiled without numba's reference counting (``_nrt=False``), like the two per-sample
     kernels it calls: it allocates nothing and returns no array, so no count is needed,
@@ -207,8 +206,6 @@ def _run_samples(plant, sensor, ctrl, plant_work, ctrl_work, ctrl_buf, held, con
     robot, torque_limit, T = plant.robot, plant.torque_limit, ctrl.T
     frames, normal3 = plant_work.chain, plant_work.normal
     tau, qd_hat, scalars = ctrl_buf.tau, ctrl_buf.xhat[1], ctrl_buf.scalars
-    rigid.saturate_into(ctrl_buf.tau, torque_limit, held_tau, n)
-    rigid.evaluate_into(plant, plant_work, q, qd, contact)
     saturated_for = 0.0
     # λ logged at t_k is the force just before τ_k takes over (λ(t_k⁻), with τ_{k−1}):
     # the estimate at t_k can only know the past torques

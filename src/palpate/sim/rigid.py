@@ -248,8 +248,9 @@ def project_onto_constraint(P, q, qd):
 
 
 @njit(cache=True, error_model="numpy")
-def _load_into(P, W, state, tau):
-    """Copy a state and the saturated torque into ``W`` and evaluate it."""
+def load_into(P, W, state, tau):
+    """Copy a state and the saturated torque into ``W`` and evaluate it (the start of every
+    in-place run: the public steps here and :func:`palpate.loop.rollout`)."""
     n = len(P.robot.joint_ids)
     copy_vector(state.q, W.q, n)
     copy_vector(state.qd, W.qd, n)
@@ -261,7 +262,7 @@ def _load_into(P, W, state, tau):
 def plant_step(P, state, tau):
     """Advance one substep ``dt`` with the torque ``τ`` held; returns the new state."""
     W = plant_work(state.q.shape[0])
-    _load_into(P, W, state, tau)
+    load_into(P, W, state, tau)
     contact, _, _ = sample_step_into(P, W, state.contact, 1, False)
     return PlantState(W.q, W.qd, contact)
 
@@ -278,7 +279,7 @@ def contact_force_from(P, W, contact):
 def contact_force(P, state, tau):
     """True multiplier ``λ`` at the state for the held torque (0 in free motion)."""
     W = plant_work(state.q.shape[0])
-    _load_into(P, W, state, tau)
+    load_into(P, W, state, tau)
     return contact_force_from(P, W, state.contact)
 
 
@@ -363,7 +364,7 @@ def sample_step(P, state, tau, substeps):
     whether the tool left the surface during it (λ < 0 in contact).
     """
     W = plant_work(state.q.shape[0])
-    _load_into(P, W, state, tau)
+    load_into(P, W, state, tau)
     contact, lam, separated = sample_step_into(P, W, state.contact, substeps, True)
     return PlantState(W.q, W.qd, contact), lam, separated
 

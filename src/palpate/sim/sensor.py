@@ -60,8 +60,7 @@ def quantize(values, resolution):
     """Round each value to its encoder step (a zero step leaves it untouched)."""
     out = values.copy()
     for i in range(values.shape[0]):
-        if resolution[i] > 0.0:
-            out[i] = np.round(values[i] / resolution[i]) * resolution[i]
+        out[i] = _quantized(values[i], resolution[i])
     return out
 
 
