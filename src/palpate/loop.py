@@ -26,14 +26,15 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
+from palpate._jit import allocating, inplace
 from palpate.control.controller import (
     IK_RESIDUAL,
+    LAM_D,
+    LAM_HAT,
     controller_buffers,
     controller_step_into,
     controller_work,
-    estimates_of,
     state_of,
 )
 from palpate.robots import chain
@@ -88,7 +89,7 @@ def allocate_log(n_samples: int, n: int) -> Log:
                mat(), mat(), mat(), mat())
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def task_normal_into(robot, normal3, out):
     """The true ``J_φx`` in task coordinates into ``out`` (position rows; 0 for angle rows)."""
     for r in range(robot.task_rows.shape[0]):
@@ -96,7 +97,7 @@ def task_normal_into(robot, normal3, out):
         out[r] = normal3[code] if code < 3 else 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def task_normal(robot, normal3):
     """The true ``J_φx`` in task coordinates (position rows; 0 for angle rows)."""
     out = np.empty(robot.task_rows.shape[0])
@@ -104,14 +105,14 @@ def task_normal(robot, normal3):
     return out
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def record(log, k, t, q, qd, y, tau, lam, phi, normal, est, qd_hat, x, n):
-    """Write sample ``k`` into the log."""
+@inplace
+def record(log, k, t, q, qd, y, tau, lam, phi, normal, B, x, n):
+    """Write sample ``k`` into the log (the controller's signals from its buffers ``B``)."""
     log.t[k] = t
     log.lam[k] = lam
     log.phi[k] = phi
-    log.lam_hat[k] = est.lam_hat
-    log.lam_d[k] = est.reference.lam_d
+    log.lam_hat[k] = B.scalars[LAM_HAT]
+    log.lam_d[k] = B.scalars[LAM_D]
     # rows as plain loops: row assignment carries a shape check (a raise path), which keeps
     # numba from pruning reference counts here
     for i in range(n):
@@ -120,14 +121,14 @@ def record(log, k, t, q, qd, y, tau, lam, phi, normal, est, qd_hat, x, n):
         log.y[k, i] = y[i]
         log.tau[k, i] = tau[i]
         log.normal[k, i] = normal[i]
-        log.J_hat[k, i] = est.J_hat[i]
-        log.qd_hat[k, i] = qd_hat[i]
+        log.J_hat[k, i] = B.J_hat[i]
+        log.qd_hat[k, i] = B.xhat[1, i]
         log.x[k, i] = x[i]
-        log.x_d[k, i] = est.reference.x_d[i]
-        log.q_d[k, i] = est.reference.q_d[i]
+        log.x_d[k, i] = B.x_d[i]
+        log.q_d[k, i] = B.q_d[i]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def _all_finite(v, n):
     """``np.all(np.isfinite(v[:n]))`` without the temporary."""
     for i in range(n):
@@ -136,7 +137,7 @@ def _all_finite(v, n):
     return True
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def _health(tau, qd, torque_limit, velocity_limit, ik_residual, saturated_for, T,
             max_saturation_s, n):
     """:func:`health` from the IK residual alone (no Estimates, no temporaries)."""
@@ -160,14 +161,14 @@ def _health(tau, qd, torque_limit, velocity_limit, ik_residual, saturated_for, T
     return OK, saturated_for
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def health(tau, qd, torque_limit, velocity_limit, est, saturated_for, T, max_saturation_s):
     """Status of one sample and the updated time spent at the torque limit."""
     return _health(tau, qd, torque_limit, velocity_limit, est.reference.ik_residual,
                    saturated_for, T, max_saturation_s, tau.shape[0])
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def rollout(plant, sensor, ctrl, plant_state, sensor_state, ctrl_state, noise, substeps,
             velocity_limit, max_saturation_s, log):
     """Run the rigid-plant closed loop for ``len(log.t)`` samples, filling ``log``.
@@ -189,7 +190,7 @@ def rollout(plant, sensor, ctrl, plant_state, sensor_state, ctrl_state, noise, s
             state_of(ctrl_buf))
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@inplace
 def _run_samples(plant, sensor, ctrl, plant_work, ctrl_work, ctrl_buf, held, contact, noise,
                  substeps, velocity_limit, max_saturation_s, log, y, x, normal):
     """The sample loop of :func:`rollout` on its workspaces (the plant work loaded and
@@ -205,7 +206,7 @@ def _run_samples(plant, sensor, ctrl, plant_work, ctrl_work, ctrl_buf, held, con
     q, qd, held_tau, terms = plant_work.q, plant_work.qd, plant_work.tau, plant_work.terms
     robot, torque_limit, T = plant.robot, plant.torque_limit, ctrl.T
     frames, normal3 = plant_work.chain, plant_work.normal
-    tau, qd_hat, scalars = ctrl_buf.tau, ctrl_buf.xhat[1], ctrl_buf.scalars
+    tau, scalars = ctrl_buf.tau, ctrl_buf.scalars
     saturated_for = 0.0
     # λ logged at t_k is the force just before τ_k takes over (λ(t_k⁻), with τ_{k−1}):
     # the estimate at t_k can only know the past torques
@@ -217,8 +218,7 @@ def _run_samples(plant, sensor, ctrl, plant_work, ctrl_work, ctrl_buf, held, con
         # the plant work holds the evaluation of the state at t_k (frames, φ, normal)
         chain.task_coordinates_from(robot, frames, q, x)
         task_normal_into(robot, normal3, normal)
-        record(log, k, t, q, qd, y, tau, lam, terms[rigid.PHI], normal, estimates_of(ctrl_buf),
-               qd_hat, x, n)
+        record(log, k, t, q, qd, y, tau, lam, terms[rigid.PHI], normal, ctrl_buf, x, n)
         status, saturated_for = _health(tau, qd, torque_limit, velocity_limit,
                                         scalars[IK_RESIDUAL], saturated_for, T, max_saturation_s,
                                         n)

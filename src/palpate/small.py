@@ -21,10 +21,11 @@ with the shape read at run time, 15 ns with a constant ``n``).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from palpate._jit import allocating, inplace
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def dot(a, b, n):
     """``a · b`` over the first ``n`` entries."""
     s = 0.0
@@ -33,7 +34,7 @@ def dot(a, b, n):
     return s
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def matvec(A, x):
     """``A x``."""
     m, n = A.shape
@@ -46,7 +47,7 @@ def matvec(A, x):
     return out
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def matmul(A, B):
     """``A B``."""
     m, k = A.shape
@@ -60,7 +61,7 @@ def matmul(A, B):
     return out
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def _pivot_row(M, c, n):
     """Row at or below ``c`` (of ``n``) with the largest ``|M[r, c]|`` (partial pivoting)."""
     p = c
@@ -72,7 +73,7 @@ def _pivot_row(M, c, n):
     return p
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def solve_inplace(M, x, n):
     """Overwrite ``x`` with ``M⁻¹ x`` by Gaussian elimination with partial pivoting
     (``M`` is ``n`` by ``n``).
@@ -94,7 +95,7 @@ def solve_inplace(M, x, n):
     _back_substitute(M, x, n)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def _back_substitute(M, x, n):
     """Solve the upper-triangular part of ``M`` against ``x`` in place."""
     for c in range(n - 1, -1, -1):
@@ -104,7 +105,7 @@ def _back_substitute(M, x, n):
         x[c] = s / M[c, c]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def ldl_factor_into(A, L, n):
     """``A = L D Lᵀ`` of a symmetric positive definite ``A`` (read from its lower triangle)
     into ``L``: unit-lower ``L`` below the diagonal, ``D`` on it; the upper part of ``L``
@@ -127,7 +128,7 @@ def ldl_factor_into(A, L, n):
             L[i, j] = s / d
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def ldl_solve_inplace(L, x, n):
     """Overwrite ``x`` with ``A⁻¹ x`` from the factor of :func:`ldl_factor_into`."""
     for i in range(n):
@@ -144,7 +145,7 @@ def ldl_solve_inplace(L, x, n):
         x[i] = s
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def spd_solve(A, b):
     """``A⁻¹ b`` for a symmetric positive definite ``A`` by :func:`ldl_factor_into`."""
     L = np.empty_like(A)
@@ -154,7 +155,7 @@ def spd_solve(A, b):
     return x
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def copy_vector(src, dst, n):
     """``dst[:n] = src[:n]`` as a plain loop (slice assignment carries a shape check that
     can raise, which keeps numba from pruning reference counts in the caller)."""
@@ -162,7 +163,7 @@ def copy_vector(src, dst, n):
         dst[i] = src[i]
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def solve(A, b):
     """``A⁻¹ b`` by Gaussian elimination with partial pivoting (A is not modified)."""
     M = A.copy()

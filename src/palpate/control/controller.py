@@ -39,9 +39,10 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, types
+from numba import types
 from numba.experimental import structref
 
+from palpate._jit import allocating, inplace
 from palpate.control import estimators, law, observer, planner
 from palpate.control.planner import PlannerParams
 from palpate.errors import InputError
@@ -132,7 +133,7 @@ class ControllerBuffers(NamedTuple):
     scalars: np.ndarray  # (4,) ΔF̄, λ̂, λ_d, IK residual (indices DF, LAM_HAT, LAM_D, IK_RESIDUAL)
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def controller_work(n, p):
     """A zeroed :class:`ControllerWork` for ``n`` joints and observer order ``p``."""
     return ControllerWork(chain.chain_work(n), np.zeros((n, n)), np.zeros(n), np.zeros((n, n)),
@@ -141,7 +142,7 @@ def controller_work(n, p):
                           np.zeros(n))
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def controller_buffers(state):
     """Fresh :class:`ControllerBuffers` holding a copy of ``state`` (estimates zero)."""
     n = state.tau.shape[0]
@@ -152,14 +153,14 @@ def controller_buffers(state):
                              np.zeros(n), np.zeros(n), np.zeros(n), state.qd_d.copy(), scalars)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@allocating
 def state_of(B):
     """The :class:`ControllerState` held in ``B`` (arrays shared with ``B``)."""
     return ControllerState(B.xhat, B.J_hat, B.x_a, B.int_e1, B.scalars[DF], B.tau, B.q_d,
                            B.qd_d)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@allocating
 def estimates_of(B):
     """The :class:`Estimates` held in ``B`` (arrays shared with ``B``)."""
     ref = planner.Reference(B.x_d, B.xd_d, B.q_d, B.qd_d, B.scalars[LAM_D],
@@ -167,7 +168,7 @@ def estimates_of(B):
     return Estimates(B.scalars[LAM_HAT], B.J_hat, B.x, ref)
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@inplace
 def controller_step_into(P, W, B, t, y):
     """:func:`controller_step` in place: the state in ``B`` advances one sample and ``B``
     receives the new command ``B.tau`` and the estimates."""
@@ -225,7 +226,7 @@ def controller_step_into(P, W, B, t, y):
     scalars[IK_RESIDUAL] = ik_res
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def controller_step(P, state, t, y):
     """One control sample at time ``t`` from the reading ``y``; returns (state, τ, Estimates)."""
     B = controller_buffers(state)
@@ -250,12 +251,12 @@ class _Handle(structref.StructRefProxy):
 structref.define_proxy(_Handle, _HandleType, ["params", "work", "buffers"])
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def _new_handle(params, work, buffers):
     return _Handle(params, work, buffers)
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def _handle_step(handle, t, y, tau_out):
     """:func:`controller_step_into` on a :class:`_Handle`, the command copied to ``tau_out``
     (the call path of :meth:`Controller.step`)."""

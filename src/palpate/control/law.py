@@ -15,12 +15,12 @@ a plain PID on the joints.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from palpate._jit import allocating, inplace
 from palpate.small import dot
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def hybrid_torque_into(J, J_hat, e1, qd_hat, qd_d, int_e1, lam_d, dF, Kp, Kv, Ki, kFi,
                        free_motion, J_phi, tau, n):
     """:func:`hybrid_torque` into ``tau``; ``J_phi`` (n,) receives ``Ĵ_φᵀ`` of (30)."""
@@ -45,7 +45,7 @@ def hybrid_torque_into(J, J_hat, e1, qd_hat, qd_d, int_e1, lam_d, dF, Kp, Kv, Ki
         tau[i] = tau[i] - projected - J_phi[i] * lam_d + J_pinv * (kFi * dF)
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def hybrid_torque(J, J_hat, e1, qd_hat, qd_d, int_e1, lam_d, dF, Kp, Kv, Ki, kFi, free_motion):
     """Torque of eq. (29) from the estimate-based terms; ``J`` is ``J(q1)`` at the reading."""
     n = e1.shape[0]

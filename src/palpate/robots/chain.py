@@ -55,8 +55,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
+from palpate._jit import allocating, inplace
 from palpate.small import copy_vector, dot, matmul, matvec, solve_inplace
 
 POSITION_ROWS = (0, 1, 2)
@@ -110,7 +110,7 @@ def joint_ids_of(n: int) -> tuple:
     return tuple(range(n))
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def chain_work(n):
     """A zeroed :class:`ChainWork` for an ``n``-joint chain."""
     return ChainWork(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3, 3)), np.zeros(3),
@@ -118,7 +118,7 @@ def chain_work(n):
                      np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n))
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def _cross(a, b):
     out = np.empty(3)
     out[0] = a[1] * b[2] - a[2] * b[1]
@@ -127,13 +127,13 @@ def _cross(a, b):
     return out
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def _cross3(a0, a1, a2, b0, b1, b2):
     """``a × b`` on scalar components (no array)."""
     return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def _mul33(a00, a01, a02, a10, a11, a12, a20, a21, a22,
            b00, b01, b02, b10, b11, b12, b20, b21, b22):
     """The 3x3 product ``A B`` on scalar entries (row-major), summed in the order of
@@ -145,7 +145,7 @@ def _mul33(a00, a01, a02, a10, a11, a12, a20, a21, a22,
             a20 * b02 + a21 * b12 + a22 * b22)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def frames_into(P, q, W):
     """World placement of every joint frame and of the tool point at ``q``, into ``W``.
 
@@ -193,7 +193,7 @@ def frames_into(P, q, W):
     tip[2] = p2 + (r20 * t0 + r21 * t1 + r22 * t2)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def bodies_into(P, W):
     """World COMs ``c_i = o_i + R_i c_i^l`` and inertias ``R_i I_i R_iᵀ`` (products in the
     order of :func:`palpate.small.matmul`) from the frames in ``W``."""
@@ -218,7 +218,7 @@ def bodies_into(P, W):
                                      r00, r10, r20, r01, r11, r21, r02, r12, r22)
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def link_frames(P, q):
     """World placement of every joint frame and of the tool point.
 
@@ -236,7 +236,7 @@ def link_frames(P, q):
     return W.origins, W.axes, W.rots, W.tip, matmul(W.rots[n - 1], P.tip_rot)
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def _com_world(P, origins, rots):
     n = origins.shape[0]
     c = np.empty((n, 3))
@@ -245,7 +245,7 @@ def _com_world(P, origins, rots):
     return c
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def _point_jacobian_into(origins, axes, p0, p1, p2, last, Jv, n):
     """Linear velocity Jacobian of the point ``p`` of link ``last`` into ``Jv`` (3, n):
     column ``j ≤ last`` is ``z_j × (p − o_j)``, the others zero."""
@@ -260,7 +260,7 @@ def _point_jacobian_into(origins, axes, p0, p1, p2, last, Jv, n):
         Jv[2, j] = c2
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def point_jacobian(origins, axes, point, last):
     """Linear velocity Jacobian (3, n) of a point attached to link ``last``."""
     Jv = np.zeros((3, origins.shape[0]))
@@ -269,14 +269,14 @@ def point_jacobian(origins, axes, point, last):
     return Jv
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def tip_jacobian_into(P, W):
     """The tool point's linear Jacobian ``J_v`` into ``W.Jv`` (frames in ``W``)."""
     tip, n = W.tip, len(P.joint_ids)
     _point_jacobian_into(W.origins, W.axes, tip[0], tip[1], tip[2], n - 1, W.Jv, n)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def mass_matrix_into(P, W, H):
     """Inertia matrix ``H(q)`` of eq. (1) into ``H`` from the frames and bodies in ``W``.
 
@@ -311,7 +311,7 @@ def mass_matrix_into(P, W, H):
             H[k, j] = H[j, k]
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def mass_matrix(P, q):
     """Inertia matrix ``H(q)`` of eq. (1), armature included (see :func:`mass_matrix_into`)."""
     n = q.shape[0]
@@ -323,7 +323,7 @@ def mass_matrix(P, q):
     return H
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def mass_matrix_derivatives(P, q):
     """Analytic partial derivatives ``dH[k] = ∂H/∂q_k`` (n, n, n).
 
@@ -366,7 +366,7 @@ def mass_matrix_derivatives(P, q):
     return dH
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def coriolis_from_derivatives(dH, qd):
     """Christoffel-form ``C(q, q̇)`` from ``∂H/∂q`` (Property 2.2 holds by construction).
 
@@ -383,13 +383,13 @@ def coriolis_from_derivatives(dH, qd):
     return C
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def coriolis_matrix(P, q, qd):
     """Coriolis/centripetal matrix ``C(q, q̇)`` in Christoffel form."""
     return coriolis_from_derivatives(mass_matrix_derivatives(P, q), qd)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def newton_euler_into(P, W, qd, qdd, damped, tau):
     """Recursive Newton-Euler ``H q̈ + C q̇ + g`` (``+ D q̇`` when ``damped``) into ``tau``,
     from the frames and bodies in ``W``.
@@ -453,7 +453,7 @@ def newton_euler_into(P, W, qd, qdd, damped, tau):
             tau[i] = tau[i] + damping[i] * qd[i]
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def _dynamics_work(P, q):
     """A fresh workspace with the frames and bodies at ``q``."""
     W = chain_work(q.shape[0])
@@ -462,7 +462,7 @@ def _dynamics_work(P, q):
     return W
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def inverse_dynamics(P, q, qd, qdd):
     """Recursive Newton-Euler: ``H q̈ + C q̇ + g`` (no friction), in the base frame."""
     tau = np.empty(q.shape[0])
@@ -470,14 +470,14 @@ def inverse_dynamics(P, q, qd, qdd):
     return tau
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def gravity_torque(P, q):
     """Gravity vector ``g(q)`` of eq. (1) (the torque that gravity must be balanced by)."""
     zero = np.zeros(q.shape[0])
     return inverse_dynamics(P, q, zero, zero)
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def nonlinear_effects(P, q, qd):
     """``N(q, q̇) = C(q, q̇) q̇ + D q̇ + g(q)`` of eq. (9), by Newton-Euler."""
     W = _dynamics_work(P, q)
@@ -486,7 +486,7 @@ def nonlinear_effects(P, q, qd):
     return out
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def potential_energy(P, q):
     """Gravitational potential energy ``−Σ m_i g·c_i``."""
     W = _dynamics_work(P, q)
@@ -497,7 +497,7 @@ def potential_energy(P, q):
     return u
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def task_coordinates_from(P, W, q, x):
     """Task coordinates ``x(q)`` (eq. (3)) into ``x`` from the frames in ``W``."""
     rows, offset, sign, tip = P.task_rows, P.angle_offset, P.angle_sign, W.tip
@@ -513,7 +513,7 @@ def task_coordinates_from(P, W, q, x):
             x[r] = offset[r] + s
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def forward_kinematics(P, q):
     """Task coordinates ``x(q)`` (eq. (3)): tip position rows and planar angle rows."""
     W = chain_work(q.shape[0])
@@ -523,7 +523,7 @@ def forward_kinematics(P, q):
     return x
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def tip_position(P, q):
     """World position (3,) of the tool point."""
     W = chain_work(q.shape[0])
@@ -531,7 +531,7 @@ def tip_position(P, q):
     return W.tip
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def task_jacobian_from(P, W, J):
     """Analytic Jacobian ``J(q)`` of eq. (4) into ``J`` from ``W.Jv`` (the tip Jacobian)."""
     rows, sign, Jv = P.task_rows, P.angle_sign, W.Jv
@@ -542,7 +542,7 @@ def task_jacobian_from(P, W, J):
             J[r, j] = Jv[code, j] if code < 3 else sign[r, j]
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def jacobian(P, q):
     """Analytic Jacobian ``J(q) = ∂x/∂q`` of eq. (4) (n, n)."""
     n = q.shape[0]
@@ -554,7 +554,7 @@ def jacobian(P, q):
     return J
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def _acceleration_bias(origins, axes, p0, p1, p2, v0, v1, v2, qd, n):
     """World acceleration of the point ``p`` (velocity ``v``) of the last link at ``q̈ = 0``.
 
@@ -585,7 +585,7 @@ def _acceleration_bias(origins, axes, p0, p1, p2, v0, v1, v2, qd, n):
     return acc0, acc1, acc2
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def tip_velocity(P, W, qd):
     """The tool point velocity ``ṗ = J_v q̇`` (three components) from ``W.Jv``."""
     Jv = W.Jv
@@ -597,7 +597,7 @@ def tip_velocity(P, W, qd):
     return v0, v1, v2
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def tip_acceleration_bias(P, W, v0, v1, v2, qd):
     """``J̇_v q̇`` of the tool point (three components), its velocity ``v`` given."""
     tip = W.tip
@@ -605,7 +605,7 @@ def tip_acceleration_bias(P, W, v0, v1, v2, qd):
                               len(P.joint_ids))
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def point_acceleration_bias(origins, axes, point, qd):
     """World acceleration (3,) of a point of the last link at ``q̈ = 0`` (``J̇_v q̇``).
 
@@ -625,7 +625,7 @@ def point_acceleration_bias(origins, axes, point, qd):
     return acc
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def jacobian_dot_qd(P, q, qd):
     """``J̇(q, q̇) q̇``: the task acceleration at ``q̈ = 0``.
 
@@ -645,13 +645,13 @@ def jacobian_dot_qd(P, q, qd):
     return out
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def manipulability(P, q):
     """Yoshikawa manipulability ``|det J(q)|`` of the square analytic Jacobian."""
     return abs(np.linalg.det(jacobian(P, q)))
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def inverse_kinematics_into(P, W, x, q, tol, max_iter, J, err, dq):
     """:func:`inverse_kinematics_newton` in place: ``q`` holds the start on entry and the
     result on return; ``W`` holds the frames at the returned ``q``. ``J`` (n, n), ``err``
@@ -688,7 +688,7 @@ def inverse_kinematics_into(P, W, x, q, tol, max_iter, J, err, dq):
     return np.sqrt(dot(err, err, n)), it + 1
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def inverse_kinematics_newton(P, x, q0, tol, max_iter):
     """Task-space Newton iteration from ``q0`` (the branch of ``q0`` is kept).
 

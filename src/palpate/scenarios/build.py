@@ -5,9 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from palpate import surfaces
+from palpate._jit import allocating
 from palpate.control import estimators, planner
 from palpate.control.controller import ControllerParams, ControllerState, initial_state
 from palpate.control.observer import gains_from_poles
@@ -199,7 +199,7 @@ def perturbed_model(params: ChainParams, scale: float, rng: np.random.Generator)
     return perturbed, f
 
 
-@njit(cache=True)
+@allocating
 def _plan_manipulability(robot, P, x0, q0, J_hat0, times):
     """Manipulability along the planned path on the initial tangent-plane guess.
 
@@ -212,7 +212,7 @@ def _plan_manipulability(robot, P, x0, q0, J_hat0, times):
     q = q0.copy()
     for i in range(times.shape[0]):
         x_d, xd_d = planner.offline_rows(P, times[i], J_hat0, zero)
-        x_d, _ = planner.solve_tangent_plane(P, x_d, xd_d, x0, zero, J_hat0, zero,
+        planner.solve_tangent_plane(P, x_d, xd_d, x0, zero, J_hat0, zero,
                                              len(robot.joint_ids))
         q, res[i], _ = chain.inverse_kinematics_newton(robot, x_d, q, 1e-12, 50)
         m[i] = chain.manipulability(robot, q)

@@ -13,21 +13,21 @@ twice-differentiated constraint ``J_φ q̈ + J̇_φ q̇ = −2α φ̇ − β² �
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from palpate._jit import allocating, inplace
 from palpate.robots import chain
 from palpate.small import copy_vector, dot, ldl_factor_into, ldl_solve_inplace
 from palpate.surfaces import surface_eval_into
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def constraint_jacobian_into(Jv, normal, J_phi, n):
     """``J_φ = nᵀ J_v`` (eq. (4) with ``‖J_φx‖ = 1``) into ``J_phi``."""
     for j in range(n):
         J_phi[j] = Jv[0, j] * normal[0] + Jv[1, j] * normal[1] + Jv[2, j] * normal[2]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def surface_position_into(R, S, W, normal, hess, J_phi):
     """Position-level constraint terms at the frames of ``W`` (tip Jacobian in ``W.Jv``).
 
@@ -39,7 +39,7 @@ def surface_position_into(R, S, W, normal, hess, J_phi):
     return phi
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def surface_velocity(R, W, normal, hess, J_phi, qd):
     """Velocity-level constraint terms ``(φ̇, J̇_φ q̇)`` with the position terms given.
 
@@ -63,7 +63,7 @@ def surface_velocity(R, W, normal, hess, J_phi, qd):
     return phidot, curvature + (normal[0] * b0 + normal[1] * b1 + normal[2] * b2)
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def surface_terms(R, S, q, qd):
     """Constraint quantities at ``(q, q̇)``.
 
@@ -87,7 +87,7 @@ def surface_terms(R, S, q, qd):
     return phi, normal, J_phi, phidot, jdqd
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def constraint_inertia_into(H, J_phi, L, g, n):
     """The τ-independent part of (63) at one configuration: ``L`` receives the LDLᵀ factor
     of ``H``, ``g`` receives ``H⁻¹ J_φᵀ``; returns ``J_φ H⁻¹ J_φᵀ``.
@@ -101,7 +101,7 @@ def constraint_inertia_into(H, J_phi, L, g, n):
     return dot(J_phi, g, n)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def constrained_acceleration(L, g, inertia, h, tau, J_phi, Jdot_phi_qd, phi, phidot, alpha,
                              beta, qdd, n):
     """``q̈`` of eq. (1) into ``qdd`` and λ of eq. (63), from the terms of
@@ -115,7 +115,7 @@ def constrained_acceleration(L, g, inertia, h, tau, J_phi, Jdot_phi_qd, phi, phi
     return lam
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def contact_solve_into(H, h, tau, J_phi, Jdot_phi_qd, phi, phidot, alpha, beta, M, g, qdd, n):
     """:func:`contact_solve` into ``qdd`` with scratch ``M`` (n, n) and ``g`` (n,); returns λ.
 
@@ -126,7 +126,7 @@ def contact_solve_into(H, h, tau, J_phi, Jdot_phi_qd, phi, phidot, alpha, beta, 
                                     alpha, beta, qdd, n)
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def contact_solve(H, h, tau, J_phi, Jdot_phi_qd, phi, phidot, alpha, beta):
     """Constrained acceleration and multiplier: ``(H, h, τ, J_φ, J̇_φq̇, ...) -> (q̈, λ)``.
 
@@ -139,7 +139,7 @@ def contact_solve(H, h, tau, J_phi, Jdot_phi_qd, phi, phidot, alpha, beta):
     return qdd, lam
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def impact_from(g, inertia, J_phi, qd, out, n):
     """:func:`impact_map` from ``g = H⁻¹J_φᵀ`` and ``inertia = J_φ g`` (``out`` may be ``qd``)."""
     scale = dot(J_phi, qd, n) / inertia
@@ -147,13 +147,13 @@ def impact_from(g, inertia, J_phi, qd, out, n):
         out[i] = qd[i] - g[i] * scale
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def impact_map_into(H, J_phi, qd, M, g, out, n):
     """:func:`impact_map` into ``out`` (may be ``qd`` itself) with scratch ``M``, ``g``."""
     impact_from(g, constraint_inertia_into(H, J_phi, M, g, n), J_phi, qd, out, n)
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def impact_map(H, J_phi, qd):
     """Inelastic impact ``q̇⁺ = (I − H⁻¹J_φᵀ(J_φH⁻¹J_φᵀ)⁻¹J_φ) q̇⁻``.
 

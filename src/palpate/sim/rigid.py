@@ -26,8 +26,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
+from palpate._jit import allocating, inplace
 from palpate.robots import chain
 from palpate.robots.chain import ChainParams, ChainWork
 from palpate.sim.contact import (
@@ -104,7 +104,7 @@ class PlantWork(NamedTuple):
     sum_a: np.ndarray  # (n,) RK4: a1 + 2 a2 + 2 a3 + a4 so far
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def plant_work(n):
     """A zeroed :class:`PlantWork` for an ``n``-joint robot."""
     return PlantWork(np.zeros(n), np.zeros(n), np.zeros(n), chain.chain_work(n),
@@ -113,7 +113,7 @@ def plant_work(n):
                      np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n))
 
 
-@njit(cache=True, error_model="numpy")
+@inplace
 def saturate_into(tau, limit, out, n):
     """Clip each torque to ``±limit`` into ``out`` (NaN stays NaN, as in NumPy)."""
     for i in range(n):
@@ -125,7 +125,7 @@ def saturate_into(tau, limit, out, n):
         out[i] = v
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def saturate(tau, limit):
     """Clip each torque to ``±limit``."""
     out = np.empty(tau.shape[0])
@@ -133,7 +133,7 @@ def saturate(tau, limit):
     return out
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def _position_terms(R, S, C, q, H, normal, hess, J_phi, M, g, terms):
     """The *position evaluation* at ``q``: frames and bodies in ``C``, ``H`` and its LDLᵀ
     factor ``M``, ``J_v``, ``φ``, ``n``, ``∇²φ``, ``J_φ``, ``g = H⁻¹J_φᵀ`` and
@@ -148,7 +148,7 @@ def _position_terms(R, S, C, q, H, normal, hess, J_phi, M, g, terms):
     return phi
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def _velocity_terms(R, C, qd, contact, normal, hess, J_phi, h, terms):
     """The *velocity evaluation* at ``q̇`` (position terms in place): ``h = N(q, q̇)`` and,
     in contact, ``φ̇`` and ``J̇_φ q̇``."""
@@ -157,28 +157,28 @@ def _velocity_terms(R, C, qd, contact, normal, hess, J_phi, h, terms):
         terms[PHIDOT], terms[JDOT_PHI_QD] = surface_velocity(R, C, normal, hess, J_phi, qd)
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def _evaluate_position(P, W, q):
     """:func:`_position_terms` on ``W``; returns ``φ``."""
     return _position_terms(P.robot, P.surface, W.chain, q, W.H, W.normal, W.hess, W.J_phi, W.M,
                            W.g, W.terms)
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def evaluate_into(P, W, q, qd, contact):
     """Everything of eq. (1)-(2) at ``(q, q̇)`` that does not depend on τ, into ``W``."""
     _evaluate_position(P, W, q)
     _velocity_terms(P.robot, W.chain, qd, contact, W.normal, W.hess, W.J_phi, W.h, W.terms)
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def accelerations_from(P, W, tau, contact, qdd):
     """:func:`accelerations` at the state evaluated in ``W``: ``q̈`` into ``qdd``; returns λ."""
     return _accelerations(W.M, W.g, W.h, W.J_phi, W.terms, tau, contact, P.alpha, P.beta, qdd,
                           len(P.robot.joint_ids))
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def _accelerations(M, g, h, J_phi, terms, tau, contact, alpha, beta, qdd, n):
     """``q̈`` of eq. (1) into ``qdd`` and λ (0 in free motion) from the τ-independent terms."""
     if contact == IN_CONTACT:
@@ -190,7 +190,7 @@ def _accelerations(M, g, h, J_phi, terms, tau, contact, alpha, beta, qdd, n):
     return 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def accelerations(P, q, qd, tau, contact):
     """``(q̈, λ)`` of eq. (1): constrained when in contact, free (λ = 0) otherwise."""
     n = q.shape[0]
@@ -201,7 +201,7 @@ def accelerations(P, q, qd, tau, contact):
     return qdd, lam
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def _project(R, S, C, q, qd, H, normal, hess, J_phi, M, g, terms):
     """Mass-weighted projection of ``(q, q̇)`` onto ``φ = 0`` and ``J_φ q̇ = 0`` in place,
     position-evaluated at ``q`` on entry and at the projected ``q`` on return.
@@ -228,14 +228,14 @@ def _project(R, S, C, q, qd, H, normal, hess, J_phi, M, g, terms):
     impact_from(g, terms[INERTIA], J_phi, qd, qd, n)  # J_φ q̇ = 0
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def _project_into(P, W):
     """:func:`_project` on ``(W.q, W.q̇)``."""
     _project(P.robot, P.surface, W.chain, W.q, W.qd, W.H, W.normal, W.hess, W.J_phi, W.M, W.g,
              W.terms)
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def project_onto_constraint(P, q, qd):
     """Mass-weighted projection onto ``φ(q) = 0`` (Newton) and ``J_φ q̇ = 0``."""
     n = q.shape[0]
@@ -247,7 +247,7 @@ def project_onto_constraint(P, q, qd):
     return W.q, W.qd
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def load_into(P, W, state, tau):
     """Copy a state and the saturated torque into ``W`` and evaluate it (the start of every
     in-place run: the public steps here and :func:`palpate.loop.rollout`)."""
@@ -258,7 +258,7 @@ def load_into(P, W, state, tau):
     evaluate_into(P, W, W.q, W.qd, state.contact)
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def plant_step(P, state, tau):
     """Advance one substep ``dt`` with the torque ``τ`` held; returns the new state."""
     W = plant_work(state.q.shape[0])
@@ -267,7 +267,7 @@ def plant_step(P, state, tau):
     return PlantState(W.q, W.qd, contact)
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def contact_force_from(P, W, contact):
     """True multiplier λ at the state evaluated in ``W`` for the torque ``W.tau``."""
     if contact == IN_CONTACT:
@@ -275,7 +275,7 @@ def contact_force_from(P, W, contact):
     return 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def contact_force(P, state, tau):
     """True multiplier ``λ`` at the state for the held torque (0 in free motion)."""
     W = plant_work(state.q.shape[0])
@@ -283,7 +283,7 @@ def contact_force(P, state, tau):
     return contact_force_from(P, W, state.contact)
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@inplace
 def sample_step_into(P, W, contact, substeps, check_separation):
     """``substeps`` RK4 substeps of the state in ``W`` (evaluated there), torque ``W.tau``:
     :func:`sample_step` in place (``check_separation``) or :func:`plant_step` (not).
@@ -356,7 +356,7 @@ def sample_step_into(P, W, contact, substeps, check_separation):
     return contact, lam, separated
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def sample_step(P, state, tau, substeps):
     """Advance one control sample (``substeps`` RK4 steps, torque held).
 

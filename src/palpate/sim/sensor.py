@@ -19,7 +19,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+
+from palpate._jit import allocating, inplace
 
 IDENTITY = 0
 OPENHAPTICS = 1
@@ -39,7 +40,7 @@ class SensorState(NamedTuple):
     held: np.ndarray
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def to_driver(adapter, q):
     """palpate joint convention -> device driver convention."""
     if adapter == OPENHAPTICS:
@@ -47,7 +48,7 @@ def to_driver(adapter, q):
     return q.copy()
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def from_driver(adapter, raw):
     """Device driver convention -> palpate joint convention."""
     if adapter == OPENHAPTICS:
@@ -55,7 +56,7 @@ def from_driver(adapter, raw):
     return raw.copy()
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def quantize(values, resolution):
     """Round each value to its encoder step (a zero step leaves it untouched)."""
     out = values.copy()
@@ -64,7 +65,7 @@ def quantize(values, resolution):
     return out
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def _reading_into(P, q_true, noise, y, n):
     """``y = from_driver(quantize(to_driver(q) + w))`` without temporaries."""
     resolution = P.resolution
@@ -83,7 +84,7 @@ def _reading_into(P, q_true, noise, y, n):
         y[i] = _quantized(q_true[i] + noise[i], resolution[i])
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def _quantized(value, step):
     """One value rounded to its encoder step (a zero step leaves it untouched)."""
     if step > 0.0:
@@ -91,7 +92,7 @@ def _quantized(value, step):
     return value
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def sense_into(P, held, q_true, noise, y, n):
     """:func:`sense` in place: the reading into ``y``, the held reading updated in ``held``."""
     _reading_into(P, q_true, noise, y, n)
@@ -100,7 +101,7 @@ def sense_into(P, held, q_true, noise, y, n):
             y[i], held[i] = held[i], y[i]
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def sense(P, state, q_true, noise):
     """One reading from the true joint positions; returns ``(state, y)``."""
     n = q_true.shape[0]

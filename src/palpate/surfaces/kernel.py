@@ -37,8 +37,8 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
+from palpate._jit import allocating, inplace
 from palpate.surfaces.vm import verify_code, vm_eval_raw, vm_grad_norm
 
 KIND_PLANE = 0
@@ -148,13 +148,13 @@ def make_params(
 # ----------------------------------------------------------------------------------------
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def _zero_outputs(n: np.ndarray, hess: np.ndarray) -> None:
     n[:] = 0.0
     hess[:, :] = 0.0
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def _plane(p: np.ndarray, x: np.ndarray, n: np.ndarray, hess: np.ndarray) -> float:
     hess[:, :] = 0.0
     for i in range(3):
@@ -162,7 +162,7 @@ def _plane(p: np.ndarray, x: np.ndarray, n: np.ndarray, hess: np.ndarray) -> flo
     return p[0] * x[0] + p[1] * x[1] + p[2] * x[2] - p[3]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def _radial(w0, w1, w2, r, side, a0, a1, a2, n, hess) -> float:
     """Signed distance ``side·(ρ − r)`` from the radial offset ``w`` (ρ = ‖w‖).
 
@@ -188,7 +188,7 @@ def _radial(w0, w1, w2, r, side, a0, a1, a2, n, hess) -> float:
     return phi
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def _cylinder(p: np.ndarray, x: np.ndarray, n: np.ndarray, hess: np.ndarray) -> float:
     r = p[6]
     side = p[7]
@@ -203,7 +203,7 @@ def _cylinder(p: np.ndarray, x: np.ndarray, n: np.ndarray, hess: np.ndarray) -> 
     return _radial(w0, w1, w2, r, side, p[3], p[4], p[5], n, hess)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def _sphere(p: np.ndarray, x: np.ndarray, n: np.ndarray, hess: np.ndarray) -> float:
     r = p[3]
     side = p[4]
@@ -213,7 +213,7 @@ def _sphere(p: np.ndarray, x: np.ndarray, n: np.ndarray, hess: np.ndarray) -> fl
     return _radial(v0, v1, v2, r, side, 0.0, 0.0, 0.0, n, hess)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def _sine_wave_raw(p: np.ndarray, x: np.ndarray, grad: np.ndarray, hess: np.ndarray) -> float:
     """Raw φ_r = u·(x−o) − A sin(k·(x−o) + ψ); writes ∇φ_r and H_r."""
     v0 = x[0] - p[0]
@@ -230,7 +230,7 @@ def _sine_wave_raw(p: np.ndarray, x: np.ndarray, grad: np.ndarray, hess: np.ndar
     return p[3] * v0 + p[4] * v1 + p[5] * v2 - amp * s
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def _normalize(phi_r: float, n: np.ndarray, hess: np.ndarray) -> float:
     """Turn raw (φ_r, ∇φ_r, H_r) held in (n, hess) into (φ, n, distance Hessian) in place.
 
@@ -260,7 +260,7 @@ def _normalize(phi_r: float, n: np.ndarray, hess: np.ndarray) -> float:
 # ----------------------------------------------------------------------------------------
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inplace
 def surface_eval_into(S: SurfaceParams, x: np.ndarray, n: np.ndarray, hess: np.ndarray) -> float:
     """Evaluate surface ``S`` at ``x`` into caller-provided buffers (allocation-free
     except the small VM work array of expression surfaces).
@@ -307,7 +307,7 @@ def surface_eval_into(S: SurfaceParams, x: np.ndarray, n: np.ndarray, hess: np.n
     return np.nan
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def _expression_eval_into(S: SurfaceParams, x: np.ndarray, n: np.ndarray,
                           hess: np.ndarray) -> float:
     """The expression kind of :func:`surface_eval_into`, kept out of line: its VM call and
@@ -316,7 +316,7 @@ def _expression_eval_into(S: SurfaceParams, x: np.ndarray, n: np.ndarray,
     return _normalize(phi_r, n, hess)
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def surface_eval(S: SurfaceParams, x: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     """Evaluate surface ``S`` at ``x``.
 
@@ -344,7 +344,7 @@ def surface_eval(S: SurfaceParams, x: np.ndarray) -> tuple[float, np.ndarray, np
     return phi, n, hess
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def surface_grad_norm(S: SurfaceParams, x: np.ndarray) -> float:
     """Return ‖∇φ_r(x)‖ of the raw function (1 for exact distance kinds, 0 where their
     normal is undefined)."""
@@ -362,7 +362,7 @@ def surface_grad_norm(S: SurfaceParams, x: np.ndarray) -> float:
     return math.sqrt(n[0] ** 2 + n[1] ** 2 + n[2] ** 2)
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def surface_project(
     S: SurfaceParams, x0: np.ndarray, tol: float, max_iter: int
 ) -> tuple[np.ndarray, int, int]:

@@ -30,7 +30,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from palpate._jit import allocating
 
 VM_FORMAT = 1
 """Format tag stored in ``code[0]``; bump when the layout changes."""
@@ -102,7 +103,7 @@ UNARY_OPS = frozenset(
 PUSH_OPS = frozenset({OP_CONST, OP_X, OP_Y, OP_Z, OP_LOAD})
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def _apply_unary(op: int, a: float, operand: int) -> float:
     """Apply a unary opcode; IEEE semantics (nan/inf) outside a function's domain."""
     if op == OP_NEG:
@@ -129,7 +130,7 @@ def _apply_unary(op: int, a: float, operand: int) -> float:
     raise ValueError("palpate VM: unknown unary opcode")
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def _apply_binary(op: int, a: float, b: float) -> float:
     """Apply a binary opcode ``a op b``."""
     if op == OP_ADD:
@@ -145,7 +146,7 @@ def _apply_binary(op: int, a: float, b: float) -> float:
     raise ValueError("palpate VM: unknown binary opcode")
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def vm_run(
     code: np.ndarray,
     consts: np.ndarray,
@@ -214,13 +215,13 @@ def vm_run(
     return 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def vm_alloc_scratch(code: np.ndarray) -> np.ndarray:
     """Allocate the register + stack work array a compiled expression needs."""
     return np.empty(code[1] + code[2], dtype=np.float64)
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def vm_eval_raw(
     code: np.ndarray, consts: np.ndarray, x: np.ndarray, grad: np.ndarray, hess: np.ndarray
 ) -> float:
@@ -257,7 +258,7 @@ def vm_eval_raw(
     return phi_r
 
 
-@njit(cache=True, error_model="numpy")
+@allocating
 def vm_grad_norm(code: np.ndarray, consts: np.ndarray, x: np.ndarray) -> float:
     """Return ‖∇φ_r(x)‖ without evaluating the Hessian programs."""
     scratch = vm_alloc_scratch(code)

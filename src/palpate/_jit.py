@@ -1,0 +1,22 @@
+"""How palpate compiles its kernels: two decorators, one rule (see ``docs/design.md``).
+
+* :data:`inplace` — the hot path. The kernel writes into caller-owned buffers and returns
+  scalars (or nothing); it allocates nothing and returns no array. It is compiled without
+  numba's reference counting (``_nrt=False``), so a call passes its arrays as borrowed
+  pointers at no cost, and an allocation inside it is a typing error: the rule is checked
+  by the compiler, not by review.
+* :data:`allocating` — everything else (wrappers that return fresh arrays, build-time
+  helpers). Compiled with reference counting, explicitly, so that it never inherits the
+  ``inplace`` setting from the first caller that happens to compile it.
+
+No kernel is inlined at numba's IR level: every kernel is typed and compiled once, and
+LLVM inlines the small ones after linking. Both decorators cache on disk
+(:mod:`palpate._jit_cache`).
+"""
+
+from __future__ import annotations
+
+from numba import njit
+
+inplace = njit(cache=True, error_model="numpy", _nrt=False)
+allocating = njit(cache=True, error_model="numpy", _nrt=True)
