@@ -5,13 +5,17 @@
   numba's reference counting (``_nrt=False``), so a call passes its arrays as borrowed
   pointers at no cost, and an allocation inside it is a typing error: the rule is checked
   by the compiler, not by review.
+* :data:`fused` — an ``inplace`` kernel typed inside its caller (numba's IR-level inlining),
+  for the few leaves of the hot path whose call would cost more than their arithmetic
+  (the chain's bodies, inertia matrix and tool Jacobian inside one position evaluation).
+  Each has exactly one fused call site: every extra site types the kernel again, which is
+  what made the closed loop take minutes to compile.
 * :data:`allocating` — everything else (wrappers that return fresh arrays, build-time
   helpers). Compiled with reference counting, explicitly, so that it never inherits the
   ``inplace`` setting from the first caller that happens to compile it.
 
-No kernel is inlined at numba's IR level: every kernel is typed and compiled once, and
-LLVM inlines the small ones after linking. Both decorators cache on disk
-(:mod:`palpate._jit_cache`).
+Every other kernel is typed and compiled once, and LLVM inlines the small ones after
+linking. All decorators cache on disk.
 """
 
 from __future__ import annotations
@@ -19,4 +23,5 @@ from __future__ import annotations
 from numba import njit
 
 inplace = njit(cache=True, error_model="numpy", _nrt=False)
+fused = njit(cache=True, error_model="numpy", _nrt=False, inline="always")
 allocating = njit(cache=True, error_model="numpy", _nrt=True)

@@ -1,24 +1,23 @@
-"""The closed loop: plant -> sensor -> controller -> plant, one integer sample at a time.
+"""The one closed loop: plant -> sensor -> controller -> plant, one integer sample at a time.
 
 ::
 
-        ┌────────────── ground truth (q, q̇, λ, n): log and metrics only ─────────────┐
-        │                                                                           v
-   τ_k ─┴─> [plant: `substeps` RK4 steps, τ held] ─q(t_k+1)─> [sensor] ─y_k+1─> [controller]
-    ^                                                                              │
-    └──────────────────────────────────────────────────────────────────────────────┘
+        ┌──────── ground truth (q, q̇, λ, φ, n, x): log and metrics only ──────────┐
+        │                                                                       v
+   τ_k ─┴─> [plant.advance: τ held over T] ─q(t_k+1)─> [sensor] ─y_k+1─> [controller]
+    ^                                                                          │
+    └──────────────────────────────────────────────────────────────────────────┘
 
-``t_k = k · T``; the plant covers a sample in an integer number of substeps. The compiled
-:func:`rollout` runs the rigid plant entirely in numba;
-:func:`palpate.sim.mujoco_plant.simulate_mujoco` drives the MuJoCo plant from Python with
-the same sensor, controller and log.
+``t_k = k · T``. :func:`run_samples` is written once for every plant: the plant is reached
+through :func:`palpate.sim.advance` and :func:`palpate.sim.truth_into`, which dispatch on
+the plant model's type. For a compiled plant (the rigid one) the loop is compiled with it
+into one kernel; for a Python plant (MuJoCo, stepped from Python) the same source runs
+interpreted (``run_samples.py_func``) and calls the same compiled sensor, controller, log
+and health kernels. :func:`simulate` picks which; ``palpate run``, ``sweep`` and ``bench``
+all go through it.
 
-Speed: :func:`rollout` allocates the plant's and the controller's workspaces once and then
-:func:`_run_samples`, compiled without reference counting, runs every sample in place
-(:func:`palpate.sim.rigid.sample_step_into`,
-:func:`palpate.control.controller.controller_step_into`); the ground truth it logs at
-``t_k`` (λ, φ, the normal, ``x``) comes from the plant's own evaluation of its state,
-which the next sample's first RK4 stage reuses.
+The controller's step receives the time and the reading ``y`` only; the plant's
+:class:`~palpate.sim.truth.Truth` goes to :func:`record` and the health check alone.
 """
 
 from __future__ import annotations
@@ -27,38 +26,23 @@ from typing import NamedTuple
 
 import numpy as np
 
-from palpate._jit import allocating, inplace
-from palpate.control.controller import (
-    IK_RESIDUAL,
-    LAM_D,
-    LAM_HAT,
-    controller_buffers,
-    controller_step_into,
-    controller_work,
-    state_of,
-)
-from palpate.robots import chain
-from palpate.sim import rigid
+from palpate import sim
+from palpate._jit import fused, inplace
+from palpate.control.controller import controller_buffers, controller_step_into, controller_work
 from palpate.sim.sensor import sense_into
-
-OK = 0
-NOT_FINITE = 1
-LOST_CONTACT = 2
-IK_FAILED = 3
-SATURATED = 4
-RUNAWAY = 5
-
-STATUS_TEXT = {
-    OK: "ok",
-    NOT_FINITE: "a state or torque became NaN/inf",
-    LOST_CONTACT: ("the tool left the surface (contact force < 0; on MuJoCo: no contact "
-                   "for 50 ms)"),
-    IK_FAILED: "inverse kinematics of the reference failed (target unreachable or singular)",
-    SATURATED: "a joint torque stayed at its limit for longer than the allowed time",
-    RUNAWAY: "a joint velocity exceeded 10x its limit",
-}
+from palpate.sim.truth import allocate_truth
+from palpate.status import Status
 
 IK_FAIL_RESIDUAL = 1e-6
+
+
+class LoopParams(NamedTuple):
+    """What the loop itself needs: the sample period and the health limits."""
+
+    T: float  # sample period [s]
+    torque_limit: np.ndarray  # (n,) [N m]: a command at it counts as saturated
+    velocity_limit: np.ndarray  # (n,) [rad/s]: 10x is a runaway
+    max_saturation_s: float  # longest time at a torque limit [s]
 
 
 class Log(NamedTuple):
@@ -69,7 +53,7 @@ class Log(NamedTuple):
     qd: np.ndarray  # (K, n) true
     y: np.ndarray  # (K, n) reading
     tau: np.ndarray  # (K, n) command
-    lam: np.ndarray  # (K,) true contact force at t_k⁻ (τ_{k−1} held)
+    lam: np.ndarray  # (K,) true contact force of the sample (see the plant's advance)
     phi: np.ndarray  # (K,) constraint value
     normal: np.ndarray  # (K, n) true J_φx in task coordinates
     lam_hat: np.ndarray  # (K,)
@@ -82,53 +66,40 @@ class Log(NamedTuple):
 
 
 def allocate_log(n_samples: int, n: int) -> Log:
-    """Zeroed log arrays (NaN-filled so unreached samples stand out)."""
+    """NaN-filled log arrays (unreached samples stand out)."""
     vec = lambda: np.full(n_samples, np.nan)  # noqa: E731
     mat = lambda: np.full((n_samples, n), np.nan)  # noqa: E731
     return Log(vec(), mat(), mat(), mat(), mat(), vec(), vec(), mat(), vec(), vec(), mat(),
                mat(), mat(), mat(), mat())
 
 
-@inplace
-def task_normal_into(robot, normal3, out):
-    """The true ``J_φx`` in task coordinates into ``out`` (position rows; 0 for angle rows)."""
-    for r in range(robot.task_rows.shape[0]):
-        code = robot.task_rows[r]
-        out[r] = normal3[code] if code < 3 else 0.0
+def truncate(log: Log, k: int) -> Log:
+    """The first ``k`` samples of every series."""
+    return Log(*(a[:k] for a in log))
 
 
-@allocating
-def task_normal(robot, normal3):
-    """The true ``J_φx`` in task coordinates (position rows; 0 for angle rows)."""
-    out = np.empty(robot.task_rows.shape[0])
-    task_normal_into(robot, normal3, out)
-    return out
-
-
-@inplace
-def record(log, k, t, q, qd, y, tau, lam, phi, normal, B, x, n):
+@fused
+def record(log, k, t, truth, y, B, n):
     """Write sample ``k`` into the log (the controller's signals from its buffers ``B``)."""
     log.t[k] = t
-    log.lam[k] = lam
-    log.phi[k] = phi
-    log.lam_hat[k] = B.scalars[LAM_HAT]
-    log.lam_d[k] = B.scalars[LAM_D]
-    # rows as plain loops: row assignment carries a shape check (a raise path), which keeps
-    # numba from pruning reference counts here
+    log.lam[k] = truth.lam[0]
+    log.phi[k] = truth.phi[0]
+    log.lam_hat[k] = B.lam_hat[0]
+    log.lam_d[k] = B.lam_d[0]
     for i in range(n):
-        log.q[k, i] = q[i]
-        log.qd[k, i] = qd[i]
+        log.q[k, i] = truth.q[i]
+        log.qd[k, i] = truth.qd[i]
         log.y[k, i] = y[i]
-        log.tau[k, i] = tau[i]
-        log.normal[k, i] = normal[i]
+        log.tau[k, i] = B.tau[i]
+        log.normal[k, i] = truth.normal[i]
         log.J_hat[k, i] = B.J_hat[i]
         log.qd_hat[k, i] = B.xhat[1, i]
-        log.x[k, i] = x[i]
+        log.x[k, i] = truth.x[i]
         log.x_d[k, i] = B.x_d[i]
         log.q_d[k, i] = B.q_d[i]
 
 
-@inplace
+@fused
 def _all_finite(v, n):
     """``np.all(np.isfinite(v[:n]))`` without the temporary."""
     for i in range(n):
@@ -137,96 +108,73 @@ def _all_finite(v, n):
     return True
 
 
-@inplace
-def _health(tau, qd, torque_limit, velocity_limit, ik_residual, saturated_for, T,
-            max_saturation_s, n):
-    """:func:`health` from the IK residual alone (no Estimates, no temporaries)."""
+@fused
+def health(L, tau, qd, ik_residual, saturated_for, n):
+    """Status of one sample and the updated time spent at the torque limit."""
     if not (_all_finite(tau, n) and _all_finite(qd, n)):
-        return NOT_FINITE, saturated_for
+        return Status.NOT_FINITE, saturated_for
     for i in range(n):
-        if abs(qd[i]) > 10.0 * velocity_limit[i]:
-            return RUNAWAY, saturated_for
+        if abs(qd[i]) > 10.0 * L.velocity_limit[i]:
+            return Status.RUNAWAY, saturated_for
     if not ik_residual < IK_FAIL_RESIDUAL:
-        return IK_FAILED, saturated_for
+        return Status.IK_FAILED, saturated_for
     at_limit = False
     for i in range(n):
-        if abs(tau[i]) >= torque_limit[i]:
+        if abs(tau[i]) >= L.torque_limit[i]:
             at_limit = True
     if at_limit:
-        saturated_for += T
-        if saturated_for > max_saturation_s:
-            return SATURATED, saturated_for
+        saturated_for += L.T
+        if saturated_for > L.max_saturation_s:
+            return Status.SATURATED, saturated_for
     else:
         saturated_for = 0.0
-    return OK, saturated_for
-
-
-@allocating
-def health(tau, qd, torque_limit, velocity_limit, est, saturated_for, T, max_saturation_s):
-    """Status of one sample and the updated time spent at the torque limit."""
-    return _health(tau, qd, torque_limit, velocity_limit, est.reference.ik_residual,
-                   saturated_for, T, max_saturation_s, tau.shape[0])
-
-
-@allocating
-def rollout(plant, sensor, ctrl, plant_state, sensor_state, ctrl_state, noise, substeps,
-            velocity_limit, max_saturation_s, log):
-    """Run the rigid-plant closed loop for ``len(log.t)`` samples, filling ``log``.
-
-    Returns ``(status, samples_done, plant_state, ctrl_state)``.
-    """
-    n = len(plant.robot.joint_ids)
-    plant_work = rigid.plant_work(n)
-    ctrl_work = controller_work(n, ctrl_state.xhat.shape[0] - 2)
-    ctrl_buf = controller_buffers(ctrl_state)
-    held = sensor_state.held.copy()
-    rigid.load_into(plant, plant_work, plant_state, ctrl_state.tau)
-    status, done, contact = _run_samples(plant, sensor, ctrl, plant_work, ctrl_work, ctrl_buf,
-                                         held, plant_state.contact, noise, substeps,
-                                         velocity_limit, max_saturation_s, log, np.empty(n),
-                                         np.empty(n), np.empty(n))
-    # the workspaces are local: the returned states may share their arrays
-    return (status, done, rigid.PlantState(plant_work.q, plant_work.qd, contact),
-            state_of(ctrl_buf))
+    return Status.OK, saturated_for
 
 
 @inplace
-def _run_samples(plant, sensor, ctrl, plant_work, ctrl_work, ctrl_buf, held, contact, noise,
-                 substeps, velocity_limit, max_saturation_s, log, y, x, normal):
-    """The sample loop of :func:`rollout` on its workspaces (the plant work loaded and
-    evaluated at the start state); returns ``(status, samples_done, contact)``.
+def run_samples(L, plant, plant_data, truth, sensor, held, noise, ctrl, ctrl_work, B, y, log):
+    """The closed loop for ``len(log.t)`` samples; returns ``(status, samples_done)``.
 
-    Compiled without numba's reference counting (``_nrt=False``), like the two per-sample
-    kernels it calls: it allocates nothing and returns no array, so no count is needed,
-    and the counts numba otherwise keeps on the arrays of the NamedTuples it unpacks were
-    measured to cost more than the arithmetic (closed loop 4.9 → 2.6 µs per sample).
+    Per sample: the plant's truth at ``t_k``, the reading ``y_k``, the controller's command
+    ``τ_k``, the health check, the plant's advance to ``t_{k+1}`` with ``τ_k`` held, the log
+    row. The first status other than OK ends the run (its sample is logged).
     """
-    n_samples = log.t.shape[0]
-    n = len(plant.robot.joint_ids)
-    q, qd, held_tau, terms = plant_work.q, plant_work.qd, plant_work.tau, plant_work.terms
-    robot, torque_limit, T = plant.robot, plant.torque_limit, ctrl.T
-    frames, normal3 = plant_work.chain, plant_work.normal
-    tau, scalars = ctrl_buf.tau, ctrl_buf.scalars
+    n = y.shape[0]
     saturated_for = 0.0
-    # λ logged at t_k is the force just before τ_k takes over (λ(t_k⁻), with τ_{k−1}):
-    # the estimate at t_k can only know the past torques
-    lam = rigid.contact_force_from(plant, plant_work, contact)
-    for k in range(n_samples):
-        t = k * T
-        sense_into(sensor, held, q, noise[k], y, n)
-        controller_step_into(ctrl, ctrl_work, ctrl_buf, t, y)
-        # the plant work holds the evaluation of the state at t_k (frames, φ, normal)
-        chain.task_coordinates_from(robot, frames, q, x)
-        task_normal_into(robot, normal3, normal)
-        record(log, k, t, q, qd, y, tau, lam, terms[rigid.PHI], normal, ctrl_buf, x, n)
-        status, saturated_for = _health(tau, qd, torque_limit, velocity_limit,
-                                        scalars[IK_RESIDUAL], saturated_for, T, max_saturation_s,
-                                        n)
-        if status != OK:
-            return status, k + 1, contact
-        rigid.saturate_into(tau, torque_limit, held_tau, n)
-        contact, lam, separated = rigid.sample_step_into(plant, plant_work, contact, substeps,
-                                                         True)
-        if separated and plant.on_separation == rigid.STOP:
-            return LOST_CONTACT, k + 1, contact
-    return OK, n_samples, contact
+    for k in range(log.t.shape[0]):
+        t = k * L.T
+        sim.truth_into(plant, plant_data, truth)
+        sense_into(sensor, held, truth.q, noise[k], y, n)
+        controller_step_into(ctrl, ctrl_work, B, t, y)
+        status, saturated_for = health(L, B.tau, truth.qd, B.ik_residual[0], saturated_for, n)
+        if status == Status.OK:
+            status = sim.advance(plant, plant_data, B.tau, truth)
+        record(log, k, t, truth, y, B, n)
+        if status != Status.OK:
+            return status, k + 1
+    return Status.OK, log.t.shape[0]
+
+
+def loop_params(built) -> LoopParams:
+    """The :class:`LoopParams` of a built scenario."""
+    return LoopParams(T=float(built.scenario.controller.T),
+                      torque_limit=built.plant.torque_limit,
+                      velocity_limit=built.robot.velocity_limits,
+                      max_saturation_s=float(built.scenario.plant.max_saturation_s))
+
+
+def simulate(built, plant: str) -> tuple[Status, Log]:
+    """Run the closed loop of a built scenario on the named plant.
+
+    Returns the status and the log truncated to the samples that were run.
+    """
+    model, data = sim.plant_module(plant).make(built)
+    n = built.robot.n
+    state = built.controller_state
+    runner = run_samples if sim.is_compiled(plant) else run_samples.py_func
+    log = allocate_log(built.n_samples, n)
+    status, done = runner(loop_params(built), model, data, allocate_truth(n), built.sensor,
+                          built.sensor_state.held.copy(), built.noise, built.controller,
+                          controller_work(n, state.xhat.shape[0] - 2),
+                          controller_buffers(state), np.empty(n), log)
+    return Status(status), truncate(log, done)

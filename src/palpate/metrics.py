@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 import palpate
-from palpate import loop
+from palpate.status import Status
 
 
 def angle_between_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -52,7 +52,7 @@ def compute_metrics(result, *, wall_time_s: float, plant: str) -> dict:
     position_rows = [r for r, c in enumerate(built.robot.params.task_rows) if c < 3]
     pos_err = np.linalg.norm((log.x - log.x_d)[:, position_rows], axis=1)
     angle = angle_between_deg(log.J_hat, log.normal) if len(log.t) else np.zeros(0)
-    lost = bool(result.status == loop.LOST_CONTACT or (len(log.lam) and log.lam.min() < 0))
+    lost = bool(result.status == Status.LOST_CONTACT or (len(log.lam) and log.lam.min() < 0))
     after_angle = angle[after]
     metrics = {
         "status": "ok" if result.ok else "stopped",

@@ -15,6 +15,7 @@ from palpate.atomic import atomic_output
 from palpate.metrics import compute_metrics
 from palpate.scenarios.build import Built, build
 from palpate.scenarios.schema import Scenario
+from palpate.status import Status
 
 
 @dataclass
@@ -27,8 +28,8 @@ class RunResult:
         The scenario and every derived parameter.
     log : loop.Log
         Time series truncated to the samples that were run.
-    status : int
-        ``palpate.loop.OK`` or the reason the run stopped early.
+    status : Status
+        ``Status.OK`` or the reason the run stopped early.
     message : str
         Human-readable status with the time it happened.
     metrics : dict
@@ -37,14 +38,14 @@ class RunResult:
 
     built: Built
     log: loop.Log
-    status: int
+    status: Status
     message: str
     metrics: dict = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
         """True when the run reached its end."""
-        return self.status == loop.OK
+        return self.status == Status.OK
 
     def to_dataset(self):
         """The time series as an ``xarray.Dataset`` with units and the resolved scenario."""
@@ -59,40 +60,18 @@ class RunResult:
         return plot_all(self, Path(out_dir))
 
 
-def truncate(log: loop.Log, k: int) -> loop.Log:
-    """The first ``k`` samples of every series."""
-    return loop.Log(*(a[:k] for a in log))
-
-
 def simulate(built: Built, plant: str | None = None) -> RunResult:
-    """Run the closed loop of a built scenario on its plant (``rigid`` or ``mujoco``)."""
+    """Run the closed loop of a built scenario on its plant (or the one named)."""
     kind = plant or built.scenario.plant.type
     start = time.perf_counter()
-    if kind == "mujoco":
-        from palpate.sim.mujoco_plant import simulate_mujoco
-
-        status, k, log = simulate_mujoco(built)
-    else:
-        args = rollout_args(built)
-        status, k, _, _ = loop.rollout(*args)
-        log = args[-1]
+    status, log = loop.simulate(built, kind)
     wall = time.perf_counter() - start
-    log = truncate(log, k)
-    message = loop.STATUS_TEXT[status]
-    if status != loop.OK:
+    message = status.message
+    if status != Status.OK:
         message = f"stopped at t = {log.t[-1]:.4f} s: {message}"
     result = RunResult(built, log, status, message)
     result.metrics = compute_metrics(result, wall_time_s=wall, plant=kind)
     return result
-
-
-def rollout_args(built: Built) -> tuple:
-    """The arguments of :func:`palpate.loop.rollout` for a built scenario, with a fresh log
-    (the last one)."""
-    return (built.plant, built.sensor, built.controller, built.plant_state, built.sensor_state,
-            built.controller_state, built.noise, built.substeps, built.robot.velocity_limits,
-            built.scenario.plant.max_saturation_s,
-            loop.allocate_log(built.n_samples, built.robot.n))
 
 
 def run_scenario(sc: Scenario, plant: str | None = None) -> RunResult:

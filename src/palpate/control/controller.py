@@ -20,18 +20,12 @@ The step's inputs are the sample time and the joint reading ``y`` produced by
 :func:`palpate.sim.sensor.sense`, plus its own state, which holds its past command: no
 plant state type (true q̇, λ, normal) reaches it.
 
-Speed: :func:`controller_step_into` updates the state in preallocated
-:class:`ControllerBuffers` and evaluates the frames at the reading once for ``H``, ``N``,
-``J`` and ``x`` (the IK reuses the workspace for its own iterates). :func:`controller_step`
-is the pure wrapper (fresh arrays in, fresh arrays out) over the same kernels. The real-time
-:class:`Controller` holds parameters, workspace and buffers in one numba StructRef, because
-numba unboxes every array argument of a call from Python separately (about 0.1 µs each,
-some 60 arrays here): a StructRef is unboxed once. (Views rebuilt from flat buffers inside
-the compiled call were measured at about 1 µs more per call, mostly ``reshape``.)
-:func:`controller_step_into` allocates nothing and returns nothing, so it is compiled
-without numba's reference counting (``_nrt=False``): the counts numba keeps on the arrays
-of the NamedTuples it unpacks cost more than the arithmetic (0.81 instead of 1.4 µs per
-step, measured in a compiled loop).
+In place, in the form of MuJoCo's ``mj_step(m, d)``: :func:`controller_step_into`
+``(params, work, buffers, t, y)`` advances the state held in :class:`ControllerBuffers` and
+evaluates the frames at the reading once for ``H``, ``N``, ``J`` and ``x`` (the IK reuses
+the workspace for its own iterates). A pure version for tests is
+``palpate.functional.pure(controller_step_into)``; the real-time class for a user's own
+servo loop is :class:`palpate.control.realtime.Controller`.
 """
 
 from __future__ import annotations
@@ -39,22 +33,12 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import types
-from numba.experimental import structref
 
-from palpate._jit import allocating, inplace
+from palpate._jit import inplace
 from palpate.control import estimators, law, observer, planner
 from palpate.control.planner import PlannerParams
-from palpate.errors import InputError
 from palpate.robots import chain
 from palpate.robots.chain import ChainParams, ChainWork
-from palpate.small import copy_vector
-
-# entries of ControllerBuffers.scalars
-DF = 0
-LAM_HAT = 1
-LAM_D = 2
-IK_RESIDUAL = 3
 
 
 class ControllerParams(NamedTuple):
@@ -118,7 +102,7 @@ class ControllerWork(NamedTuple):
 
 class ControllerBuffers(NamedTuple):
     """A :class:`ControllerState` and the latest :class:`Estimates`, held in arrays that
-    :func:`controller_step_into` updates in place (scalars in ``scalars``)."""
+    :func:`controller_step_into` updates in place (scalars as arrays of shape (1,))."""
 
     xhat: np.ndarray  # (p + 2, n)
     J_hat: np.ndarray  # (n,)
@@ -130,42 +114,40 @@ class ControllerBuffers(NamedTuple):
     x_d: np.ndarray  # (n,)
     xd_d: np.ndarray  # (n,)
     qd_d: np.ndarray  # (n,)
-    scalars: np.ndarray  # (4,) ΔF̄, λ̂, λ_d, IK residual (indices DF, LAM_HAT, LAM_D, IK_RESIDUAL)
+    dF: np.ndarray  # (1,) ΔF̄ of (34)
+    lam_hat: np.ndarray  # (1,) λ̂ of (23)
+    lam_d: np.ndarray  # (1,) λ_d
+    ik_residual: np.ndarray  # (1,) of the reference's inverse kinematics
 
 
-@allocating
-def controller_work(n, p):
+def controller_work(n: int, p: int) -> ControllerWork:
     """A zeroed :class:`ControllerWork` for ``n`` joints and observer order ``p``."""
-    return ControllerWork(chain.chain_work(n), np.zeros((n, n)), np.zeros(n), np.zeros((n, n)),
-                          np.zeros((p + 2, n)), np.zeros((n, n)), np.zeros(n), np.zeros(n),
-                          np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n),
-                          np.zeros(n))
+    vec = lambda: np.zeros(n)  # noqa: E731
+    return ControllerWork(chain.chain_work(n), np.zeros((n, n)), vec(), np.zeros((n, n)),
+                          np.zeros((p + 2, n)), np.zeros((n, n)), vec(), vec(), vec(), vec(),
+                          vec(), vec(), vec(), vec())
 
 
-@allocating
-def controller_buffers(state):
+def controller_buffers(state: ControllerState) -> ControllerBuffers:
     """Fresh :class:`ControllerBuffers` holding a copy of ``state`` (estimates zero)."""
     n = state.tau.shape[0]
-    scalars = np.zeros(4)
-    scalars[DF] = state.dF
     return ControllerBuffers(state.xhat.copy(), state.J_hat.copy(), state.x_a.copy(),
                              state.int_e1.copy(), state.tau.copy(), state.q_d.copy(),
-                             np.zeros(n), np.zeros(n), np.zeros(n), state.qd_d.copy(), scalars)
+                             np.zeros(n), np.zeros(n), np.zeros(n), state.qd_d.copy(),
+                             np.array([state.dF]), np.zeros(1), np.zeros(1), np.zeros(1))
 
 
-@allocating
-def state_of(B):
-    """The :class:`ControllerState` held in ``B`` (arrays shared with ``B``)."""
-    return ControllerState(B.xhat, B.J_hat, B.x_a, B.int_e1, B.scalars[DF], B.tau, B.q_d,
-                           B.qd_d)
+def state_of(B: ControllerBuffers) -> ControllerState:
+    """A copy of the :class:`ControllerState` held in ``B``."""
+    return ControllerState(B.xhat.copy(), B.J_hat.copy(), B.x_a.copy(), B.int_e1.copy(),
+                           float(B.dF[0]), B.tau.copy(), B.q_d.copy(), B.qd_d.copy())
 
 
-@allocating
-def estimates_of(B):
-    """The :class:`Estimates` held in ``B`` (arrays shared with ``B``)."""
-    ref = planner.Reference(B.x_d, B.xd_d, B.q_d, B.qd_d, B.scalars[LAM_D],
-                            B.scalars[IK_RESIDUAL])
-    return Estimates(B.scalars[LAM_HAT], B.J_hat, B.x, ref)
+def estimates_of(B: ControllerBuffers) -> Estimates:
+    """A copy of the :class:`Estimates` held in ``B``."""
+    ref = planner.Reference(B.x_d.copy(), B.xd_d.copy(), B.q_d.copy(), B.qd_d.copy(),
+                            float(B.lam_d[0]), float(B.ik_residual[0]))
+    return Estimates(float(B.lam_hat[0]), B.J_hat.copy(), B.x.copy(), ref)
 
 
 @inplace
@@ -176,11 +158,8 @@ def controller_step_into(P, W, B, t, y):
     C = W.chain
     n = len(robot.joint_ids)
     # everything at the reading q1 = y from one evaluation of the frames
-    chain.frames_into(robot, y, C)
-    chain.bodies_into(robot, C)
-    chain.mass_matrix_into(robot, C, W.H)
+    chain.position_into(robot, y, C, W.H)
     chain.newton_euler_into(robot, C, B.xhat[1], C.zero, True, W.N)
-    chain.tip_jacobian_into(robot, C)
     chain.task_jacobian_from(robot, C, W.J)
     chain.task_coordinates_from(robot, C, y, B.x)
     # observer (16)-(21), with the torque held over the last sample
@@ -209,7 +188,7 @@ def controller_step_into(P, W, B, t, y):
     if P.free_motion:
         lam_d = 0.0
         kFi = 0.0
-    dF = B.scalars[DF]
+    dF = B.dF[0]
     int_e1 = B.int_e1
     law.hybrid_torque_into(W.J, B.J_hat, e1, B.xhat[1], B.qd_d, int_e1, lam_d, dF, P.Kp,
                            P.Kv, P.Ki, kFi, P.free_motion, W.J_phi, B.tau, n)
@@ -219,50 +198,10 @@ def controller_step_into(P, W, B, t, y):
     for i in range(n):
         x_a[i] = x_a[i] + T * xa_rate[i]
         int_e1[i] = int_e1[i] + T * e1[i]
-    scalars = B.scalars
-    scalars[DF] = dF + T * (lam_hat - lam_d)
-    scalars[LAM_HAT] = lam_hat
-    scalars[LAM_D] = lam_d_ref
-    scalars[IK_RESIDUAL] = ik_res
-
-
-@allocating
-def controller_step(P, state, t, y):
-    """One control sample at time ``t`` from the reading ``y``; returns (state, τ, Estimates)."""
-    B = controller_buffers(state)
-    controller_step_into(P, controller_work(y.shape[0], state.xhat.shape[0] - 2), B, t, y)
-    return state_of(B), B.tau, estimates_of(B)
-
-
-@structref.register
-class _HandleType(types.StructRef):
-    """numba type of :class:`_Handle`."""
-
-
-class _Handle(structref.StructRefProxy):
-    """Parameters, workspace and buffers of one :class:`Controller`, held by numba.
-
-    A call from Python then passes one object: numba unboxes every array argument of a
-    call separately (about 0.1 µs each, some 60 arrays here), a StructRef once. The
-    arrays are shared with the Python side (no copies).
-    """
-
-
-structref.define_proxy(_Handle, _HandleType, ["params", "work", "buffers"])
-
-
-@allocating
-def _new_handle(params, work, buffers):
-    return _Handle(params, work, buffers)
-
-
-@allocating
-def _handle_step(handle, t, y, tau_out):
-    """:func:`controller_step_into` on a :class:`_Handle`, the command copied to ``tau_out``
-    (the call path of :meth:`Controller.step`)."""
-    P, W, B = handle.params, handle.work, handle.buffers
-    controller_step_into(P, W, B, t, y)
-    copy_vector(B.tau, tau_out, len(P.robot.joint_ids))
+    B.dF[0] = dF + T * (lam_hat - lam_d)
+    B.lam_hat[0] = lam_hat
+    B.lam_d[0] = lam_d_ref
+    B.ik_residual[0] = ik_res
 
 
 def initial_state(P: ControllerParams, q0: np.ndarray, J_hat0: np.ndarray) -> ControllerState:
@@ -280,79 +219,3 @@ def initial_state(P: ControllerParams, q0: np.ndarray, J_hat0: np.ndarray) -> Co
         q_d=q0.copy(),
         qd_d=np.zeros(n),
     )
-
-
-class Controller:
-    """Real-time API for a user's own servo loop: ``tau = controller.step(t, q_measured)``.
-
-    The same kernels as :func:`controller_step`, with the state kept between calls in
-    preallocated :class:`ControllerBuffers` updated in place (through a numba-held
-    handle, see :class:`_Handle`) and the torque written into a preallocated buffer (the
-    returned array is that buffer). ``state`` and ``estimates`` return copies; the
-    parameters are used as given at construction.
-
-    Parameters
-    ----------
-    config : Scenario or str
-        A scenario (or a built-in name / TOML path) whose controller, robot model, task and
-        initial normal guess are used; the state starts at the scenario's start pose.
-    """
-
-    def __init__(self, config):
-        from palpate.scenarios import Scenario, load_scenario
-        from palpate.scenarios.build import build
-
-        scenario = config if isinstance(config, Scenario) else load_scenario(str(config))
-        built = build(scenario)
-        self._init(built.controller, built.controller_state)
-
-    @classmethod
-    def from_params(cls, params: ControllerParams, state: ControllerState) -> Controller:
-        """A controller from already-built parameters and state."""
-        self = cls.__new__(cls)
-        self._init(params, state)
-        return self
-
-    def _init(self, params: ControllerParams, state: ControllerState) -> None:
-        self.params = params
-        n = state.tau.shape[0]
-        self._buffers: ControllerBuffers = controller_buffers(state)
-        work = controller_work(n, state.xhat.shape[0] - 2)
-        self._handle = _new_handle(params, work, self._buffers)
-        self._stepped = False
-        self.tau = np.zeros(n)
-
-    @property
-    def state(self) -> ControllerState:
-        """A copy of the current :class:`ControllerState`."""
-        B = self._buffers
-        return ControllerState(B.xhat.copy(), B.J_hat.copy(), B.x_a.copy(), B.int_e1.copy(),
-                               float(B.scalars[DF]), B.tau.copy(), B.q_d.copy(),
-                               B.qd_d.copy())
-
-    @state.setter
-    def state(self, state: ControllerState) -> None:
-        B = self._buffers
-        for name in ("xhat", "J_hat", "x_a", "int_e1", "tau", "q_d", "qd_d"):
-            getattr(B, name)[...] = getattr(state, name)
-        B.scalars[DF] = state.dF
-
-    @property
-    def estimates(self) -> Estimates | None:
-        """A copy of the :class:`Estimates` of the last step (None before the first)."""
-        if not self._stepped:
-            return None
-        B = self._buffers
-        ref = planner.Reference(B.x_d.copy(), B.xd_d.copy(), B.q_d.copy(), B.qd_d.copy(),
-                                float(B.scalars[LAM_D]), float(B.scalars[IK_RESIDUAL]))
-        return Estimates(float(B.scalars[LAM_HAT]), B.J_hat.copy(), B.x.copy(), ref)
-
-    def step(self, t: float, q_measured: np.ndarray) -> np.ndarray:
-        """Advance one sample with the joint positions read at ``t``; returns ``τ``."""
-        q = np.ascontiguousarray(q_measured, dtype=np.float64)
-        if q.shape != self.tau.shape:
-            # the compiled step does not check bounds
-            raise InputError(f"q_measured must have shape {self.tau.shape}, got {q.shape}")
-        _handle_step(self._handle, float(t), q, self.tau)
-        self._stepped = True
-        return self.tau

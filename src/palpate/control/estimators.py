@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from palpate._jit import allocating, inplace
+from palpate._jit import fused
 from palpate.robots import chain
 from palpate.small import dot, solve_inplace
 
@@ -27,7 +27,7 @@ PROJECTED = 0  # eq. (24) with Q̂x
 LOWPASS = 1  # Remark 3.1 reading
 
 
-@inplace
+@fused
 def force_vector_into(H, J, zhat1, M, out, n):
     """``f̂ = J⁻ᵀ H ẑ1`` into ``out`` from ``H(q)`` and ``J(q)``; ``M`` (n, n) is scratch."""
     for r in range(n):
@@ -39,7 +39,6 @@ def force_vector_into(H, J, zhat1, M, out, n):
     solve_inplace(M, out, n)
 
 
-@allocating
 def force_vector(robot, q, zhat1):
     """``f̂ = J⁻ᵀ(q) H(q) ẑ1`` (eq. (22) with the estimate)."""
     n = q.shape[0]
@@ -49,7 +48,7 @@ def force_vector(robot, q, zhat1):
     return out
 
 
-@inplace
+@fused
 def force_estimate(f_hat, J_hat, signed, n):
     """``λ̂`` of eq. (23) (``‖f̂‖``), or the signed ``Ĵ_φx f̂``."""
     if signed:
@@ -57,7 +56,7 @@ def force_estimate(f_hat, J_hat, signed, n):
     return np.sqrt(dot(f_hat, f_hat, n))
 
 
-@inplace
+@fused
 def normal_rate_into(f_hat, lam_hat, J_hat, gamma, eps, variant, out, n):
     """:func:`normal_rate` into ``out``."""
     scale = gamma / (abs(lam_hat) + eps)
@@ -71,7 +70,6 @@ def normal_rate_into(f_hat, lam_hat, J_hat, gamma, eps, variant, out, n):
         out[i] = scale * (f_hat[i] - J_hat[i] * along)
 
 
-@allocating
 def normal_rate(f_hat, lam_hat, J_hat, gamma, eps, variant):
     """``d/dt Ĵ_φxᵀ`` of eq. (24) (or its Remark 3.1 variant)."""
     out = np.empty(f_hat.shape[0])
@@ -79,7 +77,7 @@ def normal_rate(f_hat, lam_hat, J_hat, gamma, eps, variant):
     return out
 
 
-@inplace
+@fused
 def normal_step_into(J_hat, rate, T, out, n):
     """:func:`normal_step` into ``out`` (which may be ``J_hat`` itself)."""
     for i in range(n):
@@ -89,7 +87,6 @@ def normal_step_into(J_hat, rate, T, out, n):
         out[i] = out[i] / norm
 
 
-@allocating
 def normal_step(J_hat, rate, T):
     """Forward-Euler step of the normal estimate, renormalized (‖Ĵ_φx‖ = 1, eq. (25))."""
     out = np.empty(J_hat.shape[0])

@@ -16,11 +16,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from palpate._jit import allocating, inplace
+from palpate._jit import fused
 from palpate.small import dot
 
 
-@inplace
+@fused
 def hybrid_torque_into(J, J_hat, e1, qd_hat, qd_d, int_e1, lam_d, dF, Kp, Kv, Ki, kFi,
                        free_motion, J_phi, tau, n):
     """:func:`hybrid_torque` into ``tau``; ``J_phi`` (n,) receives ``Ĵ_φᵀ`` of (30)."""
@@ -45,7 +45,6 @@ def hybrid_torque_into(J, J_hat, e1, qd_hat, qd_d, int_e1, lam_d, dF, Kp, Kv, Ki
         tau[i] = tau[i] - projected - J_phi[i] * lam_d + J_pinv * (kFi * dF)
 
 
-@allocating
 def hybrid_torque(J, J_hat, e1, qd_hat, qd_d, int_e1, lam_d, dF, Kp, Kv, Ki, kFi, free_motion):
     """Torque of eq. (29) from the estimate-based terms; ``J`` is ``J(q1)`` at the reading."""
     n = e1.shape[0]

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from palpate._jit import allocating, inplace
+from palpate._jit import fused
 from palpate.errors import InputError
 from palpate.robots import chain
 from palpate.small import ldl_factor_into, ldl_solve_inplace
@@ -61,7 +61,7 @@ def gains_from_poles(poles, p: int) -> np.ndarray:
     return coeffs.real[1:][::-1].copy()
 
 
-@inplace
+@fused
 def observer_derivative_into(gains, xhat, y, tau, H, N, M, v, d, n):
     """Right-hand side of eqs. (16)-(21) into ``d``, from ``H = H(q1)`` and
     ``N = N(q1, q̂2)`` at the reading ``q1 = y``; ``M`` (n, n) and ``v`` (n,) are scratch."""
@@ -79,7 +79,6 @@ def observer_derivative_into(gains, xhat, y, tau, H, N, M, v, d, n):
         d[p + 1, i] = gains[0] * err
 
 
-@allocating
 def observer_derivative(robot, gains, xhat, y, tau):
     """Right-hand side of eqs. (16)-(21) at the measurement ``y`` and torque ``τ``."""
     n = y.shape[0]
@@ -90,7 +89,7 @@ def observer_derivative(robot, gains, xhat, y, tau):
     return d
 
 
-@inplace
+@fused
 def observer_step_into(T, xhat, d, n):
     """The forward-Euler update ``x̂ ← x̂ + T d`` in place (see the module docstring)."""
     for r in range(xhat.shape[0]):
@@ -98,7 +97,6 @@ def observer_step_into(T, xhat, d, n):
             xhat[r, i] = xhat[r, i] + T * d[r, i]
 
 
-@allocating
 def observer_step(robot, gains, T, xhat, y, tau_prev):
     """One forward-Euler sample of the observer (see the module docstring)."""
     return xhat + T * observer_derivative(robot, gains, xhat, y, tau_prev)

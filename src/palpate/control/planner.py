@@ -22,7 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from palpate._jit import allocating, inplace
+from palpate._jit import fused, inplace
 from palpate.robots import chain
 from palpate.small import copy_vector, solve_inplace
 
@@ -64,7 +64,7 @@ class Reference(NamedTuple):
     ik_residual: float
 
 
-@inplace
+@fused
 def quintic(t, t0, t1, v0, v1):
     """Rest-to-rest quintic from ``v0`` at ``t0`` to ``v1`` at ``t1``: (value, rate)."""
     if t <= t0:
@@ -78,7 +78,7 @@ def quintic(t, t0, t1, v0, v1):
     return v0 + (v1 - v0) * shape, (v1 - v0) * slope
 
 
-@inplace
+@fused
 def profile_value(profiles, n_segments, index, t):
     """Value and rate of a piecewise-quintic profile (held between and after segments)."""
     segs = profiles[index]
@@ -93,7 +93,7 @@ def profile_value(profiles, n_segments, index, t):
     return segs[m - 1, 3], 0.0
 
 
-@inplace
+@fused
 def _planar_angle(J_hat, J_rate, rows):
     """Angle of −Ĵ_φx in the plane of two task rows, and its rate."""
     a = -J_hat[rows[0]]
@@ -104,7 +104,7 @@ def _planar_angle(J_hat, J_rate, rows):
     return np.arctan2(b, a), (a * db - b * da) / r2
 
 
-@inplace
+@fused
 def offline_rows_into(P, t, J_hat, J_rate, x_d, xd_d):
     """:func:`offline_rows` into ``x_d``, ``xd_d`` (the solved row is set to 0)."""
     row_kind, row_profile = P.row_kind, P.row_profile
@@ -135,7 +135,6 @@ def offline_rows_into(P, t, J_hat, J_rate, x_d, xd_d):
             xd_d[r] = sd
 
 
-@allocating
 def offline_rows(P, t, J_hat, J_rate):
     """Desired value and rate of every row except the solved one."""
     n = P.row_kind.shape[0]
@@ -145,7 +144,7 @@ def offline_rows(P, t, J_hat, J_rate):
     return x_d, xd_d
 
 
-@inplace
+@fused
 def solve_tangent_plane(P, x_d, xd_d, x_a, xa_rate, J_hat, J_rate, n):
     """Fill the solved row from (28) and its analytic time derivative."""
     c = P.solve_row
@@ -186,7 +185,6 @@ def plan_into(P, robot, W, t, x, x_a, J_hat, J_rate, q_d, x_d, xd_d, qd_d, xa_ra
     return lam_d, res
 
 
-@allocating
 def plan(P, robot, t, x, x_a, J_hat, J_rate, q_hint):
     """Reference at one sample; returns ``(Reference, ẋ_a)`` (the rate of filter (27)).
 

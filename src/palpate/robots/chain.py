@@ -26,7 +26,7 @@ base x, y or z axis, allowed only when every joint axis is parallel to that base
 
 Speed: every kernel that needs the placement of the links at ``q`` reads it from a
 :class:`ChainWork`, filled once per configuration by :func:`frames_into` (kinematics) and
-:func:`bodies_into` (world COMs and inertias), so ``H``, ``N``, ``J``, ``J̇q̇`` and the
+:func:`_bodies` (world COMs and inertias), so ``H``, ``N``, ``J``, ``J̇q̇`` and the
 contact terms of one plant evaluation share a single forward pass. The ``*_into`` kernels
 write into caller-owned buffers and allocate nothing (a numba allocation costs about as
 much as a 3x3 product); the public kernels (:func:`mass_matrix`, :func:`jacobian`, ...) are
@@ -56,7 +56,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from palpate._jit import allocating, inplace
+from palpate._jit import allocating, fused, inplace
 from palpate.small import copy_vector, dot, matmul, matvec, solve_inplace
 
 POSITION_ROWS = (0, 1, 2)
@@ -89,7 +89,7 @@ class ChainWork(NamedTuple):
     """One chain at one configuration (allocate once with :func:`chain_work`).
 
     ``origins`` .. ``tip`` are filled by :func:`frames_into`, ``coms`` and ``inertias`` by
-    :func:`bodies_into`, ``Jv`` by :func:`tip_jacobian_into`; the rest is scratch.
+    :func:`_bodies`, ``Jv`` by :func:`tip_jacobian_into`; the rest is scratch.
     """
 
     origins: np.ndarray  # (n, 3) joint origins o_i
@@ -110,7 +110,6 @@ def joint_ids_of(n: int) -> tuple:
     return tuple(range(n))
 
 
-@allocating
 def chain_work(n):
     """A zeroed :class:`ChainWork` for an ``n``-joint chain."""
     return ChainWork(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3, 3)), np.zeros(3),
@@ -147,6 +146,13 @@ def _mul33(a00, a01, a02, a10, a11, a12, a20, a21, a22,
 
 @inplace
 def frames_into(P, q, W):
+    """World placement of every joint frame and of the tool point at ``q``, into ``W``
+    (:func:`_frames`)."""
+    _frames(P, q, W)
+
+
+@fused
+def _frames(P, q, W):
     """World placement of every joint frame and of the tool point at ``q``, into ``W``.
 
     Fills ``W.origins``, ``W.axes``, ``W.rots`` and ``W.tip`` (see :func:`link_frames`):
@@ -193,8 +199,8 @@ def frames_into(P, q, W):
     tip[2] = p2 + (r20 * t0 + r21 * t1 + r22 * t2)
 
 
-@inplace
-def bodies_into(P, W):
+@fused
+def _bodies(P, W):
     """World COMs ``c_i = o_i + R_i c_i^l`` and inertias ``R_i I_i R_iᵀ`` (products in the
     order of :func:`palpate.small.matmul`) from the frames in ``W``."""
     com, inertia = P.com, P.inertia
@@ -272,12 +278,32 @@ def point_jacobian(origins, axes, point, last):
 @inplace
 def tip_jacobian_into(P, W):
     """The tool point's linear Jacobian ``J_v`` into ``W.Jv`` (frames in ``W``)."""
+    _tip_jacobian(P, W)
+
+
+@fused
+def _tip_jacobian(P, W):
+    """:func:`tip_jacobian_into`, fused into :func:`position_into`."""
     tip, n = W.tip, len(P.joint_ids)
     _point_jacobian_into(W.origins, W.axes, tip[0], tip[1], tip[2], n - 1, W.Jv, n)
 
 
 @inplace
-def mass_matrix_into(P, W, H):
+def position_into(P, q, W, H):
+    """The position evaluation shared by the plant and the controller: the frames, bodies
+    and tool Jacobian at ``q`` into ``W`` and the inertia matrix ``H(q)`` into ``H``.
+
+    One call instead of four: the chain's parameters and workspace hold 25 arrays, whose
+    passing cost as much as the arithmetic of a 3-joint arm when each step was a call.
+    """
+    _frames(P, q, W)
+    _bodies(P, W)
+    _mass_matrix(P, W, H)
+    _tip_jacobian(P, W)
+
+
+@fused
+def _mass_matrix(P, W, H):
     """Inertia matrix ``H(q)`` of eq. (1) into ``H`` from the frames and bodies in ``W``.
 
     ``H_jk = Σ_{i ≥ j,k} m_i Jv_i[:, j]·Jv_i[:, k] + z_j · (I_i^w z_k)``, armature on the
@@ -311,15 +337,12 @@ def mass_matrix_into(P, W, H):
             H[k, j] = H[j, k]
 
 
-@allocating
 def mass_matrix(P, q):
-    """Inertia matrix ``H(q)`` of eq. (1), armature included (see :func:`mass_matrix_into`)."""
+    """Inertia matrix ``H(q)`` of eq. (1), armature included (see :func:`_mass_matrix`)."""
     n = q.shape[0]
     W = chain_work(n)
-    frames_into(P, q, W)
-    bodies_into(P, W)
     H = np.empty((n, n))
-    mass_matrix_into(P, W, H)
+    position_into(P, q, W, H)
     return H
 
 
@@ -389,10 +412,13 @@ def coriolis_matrix(P, q, qd):
     return coriolis_from_derivatives(mass_matrix_derivatives(P, q), qd)
 
 
-@inplace
+@fused
 def newton_euler_into(P, W, qd, qdd, damped, tau):
     """Recursive Newton-Euler ``H q̈ + C q̇ + g`` (``+ D q̇`` when ``damped``) into ``tau``,
     from the frames and bodies in ``W``.
+
+    Fused into its callers: called, it measured 280 ns against 53 ns fused (a 3-joint arm,
+    in a compiled loop), and the plant and the controller evaluate it five times a sample.
 
     Gravity enters as a base acceleration ``−g``; the forward pass propagates angular and
     origin accelerations, the backward pass the link wrenches about each joint origin.
@@ -453,16 +479,14 @@ def newton_euler_into(P, W, qd, qdd, damped, tau):
             tau[i] = tau[i] + damping[i] * qd[i]
 
 
-@allocating
 def _dynamics_work(P, q):
     """A fresh workspace with the frames and bodies at ``q``."""
-    W = chain_work(q.shape[0])
-    frames_into(P, q, W)
-    bodies_into(P, W)
+    n = q.shape[0]
+    W = chain_work(n)
+    position_into(P, q, W, np.empty((n, n)))
     return W
 
 
-@allocating
 def inverse_dynamics(P, q, qd, qdd):
     """Recursive Newton-Euler: ``H q̈ + C q̇ + g`` (no friction), in the base frame."""
     tau = np.empty(q.shape[0])
@@ -470,14 +494,12 @@ def inverse_dynamics(P, q, qd, qdd):
     return tau
 
 
-@allocating
 def gravity_torque(P, q):
     """Gravity vector ``g(q)`` of eq. (1) (the torque that gravity must be balanced by)."""
     zero = np.zeros(q.shape[0])
     return inverse_dynamics(P, q, zero, zero)
 
 
-@allocating
 def nonlinear_effects(P, q, qd):
     """``N(q, q̇) = C(q, q̇) q̇ + D q̇ + g(q)`` of eq. (9), by Newton-Euler."""
     W = _dynamics_work(P, q)
@@ -486,7 +508,6 @@ def nonlinear_effects(P, q, qd):
     return out
 
 
-@allocating
 def potential_energy(P, q):
     """Gravitational potential energy ``−Σ m_i g·c_i``."""
     W = _dynamics_work(P, q)
@@ -513,7 +534,6 @@ def task_coordinates_from(P, W, q, x):
             x[r] = offset[r] + s
 
 
-@allocating
 def forward_kinematics(P, q):
     """Task coordinates ``x(q)`` (eq. (3)): tip position rows and planar angle rows."""
     W = chain_work(q.shape[0])
@@ -523,7 +543,6 @@ def forward_kinematics(P, q):
     return x
 
 
-@allocating
 def tip_position(P, q):
     """World position (3,) of the tool point."""
     W = chain_work(q.shape[0])
@@ -542,7 +561,6 @@ def task_jacobian_from(P, W, J):
             J[r, j] = Jv[code, j] if code < 3 else sign[r, j]
 
 
-@allocating
 def jacobian(P, q):
     """Analytic Jacobian ``J(q) = ∂x/∂q`` of eq. (4) (n, n)."""
     n = q.shape[0]
@@ -625,7 +643,6 @@ def point_acceleration_bias(origins, axes, point, qd):
     return acc
 
 
-@allocating
 def jacobian_dot_qd(P, q, qd):
     """``J̇(q, q̇) q̇``: the task acceleration at ``q̈ = 0``.
 
@@ -645,7 +662,6 @@ def jacobian_dot_qd(P, q, qd):
     return out
 
 
-@allocating
 def manipulability(P, q):
     """Yoshikawa manipulability ``|det J(q)|`` of the square analytic Jacobian."""
     return abs(np.linalg.det(jacobian(P, q)))
@@ -688,7 +704,6 @@ def inverse_kinematics_into(P, W, x, q, tol, max_iter, J, err, dq):
     return np.sqrt(dot(err, err, n)), it + 1
 
 
-@allocating
 def inverse_kinematics_newton(P, x, q0, tol, max_iter):
     """Task-space Newton iteration from ``q0`` (the branch of ``q0`` is kept).
 

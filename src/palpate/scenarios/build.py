@@ -7,7 +7,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from palpate import surfaces
-from palpate._jit import allocating
 from palpate.control import estimators, planner
 from palpate.control.controller import ControllerParams, ControllerState, initial_state
 from palpate.control.observer import gains_from_poles
@@ -29,10 +28,9 @@ class Built:
     scenario: Scenario
     robot: RobotModel
     surface: surfaces.Surface
-    plant: rigid.RigidPlantParams
+    plant: rigid.Model  # the rigid plant's model (other plants derive theirs from it)
     sensor: sensor.SensorParams
     controller: ControllerParams
-    plant_state: rigid.PlantState
     sensor_state: sensor.SensorState
     controller_state: ControllerState
     noise: np.ndarray  # (K, n) measurement noise samples
@@ -199,7 +197,6 @@ def perturbed_model(params: ChainParams, scale: float, rng: np.random.Generator)
     return perturbed, f
 
 
-@allocating
 def _plan_manipulability(robot, P, x0, q0, J_hat0, times):
     """Manipulability along the planned path on the initial tangent-plane guess.
 
@@ -276,9 +273,10 @@ def build(sc: Scenario) -> Built:
                                int(sc.sensor.delay), adapter)
     limits = robot.torque_limits if sc.plant.saturate else np.full(n, np.inf)
     alpha, beta = sc.plant.baumgarte
-    plant = rigid.RigidPlantParams(
+    plant = rigid.Model(
         robot=robot.params, surface=surface.params, dt=sc.controller.T / sc.plant.substeps,
-        alpha=float(alpha), beta=float(beta), project=sc.plant.project,
+        substeps=int(sc.plant.substeps), alpha=float(alpha), beta=float(beta),
+        project=sc.plant.project,
         on_separation=rigid.STOP if sc.plant.on_separation == "stop" else rigid.FREE,
         torque_limit=np.asarray(limits, dtype=float))
     # the controller starts from what its encoders read, not from the true pose
@@ -287,7 +285,6 @@ def build(sc: Scenario) -> Built:
     sensor_state = sensor.SensorState(y0.copy())
     return Built(
         scenario=sc, robot=robot, surface=surface, plant=plant, sensor=sens, controller=ctrl,
-        plant_state=rigid.PlantState(q0.copy(), np.zeros(n), rigid.IN_CONTACT),
         sensor_state=sensor_state, controller_state=initial_state(ctrl, y0, J_hat0),
         noise=noise, n_samples=n_samples, substeps=sc.plant.substeps, x0=x0, q0=q0,
         model_factors=factors)

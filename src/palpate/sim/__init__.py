@@ -1,1 +1,95 @@
-"""sim."""
+"""The plants: one module each, with the same small API, and one registry entry each.
+
+A plant module defines (see :mod:`palpate.sim.rigid`, the reference):
+
+* ``Model`` (frozen parameters) and ``Data`` (state and buffers, updated in place);
+* ``make(built) -> (model, data)``: the plant of a built scenario at its start state;
+* ``advance(model, data, tau, truth) -> Status``: one control sample with ``tau`` held;
+  writes the sample's contact force into ``truth.lam``;
+* ``truth_into(model, data, truth)``: the ground truth at the current state.
+
+:func:`advance` and :func:`truth_into` here dispatch on the model's type, from Python and
+from compiled code alike, so the one closed loop of :mod:`palpate.loop` drives every plant.
+A compiled plant (numba kernels) enters :data:`PLANTS` as its module, imported here: the
+closed loop compiled for it links its kernels, and the on-disk cache of the loop must see
+that dependency. A Python plant (such as MuJoCo's, which steps a C library from Python)
+enters as its import path and is loaded only when used.
+"""
+
+from __future__ import annotations
+
+from importlib import import_module
+from types import ModuleType
+
+from numba.core.extending import overload
+
+from palpate.errors import InputError
+from palpate.sim import rigid
+
+PLANTS: dict[str, ModuleType | str] = {
+    "rigid": rigid,
+    "mujoco": "palpate.sim.mujoco_plant",
+}
+
+_COMPILED = {module.Model: module for module in PLANTS.values() if isinstance(module, ModuleType)}
+
+
+def plant_module(name: str) -> ModuleType:
+    """The module of the plant called ``name``."""
+    entry = PLANTS.get(name)
+    if entry is None:
+        raise InputError(f"plant.type: unknown plant {name!r}; allowed: {', '.join(PLANTS)}")
+    return entry if isinstance(entry, ModuleType) else import_module(entry)
+
+
+def is_compiled(name: str) -> bool:
+    """True when the plant's ``advance`` is a compiled kernel (the loop is then compiled)."""
+    return isinstance(PLANTS[name], ModuleType)
+
+
+def _module_of(model) -> ModuleType:
+    for name in PLANTS:
+        module = plant_module(name)
+        if isinstance(model, module.Model):
+            return module
+    raise TypeError(f"no registered plant has the model type {type(model).__name__}")
+
+
+def advance(model, data, tau, truth):
+    """One control sample of the plant that ``model`` belongs to (see the module docstring)."""
+    return _module_of(model).advance(model, data, tau, truth)
+
+
+def truth_into(model, data, truth):
+    """The ground truth of the plant that ``model`` belongs to into ``truth``."""
+    return _module_of(model).truth_into(model, data, truth)
+
+
+def _compiled_plant(model) -> ModuleType | None:
+    return _COMPILED.get(getattr(model, "instance_class", None))
+
+
+@overload(advance)
+def _advance_compiled(model, data, tau, truth):
+    module = _compiled_plant(model)
+    if module is None:
+        return None
+    kernel = module.advance
+
+    def impl(model, data, tau, truth):
+        return kernel(model, data, tau, truth)
+
+    return impl
+
+
+@overload(truth_into)
+def _truth_into_compiled(model, data, truth):
+    module = _compiled_plant(model)
+    if module is None:
+        return None
+    kernel = module.truth_into
+
+    def impl(model, data, truth):
+        kernel(model, data, truth)
+
+    return impl

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from palpate._jit import allocating, inplace
+from palpate._jit import inplace
 from palpate.robots import chain
 from palpate.small import copy_vector, dot, ldl_factor_into, ldl_solve_inplace
 from palpate.surfaces import surface_eval_into
@@ -28,33 +28,32 @@ def constraint_jacobian_into(Jv, normal, J_phi, n):
 
 
 @inplace
-def surface_position_into(R, S, W, normal, hess, J_phi):
-    """Position-level constraint terms at the frames of ``W`` (tip Jacobian in ``W.Jv``).
+def surface_position_into(S, tip, Jv, normal, hess, J_phi, n):
+    """Position-level constraint terms at the tool point ``tip`` with its Jacobian ``Jv``.
 
     Writes the outward unit normal ``n`` (3,), the distance Hessian ``∇²φ`` (3, 3) and
     ``J_φ = nᵀ J_v`` (n,); returns ``φ`` at the tool point.
     """
-    phi = surface_eval_into(S, W.tip, normal, hess)
-    constraint_jacobian_into(W.Jv, normal, J_phi, len(R.joint_ids))
+    phi = surface_eval_into(S, tip, normal, hess)
+    constraint_jacobian_into(Jv, normal, J_phi, n)
     return phi
 
 
 @inplace
-def surface_velocity(R, W, normal, hess, J_phi, qd):
-    """Velocity-level constraint terms ``(φ̇, J̇_φ q̇)`` with the position terms given.
+def surface_velocity(origins, axes, tip, Jv, normal, hess, J_phi, qd, n):
+    """Velocity-level constraint terms ``(φ̇, J̇_φ q̇)`` with the position terms given
+    (the frames ``origins``, ``axes``, the tool point and its Jacobian ``Jv``).
 
     ``φ̇ = J_φ q̇`` and ``J̇_φ q̇ = ṗᵀ ∇²φ ṗ + nᵀ J̇_v q̇`` (``ṗ = J_v q̇``).
     """
-    Jv, tip = W.Jv, W.tip
     v0 = v1 = v2 = 0.0
     phidot = 0.0
-    n = len(R.joint_ids)
     for k in range(n):
         v0 += Jv[0, k] * qd[k]
         v1 += Jv[1, k] * qd[k]
         v2 += Jv[2, k] * qd[k]
         phidot += J_phi[k] * qd[k]
-    b0, b1, b2 = chain._acceleration_bias(W.origins, W.axes, tip[0], tip[1], tip[2], v0, v1, v2,
+    b0, b1, b2 = chain._acceleration_bias(origins, axes, tip[0], tip[1], tip[2], v0, v1, v2,
                                           qd, n)
     hv0 = hess[0, 0] * v0 + hess[0, 1] * v1 + hess[0, 2] * v2
     hv1 = hess[1, 0] * v0 + hess[1, 1] * v1 + hess[1, 2] * v2
@@ -63,7 +62,6 @@ def surface_velocity(R, W, normal, hess, J_phi, qd):
     return phidot, curvature + (normal[0] * b0 + normal[1] * b1 + normal[2] * b2)
 
 
-@allocating
 def surface_terms(R, S, q, qd):
     """Constraint quantities at ``(q, q̇)``.
 
@@ -76,14 +74,15 @@ def surface_terms(R, S, q, qd):
     phidot : float ``J_φ q̇``.
     Jdot_phi_qd : float ``J̇_φ q̇ = ṗᵀ ∇²φ ṗ + nᵀ J̇_v q̇``.
     """
-    W = chain.chain_work(q.shape[0])
+    n = q.shape[0]
+    W = chain.chain_work(n)
     chain.frames_into(R, q, W)
     chain.tip_jacobian_into(R, W)
     normal = np.empty(3)
     hess = np.empty((3, 3))
-    J_phi = np.empty(q.shape[0])
-    phi = surface_position_into(R, S, W, normal, hess, J_phi)
-    phidot, jdqd = surface_velocity(R, W, normal, hess, J_phi, qd)
+    J_phi = np.empty(n)
+    phi = surface_position_into(S, W.tip, W.Jv, normal, hess, J_phi, n)
+    phidot, jdqd = surface_velocity(W.origins, W.axes, W.tip, W.Jv, normal, hess, J_phi, qd, n)
     return phi, normal, J_phi, phidot, jdqd
 
 
@@ -126,7 +125,6 @@ def contact_solve_into(H, h, tau, J_phi, Jdot_phi_qd, phi, phidot, alpha, beta, 
                                     alpha, beta, qdd, n)
 
 
-@allocating
 def contact_solve(H, h, tau, J_phi, Jdot_phi_qd, phi, phidot, alpha, beta):
     """Constrained acceleration and multiplier: ``(H, h, τ, J_φ, J̇_φq̇, ...) -> (q̈, λ)``.
 
@@ -153,7 +151,6 @@ def impact_map_into(H, J_phi, qd, M, g, out, n):
     impact_from(g, constraint_inertia_into(H, J_phi, M, g, n), J_phi, qd, out, n)
 
 
-@allocating
 def impact_map(H, J_phi, qd):
     """Inelastic impact ``q̇⁺ = (I − H⁻¹J_φᵀ(J_φH⁻¹J_φᵀ)⁻¹J_φ) q̇⁻``.
 

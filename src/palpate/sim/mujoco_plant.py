@@ -53,13 +53,13 @@ Time
     transmits a push at once); the penetration settles to ``λ/k`` with the contact time
     constant.
 
-Logged ground truth of sample ``k`` (same :func:`palpate.loop.record` as the rigid plant)
+Logged ground truth of sample ``k`` (:func:`truth_into`, :func:`advance`)
     ``λ_k``: MuJoCo's normal force between tool and surface (``mj_contactForce``, summed over
     the tool–surface contacts) from the forward pass at ``(q_k, q̇_k, τ_k)``, i.e. of the
     first step of the sample; ``φ_k``: the surface's own φ at the ``tip`` site;
     the true normal: the surface normal there; ``q̇_k = data.qvel``.
     No tool–surface contact for more than :data:`LOST_CONTACT_S` stops the run with
-    ``palpate.loop.LOST_CONTACT``.
+    ``Status.LOST_CONTACT``.
 """
 
 from __future__ import annotations
@@ -70,13 +70,21 @@ from typing import TYPE_CHECKING
 import mujoco
 import numpy as np
 
-from palpate import loop
-from palpate.control.controller import controller_step
 from palpate.errors import InputError
 from palpate.robots import chain
+from palpate.robots.chain import ChainParams
 from palpate.robots.export import rotation_to_quat
-from palpate.sim.sensor import sense
-from palpate.surfaces import Circle, Cylinder, Plane, SineWave, Sphere, Surface, surface_eval
+from palpate.status import Status
+from palpate.surfaces import (
+    Circle,
+    Cylinder,
+    Plane,
+    SineWave,
+    Sphere,
+    Surface,
+    SurfaceParams,
+    surface_eval,
+)
 
 if TYPE_CHECKING:
     from palpate.robots.model import RobotModel
@@ -332,6 +340,8 @@ class MujocoPlant:
     tip_site: int
     tip_geom: int
     surface_geom: int
+    robot: ChainParams  # the true robot, for the logged task coordinates
+    surface: SurfaceParams  # the true surface, for the logged φ and normal
 
     def normal_force(self) -> tuple[float, int]:
         """Normal force of the tool on the surface and the number of tool–surface contacts.
@@ -478,74 +488,67 @@ def make_plant(robot: RobotModel, surface: Surface, knobs: MujocoSpec, T: float,
         model=model, data=data, n=n, substeps=substeps, contact=setting,
         tip_site=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, TIP_SITE),
         tip_geom=tip_geom,
-        surface_geom=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, SURFACE_GEOM))
+        surface_geom=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, SURFACE_GEOM),
+        robot=robot.params, surface=surface.params)
 
 
-def plant_from_built(built: Built) -> MujocoPlant:
+Model = MujocoPlant  # the plant API's name for the frozen part (see palpate.sim)
+
+
+@dataclass
+class Data:
+    """What the MuJoCo plant carries between samples besides ``mjData``."""
+
+    without_contact_s: float = 0.0  # time since the last tool–surface contact
+
+
+def make(built: Built) -> tuple[MujocoPlant, Data]:
     """The MuJoCo plant of a built scenario, at rest at its start pose."""
     sc = built.scenario
-    return make_plant(built.robot, built.surface, sc.plant.mujoco, sc.controller.T,
-                      built.plant_state.q, saturate=sc.plant.saturate)
+    return make_plant(built.robot, built.surface, sc.plant.mujoco, sc.controller.T, built.q0,
+                      saturate=sc.plant.saturate), Data()
 
 
-def simulate_mujoco(built: Built) -> tuple[int, int, loop.Log]:
-    """Run the closed loop of a built scenario on the MuJoCo plant.
+def truth_into(plant: MujocoPlant, data: Data, truth) -> None:
+    """The ground truth at the current state (from the last forward pass) into ``truth``:
+    ``q``, ``q̇``, the surface's own φ and normal at the ``tip`` site, the task coordinates
+    and, provisionally, the contact force of the last step (:func:`advance` replaces it by
+    the force of the sample's first step)."""
+    n = plant.n
+    mujoco.mj_kinematics(plant.model, plant.data)  # the tip site at q_k, not at the last step
+    truth.q[:] = plant.data.qpos[:n]
+    truth.qd[:] = plant.data.qvel[:n]
+    phi, normal3, _ = surface_eval(plant.surface, plant.tip_position())
+    truth.phi[0] = phi
+    rows = plant.robot.task_rows
+    truth.normal[:] = [normal3[c] if c < 3 else 0.0 for c in rows]
+    truth.x[:] = chain.forward_kinematics(plant.robot, truth.q)
+    truth.lam[0] = plant.normal_force()[0]
 
-    Parameters
-    ----------
-    built : Built
-        From :func:`palpate.scenarios.build.build`.
 
-    Returns
-    -------
-    status : int
-        ``palpate.loop.OK`` or the reason the run stopped.
-    samples : int
-        Number of samples logged.
-    log : loop.Log
-        Full-length log (rows past ``samples`` are NaN).
+def advance(plant: MujocoPlant, data: Data, tau: np.ndarray, truth) -> Status:
+    """One control sample: ``plant.substeps`` MuJoCo steps with ``tau`` held (a non-finite
+    command is replaced by zero torque).
+
+    ``truth.lam`` receives MuJoCo's normal force between tool and surface from the forward
+    pass of the sample's first step, at ``(q_k, q̇_k, τ_k)``. No tool–surface contact for
+    more than :data:`LOST_CONTACT_S` is ``LOST_CONTACT``; a state MuJoCo flags as bad is
+    ``NOT_FINITE``.
     """
-    sc = built.scenario
-    plant = plant_from_built(built)
-    model, data, n, m = plant.model, plant.data, plant.n, plant.substeps
-    T = sc.controller.T
-    log = loop.allocate_log(built.n_samples, n)
-    robot = built.robot.params
-    S = built.surface.params
-    torque_limit = built.plant.torque_limit
-    velocity_limit = built.robot.velocity_limits
-    max_sat = sc.plant.max_saturation_s
-    sensor_state = built.sensor_state
-    ctrl_state = built.controller_state
-    saturated_for = 0.0
-    without_contact = 0.0
+    model, d, n = plant.model, plant.data, plant.n
+    d.ctrl[:n] = tau if np.all(np.isfinite(tau)) else 0.0
     dt = model.opt.timestep
-    for k in range(built.n_samples):
-        t = k * T
-        q = data.qpos[:n].copy()
-        qd = data.qvel[:n].copy()
-        sensor_state, y = sense(built.sensor, sensor_state, q, built.noise[k])
-        ctrl_state, tau, est = controller_step(built.controller, ctrl_state, t, y)
-        data.ctrl[:n] = tau if np.all(np.isfinite(tau)) else 0.0
-        for j in range(m):
-            mujoco.mj_step(model, data)
-            lam, count = plant.normal_force()  # of the forward pass at the step's start
-            without_contact = 0.0 if count else without_contact + dt
-            if j == 0:
-                tip = plant.tip_position()
-                phi, normal3, _ = surface_eval(S, tip)
-                loop.record(log, k, t, q, qd, y, tau, lam, phi,
-                            loop.task_normal(robot, normal3), est, ctrl_state.xhat[1],
-                            chain.forward_kinematics(robot, q), robot.mass.shape[0])
-                status, saturated_for = loop.health(tau, qd, torque_limit, velocity_limit,
-                                                    est, saturated_for, T, max_sat)
-                if status != loop.OK:
-                    return status, k + 1, log
-            if without_contact > LOST_CONTACT_S:
-                return loop.LOST_CONTACT, k + 1, log
-        if diverged(data):
-            return loop.NOT_FINITE, k + 1, log
-    return loop.OK, built.n_samples, log
+    for j in range(plant.substeps):
+        mujoco.mj_step(model, d)
+        lam, count = plant.normal_force()  # of the forward pass at the step's start
+        data.without_contact_s = 0.0 if count else data.without_contact_s + dt
+        if j == 0:
+            truth.lam[0] = lam
+        if data.without_contact_s > LOST_CONTACT_S:
+            return Status.LOST_CONTACT
+    if diverged(d):
+        return Status.NOT_FINITE
+    return Status.OK
 
 
 _BAD_STATE = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,

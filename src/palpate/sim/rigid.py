@@ -1,24 +1,36 @@
 """The rigid-contact plant: eq. (1)-(2) integrated by RK4 with an exact multiplier.
 
-State ``(q, q̇, contact)``; the torque is held (zero-order hold) over each control sample,
-which the plant covers in an integer number of RK4 substeps (``t_k = k · dt``). In contact
-the constraint acceleration is that of :func:`palpate.sim.contact.contact_solve` (computed
-from the shared factor by :func:`palpate.sim.contact.constrained_acceleration`) with
-Baumgarte terms, and after every substep the state is projected back onto ``φ = 0`` and
+The plant API (every plant module has it, see :mod:`palpate.sim`):
+
+* :class:`Model` — frozen parameters; :func:`make` builds them from a built scenario;
+* :class:`Data` — the state and every buffer, updated in place (MuJoCo's ``mjData``);
+  :func:`init` allocates and evaluates it at a start state;
+* :func:`advance` ``(model, data, tau, truth) -> status`` — one control sample with the
+  torque held (zero-order hold), in an integer number of RK4 substeps (``t_k = k · dt``);
+* :func:`truth_into` ``(model, data, truth)`` — the ground truth at the current state for
+  the log and the metrics (never for the controller); its force is the multiplier at
+  ``t_k`` with the previous torque held, λ(t_k⁻): the estimate at ``t_k`` can only know
+  the past torques.
+
+In contact the constraint acceleration is that of :func:`palpate.sim.contact.contact_solve`
+(computed from the shared factor by :func:`palpate.sim.contact.constrained_acceleration`)
+with Baumgarte terms, and after every substep the state is projected back onto ``φ = 0`` and
 ``J_φ q̇ = 0`` (mass-weighted), which keeps ``|φ|`` at round-off level.
 
 Unilateral contact: when the multiplier turns negative the tool leaves the surface. With
-``on_separation = STOP`` the rollout stops and reports it; with ``FREE`` the plant continues
-in free motion, detects re-contact (``φ ≤ 0`` at the end of a substep), projects onto the
-surface and applies the inelastic impact map.
+``on_separation = STOP`` :func:`advance` leaves the state as it was and reports
+``Status.LOST_CONTACT``; with ``FREE`` the plant continues in free motion, detects re-contact
+(``φ ≤ 0`` at the end of a substep), projects onto the surface and applies the inelastic
+impact map.
 
-Speed: the compiled loop keeps the state in a :class:`PlantWork` and updates it in place.
-Everything of eq. (1)-(2) that does not depend on τ (``H`` and its LDLᵀ factor, ``h``,
-the contact terms, ``H⁻¹J_φᵀ`` and ``J_φH⁻¹J_φᵀ``) is evaluated once per state and kept
-with it: the first RK4 stage of a substep, the separation check before it, the multiplier
-logged after it, the projection's Newton step and the impact map all reuse that
-evaluation, so each acceleration costs one triangular solve. The public functions below
-are wrappers around the same kernels and give bit-identical results.
+Speed: everything of eq. (1)-(2) that does not depend on τ (``H`` and its LDLᵀ factor, ``h``,
+the contact terms, ``H⁻¹J_φᵀ`` and ``J_φH⁻¹J_φᵀ``) is evaluated once per state and kept in
+:class:`Data`: the first RK4 stage of a substep, the separation check before it, the
+multiplier after it, the projection's Newton step and the impact map all reuse that
+evaluation, so each acceleration costs one triangular solve. The evaluation and the
+accelerations are fused (:data:`palpate._jit.fused`) into :func:`advance` at one call site
+each for the RK4 stages, and into :func:`settle_into` for the end point of a substep (which
+the start of a run shares).
 """
 
 from __future__ import annotations
@@ -27,7 +39,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from palpate._jit import allocating, inplace
+from palpate import reference
+from palpate._jit import fused, inplace
 from palpate.robots import chain
 from palpate.robots.chain import ChainParams, ChainWork
 from palpate.sim.contact import (
@@ -37,7 +50,8 @@ from palpate.sim.contact import (
     surface_position_into,
     surface_velocity,
 )
-from palpate.small import copy_vector, ldl_solve_inplace
+from palpate.small import ldl_solve_inplace
+from palpate.status import Status
 from palpate.surfaces import SurfaceParams
 
 STOP = 0
@@ -46,21 +60,16 @@ FREE = 1
 FREE_MOTION = 0
 IN_CONTACT = 1
 
-# entries of PlantWork.terms
-PHI = 0
-PHIDOT = 1
-JDOT_PHI_QD = 2
-INERTIA = 3
-
 PROJECTION_TOL = 1e-14  # |φ| [m] at which the position projection stops
 
 
-class RigidPlantParams(NamedTuple):
+class Model(NamedTuple):
     """Frozen parameters of the rigid plant."""
 
     robot: ChainParams
     surface: SurfaceParams
     dt: float  # substep [s]
+    substeps: int  # RK4 substeps per control sample
     alpha: float  # Baumgarte velocity gain [1/s]
     beta: float  # Baumgarte position gain [1/s]
     project: bool  # project onto the constraint after each substep
@@ -68,32 +77,30 @@ class RigidPlantParams(NamedTuple):
     torque_limit: np.ndarray  # (n,) saturation [N m] (inf: none)
 
 
-class PlantState(NamedTuple):
-    """Ground truth of the plant (never given to the controller)."""
-
-    q: np.ndarray
-    qd: np.ndarray
-    contact: int  # IN_CONTACT or FREE_MOTION
-
-
-class PlantWork(NamedTuple):
+class Data(NamedTuple):
     """The plant state, updated in place, with its evaluation and the integrator's scratch.
 
-    ``chain`` .. ``g`` hold the τ-independent terms of eq. (1)-(2) at the last evaluated
-    state (see :func:`evaluate_into`); ``φ̇`` and ``J̇_φ q̇`` in ``terms`` are valid only
-    when that evaluation was in contact.
+    ``chain`` .. ``inertia`` hold the τ-independent terms of eq. (1)-(2) at the state (see
+    :func:`evaluate_into`); ``phidot`` and ``jdot_phi_qd`` are valid only in contact.
+    Scalars are arrays of shape (1,) so that the tuple stays immutable and its fields
+    writable.
     """
 
     q: np.ndarray  # (n,) joint positions
     qd: np.ndarray  # (n,) joint velocities
+    contact: np.ndarray  # (1,) int64: IN_CONTACT or FREE_MOTION
     tau: np.ndarray  # (n,) held torque, saturated
-    chain: ChainWork  # frames and bodies at the evaluated configuration
+    lam: np.ndarray  # (1,) multiplier at the state for the held torque (0 in free motion)
+    chain: ChainWork  # frames and bodies at the state
     H: np.ndarray  # (n, n) inertia matrix
     h: np.ndarray  # (n,) N(q, q̇)
     normal: np.ndarray  # (3,) outward unit normal at the tool point
     hess: np.ndarray  # (3, 3) distance Hessian at the tool point
     J_phi: np.ndarray  # (n,) constraint Jacobian nᵀ J_v
-    terms: np.ndarray  # (4,) φ, φ̇, J̇_φ q̇, J_φ H⁻¹ J_φᵀ
+    phi: np.ndarray  # (1,) φ
+    phidot: np.ndarray  # (1,) φ̇
+    jdot_phi_qd: np.ndarray  # (1,) J̇_φ q̇
+    inertia: np.ndarray  # (1,) J_φ H⁻¹ J_φᵀ
     M: np.ndarray  # (n, n) LDLᵀ factor of H
     g: np.ndarray  # (n,) H⁻¹ J_φᵀ
     a1: np.ndarray  # (n,) RK4: acceleration at the state
@@ -104,13 +111,30 @@ class PlantWork(NamedTuple):
     sum_a: np.ndarray  # (n,) RK4: a1 + 2 a2 + 2 a3 + a4 so far
 
 
-@allocating
-def plant_work(n):
-    """A zeroed :class:`PlantWork` for an ``n``-joint robot."""
-    return PlantWork(np.zeros(n), np.zeros(n), np.zeros(n), chain.chain_work(n),
-                     np.zeros((n, n)), np.zeros(n), np.zeros(3), np.zeros((3, 3)), np.zeros(n),
-                     np.zeros(4), np.zeros((n, n)), np.zeros(n), np.zeros(n), np.zeros(n),
-                     np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n))
+def make(built) -> tuple[Model, Data]:
+    """The plant of a built scenario (:class:`palpate.scenarios.build.Built`), at rest at
+    its start pose, holding the controller's first command."""
+    model = built.plant
+    return model, init(model, built.q0, np.zeros(len(built.q0)), IN_CONTACT,
+                       built.controller_state.tau)
+
+
+def init(model: Model, q: np.ndarray, qd: np.ndarray, contact: int,
+         tau: np.ndarray | None = None) -> Data:
+    """A :class:`Data` at ``(q, q̇)`` in the given contact mode, evaluated, with the torque
+    ``tau`` (default zero) held and saturated."""
+    n = len(q)
+    vec = lambda: np.zeros(n)  # noqa: E731
+    data = Data(
+        q=np.array(q, dtype=float), qd=np.array(qd, dtype=float),
+        contact=np.array([contact], dtype=np.int64), tau=vec(), lam=np.zeros(1),
+        chain=chain.chain_work(n), H=np.zeros((n, n)), h=vec(), normal=np.zeros(3),
+        hess=np.zeros((3, 3)), J_phi=vec(), phi=np.zeros(1), phidot=np.zeros(1),
+        jdot_phi_qd=np.zeros(1), inertia=np.zeros(1), M=np.zeros((n, n)), g=vec(), a1=vec(),
+        qs=vec(), vs=vec(), acc=vec(), sum_v=vec(), sum_a=vec())
+    load_torque(model, data, np.zeros(n) if tau is None else np.asarray(tau, dtype=float))
+    evaluate_into(model, data)
+    return data
 
 
 @inplace
@@ -125,94 +149,97 @@ def saturate_into(tau, limit, out, n):
         out[i] = v
 
 
-@allocating
-def saturate(tau, limit):
-    """Clip each torque to ``±limit``."""
-    out = np.empty(tau.shape[0])
-    saturate_into(tau, limit, out, tau.shape[0])
-    return out
-
-
 @inplace
-def _position_terms(R, S, C, q, H, normal, hess, J_phi, M, g, terms):
-    """The *position evaluation* at ``q``: frames and bodies in ``C``, ``H`` and its LDLᵀ
-    factor ``M``, ``J_v``, ``φ``, ``n``, ``∇²φ``, ``J_φ``, ``g = H⁻¹J_φᵀ`` and
-    ``J_φ g``; returns ``φ``."""
-    chain.frames_into(R, q, C)
-    chain.bodies_into(R, C)
-    chain.mass_matrix_into(R, C, H)
-    chain.tip_jacobian_into(R, C)
-    phi = surface_position_into(R, S, C, normal, hess, J_phi)
-    terms[INERTIA] = constraint_inertia_into(H, J_phi, M, g, len(R.joint_ids))
-    terms[PHI] = phi
+def load_torque(P, D, tau):
+    """Hold the saturated ``tau`` in ``D`` (the multiplier follows at the next evaluation)."""
+    saturate_into(tau, P.torque_limit, D.tau, len(P.robot.joint_ids))
+
+
+@fused
+def _position_terms(R, S, D, q):
+    """The *position evaluation* at ``q``: frames and bodies, ``H`` and its LDLᵀ factor,
+    ``J_v``, ``φ``, ``n``, ``∇²φ``, ``J_φ``, ``g = H⁻¹J_φᵀ`` and ``J_φ g`` into ``D``;
+    returns ``φ``."""
+    n = len(R.joint_ids)
+    C = D.chain
+    chain.position_into(R, q, C, D.H)
+    phi = surface_position_into(S, C.tip, C.Jv, D.normal, D.hess, D.J_phi, n)
+    D.inertia[0] = constraint_inertia_into(D.H, D.J_phi, D.M, D.g, n)
+    D.phi[0] = phi
     return phi
 
 
-@inplace
-def _velocity_terms(R, C, qd, contact, normal, hess, J_phi, h, terms):
-    """The *velocity evaluation* at ``q̇`` (position terms in place): ``h = N(q, q̇)`` and,
+@fused
+def _velocity_terms(R, D, qd, contact):
+    """The *velocity evaluation* at ``q̇`` (position terms in ``D``): ``h = N(q, q̇)`` and,
     in contact, ``φ̇`` and ``J̇_φ q̇``."""
-    chain.newton_euler_into(R, C, qd, C.zero, True, h)
+    C = D.chain
+    chain.newton_euler_into(R, C, qd, C.zero, True, D.h)
     if contact == IN_CONTACT:
-        terms[PHIDOT], terms[JDOT_PHI_QD] = surface_velocity(R, C, normal, hess, J_phi, qd)
+        D.phidot[0], D.jdot_phi_qd[0] = surface_velocity(C.origins, C.axes, C.tip, C.Jv,
+                                                         D.normal, D.hess, D.J_phi, qd,
+                                                         len(R.joint_ids))
 
 
-@allocating
-def _evaluate_position(P, W, q):
-    """:func:`_position_terms` on ``W``; returns ``φ``."""
-    return _position_terms(P.robot, P.surface, W.chain, q, W.H, W.normal, W.hess, W.J_phi, W.M,
-                           W.g, W.terms)
-
-
-@allocating
-def evaluate_into(P, W, q, qd, contact):
-    """Everything of eq. (1)-(2) at ``(q, q̇)`` that does not depend on τ, into ``W``."""
-    _evaluate_position(P, W, q)
-    _velocity_terms(P.robot, W.chain, qd, contact, W.normal, W.hess, W.J_phi, W.h, W.terms)
-
-
-@allocating
-def accelerations_from(P, W, tau, contact, qdd):
-    """:func:`accelerations` at the state evaluated in ``W``: ``q̈`` into ``qdd``; returns λ."""
-    return _accelerations(W.M, W.g, W.h, W.J_phi, W.terms, tau, contact, P.alpha, P.beta, qdd,
-                          len(P.robot.joint_ids))
-
-
-@inplace
-def _accelerations(M, g, h, J_phi, terms, tau, contact, alpha, beta, qdd, n):
-    """``q̈`` of eq. (1) into ``qdd`` and λ (0 in free motion) from the τ-independent terms."""
+@fused
+def _accelerations(P, D, contact, qdd):
+    """``q̈`` of eq. (1) into ``qdd`` and λ (0 in free motion) from the terms in ``D``."""
+    n = len(P.robot.joint_ids)
     if contact == IN_CONTACT:
-        return constrained_acceleration(M, g, terms[INERTIA], h, tau, J_phi, terms[JDOT_PHI_QD],
-                                        terms[PHI], terms[PHIDOT], alpha, beta, qdd, n)
+        return constrained_acceleration(D.M, D.g, D.inertia[0], D.h, D.tau, D.J_phi,
+                                        D.jdot_phi_qd[0], D.phi[0], D.phidot[0], P.alpha,
+                                        P.beta, qdd, n)
     for i in range(n):
-        qdd[i] = tau[i] - h[i]
-    ldl_solve_inplace(M, qdd, n)
+        qdd[i] = D.tau[i] - D.h[i]
+    ldl_solve_inplace(D.M, qdd, n)
     return 0.0
 
 
-@allocating
-def accelerations(P, q, qd, tau, contact):
-    """``(q̈, λ)`` of eq. (1): constrained when in contact, free (λ = 0) otherwise."""
-    n = q.shape[0]
-    W = plant_work(n)
-    evaluate_into(P, W, q, qd, contact)
-    qdd = np.empty(n)
-    lam = accelerations_from(P, W, tau, contact, qdd)
-    return qdd, lam
+@fused
+def settle_into(P, D, contact, project):
+    """Evaluate the state of ``D`` and settle its contact mode; returns the mode.
+
+    The end of every substep, and the start of a run (with ``project`` False, so that the
+    start state is kept as given): the position terms; with ``project``, in contact, the
+    projection back onto φ = 0, and in free motion, at φ ≤ 0, the re-contact (projection
+    and inelastic impact); the velocity terms; the multiplier for the held torque into
+    ``D.lam`` (0 in free motion).
+    """
+    R, S = P.robot, P.surface
+    phi = _position_terms(R, S, D, D.q)
+    if project and ((contact == IN_CONTACT and P.project)
+                    or (contact == FREE_MOTION and phi <= 0.0)):
+        _project(R, S, D)
+        contact = IN_CONTACT
+    _velocity_terms(R, D, D.qd, contact)
+    D.contact[0] = contact
+    D.lam[0] = _accelerations(P, D, contact, D.acc) if contact == IN_CONTACT else 0.0
+    return contact
 
 
-@inplace
-def _project(R, S, C, q, qd, H, normal, hess, J_phi, M, g, terms):
+def evaluate_into(P: Model, D: Data) -> None:
+    """Everything of eq. (1)-(2) at the state of ``D`` that does not depend on τ, and the
+    multiplier for the held torque (the state and its contact mode kept as they are).
+
+    Runs :func:`settle_into` uncompiled (:func:`palpate.reference.pure`): once per run, it
+    is not worth a compiled copy of the evaluation, and the arithmetic is the same.
+    """
+    reference.pure(settle_into)(P, D, int(D.contact[0]), False)
+
+
+@fused
+def _project(R, S, D):
     """Mass-weighted projection of ``(q, q̇)`` onto ``φ = 0`` and ``J_φ q̇ = 0`` in place,
     position-evaluated at ``q`` on entry and at the projected ``q`` on return.
 
     Newton steps ``Δq = −H⁻¹J_φᵀ φ / (J_φH⁻¹J_φᵀ)`` on ``φ(q) = 0`` (from the drift of one
     substep, about 1e-12 m, one step lands at round-off), then the impact map on ``q̇``.
     """
-    phi = terms[PHI]
+    q, g = D.q, D.g
+    phi = D.phi[0]
     n = len(R.joint_ids)
     for _ in range(3):
-        scale = phi / terms[INERTIA]
+        scale = phi / D.inertia[0]
         moved = False
         for i in range(n):
             q_new = q[i] - g[i] * scale
@@ -222,120 +249,56 @@ def _project(R, S, C, q, qd, H, normal, hess, J_phi, M, g, terms):
         # a step below round-off leaves q, and so the evaluation, unchanged
         if not moved:
             break
-        phi = _position_terms(R, S, C, q, H, normal, hess, J_phi, M, g, terms)
+        phi = _position_terms(R, S, D, q)
         if abs(phi) < PROJECTION_TOL:
             break
-    impact_from(g, terms[INERTIA], J_phi, qd, qd, n)  # J_φ q̇ = 0
-
-
-@allocating
-def _project_into(P, W):
-    """:func:`_project` on ``(W.q, W.q̇)``."""
-    _project(P.robot, P.surface, W.chain, W.q, W.qd, W.H, W.normal, W.hess, W.J_phi, W.M, W.g,
-             W.terms)
-
-
-@allocating
-def project_onto_constraint(P, q, qd):
-    """Mass-weighted projection onto ``φ(q) = 0`` (Newton) and ``J_φ q̇ = 0``."""
-    n = q.shape[0]
-    W = plant_work(n)
-    copy_vector(q, W.q, n)
-    copy_vector(qd, W.qd, n)
-    _evaluate_position(P, W, W.q)
-    _project_into(P, W)
-    return W.q, W.qd
-
-
-@allocating
-def load_into(P, W, state, tau):
-    """Copy a state and the saturated torque into ``W`` and evaluate it (the start of every
-    in-place run: the public steps here and :func:`palpate.loop.rollout`)."""
-    n = len(P.robot.joint_ids)
-    copy_vector(state.q, W.q, n)
-    copy_vector(state.qd, W.qd, n)
-    saturate_into(tau, P.torque_limit, W.tau, n)
-    evaluate_into(P, W, W.q, W.qd, state.contact)
-
-
-@allocating
-def plant_step(P, state, tau):
-    """Advance one substep ``dt`` with the torque ``τ`` held; returns the new state."""
-    W = plant_work(state.q.shape[0])
-    load_into(P, W, state, tau)
-    contact, _, _ = sample_step_into(P, W, state.contact, 1, False)
-    return PlantState(W.q, W.qd, contact)
-
-
-@allocating
-def contact_force_from(P, W, contact):
-    """True multiplier λ at the state evaluated in ``W`` for the torque ``W.tau``."""
-    if contact == IN_CONTACT:
-        return accelerations_from(P, W, W.tau, contact, W.acc)
-    return 0.0
-
-
-@allocating
-def contact_force(P, state, tau):
-    """True multiplier ``λ`` at the state for the held torque (0 in free motion)."""
-    W = plant_work(state.q.shape[0])
-    load_into(P, W, state, tau)
-    return contact_force_from(P, W, state.contact)
+    impact_from(g, D.inertia[0], D.J_phi, D.qd, D.qd, n)  # J_φ q̇ = 0
 
 
 @inplace
-def sample_step_into(P, W, contact, substeps, check_separation):
-    """``substeps`` RK4 substeps of the state in ``W`` (evaluated there), torque ``W.tau``:
-    :func:`sample_step` in place (``check_separation``) or :func:`plant_step` (not).
+def advance(P, D, tau, truth):
+    """One control sample: ``P.substeps`` RK4 substeps of the state in ``D`` with the
+    saturated torque ``tau`` held; returns a :class:`palpate.status.Status` code.
 
-    The evaluations (:func:`_position_terms`, :func:`_velocity_terms`), the accelerations
-    and the projection are inlined into this one function (``inline="always"``): a numba
-    call passes every array of its NamedTuple arguments by value (about 0.05-0.25 µs for
-    ``(P, W)``), which would cost as much as the arithmetic of a 3-joint evaluation.
-
-    Compiled without numba's reference counting (``_nrt=False``; it allocates nothing and
-    returns no array): the counts on the arrays of ``P`` and ``W`` that numba keeps around
-    the inlined kernels cost more than their arithmetic (1.5 instead of 3.3 µs per sample,
-    measured on the paper-simulation).
-
-    With ``check_separation`` (a sample), a negative multiplier at the start of a substep
-    means separation (:func:`sample_step`); without (:func:`plant_step`), the contact mode
-    is kept. Returns ``(contact, lam, separated)`` with λ at the end (0 in free motion);
-    ``W`` ends evaluated at the new state (on a STOP separation, at the unchanged state).
+    ``truth`` is left alone (this plant's force of the sample, λ(t_k⁻), is known before the
+    sample: :func:`truth_into`). A negative multiplier at the start of a substep is a
+    separation: with
+    ``STOP`` the state is left as it was and ``LOST_CONTACT`` returned, with ``FREE`` the
+    substep goes on in free motion. ``D`` ends evaluated at the new state, ``D.lam`` at
+    the multiplier there (0 in free motion).
     """
-    R, S, C = P.robot, P.surface, W.chain
-    q, qd, tau = W.q, W.qd, W.tau
-    H, h, normal, hess, J_phi, terms, M, g = W.H, W.h, W.normal, W.hess, W.J_phi, W.terms, W.M, W.g
-    a1, qs, vs, acc, sum_v, sum_a = W.a1, W.qs, W.vs, W.acc, W.sum_v, W.sum_a
-    alpha, beta, dt = P.alpha, P.beta, P.dt
+    R, S = P.robot, P.surface
+    q, qd, qs, vs, acc, sum_v, sum_a = D.q, D.qd, D.qs, D.vs, D.acc, D.sum_v, D.sum_a
+    dt = P.dt
     n = len(R.joint_ids)
-    separated = False
-    for _ in range(substeps):
-        lam = _accelerations(M, g, h, J_phi, terms, tau, contact, alpha, beta, a1, n)
-        if check_separation and contact == IN_CONTACT and lam < 0.0:
-            separated = True
+    saturate_into(tau, P.torque_limit, D.tau, n)
+    contact = D.contact[0]
+    for _ in range(P.substeps):
+        lam = _accelerations(P, D, contact, D.a1)
+        if contact == IN_CONTACT and lam < 0.0:
             if P.on_separation == STOP:
-                return contact, lam, separated
+                return Status.LOST_CONTACT
             contact = FREE_MOTION
-            _accelerations(M, g, h, J_phi, terms, tau, contact, alpha, beta, a1, n)
-        # --- classical RK4; stage k evaluates at (q + c_k dt v_{k−1}, q̇ + c_k dt a_{k−1}),
-        # and the sums accumulate in the order of q̇ + 2 v2 + 2 v3 + v4
+            _accelerations(P, D, contact, D.a1)
+        # classical RK4: stages 2-4 at (q + c dt v, q̇ + c dt a) of the stage before, the
+        # sums accumulated in the order of q̇ + 2 v2 + 2 v3 + v4; the end point evaluated
+        # (and projected) by settle_into, which the start of a run shares
         for stage in range(3):
             step = dt if stage == 2 else 0.5 * dt
             for i in range(n):
                 if stage == 0:
                     qs[i] = q[i] + step * qd[i]
-                    vs[i] = qd[i] + step * a1[i]
+                    vs[i] = qd[i] + step * D.a1[i]
                 else:
                     qs[i] = q[i] + step * vs[i]
                     vs[i] = qd[i] + step * acc[i]
-            _position_terms(R, S, C, qs, H, normal, hess, J_phi, M, g, terms)
-            _velocity_terms(R, C, vs, contact, normal, hess, J_phi, h, terms)
-            _accelerations(M, g, h, J_phi, terms, tau, contact, alpha, beta, acc, n)
+            _position_terms(R, S, D, qs)
+            _velocity_terms(R, D, vs, contact)
+            _accelerations(P, D, contact, acc)
             for i in range(n):
                 if stage == 0:
                     sum_v[i] = qd[i] + 2.0 * vs[i]
-                    sum_a[i] = a1[i] + 2.0 * acc[i]
+                    sum_a[i] = D.a1[i] + 2.0 * acc[i]
                 elif stage == 1:
                     sum_v[i] = sum_v[i] + 2.0 * vs[i]
                     sum_a[i] = sum_a[i] + 2.0 * acc[i]
@@ -343,33 +306,38 @@ def sample_step_into(P, W, contact, substeps, check_separation):
         for i in range(n):
             q[i] = q[i] + sixth * (sum_v[i] + vs[i])
             qd[i] = qd[i] + sixth * (sum_a[i] + acc[i])
-        phi = _position_terms(R, S, C, q, H, normal, hess, J_phi, M, g, terms)
-        # in contact: back onto φ = 0; in free motion φ ≤ 0 is a re-contact, put back on
-        # the surface with an inelastic impact
-        if (contact == IN_CONTACT and P.project) or (contact == FREE_MOTION and phi <= 0.0):
-            _project(R, S, C, q, qd, H, normal, hess, J_phi, M, g, terms)
-            contact = IN_CONTACT
-        _velocity_terms(R, C, qd, contact, normal, hess, J_phi, h, terms)
-    lam = 0.0
-    if contact == IN_CONTACT:
-        lam = _accelerations(M, g, h, J_phi, terms, tau, contact, alpha, beta, acc, n)
-    return contact, lam, separated
+        contact = settle_into(P, D, contact, True)
+    return Status.OK
 
 
-@allocating
-def sample_step(P, state, tau, substeps):
-    """Advance one control sample (``substeps`` RK4 steps, torque held).
+@inplace
+def truth_into(P, D, truth):
+    """The ground truth at the state of ``D`` (evaluated there) into ``truth``."""
+    R = P.robot
+    n = len(R.joint_ids)
+    for i in range(n):
+        truth.q[i] = D.q[i]
+        truth.qd[i] = D.qd[i]
+        code = R.task_rows[i]
+        truth.normal[i] = D.normal[code] if code < 3 else 0.0
+    truth.phi[0] = D.phi[0]
+    truth.lam[0] = D.lam[0]
+    chain.task_coordinates_from(R, D.chain, D.q, truth.x)
 
-    Returns ``(state, lam, separated)``: the multiplier at the end of the sample and
-    whether the tool left the surface during it (λ < 0 in contact).
-    """
-    W = plant_work(state.q.shape[0])
-    load_into(P, W, state, tau)
-    contact, lam, separated = sample_step_into(P, W, state.contact, substeps, True)
-    return PlantState(W.q, W.qd, contact), lam, separated
+
+def accelerations(P: Model, D: Data) -> tuple[np.ndarray, float]:
+    """``(q̈, λ)`` of eq. (1) at the state of ``D`` with its held torque: constrained when
+    in contact, free (λ = 0) otherwise."""
+    qdd = np.empty(len(D.q))
+    return qdd, _accelerations_of(P, D, qdd)
 
 
-def total_energy(robot, state: PlantState) -> float:
-    """Kinetic plus gravitational energy of a plant state (for energy-balance checks)."""
-    H = chain.mass_matrix(robot, state.q)
-    return float(0.5 * state.qd @ H @ state.qd + chain.potential_energy(robot, state.q))
+@inplace
+def _accelerations_of(P, D, qdd):
+    return _accelerations(P, D, D.contact[0], qdd)
+
+
+def total_energy(robot: ChainParams, D: Data) -> float:
+    """Kinetic plus gravitational energy of the state in ``D`` (energy-balance checks)."""
+    H = chain.mass_matrix(robot, D.q)
+    return float(0.5 * D.qd @ H @ D.qd + chain.potential_energy(robot, D.q))

@@ -20,7 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from palpate._jit import allocating, inplace
+from palpate._jit import fused
 
 IDENTITY = 0
 OPENHAPTICS = 1
@@ -40,7 +40,6 @@ class SensorState(NamedTuple):
     held: np.ndarray
 
 
-@allocating
 def to_driver(adapter, q):
     """palpate joint convention -> device driver convention."""
     if adapter == OPENHAPTICS:
@@ -48,7 +47,6 @@ def to_driver(adapter, q):
     return q.copy()
 
 
-@allocating
 def from_driver(adapter, raw):
     """Device driver convention -> palpate joint convention."""
     if adapter == OPENHAPTICS:
@@ -56,7 +54,6 @@ def from_driver(adapter, raw):
     return raw.copy()
 
 
-@allocating
 def quantize(values, resolution):
     """Round each value to its encoder step (a zero step leaves it untouched)."""
     out = values.copy()
@@ -65,7 +62,7 @@ def quantize(values, resolution):
     return out
 
 
-@inplace
+@fused
 def _reading_into(P, q_true, noise, y, n):
     """``y = from_driver(quantize(to_driver(q) + w))`` without temporaries."""
     resolution = P.resolution
@@ -84,7 +81,7 @@ def _reading_into(P, q_true, noise, y, n):
         y[i] = _quantized(q_true[i] + noise[i], resolution[i])
 
 
-@inplace
+@fused
 def _quantized(value, step):
     """One value rounded to its encoder step (a zero step leaves it untouched)."""
     if step > 0.0:
@@ -92,7 +89,7 @@ def _quantized(value, step):
     return value
 
 
-@inplace
+@fused
 def sense_into(P, held, q_true, noise, y, n):
     """:func:`sense` in place: the reading into ``y``, the held reading updated in ``held``."""
     _reading_into(P, q_true, noise, y, n)
@@ -101,7 +98,6 @@ def sense_into(P, held, q_true, noise, y, n):
             y[i], held[i] = held[i], y[i]
 
 
-@allocating
 def sense(P, state, q_true, noise):
     """One reading from the true joint positions; returns ``(state, y)``."""
     n = q_true.shape[0]
