@@ -2,10 +2,6 @@
 
 __version__ = "0.1.0"
 
-from palpate._jit_cache import configure as _configure_jit_cache
-
-_configure_jit_cache(__version__)
-
 __all__ = ["Controller", "__version__"]
 
 

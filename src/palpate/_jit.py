@@ -10,13 +10,16 @@
   ``inplace`` setting from the first caller that happens to compile it.
 
 No kernel is inlined at numba's IR level: every kernel is typed and compiled once, and
-LLVM inlines the small ones after linking. Both decorators cache on disk
-(:mod:`palpate._jit_cache`).
+LLVM inlines the small ones after linking. Both decorators cache on disk, in palpate's own
+cache folder and against the kernel's whole import closure (:mod:`palpate._jit_cache`),
+instead of numba's ``cache=True``, which would check the kernel's own file only.
 """
 
 from __future__ import annotations
 
 from numba import njit
 
-inplace = njit(cache=True, error_model="numpy", _nrt=False)
-allocating = njit(cache=True, error_model="numpy", _nrt=True)
+from palpate._jit_cache import cached
+
+inplace = cached(njit(error_model="numpy", _nrt=False))
+allocating = cached(njit(error_model="numpy", _nrt=True))
