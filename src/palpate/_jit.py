@@ -15,13 +15,17 @@
   ``inplace`` setting from the first caller that happens to compile it.
 
 Every other kernel is typed and compiled once, and LLVM inlines the small ones after
-linking. All decorators cache on disk.
+linking. All decorators cache on disk, in palpate's own cache folder and against the
+kernel's whole import closure (:mod:`palpate._jit_cache`), instead of numba's
+``cache=True``, which would check the kernel's own file only.
 """
 
 from __future__ import annotations
 
 from numba import njit
 
-inplace = njit(cache=True, error_model="numpy", _nrt=False)
-fused = njit(cache=True, error_model="numpy", _nrt=False, inline="always")
-allocating = njit(cache=True, error_model="numpy", _nrt=True)
+from palpate._jit_cache import cached
+
+inplace = cached(njit(error_model="numpy", _nrt=False))
+fused = cached(njit(error_model="numpy", _nrt=False, inline="always"))
+allocating = cached(njit(error_model="numpy", _nrt=True))
