@@ -22,6 +22,8 @@ from palpate import sweep
 from palpate.cli import main
 from palpate.errors import InputError
 from palpate.scenarios import parse_override
+from palpate.sweep import backends as sweep_backends
+from palpate.sweep import spec as sweep_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 SHORT = {"task.duration": 0.2, "settle_time_s": 0.05}
@@ -111,7 +113,7 @@ def test_plan_grid_product_samples_and_seeds():
 def test_toml_values_read_back_as_written():
     for value in (0.1, 1e-5, -3, True, "mujoco", [1.0, 2.0], [[0.0, 1.0, 2.0, 3.0]],
                   {"type": "circle", "radius": 0.1}, float("inf")):
-        keys, back = parse_override(f"a.b={sweep._toml_value(value)}")
+        keys, back = parse_override(f"a.b={sweep_spec._toml_value(value)}")
         assert keys == ["a", "b"]
         assert back == value
 
@@ -188,7 +190,7 @@ def test_ray_backend_gives_the_same_records(tmp_path, reference_sweep):
 def test_local_ray_cluster_listens_on_loopback_only():
     ray = pytest.importorskip("ray")
     switch = os.environ.get(sweep.LOOPBACK_SWITCH)
-    with sweep._ray_session(1, None):
+    with sweep_backends._ray_session(1, None):
         assert ray.util.get_node_ip_address() == "127.0.0.1"
         gcs = ray.get_runtime_context().gcs_address
         assert gcs.startswith("127.0.0.1:"), gcs
@@ -273,7 +275,7 @@ def _crash_run_1(task: sweep.RunTask) -> sweep.RunOutcome:
 def test_a_dying_worker_fails_only_its_run():
     spec, base = sweep.load_sweep(sweep_dict())
     outcomes: list[sweep.RunOutcome] = []
-    sweep._run_local(sweep.plan_runs(spec, base), 2, outcomes.append, fn=_crash_run_1)
+    sweep_backends._run_local(sweep.plan_runs(spec, base), 2, outcomes.append, fn=_crash_run_1)
     by_id = {o.record["run_id"]: o.record for o in outcomes}
     assert sorted(by_id) == [0, 1, 2, 3]
     assert len(outcomes) == 4
