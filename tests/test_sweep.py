@@ -1,13 +1,16 @@
-"""Sweeps: planning and seeds, resumability after SIGKILL, failure isolation, the Parquet
-table, both backends giving identical records, and the robustness example.
+"""Sweeps: planning and seeds, validation in the driver (workers get Scenario objects),
+resumability after SIGKILL, failure isolation, the Parquet table, both backends giving
+identical records, and the robustness example.
 
 Every sweep here runs a SHORT paper-simulation (``task.duration`` 0.2-0.3 s).
 """
 
 from __future__ import annotations
 
+import datetime
 import json
 import os
+import pickle
 import signal
 import subprocess
 import sys
@@ -22,6 +25,7 @@ from palpate import sweep
 from palpate.cli import main
 from palpate.errors import InputError
 from palpate.scenarios import parse_override
+from palpate.scenarios.schema import Scenario
 from palpate.sweep import backends as sweep_backends
 from palpate.sweep import spec as sweep_spec
 
@@ -163,6 +167,95 @@ def test_out_holding_another_sweep_is_refused(tmp_path, reference_sweep):
         sweep.run_sweep(other, file.parent / "out", workers=1, progress=False)
 
 
+# --- validation at the edge --------------------------------------------------------------
+def _no_dispatch(*args, **kwargs):
+    raise AssertionError("a run was dispatched although the sweep file is bad")
+
+
+@pytest.mark.parametrize(("change", "named"), [
+    ({"overrides": {**SHORT, "controller.gamma": -1.0}}, "controller.gamma"),
+    ({"overrides": {**SHORT, "task.duration": "long"}}, "task.duration"),
+    ({"parameters": [{"key": "controller.estimator", "distribution": "choice",
+                      "values": ["projected", datetime.date(2024, 1, 1)]}]},
+     "parameters[0].values[1]"),
+])
+def test_bad_value_fails_before_any_run_starts(tmp_path, monkeypatch, capsys, change, named):
+    """A bad value in the sweep file: one InputError line naming the field, from the API and
+    from the CLI (exit 2), with no backend started and nothing written."""
+    monkeypatch.setattr(sweep_backends, "run_tasks", _no_dispatch)
+    monkeypatch.setattr(sweep_backends, "execute", _no_dispatch)
+    file = write_sweep(tmp_path / "bad.toml", sweep_dict(**change))
+    out = tmp_path / "out"
+    with pytest.raises(InputError) as err:
+        sweep.run_sweep(file, out, workers=1, progress=False, figures=False)
+    assert named in str(err.value)
+    assert "\n" not in str(err.value)
+    assert not out.exists()
+    assert main(["sweep", str(file), "--out", str(out), "--workers", "1"]) == 2
+    stderr = capsys.readouterr().err
+    assert stderr.startswith("palpate: error: ")
+    assert stderr.count("\n") == 1
+    assert named in stderr
+    assert not out.exists()
+
+
+def test_a_spec_with_a_bad_value_fails_before_any_run_starts(tmp_path, monkeypatch):
+    """A SweepSpec built in Python (not through load_sweep) gets the same checks."""
+    monkeypatch.setattr(sweep_backends, "run_tasks", _no_dispatch)
+    spec = sweep.SweepSpec.model_validate(
+        sweep_dict(overrides={**SHORT, "controller.gamma": -1.0}))
+    with pytest.raises(InputError, match=r"controller\.gamma"):
+        sweep.run_sweep(spec, tmp_path / "out", workers=1, progress=False, figures=False)
+    assert not (tmp_path / "out").exists()
+
+
+def _ok_outcome(task: sweep.RunTask) -> sweep.RunOutcome:
+    """A record for ``task`` without running it."""
+    return sweep.RunOutcome({"run_id": task.run_id, "parameters": dict(task.parameters),
+                             "seed": task.seed, "status": "ok", "message": "ok",
+                             "metrics": {}})
+
+
+def test_invalid_runs_are_recorded_by_the_driver_and_never_dispatched(tmp_path, monkeypatch):
+    """Every run's scenario is validated in the driver: the backend gets only RunTasks
+    holding a Scenario; the runs whose drawn value is out of range are recorded as failed
+    (the InputError naming the field) without reaching it."""
+    dispatched: list = []
+
+    def fake_run_tasks(backend, tasks, workers, *, address, on_outcome, on_ready):
+        on_ready()
+        for task in tasks:
+            dispatched.append(task)
+            on_outcome(_ok_outcome(task))
+
+    monkeypatch.setattr(sweep_backends, "run_tasks", fake_run_tasks)
+    raw = sweep_dict(parameters=[
+        {"key": "controller.gamma", "distribution": "grid", "values": [-0.2, 0.6]},
+        {"key": "model_error.scale", "distribution": "uniform", "low": 0.0, "high": 0.2},
+    ])
+    out = tmp_path / "out"
+    summary = sweep.run_sweep(raw, out, workers=2, progress=False, figures=False)
+    assert (summary.executed, summary.counts["failed"], summary.counts["ok"]) == (4, 2, 2)
+    assert [t.run_id for t in dispatched] == [2, 3]
+    for task in dispatched:
+        assert isinstance(task, sweep.RunTask)
+        assert isinstance(task.scenario, Scenario)
+        assert task.scenario.controller.gamma == 0.6
+        assert task.scenario.model_error.scale == task.parameters["model_error.scale"]
+        assert task.scenario.seed == task.seed
+        assert task.scenario.task.duration == SHORT["task.duration"]
+    records = sweep.read_records(out)
+    for r in records[:2]:
+        assert r["status"] == "failed"
+        assert r["parameters"]["controller.gamma"] == -0.2
+        assert r["message"].startswith("InputError: paper-simulation: controller.gamma: ")
+        assert r["metrics"] == {}
+    planned = sweep.plan_runs(*sweep.load_sweep(raw))
+    assert [type(t).__name__ for t in planned] == ["InvalidRun", "InvalidRun", "RunTask",
+                                                    "RunTask"]
+    assert [r["seed"] for r in records] == [t.seed for t in planned]
+
+
 # --- execution ---------------------------------------------------------------------------
 def test_records_do_not_depend_on_workers(tmp_path, reference_sweep):
     file, expected = reference_sweep
@@ -282,6 +375,63 @@ def test_a_dying_worker_fails_only_its_run():
     assert by_id[1]["status"] == "failed"
     assert "worker process died" in by_id[1]["message"]
     assert all(by_id[i]["status"] != "failed" for i in (0, 2, 3))
+
+
+def _describe_task(task: sweep.RunTask) -> sweep.RunOutcome:
+    """What the worker process received, instead of running it."""
+    sc = task.scenario
+    return sweep.RunOutcome({"run_id": task.run_id,
+                             "type": f"{type(sc).__module__}.{type(sc).__qualname__}",
+                             "seed": sc.seed, "duration": sc.task.duration,
+                             "scale": sc.model_error.scale})
+
+
+def test_the_worker_function_is_called_with_scenario_objects():
+    """In a real process pool, the worker function's task holds a Scenario (pickled in the
+    driver, no TOML to read), the one planned for that run."""
+    spec, base = sweep.load_sweep(sweep_dict())
+    tasks = sweep.plan_runs(spec, base)
+    outcomes: list[sweep.RunOutcome] = []
+    sweep_backends._run_local(tasks, 2, outcomes.append, fn=_describe_task)
+    got = sorted((o.record for o in outcomes), key=lambda r: r["run_id"])
+    assert [r["run_id"] for r in got] == [0, 1, 2, 3]
+    for r, task in zip(got, tasks, strict=True):
+        assert r["type"] == "palpate.scenarios.schema.Scenario"
+        assert r["seed"] == task.seed == task.scenario.seed
+        assert r["duration"] == SHORT["task.duration"]
+        assert r["scale"] == task.parameters["model_error.scale"]
+
+
+def test_execute_runs_the_task_scenario_as_it_is(monkeypatch):
+    """``execute`` hands ``task.scenario`` itself to ``run_scenario`` and loads nothing."""
+    import palpate.run
+    import palpate.scenarios
+
+    seen: list = []
+
+    class FakeResult:
+        ok = True
+        message = "ok"
+        metrics = {"steps": np.int64(3)}  # noqa: RUF012
+
+    def fake_run_scenario(sc, plant=None):
+        seen.append(sc)
+        return FakeResult()
+
+    def no_load(*args, **kwargs):
+        raise AssertionError("the worker loaded a scenario")
+
+    spec, base = sweep.load_sweep(sweep_dict())
+    task = sweep.plan_runs(spec, base)[3]
+    monkeypatch.setattr(palpate.run, "run_scenario", fake_run_scenario)
+    monkeypatch.setattr(palpate.scenarios, "load_scenario", no_load)
+    record = sweep.execute(task).record
+    assert len(seen) == 1
+    assert seen[0] is task.scenario
+    assert isinstance(seen[0], Scenario)
+    assert record["status"] == "ok"
+    assert record["metrics"] == {"steps": 3}
+    assert pickle.loads(pickle.dumps(task)) == task  # what crosses to a worker
 
 
 def test_resume_after_sigkill_loses_and_duplicates_nothing(tmp_path):
