@@ -1,4 +1,4 @@
-"""How palpate compiles its kernels: two decorators, one rule (see ``docs/design.md``).
+"""How palpate compiles its kernels: three decorators, one rule (see ``docs/design.md``).
 
 * :data:`inplace` — the hot path. The kernel writes into caller-owned buffers and returns
   scalars (or nothing); it allocates nothing and returns no array. It is compiled without
@@ -6,10 +6,12 @@
   pointers at no cost, and an allocation inside it is a typing error: the rule is checked
   by the compiler, not by review.
 * :data:`fused` — an ``inplace`` kernel typed inside its caller (numba's IR-level inlining),
-  for the few leaves of the hot path whose call would cost more than their arithmetic
-  (the chain's bodies, inertia matrix and tool Jacobian inside one position evaluation).
-  Each has exactly one fused call site: every extra site types the kernel again, which is
-  what made the closed loop take minutes to compile.
+  for the few pieces of the hot path whose call was measured to cost more than their
+  arithmetic (the chain's bodies, inertia matrix and tool Jacobian inside one position
+  evaluation, Newton-Euler, the plant's evaluations and accelerations inside a sample, the
+  controller's small blocks inside its step). Each has as few fused call sites as the code
+  allows: every site types the kernel again, which is what made the closed loop take
+  minutes to compile when everything was inlined everywhere.
 * :data:`allocating` — everything else (wrappers that return fresh arrays, build-time
   helpers). Compiled with reference counting, explicitly, so that it never inherits the
   ``inplace`` setting from the first caller that happens to compile it.
