@@ -16,6 +16,8 @@ import palpate
 from palpate.scenarios import load_scenario
 from palpate.scenarios.build import build
 from palpate.sim import rigid, sensor
+from palpate.sim.truth import allocate_truth
+from palpate.status import Status
 
 
 def main(seconds: float) -> float:
@@ -23,17 +25,16 @@ def main(seconds: float) -> float:
     scenario = load_scenario("paper-simulation", [f"task.duration={seconds}"])
     built = build(scenario)  # the "hardware": plant, encoders
     controller = palpate.Controller(scenario)  # what runs on the robot's computer
-    plant_state, sensor_state = built.plant_state, built.sensor_state
-    lam = 0.0
+    model, plant = rigid.make(built)
+    sensor_state, truth = built.sensor_state, allocate_truth(built.robot.n)
     for k in range(built.n_samples):
         t = k * scenario.controller.T
-        sensor_state, q_read = sensor.sense(built.sensor, sensor_state, plant_state.q,
+        sensor_state, q_read = sensor.sense(built.sensor, sensor_state, plant.q,
                                             np.zeros(built.robot.n))
         tau = controller.step(t, q_read)
-        plant_state, lam, separated = rigid.sample_step(built.plant, plant_state, tau,
-                                                        built.substeps)
-        if separated:
+        if rigid.advance(model, plant, tau, truth) != Status.OK:
             raise SystemExit(f"lost contact at t = {t:.3f} s")
+    lam = float(plant.lam[0])
     lam_d = controller.estimates.reference.lam_d
     print(f"after {seconds} s: λ = {lam:.4f} N (λ_d = {lam_d} N), "
           f"λ̂ = {controller.estimates.lam_hat:.4f} N")

@@ -4,8 +4,8 @@ Every number is a median over repeats after a warm-up (``time.perf_counter_ns``)
 comparison is a ratio of two measurements made in the same process (or, for start-up, by
 the same process one after the other), so that the machine's speed cancels out:
 
-* closed-loop cost per control step of the compiled :func:`palpate.loop.rollout` against
-  the NumPy reference (the same kernels uncompiled) and against ``rollout.py_func`` (the
+* closed-loop cost per control step of the compiled :func:`palpate.loop.run_samples` against
+  the NumPy reference (the same kernels uncompiled) and against ``run_samples.py_func`` (the
   outer loop in Python calling the compiled kernels);
 * the same closed loop per simulated second against MuJoCo ``mj_step`` on the exported
   MJCF of the same arm, in free motion and pressed against the paper's circle (gravity held,
@@ -114,37 +114,39 @@ def measure(fn: Callable[[], Any], *, warmup: int = 1, repeats: int = 5) -> np.n
 
 
 # --- the closed loop ---------------------------------------------------------------------
-def _per_step(fn: Callable, built, repeats: int) -> float:
-    """Median seconds per control step of ``fn(*rollout args)`` (fresh log each call)."""
-    from palpate.run import rollout_args
+def _per_step(runner: Callable, built, repeats: int) -> float:
+    """Median seconds per control step of the closed loop run by ``runner`` (see
+    :func:`palpate.loop.simulate`), the path ``palpate run`` takes."""
+    from palpate import loop
 
     def call():
-        status, k, _, _ = fn(*rollout_args(built))
-        if k != built.n_samples:
-            raise RuntimeError(f"benchmark run stopped after {k} samples (status {status})")
+        status, log = loop.simulate(built, "rigid", runner)
+        if len(log.t) != built.n_samples:
+            raise RuntimeError(f"benchmark run stopped after {len(log.t)} samples ({status})")
 
     return float(np.median(measure(call, warmup=1, repeats=repeats))) / built.n_samples
 
 
 def bench_rollout(cfg: BenchConfig, results: dict, notes: dict) -> None:
-    """Compiled rollout vs the uncompiled reference and vs ``rollout.py_func``."""
+    """Compiled closed loop vs the uncompiled reference and vs ``run_samples.py_func``."""
     from palpate import loop
     from palpate.scenarios import load_scenario
     from palpate.scenarios.build import build
 
     compiled = build(load_scenario(SCENARIO, [f"task.duration={cfg.rollout_s}"]))
-    c = _per_step(loop.rollout, compiled, cfg.repeats)
+    c = _per_step(loop.run_samples, compiled, cfg.repeats)
     short = build(load_scenario(SCENARIO, [f"task.duration={cfg.reference_s}"]))
     ref_repeats = max(1, min(3, cfg.repeats))
-    py = _per_step(loop.rollout.py_func, short, ref_repeats)
+    py = _per_step(loop.run_samples.py_func, short, ref_repeats)
 
     from palpate import reference
 
-    ref = _per_step(reference.pure(loop.rollout), short, ref_repeats)
-    notes["reference"] = ("palpate.reference.pure(loop.rollout): the same kernels run "
+    ref = _per_step(reference.pure(loop.run_samples), short, ref_repeats)
+    notes["reference"] = ("palpate.reference.pure(loop.run_samples): the same kernels run "
                           "uncompiled (Python and NumPy) in this process")
-    notes["py_func"] = ("loop.rollout.py_func: the outer loop in Python, every kernel it "
-                        "calls still compiled (dispatch and unboxing cost per call)")
+    notes["py_func"] = ("loop.run_samples.py_func: the loop in Python, every kernel it "
+                        "calls still compiled (dispatch and unboxing cost per call), the "
+                        "path of a Python plant such as MuJoCo")
     T = compiled.controller.T
     results["rollout.compiled_us_per_step"] = c * 1e6
     results["rollout.compiled_wall_s_per_sim_s"] = c / T
@@ -249,15 +251,12 @@ def bench_controller(cfg: BenchConfig, results: dict, notes: dict) -> None:
     """``Controller.step`` from Python, fed the readings of a closed-loop run."""
     import palpate
     from palpate import loop
-    from palpate.run import rollout_args
     from palpate.scenarios import load_scenario
     from palpate.scenarios.build import build
 
     T_run = cfg.controller_calls * 1e-3
     built = build(load_scenario(SCENARIO, [f"task.duration={T_run}"]))
-    args = rollout_args(built)
-    loop.rollout(*args)
-    log = args[-1]
+    _, log = loop.simulate(built, "rigid")
     ctrl = palpate.Controller(SCENARIO)
     warm = min(100, len(log.t) // 10)
     for k in range(warm):

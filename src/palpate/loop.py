@@ -163,15 +163,19 @@ def loop_params(built) -> LoopParams:
                       max_saturation_s=float(built.scenario.plant.max_saturation_s))
 
 
-def simulate(built, plant: str) -> tuple[Status, Log]:
+def simulate(built, plant: str, runner=None) -> tuple[Status, Log]:
     """Run the closed loop of a built scenario on the named plant.
 
-    Returns the status and the log truncated to the samples that were run.
+    ``runner`` is :func:`run_samples` compiled (default for a compiled plant), its
+    ``py_func`` (default otherwise) or its uncompiled reference
+    (``palpate.reference.pure(run_samples)``, for the benchmarks). Returns the status and
+    the log truncated to the samples that were run.
     """
     model, data = sim.plant_module(plant).make(built)
     n = built.robot.n
     state = built.controller_state
-    runner = run_samples if sim.is_compiled(plant) else run_samples.py_func
+    if runner is None:
+        runner = run_samples if sim.is_compiled(plant) else run_samples.py_func
     log = allocate_log(built.n_samples, n)
     status, done = runner(loop_params(built), model, data, allocate_truth(n), built.sensor,
                           built.sensor_state.held.copy(), built.noise, built.controller,

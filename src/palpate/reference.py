@@ -31,6 +31,12 @@ def _convert(obj):
         return pure(obj)
     if isinstance(obj, types.ModuleType) and obj.__name__.startswith("palpate"):
         return _pure_module(obj)
+    if isinstance(obj, types.FunctionType) and obj.__module__.startswith("palpate."):
+        # a Python function between kernels (a plant dispatch, say) must reach the
+        # uncompiled kernels too
+        return _rebuilt(obj)
+    if isinstance(obj, dict) and any(isinstance(v, types.ModuleType) for v in obj.values()):
+        return {k: _convert(v) for k, v in obj.items()}  # a registry of modules
     return obj
 
 
@@ -42,7 +48,11 @@ def _pure_module(module: types.ModuleType) -> _PureModule:
 @cache
 def pure(kernel: CPUDispatcher) -> types.FunctionType:
     """The uncompiled twin of a jitted kernel (its callees uncompiled too)."""
-    func = kernel.py_func
+    return _rebuilt(kernel.py_func)
+
+
+def _rebuilt(func: types.FunctionType) -> types.FunctionType:
+    """``func`` with globals that convert its jitted callees on first lookup."""
     namespace = _LazyGlobals(func.__globals__)
     return types.FunctionType(func.__code__, namespace, func.__name__, func.__defaults__,
                               func.__closure__)
