@@ -26,7 +26,17 @@ from palpate.scenarios.schema import MujocoSpec
 from palpate.sim import mujoco_plant as mp
 from palpate.sim import rigid
 from palpate.sim.contact import surface_terms
-from palpate.surfaces import Circle, Cylinder, Expression, Plane, SineWave, Sphere
+from palpate.surfaces import (
+    SPEC_MODELS,
+    Circle,
+    Cylinder,
+    Expression,
+    Plane,
+    SineWave,
+    Sphere,
+    from_spec,
+)
+from palpate.surfaces.registry import mujoco_type_names
 
 TOUCH_START = np.array([0.2, 0.0, 0.06])  # a reachable Touch tool point on z = 0.06
 
@@ -86,6 +96,27 @@ def test_surface_geometry_is_offset_by_the_tool_radius(kind: str) -> None:
             assert dist is None
         else:
             assert dist is not None and abs(dist - gap) < tol
+
+
+@pytest.mark.parametrize("name", list(SPEC_MODELS))
+def test_every_registered_surface_type_builds_its_geometry_or_is_refused(name: str) -> None:
+    """``add_surface`` hands the geom to the kind's builder: it compiles, or InputError."""
+    surface = from_spec(SPEC_MODELS[name].example)
+    spec = mujoco.MjSpec()
+    if name not in mujoco_type_names():
+        with pytest.raises(InputError, match="not supported on the mujoco plant"):
+            mp.add_surface(spec, surface, mp.TIP_RADIUS_M, 1.0)
+        return
+    mp.add_surface(spec, surface, mp.TIP_RADIUS_M, 1.0)
+    model = spec.compile()
+    geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, mp.SURFACE_GEOM)
+    assert geom >= 0 and model.geom_contype[geom] == 0 and model.geom_conaffinity[geom] == 0
+    G = mujoco.mjtGeom
+    expected = {"plane": G.mjGEOM_PLANE, "circle": G.mjGEOM_CYLINDER,
+                "cylinder": G.mjGEOM_CYLINDER, "sphere": G.mjGEOM_SPHERE,
+                "sine_wave": G.mjGEOM_HFIELD}
+    if name in expected:
+        assert model.geom_type[geom] == expected[name]
 
 
 def test_unsupported_surfaces_are_input_errors() -> None:

@@ -2,22 +2,31 @@
 
 from __future__ import annotations
 
+import importlib
+import inspect
 import math
+import pkgutil
 import re
 import zlib
 from dataclasses import dataclass
+from typing import get_args
 
 import numpy as np
 import pytest
 from numba import njit
 
+from palpate.errors import InputError
+from palpate.scenarios import validate
+from palpate.scenarios.schema import Scenario
 from palpate.surfaces import (
     KIND_CYLINDER,
     KIND_EXPRESSION,
     KIND_PLANE,
     KIND_SINE_WAVE,
     KIND_SPHERE,
+    KINDS,
     PROJECT_OK,
+    SPEC_MODELS,
     SURFACE_TYPES,
     Circle,
     Cylinder,
@@ -27,11 +36,14 @@ from palpate.surfaces import (
     Sphere,
     Surface,
     SurfaceParams,
+    SurfaceSpec,
     check_params,
     from_spec,
     make_params,
+    parse_spec,
     surface_eval,
     surface_eval_into,
+    surface_grad_norm,
     surface_project,
 )
 from palpate.surfaces.vm import vm_eval_raw
@@ -628,3 +640,137 @@ def test_all_kinds_share_one_compiled_signature() -> None:
     assert kinds == {KIND_PLANE, KIND_CYLINDER, KIND_SPHERE, KIND_SINE_WAVE, KIND_EXPRESSION}
     assert len(_jit_eval.signatures) == 1
     assert len(surface_eval.signatures) == 1
+
+
+# ----------------------------------------------------------------------------------------
+# Registry: kinds, spec union, dispatch
+# ----------------------------------------------------------------------------------------
+
+
+def _union_members() -> dict[str, type]:
+    """Tag -> spec model of the discriminated union ``SurfaceSpec``."""
+    union = get_args(SurfaceSpec)[0]
+    members = {}
+    for member in get_args(union):
+        model, tag = get_args(member)
+        members[tag.tag] = model
+    return members
+
+
+def test_registry_kinds_and_spec_union_agree() -> None:
+    assert [kind.code for kind in KINDS] == list(range(len(KINDS)))
+    assert {kind.code for kind in KINDS} >= {
+        KIND_PLANE, KIND_CYLINDER, KIND_SPHERE, KIND_SINE_WAVE, KIND_EXPRESSION}
+    # every kind module is registered
+    package = importlib.import_module("palpate.surfaces.kinds")
+    for info in pkgutil.iter_modules(package.__path__):
+        if not info.name.startswith("_"):
+            module = importlib.import_module(f"{package.__name__}.{info.name}")
+            assert module.KIND in KINDS, f"kinds/{info.name}.py is not in registry.KINDS"
+    by_kind = {spec.model_fields["type"].default: spec for kind in KINDS for spec in kind.specs}
+    assert _union_members() == SPEC_MODELS == by_kind
+    assert set(SURFACE_TYPES) == set(SPEC_MODELS)
+    assert {name: spec.surface_class for name, spec in SPEC_MODELS.items()} == SURFACE_TYPES
+    # the scenario's surface is the union, and its default is the paper's circle
+    assert isinstance(Scenario().surface, SPEC_MODELS["circle"])
+    assert Scenario().surface.build() == Circle((0.15, 0.0), 0.1)
+    # an unregistered kind code: NaN and the zero sentinel, no crash
+    n, hess = np.ones(3), np.ones((3, 3))
+    S = make_params(KIND_PLANE, [0.0, 0.0, 1.0, 0.0])
+    phi = surface_eval_into(SurfaceParams(len(KINDS), S.p, S.code, S.consts), np.zeros(3), n,
+                            hess)
+    assert math.isnan(phi) and not n.any() and not hess.any()
+
+
+REGISTRY_POINT = np.array([0.23, 0.11, 0.17])
+
+
+@pytest.mark.parametrize("name", list(SPEC_MODELS))
+def test_every_registered_type_parses_round_trips_and_evaluates(name: str) -> None:
+    model = SPEC_MODELS[name]
+    kind = next(k for k in KINDS if model in k.specs)
+    example = model.example
+    assert example["type"] == name
+    # parses: through the scenario's discriminated union and through from_spec
+    spec = validate({"surface": example}).surface
+    assert type(spec) is model
+    surface = from_spec(example)
+    assert type(surface) is model.surface_class and surface.type_name == name
+    assert surface == spec.build() == from_spec(spec)
+    # round-trips: the model, the scenario's JSON, the surface's own spec()
+    assert model.model_validate(spec.model_dump()) == spec
+    scenario = Scenario(surface=spec)
+    assert Scenario.model_validate_json(scenario.model_dump_json()).surface == spec
+    assert type(parse_spec(surface.spec())) is model
+    assert from_spec(surface.spec()) == surface
+    # the spec's keys are the constructor's keywords, with the same defaults
+    parameters = inspect.signature(model.surface_class).parameters
+    fields = {k: f for k, f in model.model_fields.items() if k != "type"}
+    assert list(fields) == list(parameters)
+    for key, field in fields.items():
+        default = parameters[key].default
+        if field.is_required():
+            assert default is inspect.Parameter.empty, key
+        else:
+            assert field.default == default, key
+    # evaluates: this kind's parameters; the dispatch gives the kind's kernel, bit for bit
+    S = surface.params
+    check_params(S)
+    assert S.kind == kind.code and len(S.p) == kind.p_length
+    n, hess = np.empty(3), np.empty((3, 3))
+    n_kind, hess_kind = np.empty(3), np.empty((3, 3))
+    phi = surface_eval_into(S, REGISTRY_POINT, n, hess)
+    phi_kind = kind.eval_into(S, REGISTRY_POINT, n_kind, hess_kind)
+    assert math.isfinite(phi) and phi == phi_kind
+    assert n.tobytes() == n_kind.tobytes() and hess.tobytes() == hess_kind.tobytes()
+    assert np.linalg.norm(n) == pytest.approx(1.0, abs=1e-14)
+    grad_norm = surface_grad_norm(S, REGISTRY_POINT)
+    if kind.grad_norm is None:
+        assert grad_norm == math.sqrt(n[0] ** 2 + n[1] ** 2 + n[2] ** 2)
+    else:
+        assert grad_norm == kind.grad_norm(S, REGISTRY_POINT)
+    y = surface.project(REGISTRY_POINT)
+    assert abs(surface.value(y)) < 1e-12
+
+
+@pytest.mark.parametrize(
+    "spec, match",
+    [
+        ({"type": "sphere", "center": [0, 0, 0], "radius": -1.0},
+         r"^radius: Input should be greater than 0, got -1\.0$"),
+        ({"type": "circle", "center": [0, 0], "radius": 0.1, "plane": "xx"},
+         r"^plane: Input should be 'xy', 'yz' or 'xz', got 'xx'$"),
+        ({"type": "cylinder", "center": [0, 0, 0], "axis": [0, 0, 0], "radius": 0.1},
+         r"^axis: must be a non-zero vector"),
+        ({"type": "sine_wave", "origin": [0, 0, 0], "up": [0, 0, 1], "wave_vector": [1, 0, 1],
+          "amplitude": 0.01}, r"^wave_vector: must be perpendicular to up"),
+        ({"type": "sphere", "center": [0, 0, float("nan")], "radius": 1.0},
+         r"^center\.2: Input should be a finite number"),
+        ({"type": "expression", "text": "foo(x)"}, r"unknown name 'foo'.*allowed: "),
+    ],
+)
+def test_surface_spec_mistakes_are_input_errors(spec, match: str) -> None:
+    with pytest.raises(InputError, match=match):
+        from_spec(spec)
+    with pytest.raises(InputError, match="surface"):
+        validate({"surface": spec})
+
+
+@pytest.mark.parametrize(
+    "surface, match",
+    [
+        ({"type": "sphere", "center": [0, 0, 0], "radius": -1.0},
+         r"scenario: surface\.radius: Input should be greater than 0 \(surface type 'sphere'\)"),
+        ({"type": "torus"}, "scenario: surface: 'type' must be one of plane, circle, cylinder, "
+                            "sphere, sine_wave, expression"),
+        ({"radius": 1.0}, "scenario: surface: 'type' must be one of"),
+        ({"type": "plane", "offset": 1.0},
+         r"scenario: surface\.offset: unknown key for surface type 'plane' \(allowed: normal, "
+         r"point\)"),
+        ({"type": "sine_wave", "origin": [0, 0, 0], "up": [0, 0, 1], "wave_vector": [1, 0, 1],
+          "amplitude": 0.01}, r"scenario: surface: wave_vector: must be perpendicular to up"),
+    ],
+)
+def test_scenario_surface_errors_name_the_key(surface, match: str) -> None:
+    with pytest.raises(InputError, match=match):
+        validate({"surface": surface})

@@ -133,6 +133,8 @@ def test_nested_and_dotted_overrides_are_the_same():
                       "high": 1.0, "size": 3}]}, "size: unknown key"),
     ({"parameters": [{"key": "controller.gama", "distribution": "grid", "values": [1.0]}]},
      "parameters[0].key: unknown scenario key 'controller.gama'"),
+    ({"parameters": [{"key": "surface.radiuss", "distribution": "grid", "values": [1.0]}]},
+     "parameters[0].key: unknown scenario key 'surface.radiuss'"),
     ({"parameters": [{"key": "seed", "distribution": "grid", "values": [1]}]}, "'seed'"),
     ({"parameters": [{"key": "settle_time_s", "distribution": "grid", "values": [1.0]}]},
      "also fixed in [overrides]"),
@@ -144,6 +146,14 @@ def test_bad_sweep_file_names_the_field(tmp_path, change, named):
     with pytest.raises(InputError) as err:
         sweep.load_sweep(file)
     assert named in str(err.value)
+
+
+def test_surface_keys_of_any_surface_type_are_scenario_keys():
+    for key in ("surface.type", "surface.radius", "surface.normal", "surface.wave_vector",
+                "surface.text"):
+        sweep._scenario_field_type(key)
+    with pytest.raises(InputError, match="is a value, not a table"):
+        sweep._scenario_field_type("surface.radius.x")
 
 
 def test_bad_sweep_file_exits_2(tmp_path, capsys):

@@ -186,8 +186,8 @@ def bench_mujoco(cfg: BenchConfig, results: dict, notes: dict) -> None:
     xml = robot.to_mjcf()
     built = build(load_scenario(SCENARIO, ["task.duration=0.01"]))
     surface = built.scenario.surface
-    center = (float(surface["center"][0]), float(surface["center"][1]))
-    contact_xml, _ = _contact_xml(xml, center, float(surface["radius"]))
+    center = (float(surface.center[0]), float(surface.center[1]))
+    contact_xml, _ = _contact_xml(xml, center, float(surface.radius))
 
     def setup(text: str, press: bool):
         m = mujoco.MjModel.from_xml_string(text)

@@ -251,7 +251,14 @@ def _scenario_field_type(key: str) -> None:
         where = ".".join(parts[:i]) or "the scenario"
         if node is Any:
             return
-        if isinstance(node, type) and issubclass(node, BaseModel):
+        if isinstance(node, tuple):  # alternative tables (the surface kinds): one must have it
+            having = [m for m in node if part in m.model_fields]
+            if not having:
+                allowed = ", ".join(dict.fromkeys(f for m in node for f in m.model_fields))
+                raise InputError(f"unknown scenario key {key!r}: {where} has no field "
+                                 f"{part!r} (allowed: {allowed})")
+            node = _unwrap(having[0].model_fields[part].annotation)
+        elif isinstance(node, type) and issubclass(node, BaseModel):
             if part not in node.model_fields:
                 allowed = ", ".join(node.model_fields)
                 raise InputError(f"unknown scenario key {key!r}: {where} has no field "
@@ -264,11 +271,18 @@ def _scenario_field_type(key: str) -> None:
 
 
 def _unwrap(annotation: Any) -> Any:
-    """The table type inside ``Annotated``/``Optional``/unions, or the leaf annotation."""
+    """The table type inside ``Annotated``/``Optional``/unions, or the leaf annotation.
+
+    A union of several tables (the surface's spec models) gives the tuple of them.
+    """
     while get_origin(annotation) is Annotated:
         annotation = get_args(annotation)[0]
     args = get_args(annotation)
     if args and get_origin(annotation) is not dict:
+        tables = [a for a in map(_unwrap, args)
+                  if isinstance(a, type) and issubclass(a, BaseModel)]
+        if len(tables) > 1:
+            return tuple(tables)
         for a in args:
             a = _unwrap(a)
             if (isinstance(a, type) and issubclass(a, BaseModel)) or get_origin(a) is dict:

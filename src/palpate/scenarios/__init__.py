@@ -11,6 +11,7 @@ from pydantic import ValidationError
 
 from palpate.errors import InputError
 from palpate.scenarios.schema import Scenario
+from palpate.surfaces.registry import SPEC_MODELS
 
 __all__ = ["Scenario", "apply_overrides", "builtin_names", "load_scenario", "parse_override"]
 
@@ -79,8 +80,19 @@ def validate(raw: dict[str, Any], origin: str = "scenario") -> Scenario:
     except ValidationError as err:
         lines = []
         for e in err.errors():
-            where = ".".join(str(p) for p in e["loc"])
-            lines.append(f"{origin}: {where}: {e['msg']}")
+            loc, msg = list(e["loc"]), e["msg"]
+            if loc and loc[0] == "surface":
+                # the discriminated union puts the type into the path: name the key instead
+                tag = loc.pop(1) if len(loc) > 1 and loc[1] in SPEC_MODELS else None
+                if e["type"] == "value_error":
+                    msg = str(e["ctx"]["error"])  # the surface constructor names its field
+                elif tag is not None and e["type"] == "extra_forbidden":
+                    allowed = ", ".join(f for f in SPEC_MODELS[tag].model_fields if f != "type")
+                    msg = f"unknown key for surface type {tag!r} (allowed: {allowed})"
+                elif tag is not None:
+                    msg = f"{msg} (surface type {tag!r})"
+            where = ".".join(str(p) for p in loc)
+            lines.append(f"{origin}: {where}: {msg}")
         raise InputError("; ".join(lines)) from None
 
 

@@ -7,9 +7,12 @@ from the defaults below.
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from palpate.surfaces.kinds.cylinder import CircleSpec
+from palpate.surfaces.registry import SurfaceSpec
 
 PositiveFloat = Annotated[float, Field(gt=0)]
 Segment = tuple[float, float, float, float]
@@ -146,15 +149,19 @@ class ModelErrorSpec(Strict):
 
 
 class Scenario(Strict):
-    """A complete, reproducible run (the seed is part of it)."""
+    """A complete, reproducible run (the seed is part of it).
+
+    ``surface`` is one of the registered kinds' spec models, chosen by its ``type``
+    (:data:`palpate.surfaces.registry.SurfaceSpec`).
+    """
 
     name: str = "custom"
     description: str = ""
     seed: Annotated[int, Field(ge=0)] = 0
     settle_time_s: Annotated[float, Field(ge=0)] = 2.0
     robot: RobotSpec = Field(default_factory=RobotSpec)
-    surface: dict[str, Any] = Field(
-        default_factory=lambda: {"type": "circle", "center": [0.15, 0.0], "radius": 0.1})
+    surface: SurfaceSpec = Field(
+        default_factory=lambda: CircleSpec(center=(0.15, 0.0), radius=0.1))
     task: TaskSpec = Field(default_factory=TaskSpec)
     observer: ObserverSpec = Field(default_factory=ObserverSpec)
     controller: ControllerSpec = Field(default_factory=ControllerSpec)

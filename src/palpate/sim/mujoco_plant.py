@@ -13,7 +13,7 @@ Geometry (φ > 0 in free space, outward normal)
     of radius ``r − ρ`` along the axis (half-length twice the robot's reach); sphere →
     sphere of radius ``r − ρ``; sine wave → height field of the inward offset curve
     (never a mesh). Free space must be outside cylinders and spheres; expressions are not
-    supported.
+    supported. Each kind's builder lives in its module (:mod:`palpate.surfaces.kinds`).
 
 Contact (knobs ``plant.mujoco``)
     Friction: Coulomb ``μ = friction`` (elliptic cone, ``condim = 3``; ``condim = 1`` when
@@ -74,9 +74,8 @@ from palpate import loop
 from palpate.control.controller import controller_step
 from palpate.errors import InputError
 from palpate.robots import chain
-from palpate.robots.export import rotation_to_quat
 from palpate.sim.sensor import sense
-from palpate.surfaces import Circle, Cylinder, Plane, SineWave, Sphere, Surface, surface_eval
+from palpate.surfaces import Surface, surface_eval
 
 if TYPE_CHECKING:
     from palpate.robots.model import RobotModel
@@ -92,10 +91,6 @@ LOST_CONTACT_S = 0.05  # longest time without tool–surface contact [s]
 SURFACE_GEOM = "surface"
 TIP_GEOM = "tip_geom"
 TIP_SITE = "tip"
-HFIELD = "surface_hfield"
-HFIELD_MAX_SPACING = 5e-4  # m, at most this between height-field samples
-HFIELD_SAMPLES_PER_WAVELENGTH = 100
-HFIELD_MAX_SAMPLES = 20001
 SOLVER_TOLERANCE = 1e-10
 SOLVER_ITERATIONS = 100
 STEP_RATIO_TOL = 1e-9
@@ -176,42 +171,18 @@ def contact_setting(stiffness: float, damping_ratio: float, effective_mass: floa
 
 
 # --- surface geometry -------------------------------------------------------------------
-def _frame_with_z(z: np.ndarray, x_hint: np.ndarray | None = None) -> np.ndarray:
-    """A rotation matrix whose third column is the unit vector ``z``."""
-    z = np.asarray(z, dtype=float) / np.linalg.norm(z)
-    if x_hint is None:
-        x_hint = np.eye(3)[int(np.argmin(np.abs(z)))]
-    x = x_hint - (x_hint @ z) * z
-    x /= np.linalg.norm(x)
-    return np.column_stack([x, np.cross(z, x), z])
-
-
 def _reach(robot: RobotModel) -> float:
     """An upper bound of the distance of the tool point from the base origin [m]."""
     P = robot.params
     return float(np.linalg.norm(P.joint_xyz, axis=1).sum() + np.linalg.norm(P.tip_xyz))
 
 
-def _sine_offset_heights(surface: SineWave, s_grid: np.ndarray, rho: float) -> np.ndarray:
-    """Heights (along ``up``) of the sine wave's inward offset curve by ``rho`` on ``s_grid``."""
-    k = float(np.linalg.norm(surface.wave_vector))
-    A = surface.amplitude
-    if k == 0.0 or A == 0.0:
-        return np.full_like(s_grid, -rho)
-    if rho * abs(A) * k * k >= 1.0:
-        raise InputError(f"surface: the sine wave's smallest radius of curvature "
-                         f"{1.0 / (abs(A) * k * k):.4g} m is below the tool radius {rho} m")
-    # dense parametric offset curve σ -> (σ + ρ h'/w, h − ρ/w), w = sqrt(1 + h'^2)
-    step = (s_grid[1] - s_grid[0]) / 4.0
-    sigma = np.arange(s_grid[0] - 2 * rho, s_grid[-1] + 2 * rho + step, step)
-    h = A * np.sin(k * sigma + surface.phase)
-    dh = A * k * np.cos(k * sigma + surface.phase)
-    w = np.sqrt(1.0 + dh * dh)
-    return np.interp(s_grid, sigma + rho * dh / w, h - rho / w)
-
-
 def add_surface(spec: mujoco.MjSpec, surface: Surface, rho: float, reach: float) -> None:
     """Add the surface, offset inward by the tool radius ``rho``, as geom ``surface``.
+
+    The geom gets its name, contact bits and colour here; its shape comes from the
+    surface's own builder, :meth:`~palpate.surfaces.Surface.build_mujoco_geom`, in its
+    kind module (:mod:`palpate.surfaces.kinds`).
 
     Parameters
     ----------
@@ -227,82 +198,16 @@ def add_surface(spec: mujoco.MjSpec, surface: Surface, rho: float, reach: float)
     Raises
     ------
     InputError
-        For expressions, "inside" free space, or a body smaller than the tool.
+        For kinds without MuJoCo geometry (expressions), "inside" free space, or a body
+        smaller than the tool.
     """
-    side = getattr(surface, "side", "outside")
-    if side != "outside":
-        raise InputError(f"surface: free space 'inside' ({surface.describe()}) is not "
-                         "supported on the mujoco plant; use the rigid plant")
     g = spec.worldbody.add_geom()
     g.name = SURFACE_GEOM
     g.contype = 0
     g.conaffinity = 0
     g.group = 0
     g.rgba = [0.55, 0.75, 0.55, 0.6]
-    if isinstance(surface, Plane):
-        n = np.asarray(surface.unit_normal)
-        g.type = mujoco.mjtGeom.mjGEOM_PLANE
-        g.pos = np.asarray(surface.point) - rho * n
-        g.quat = rotation_to_quat(_frame_with_z(n))
-        g.size = [reach, reach, 0.01 * reach]
-    elif isinstance(surface, Circle | Cylinder):
-        cyl = surface.cylinder if isinstance(surface, Circle) else surface
-        if not cyl.radius > rho:
-            raise InputError(f"surface: radius {cyl.radius} m must exceed the tool radius "
-                             f"{rho} m on the mujoco plant")
-        axis = np.asarray(cyl.axis)
-        # centre the finite cylinder at the point of its axis nearest the robot base
-        c = np.asarray(cyl.center)
-        g.type = mujoco.mjtGeom.mjGEOM_CYLINDER
-        g.pos = c - (c @ axis) * axis
-        g.quat = rotation_to_quat(_frame_with_z(axis))
-        g.size = [cyl.radius - rho, 2.0 * reach, 0.0]
-    elif isinstance(surface, Sphere):
-        if not surface.radius > rho:
-            raise InputError(f"surface: radius {surface.radius} m must exceed the tool radius "
-                             f"{rho} m on the mujoco plant")
-        g.type = mujoco.mjtGeom.mjGEOM_SPHERE
-        g.pos = np.asarray(surface.center)
-        g.size = [surface.radius - rho, 0.0, 0.0]
-    elif isinstance(surface, SineWave):
-        _add_sine_hfield(spec, g, surface, rho, reach)
-    else:
-        raise InputError(f"surface type {surface.type_name!r} is not supported on the mujoco "
-                         "plant (plane, circle, cylinder, sphere, sine_wave are)")
-
-
-def _add_sine_hfield(spec: mujoco.MjSpec, g, surface: SineWave, rho: float,
-                     reach: float) -> None:
-    """A height field of the inward-offset sine wave around the robot base."""
-    up = np.asarray(surface.up)
-    kvec = np.asarray(surface.wave_vector)
-    k = float(np.linalg.norm(kvec))
-    along = kvec / k if k > 0 else _frame_with_z(up)[:, 0]
-    R = _frame_with_z(up, along)
-    o = np.asarray(surface.origin)
-    half = 1.1 * reach
-    spacing = HFIELD_MAX_SPACING if k == 0 else min(
-        HFIELD_MAX_SPACING, 2 * np.pi / k / HFIELD_SAMPLES_PER_WAVELENGTH)
-    ncol = int(min(HFIELD_MAX_SAMPLES, np.ceil(2 * half / spacing) + 1))
-    # patch centred on the base origin's projection, wave coordinate s = k̂·(x − o)
-    s_c = float(R[:, 0] @ (-o))
-    y_c = float(R[:, 1] @ (-o))
-    s_grid = s_c + np.linspace(-half, half, ncol)
-    z = _sine_offset_heights(surface, s_grid, rho)
-    z_min = float(z.min())
-    elevation = max(float(z.max()) - z_min, 1e-9)
-    nrow = 3  # constant across the wave: three rows are exact
-    data = np.tile((z - z_min) / elevation, (nrow, 1))
-    hf = spec.add_hfield()
-    hf.name = HFIELD
-    hf.nrow = nrow
-    hf.ncol = ncol
-    hf.size = [half, half, elevation, 0.2 * reach]
-    hf.userdata = data.ravel().tolist()
-    g.type = mujoco.mjtGeom.mjGEOM_HFIELD
-    g.hfieldname = HFIELD
-    g.pos = o + s_c * R[:, 0] + y_c * R[:, 1] + z_min * up
-    g.quat = rotation_to_quat(R)
+    surface.build_mujoco_geom(spec, g, rho, reach)
 
 
 # --- the plant ----------------------------------------------------------------------------
