@@ -8,13 +8,27 @@ import pytest
 from palpate import surfaces
 from palpate.robots import chain, load
 from palpate.sim import contact, rigid, sensor
+from palpate.sim.truth import allocate_truth
+from palpate.status import Status
 
 
-def _plant(robot, surface, *, dt=1e-3, project=True, on_separation=rigid.STOP, damping=None):
+def _plant(robot, surface, *, dt=1e-3, substeps=1, project=True, on_separation=rigid.STOP,
+           damping=None):
     params = robot.params if damping is None else robot.params._replace(damping=damping)
-    return rigid.RigidPlantParams(
-        params, surface.params, dt, 20.0, 20.0, project, on_separation, np.full(robot.n, np.inf)
+    return rigid.Model(
+        params, surface.params, dt, substeps, 20.0, 20.0, project, on_separation,
+        np.full(robot.n, np.inf)
     )
+
+
+def _contact_force(plant, q, qd, contact_mode, tau):
+    """The true multiplier λ at ``(q, q̇)`` for the held torque (0 in free motion)."""
+    return float(rigid.init(plant, q, qd, contact_mode, tau).lam[0])
+
+
+def _advance(plant, data, tau):
+    """One control sample of the rigid plant in place; returns its status."""
+    return rigid.advance(plant, data, tau, allocate_truth(len(data.q)))
 
 
 def _on_surface(robot, surface, q_guess):
@@ -98,17 +112,20 @@ def test_static_push_sign_and_value(name, surface, q_guess):
     robot = load(name)
     q = _on_surface(robot, surface, q_guess)
     plant = _plant(robot, surface)
-    state = rigid.PlantState(q, np.zeros(3), rigid.IN_CONTACT)
     for force in (0.5, 3.0, 10.0):
         tau, normal = _push_torque(robot, surface, q, force)
-        assert rigid.contact_force(plant, state, tau) == pytest.approx(force, rel=1e-9)
+        assert _contact_force(plant, q, np.zeros(3), rigid.IN_CONTACT, tau) == pytest.approx(
+            force, rel=1e-9)
         pull, _ = _push_torque(robot, surface, q, -force)
-        assert rigid.contact_force(plant, state, pull) == pytest.approx(-force, rel=1e-9)
+        assert _contact_force(plant, q, np.zeros(3), rigid.IN_CONTACT, pull) == pytest.approx(
+            -force, rel=1e-9)
         tip = robot.tip_position(q)
         assert surface.value(tip + 1e-4 * normal) > 0 > surface.value(tip - 1e-4 * normal)
         # held still: the constrained acceleration vanishes
-        qdd, _ = rigid.accelerations(plant, q, np.zeros(3), tau, rigid.IN_CONTACT)
+        data = rigid.init(plant, q, np.zeros(3), rigid.IN_CONTACT, tau)
+        qdd, lam = rigid.accelerations(plant, data)
         np.testing.assert_allclose(qdd, 0.0, atol=1e-9)
+        assert lam == data.lam[0]  # the multiplier the evaluation holds
 
 
 def _sliding_run(plant, robot, q0, seconds, project=True):
@@ -116,17 +133,15 @@ def _sliding_run(plant, robot, q0, seconds, project=True):
 
     Returns the largest tip excursion from the start and the largest ``|φ|``.
     """
-    state = rigid.PlantState(q0, np.zeros(3), rigid.IN_CONTACT)
+    state = rigid.init(plant, q0, np.zeros(3), rigid.IN_CONTACT)
     worst = 0.0
     excursion = 0.0
     for k in range(round(seconds / plant.dt)):
         t = k * plant.dt
         tau, _ = _push_torque(robot, _SURFACE, state.q, 10.0)
         slide = np.array([1.0, -0.5, 0.1]) * np.sin(2 * np.pi * 0.25 * t) - 3.0 * state.qd
-        state, _lam, separated = rigid.sample_step(
-            plant, state, tau + _tangential(plant, state, slide), 1
-        )
-        assert not separated
+        status = _advance(plant, state, tau + _tangential(plant, state, slide))
+        assert status == Status.OK and state.contact[0] == rigid.IN_CONTACT  # not separated
         phi, *_ = contact.surface_terms(robot.params, plant.surface, state.q, state.qd)
         worst = max(worst, abs(phi))
         excursion = max(
@@ -175,16 +190,16 @@ def test_free_motion_energy_balance(name, dt):
         normal=(0, 0, 1) if name == "geomagic-touch" else (0, 1, 0), point=(0, -10.0, -10.0)
     )
     plant = _plant(robot, far, damping=np.zeros(3), dt=dt)
-    state = rigid.PlantState(robot.home.copy(), np.array([0.5, -0.3, 0.8]), rigid.FREE_MOTION)
+    state = rigid.init(plant, robot.home.copy(), np.array([0.5, -0.3, 0.8]), rigid.FREE_MOTION)
     e0 = _energy(plant.robot, state)
     drift = 0.0
     kmax = 0.0
     for _ in range(round(10.0 / dt)):
-        state = rigid.plant_step(plant, state, np.zeros(3))
+        assert _advance(plant, state, np.zeros(3)) == Status.OK  # one substep dt
         H = chain.mass_matrix(plant.robot, state.q)
         kmax = max(kmax, 0.5 * state.qd @ H @ state.qd)
         drift = max(drift, abs(_energy(plant.robot, state) - e0))
-    assert state.contact == rigid.FREE_MOTION
+    assert state.contact[0] == rigid.FREE_MOTION
     assert drift <= 1e-8 * kmax, f"energy drift {drift:.3e} vs kinetic {kmax:.3e}"
 
 
@@ -202,12 +217,13 @@ def test_constrained_frictionless_motion_conserves_energy():
     plant = plant._replace(robot=plant.robot._replace(gravity=np.zeros(3)))
     _, _, J_phi, _, _ = contact.surface_terms(plant.robot, plant.surface, q0, np.zeros(3))
     qd0 = contact.impact_map(chain.mass_matrix(plant.robot, q0), J_phi, np.array([0.3, -0.2, 0.1]))
-    state = rigid.PlantState(q0, qd0, rigid.IN_CONTACT)
+    state = rigid.init(plant, q0, qd0, rigid.IN_CONTACT)
     e0 = _energy(plant.robot, state)
     worst = 0.0
     for _ in range(2000):
-        state, lam, separated = rigid.sample_step(plant, state, np.zeros(3), 1)
-        assert not separated and lam > 0
+        status = _advance(plant, state, np.zeros(3))
+        assert status == Status.OK and state.contact[0] == rigid.IN_CONTACT  # not separated
+        assert state.lam[0] > 0
         worst = max(worst, abs(_energy(plant.robot, state) - e0))
     assert worst < 1e-8 * e0
 
@@ -232,21 +248,29 @@ def test_separation_stop_and_free_with_recontact():
     robot = load("crs-a465-planar")
     q0 = _on_surface(robot, _SURFACE, np.array([1.6, -2.3, -0.85]))
     pull, _ = _push_torque(robot, _SURFACE, q0, -5.0)
-    state = rigid.PlantState(q0, np.zeros(3), rigid.IN_CONTACT)
-    stopped, lam, separated = rigid.sample_step(_plant(robot, _SURFACE), state, pull, 1)
-    assert separated and lam < 0 and stopped.contact == rigid.IN_CONTACT
+    stop = _plant(robot, _SURFACE)
+    stopped = rigid.init(stop, q0, np.zeros(3), rigid.IN_CONTACT)
+    assert _advance(stop, stopped, pull) == Status.LOST_CONTACT  # separated
+    # the state is left as it was, in contact; the multiplier of the pull is negative
+    np.testing.assert_array_equal(stopped.q, q0)
+    np.testing.assert_array_equal(stopped.qd, 0.0)
+    assert stopped.contact[0] == rigid.IN_CONTACT
+    assert rigid.accelerations(stop, stopped)[1] < 0
 
-    free = _plant(robot, _SURFACE, on_separation=rigid.FREE)
-    state, _, separated = rigid.sample_step(free, state, pull, 20)
-    assert separated and state.contact == rigid.FREE_MOTION
+    free = _plant(robot, _SURFACE, on_separation=rigid.FREE, substeps=20)
+    state = rigid.init(free, q0, np.zeros(3), rigid.IN_CONTACT)
+    assert _advance(free, state, pull) == Status.OK  # FREE goes on
+    assert state.contact[0] == rigid.FREE_MOTION  # separated
+    assert state.lam[0] == 0.0
     assert _SURFACE.value(robot.tip_position(state.q)) > 0
     # push back toward the surface: re-contact, inelastic impact
+    free = free._replace(substeps=1)
     for _ in range(400):
         push, _ = _push_torque(robot, _SURFACE, state.q, 5.0)
-        state, _, _ = rigid.sample_step(free, state, push, 1)
-        if state.contact == rigid.IN_CONTACT:
+        assert _advance(free, state, push) == Status.OK
+        if state.contact[0] == rigid.IN_CONTACT:
             break
-    assert state.contact == rigid.IN_CONTACT
+    assert state.contact[0] == rigid.IN_CONTACT
     _, _, _, phidot, _ = contact.surface_terms(robot.params, _SURFACE.params, state.q, state.qd)
     assert abs(phidot) < 1e-10
     assert abs(_SURFACE.value(robot.tip_position(state.q))) < 1e-12
@@ -254,9 +278,21 @@ def test_separation_stop_and_free_with_recontact():
 
 def test_torque_saturation():
     tau = np.array([5.0, -50.0, 0.1])
-    np.testing.assert_array_equal(
-        rigid.saturate(tau, np.array([1.0, 10.0, 1.0])), [1.0, -10.0, 0.1]
-    )
+    limit = np.array([1.0, 10.0, 1.0])
+    out = np.empty(3)
+    rigid.saturate_into(tau, limit, out, 3)
+    np.testing.assert_array_equal(out, [1.0, -10.0, 0.1])
+    # the plant holds the saturated torque: at the start and in every sample
+    robot = load("crs-a465-planar")
+    q0 = _on_surface(robot, _SURFACE, np.array([1.6, -2.3, -0.85]))
+    plant = _plant(robot, _SURFACE)._replace(torque_limit=limit)
+    data = rigid.init(plant, q0, np.zeros(3), rigid.IN_CONTACT, tau)
+    np.testing.assert_array_equal(data.tau, [1.0, -10.0, 0.1])
+    rigid.load_torque(plant, data, -tau)
+    np.testing.assert_array_equal(data.tau, [-1.0, 10.0, -0.1])
+    _advance(plant, data, tau)
+    np.testing.assert_array_equal(data.tau, [1.0, -10.0, 0.1])
+    np.testing.assert_array_equal(tau, [5.0, -50.0, 0.1])  # the command is not touched
 
 
 def test_sensor_quantization_delay_and_openhaptics_adapter():

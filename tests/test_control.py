@@ -11,8 +11,17 @@ import numpy as np
 import pytest
 
 import palpate
+from palpate import functional
 from palpate.control import estimators, law, observer, planner
-from palpate.control.controller import controller_step
+from palpate.control.controller import (
+    ControllerBuffers,
+    ControllerState,
+    ControllerWork,
+    controller_buffers,
+    controller_step_into,
+    controller_work,
+    state_of,
+)
 from palpate.errors import InputError
 from palpate.robots.chain import ChainParams
 from palpate.run import run_scenario
@@ -152,7 +161,8 @@ def test_tangent_plane_solution_and_its_analytic_rate():
     def solved(t):
         Jt = J + Jr * t
         x_d, xd_d = planner.offline_rows(P, 5.0 + t, Jt, Jr)
-        return planner.solve_tangent_plane(P, x_d, xd_d, x_a + xa_rate * t, xa_rate, Jt, Jr, 3)
+        planner.solve_tangent_plane(P, x_d, xd_d, x_a + xa_rate * t, xa_rate, Jt, Jr, 3)  # in place
+        return x_d, xd_d
 
     x_d, xd_d = solved(0.0)
     assert J @ (x_d - x_a) == pytest.approx(0.0, abs=1e-15)  # eq. (28)
@@ -179,22 +189,29 @@ def test_free_motion_law_is_a_pid_and_hybrid_projection():
 
 
 def test_controller_sees_only_time_and_reading():
-    assert list(inspect.signature(controller_step.py_func).parameters) == ["P", "state", "t", "y"]
-    fields = set(palpate.control.controller.ControllerState._fields)
-    assert not fields & {"qd", "lam", "normal", "contact"}
+    # its parameters, its scratch and its own buffers, then the time and the reading
+    assert list(inspect.signature(controller_step_into.py_func).parameters) == [
+        "P", "W", "B", "t", "y"]
+    for kind in (ControllerState, ControllerBuffers, ControllerWork):
+        assert not set(kind._fields) & {"qd", "lam", "normal", "contact"}, kind.__name__
 
 
 def test_realtime_api_matches_the_pure_step():
     ctrl = palpate.Controller("paper-simulation")
     built = build(load_scenario("paper-simulation"))
     state = built.controller_state
+    W = controller_work(built.robot.n, state.xhat.shape[0] - 2)
+    B = controller_buffers(state)
+    step = functional.pure(controller_step_into)
     y = built.q0
     buf = ctrl.tau
     for k in range(5):
         out = ctrl.step(k * 1e-3, y)
-        state, tau, _ = controller_step(built.controller, state, k * 1e-3, y)
+        _, (W, B, _, _) = step(built.controller, W, B, k * 1e-3, y)
         assert out is buf
-        np.testing.assert_array_equal(out, tau)
+        np.testing.assert_array_equal(out, B.tau)
+    for a, b in zip(ctrl.state, state_of(B), strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 @pytest.mark.parametrize(("override", "text"), [

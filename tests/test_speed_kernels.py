@@ -13,12 +13,13 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from typing import NamedTuple
 
 import numpy as np
 import pytest
 
 import palpate
-from palpate import loop, surfaces
+from palpate import functional, loop, sim, surfaces
 from palpate.control import controller as ctl
 from palpate.control import estimators, law, observer, planner
 from palpate.errors import InputError
@@ -27,6 +28,7 @@ from palpate.robots.chain import ChainParams
 from palpate.scenarios import load_scenario
 from palpate.scenarios.build import build
 from palpate.sim import contact, rigid, sensor
+from palpate.sim.truth import Truth, allocate_truth
 from palpate.small import (
     copy_vector,
     ldl_factor_into,
@@ -35,6 +37,7 @@ from palpate.small import (
     solve_inplace,
     spd_solve,
 )
+from palpate.status import Status
 
 RNG = np.random.default_rng(11)
 
@@ -69,10 +72,10 @@ ROBOTS = {
 
 
 def _work_at(P, q):
-    W = chain.chain_work(q.shape[0])
-    chain.frames_into(P, q, W)
-    chain.bodies_into(P, W)
-    chain.tip_jacobian_into(P, W)
+    """The chain workspace at ``q`` from one position evaluation (frames, bodies, ``J_v``)."""
+    n = q.shape[0]
+    W = chain.chain_work(n)
+    chain.position_into(P, q, W, np.empty((n, n)))
     return W
 
 
@@ -140,11 +143,11 @@ def test_frames_match_an_independent_composition(name):
 
 
 @pytest.mark.parametrize("name", ROBOTS)
-def test_mass_matrix_into_is_the_composite_of_link_jacobians(name):
+def test_position_into_mass_matrix_is_the_composite_of_link_jacobians(name):
     P, (q,), W = _random_work(name, 1)
     n = q.shape[0]
     H = np.empty((n, n))
-    chain.mass_matrix_into(P, W, H)
+    chain.position_into(P, q, W, H)
     ref = np.diag(P.armature).astype(float)
     for i in range(n):
         Jv = chain.point_jacobian(W.origins, W.axes, W.coms[i], i)
@@ -154,6 +157,12 @@ def test_mass_matrix_into_is_the_composite_of_link_jacobians(name):
     np.testing.assert_allclose(H, ref, rtol=1e-12, atol=1e-14)
     np.testing.assert_array_equal(H, H.T)
     np.testing.assert_array_equal(H, chain.mass_matrix(P, q))
+    # the same evaluation as the separate frames and tool-Jacobian kernels
+    F = chain.chain_work(n)
+    chain.frames_into(P, q, F)
+    chain.tip_jacobian_into(P, F)
+    for field in ("origins", "axes", "rots", "tip", "Jv"):
+        np.testing.assert_array_equal(getattr(W, field), getattr(F, field), err_msg=field)
 
 
 @pytest.mark.parametrize("name", ROBOTS)
@@ -222,8 +231,9 @@ def test_surface_terms_split_into_position_and_velocity(surface):
     q, qd = np.array([1.6, -2.3, -0.85]), RNG.normal(size=3)
     W = _work_at(P, q)
     normal, hess, J_phi = np.empty(3), np.empty((3, 3)), np.empty(3)
-    phi = contact.surface_position_into(P, surface.params, W, normal, hess, J_phi)
-    phidot, jdqd = contact.surface_velocity(P, W, normal, hess, J_phi, qd)
+    phi = contact.surface_position_into(surface.params, W.tip, W.Jv, normal, hess, J_phi, 3)
+    phidot, jdqd = contact.surface_velocity(W.origins, W.axes, W.tip, W.Jv, normal, hess, J_phi,
+                                            qd, 3)
     ref = contact.surface_terms(P, surface.params, q, qd)
     assert phi == ref[0] and phidot == ref[3] and jdqd == ref[4]
     np.testing.assert_array_equal(normal, ref[1])
@@ -253,50 +263,109 @@ def test_contact_solve_and_impact_into():
         assert J_phi @ out == pytest.approx(0.0, abs=1e-12)
 
 
-# --- rigid plant: the in-place sample loop against the plain composition --------------------
-def _reference_sample_step(P, state, tau, substeps):
-    """sample_step written as a composition of public kernels (RK4, projection, impact)."""
-    tau = rigid.saturate(tau, P.torque_limit)
+# --- rigid plant: advance against the plain composition --------------------------------------
+class _Evaluation(NamedTuple):
+    """The τ-independent terms of eq. (1)-(2) at one state, from the public kernels."""
 
-    def project(q, qd):
-        phi, _, J_phi, _, _ = contact.surface_terms(P.robot, P.surface, q, qd)
-        for _ in range(3):
-            g = spd_solve(chain.mass_matrix(P.robot, q), J_phi)
-            q_new = q - g * (phi / (J_phi @ g))
-            if np.array_equal(q_new, q) and not (q_new == 0.0).any():
-                break  # a step below round-off
-            q = q_new
-            phi, _, J_phi, _, _ = contact.surface_terms(P.robot, P.surface, q, qd)
-            if abs(phi) < rigid.PROJECTION_TOL:
-                break
-        return q, contact.impact_map(chain.mass_matrix(P.robot, q), J_phi, qd)
+    phi: float
+    J_phi: np.ndarray
+    M: np.ndarray  # LDLᵀ factor of H
+    g: np.ndarray  # H⁻¹ J_φᵀ
+    inertia: float  # J_φ H⁻¹ J_φᵀ
+    h: np.ndarray  # N(q, q̇)
+    phidot: float
+    jdqd: float
 
+
+def _evaluate(P, q, qd, mode):
+    """Frames, bodies, ``H`` and ``J_v`` at ``q`` (one position evaluation), the surface's
+    position terms, the shared factor, ``N(q, q̇)`` and, in contact, the velocity terms."""
+    n = q.shape[0]
+    W = chain.chain_work(n)
+    H = np.empty((n, n))
+    chain.position_into(P.robot, q, W, H)
+    normal, hess, J_phi = np.empty(3), np.empty((3, 3)), np.empty(n)
+    phi = contact.surface_position_into(P.surface, W.tip, W.Jv, normal, hess, J_phi, n)
+    M, g = np.empty((n, n)), np.empty(n)
+    inertia = contact.constraint_inertia_into(H, J_phi, M, g, n)
+    h = np.empty(n)
+    chain.newton_euler_into(P.robot, W, qd, W.zero, True, h)
+    phidot = jdqd = 0.0
+    if mode == rigid.IN_CONTACT:
+        phidot, jdqd = contact.surface_velocity(W.origins, W.axes, W.tip, W.Jv, normal, hess,
+                                                J_phi, qd, n)
+    return _Evaluation(phi, J_phi, M, g, inertia, h, phidot, jdqd)
+
+
+def _accelerations(P, q, qd, tau, mode):
+    """``(q̈, λ)`` of eq. (1) at ``(q, q̇)`` with ``τ`` (already saturated): the multiplier of
+    :func:`contact.constrained_acceleration` in contact, ``H⁻¹(τ − N)`` and 0 in free motion."""
+    E = _evaluate(P, q, qd, mode)
+    n = q.shape[0]
+    qdd = np.empty(n)
+    if mode == rigid.IN_CONTACT:
+        lam = contact.constrained_acceleration(E.M, E.g, E.inertia, E.h, tau, E.J_phi, E.jdqd,
+                                               E.phi, E.phidot, P.alpha, P.beta, qdd, n)
+        return qdd, lam
+    qdd[:] = tau - E.h
+    ldl_solve_inplace(E.M, qdd, n)
+    return qdd, 0.0
+
+
+def _project(P, q, qd):
+    """Mass-weighted projection onto ``φ(q) = 0`` (at most three Newton steps along
+    ``H⁻¹J_φᵀ``) and the inelastic impact map onto ``J_φ q̇ = 0``."""
+    E = _evaluate(P, q, qd, rigid.FREE_MOTION)
+    for _ in range(3):
+        q_new = q - E.g * (E.phi / E.inertia)
+        if np.array_equal(q_new, q) and not (q_new == 0.0).any():
+            break  # a step below round-off
+        q = q_new
+        E = _evaluate(P, q, qd, rigid.FREE_MOTION)
+        if abs(E.phi) < rigid.PROJECTION_TOL:
+            break
+    return q, contact.impact_map(chain.mass_matrix(P.robot, q), E.J_phi, qd)
+
+
+def _reference_advance(P, state, tau):
+    """One control sample written as a plain composition of the public kernels: RK4 with the
+    torque held, separation check, projection, re-contact with impact.
+
+    ``state`` is ``(q, q̇, mode)``; returns ``(state, λ, separated)`` with λ at the end of
+    the sample (0 in free motion), or, on a separation with STOP, the unchanged state and
+    the negative multiplier.
+    """
+    n = tau.shape[0]
+    held = np.empty(n)
+    rigid.saturate_into(tau, P.torque_limit, held, n)
+    tau = held
     separated = False
-    for _ in range(substeps):
+    dt = P.dt
+    for _ in range(P.substeps):
         q, qd, c = state
-        if c == rigid.IN_CONTACT and rigid.accelerations(P, q, qd, tau, c)[1] < 0.0:
+        a1, lam = _accelerations(P, q, qd, tau, c)
+        if c == rigid.IN_CONTACT and lam < 0.0:
             separated = True
             if P.on_separation == rigid.STOP:
-                return state, rigid.accelerations(P, q, qd, tau, c)[1], separated
+                return state, lam, separated
             c = rigid.FREE_MOTION
-        dt = P.dt
-        a1, _ = rigid.accelerations(P, q, qd, tau, c)
+            a1, _ = _accelerations(P, q, qd, tau, c)
         q2, v2 = q + 0.5 * dt * qd, qd + 0.5 * dt * a1
-        a2, _ = rigid.accelerations(P, q2, v2, tau, c)
+        a2, _ = _accelerations(P, q2, v2, tau, c)
         q3, v3 = q + 0.5 * dt * v2, qd + 0.5 * dt * a2
-        a3, _ = rigid.accelerations(P, q3, v3, tau, c)
+        a3, _ = _accelerations(P, q3, v3, tau, c)
         q4, v4 = q + dt * v3, qd + dt * a3
-        a4, _ = rigid.accelerations(P, q4, v4, tau, c)
+        a4, _ = _accelerations(P, q4, v4, tau, c)
         q = q + dt / 6.0 * (qd + 2.0 * v2 + 2.0 * v3 + v4)
         qd = qd + dt / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
         if c == rigid.IN_CONTACT:
             if P.project:
-                q, qd = project(q, qd)
-        elif contact.surface_terms(P.robot, P.surface, q, qd)[0] <= 0.0:
-            q, qd = project(q, qd)
+                q, qd = _project(P, q, qd)
+        elif _evaluate(P, q, qd, c).phi <= 0.0:
+            q, qd = _project(P, q, qd)
             c = rigid.IN_CONTACT
-        state = rigid.PlantState(q, qd, c)
-    lam = rigid.accelerations(P, state.q, state.qd, tau, state.contact)[1]
+        state = (q, qd, c)
+    lam = _accelerations(P, *state[:2], tau, state[2])[1]
     return state, lam, separated
 
 
@@ -309,58 +378,106 @@ def _on_circle():
     return robot, surface, robot.inverse_kinematics(x, hint)
 
 
+def _assert_same_data(a, b):
+    for name, x, y in zip(rigid.Data._fields, a, b, strict=True):
+        if name == "chain":
+            for sub, u, v in zip(chain.ChainWork._fields, x, y, strict=True):
+                np.testing.assert_array_equal(u, v, err_msg=f"chain.{sub}")
+        else:
+            np.testing.assert_array_equal(x, y, err_msg=name)
+
+
 @pytest.mark.parametrize(("on_separation", "project", "substeps"), [
     (rigid.STOP, True, 1), (rigid.FREE, True, 3), (rigid.STOP, False, 2)])
-def test_sample_step_into_equals_the_plain_composition(on_separation, project, substeps):
+def test_advance_equals_the_plain_composition(on_separation, project, substeps):
     robot, surface, q0 = _on_circle()
-    P = rigid.RigidPlantParams(robot.params, surface.params, 1e-3, 20.0, 20.0, project,
-                               on_separation, np.full(3, 40.0))
+    P = rigid.Model(robot.params, surface.params, 1e-3, substeps, 20.0, 20.0, project,
+                    on_separation, np.full(3, 40.0))
     gravity = chain.gravity_torque(robot.params, q0)
     _, _, J_phi, _, _ = contact.surface_terms(robot.params, surface.params, q0, np.zeros(3))
-    state = rigid.PlantState(q0, np.zeros(3), rigid.IN_CONTACT)
-    W = rigid.plant_work(3)
-    rigid.load_into(P, W, state, gravity)
-    contact_mode = state.contact
+    D = rigid.init(P, q0, np.zeros(3), rigid.IN_CONTACT, gravity)
+    # the start's evaluation (uncompiled, in rigid.init) is that of the kernels
+    qdd, lam = rigid.accelerations(P, D)
+    ref_qdd, ref_lam = _accelerations(P, q0, np.zeros(3), D.tau, rigid.IN_CONTACT)
+    np.testing.assert_array_equal(qdd, ref_qdd)
+    assert lam == ref_lam == D.lam[0]
+    truth = allocate_truth(3)
+    state = (q0, np.zeros(3), rigid.IN_CONTACT)
     modes = []
     for k in range(60):
         # push, then pull off the surface (separation), then push back (re-contact)
         force = 5.0 if k < 20 else (-5.0 if k < 26 else 10.0)
         tau = gravity - J_phi * force + 0.3 * np.sin(0.3 * k)
-        ref_state, ref_lam, ref_sep = _reference_sample_step(P, state, tau, substeps)
-        rigid.saturate_into(tau, P.torque_limit, W.tau, 3)
-        contact_mode, lam, sep = rigid.sample_step_into(P, W, contact_mode, substeps, True)
-        np.testing.assert_array_equal(W.q, ref_state.q)
-        np.testing.assert_array_equal(W.qd, ref_state.qd)
-        assert (contact_mode, lam, sep) == (ref_state.contact, ref_lam, ref_sep)
-        # the public wrapper is the same kernel
-        pub_state, pub_lam, _ = rigid.sample_step(P, state, tau, substeps)
-        np.testing.assert_array_equal(pub_state.q, ref_state.q)
-        assert pub_lam == ref_lam
-        modes.append(contact_mode)
-        if sep and on_separation == rigid.STOP:
+        ref_state, ref_lam, ref_sep = _reference_advance(P, state, tau)
+        # the pure twin through the plant dispatch: the same kernel, its inputs untouched
+        before = functional.copy_tree(D)
+        pub_status, (pub_D, _, _) = functional.pure(sim.advance)(P, D, tau, truth)
+        _assert_same_data(D, before)
+        status = rigid.advance(P, D, tau, truth)
+        stopped = ref_sep and on_separation == rigid.STOP
+        assert status == pub_status == (Status.LOST_CONTACT if stopped else Status.OK)
+        np.testing.assert_array_equal(D.q, ref_state[0])
+        np.testing.assert_array_equal(D.qd, ref_state[1])
+        assert D.contact[0] == ref_state[2]
+        # λ at the end of the sample; on a STOP, the multiplier of the held torque at the
+        # state left as it was
+        lam = rigid.accelerations(P, D)[1] if stopped else D.lam[0]
+        assert lam == ref_lam
+        _assert_same_data(pub_D, D)
+        modes.append(int(D.contact[0]))
+        if stopped:
             break
         state = ref_state
-    assert sep or on_separation == rigid.FREE  # the pull separated the tool
+    assert ref_sep or on_separation == rigid.FREE  # the pull separated the tool
     if on_separation == rigid.FREE:  # ... which flew free and came back (impact map)
         assert rigid.FREE_MOTION in modes and modes[-1] == rigid.IN_CONTACT
 
 
-def test_plant_step_and_projection_wrappers():
+def test_one_substep_and_settle_into():
     robot, surface, q0 = _on_circle()
-    P = rigid.RigidPlantParams(robot.params, surface.params, 1e-3, 20.0, 20.0, True, rigid.FREE,
-                               np.full(3, np.inf))
+    P = rigid.Model(robot.params, surface.params, 1e-3, 1, 20.0, 20.0, True, rigid.FREE,
+                    np.full(3, np.inf))
     qd = np.array([0.2, -0.1, 0.3])
     for c in (rigid.IN_CONTACT, rigid.FREE_MOTION):
         tau = RNG.normal(size=3)
-        new = rigid.plant_step(P, rigid.PlantState(q0, qd, c), tau)
-        ref, _, _ = _reference_sample_step(
-            P._replace(on_separation=rigid.FREE), rigid.PlantState(q0, qd, c), tau, 1)
-        if c == rigid.FREE_MOTION or ref.contact == rigid.IN_CONTACT:
-            np.testing.assert_array_equal(new.q, ref.q)
-    q, v = rigid.project_onto_constraint(P, q0 + 1e-4, qd)
-    assert abs(surface.value(chain.tip_position(robot.params, q))) < 1e-14
-    _, _, J_phi, _, _ = contact.surface_terms(robot.params, surface.params, q, v)
-    assert J_phi @ v == pytest.approx(0.0, abs=1e-12)
+        D = rigid.init(P, q0, qd, c)
+        assert rigid.advance(P, D, tau, allocate_truth(3)) == Status.OK
+        ref, ref_lam, _ = _reference_advance(P, (q0, qd, c), tau)
+        np.testing.assert_array_equal(D.q, ref[0])
+        np.testing.assert_array_equal(D.qd, ref[1])
+        assert D.contact[0] == ref[2] and D.lam[0] == ref_lam
+    # the end of a substep in contact: back onto φ = 0 and J_φ q̇ = 0
+    D = rigid.init(P, q0 + 1e-4, qd, rigid.IN_CONTACT)
+    assert rigid.settle_into(P, D, rigid.IN_CONTACT, True) == rigid.IN_CONTACT
+    assert abs(surface.value(chain.tip_position(robot.params, D.q))) < 1e-14
+    _, _, J_phi, _, _ = contact.surface_terms(robot.params, surface.params, D.q, D.qd)
+    assert J_phi @ D.qd == pytest.approx(0.0, abs=1e-12)
+    ref_q, ref_qd = _project(P, q0 + 1e-4, qd)
+    np.testing.assert_array_equal(D.q, ref_q)
+    np.testing.assert_array_equal(D.qd, ref_qd)
+    assert D.phi[0] == _evaluate(P, D.q, D.qd, rigid.IN_CONTACT).phi
+    # the start of a run (project False) keeps the state as given
+    D = rigid.init(P, q0 + 1e-4, qd, rigid.IN_CONTACT)
+    assert rigid.settle_into(P, D, rigid.IN_CONTACT, False) == rigid.IN_CONTACT
+    np.testing.assert_array_equal(D.q, q0 + 1e-4)
+    np.testing.assert_array_equal(D.qd, qd)
+    # free motion: above the surface it stays free, at or below it re-contacts (impact)
+    _, _, J_phi, _, _ = contact.surface_terms(robot.params, surface.params, q0, qd)
+    along = 1e-4 * J_phi / np.linalg.norm(J_phi)  # φ grows along J_φᵀ
+    above = rigid.init(P, q0 + along, qd, rigid.FREE_MOTION)
+    assert rigid.settle_into(P, above, rigid.FREE_MOTION, True) == rigid.FREE_MOTION
+    np.testing.assert_array_equal(above.q, q0 + along)
+    assert above.phi[0] > 0 and above.lam[0] == 0.0 and above.contact[0] == rigid.FREE_MOTION
+    below = rigid.init(P, q0 - along, qd, rigid.FREE_MOTION)
+    assert rigid.settle_into(P, below, rigid.FREE_MOTION, True) == rigid.IN_CONTACT
+    assert below.contact[0] == rigid.IN_CONTACT
+    assert abs(surface.value(chain.tip_position(robot.params, below.q))) < 1e-14
+    _, _, J_phi, phidot, _ = contact.surface_terms(robot.params, surface.params, below.q,
+                                                   below.qd)
+    assert phidot == pytest.approx(0.0, abs=1e-12)
+    ref_q, ref_qd = _project(P, q0 - along, qd)
+    np.testing.assert_array_equal(below.q, ref_q)
+    np.testing.assert_array_equal(below.qd, ref_qd)
 
 
 # --- sensor and controller ------------------------------------------------------------------
@@ -419,6 +536,15 @@ def test_controller_step_into_equals_the_plain_composition(overrides):
         np.testing.assert_array_equal(got.x, est.x)
 
 
+def _pure_controller_step(P, state, t, y):
+    """One controller step by the pure twin of :func:`controller_step_into` on buffers
+    holding ``state``; returns ``(state, tau, estimates)``."""
+    n = state.tau.shape[0]
+    _, (_, B, _, _) = functional.pure(ctl.controller_step_into)(
+        P, ctl.controller_work(n, state.xhat.shape[0] - 2), ctl.controller_buffers(state), t, y)
+    return ctl.state_of(B), B.tau.copy(), ctl.estimates_of(B)
+
+
 def test_realtime_controller_state_estimates_and_input_check():
     built = build(load_scenario("paper-simulation"))
     ctrl = palpate.Controller.from_params(built.controller, built.controller_state)
@@ -427,7 +553,7 @@ def test_realtime_controller_state_estimates_and_input_check():
     for k in range(5):
         y = built.q0 + 1e-4 * k
         tau = ctrl.step(k * 1e-3, list(y))  # any sequence is accepted
-        state, ref_tau, est = ctl.controller_step(built.controller, state, k * 1e-3, y)
+        state, ref_tau, est = _pure_controller_step(built.controller, state, k * 1e-3, y)
         np.testing.assert_array_equal(tau, ref_tau)
     for a, b in zip(ctrl.state, state, strict=True):
         np.testing.assert_array_equal(a, b)
@@ -439,83 +565,126 @@ def test_realtime_controller_state_estimates_and_input_check():
     # the state can be set (e.g. to restart from a saved one)
     ctrl.state = built.controller_state
     np.testing.assert_array_equal(ctrl.step(0.0, built.q0),
-                                  ctl.controller_step(built.controller, built.controller_state,
-                                                      0.0, built.q0)[1])
+                                  _pure_controller_step(built.controller, built.controller_state,
+                                                        0.0, built.q0)[1])
     with pytest.raises(InputError, match="shape"):
         ctrl.step(0.0, np.zeros(2))
 
 
 # --- the closed loop ------------------------------------------------------------------------
+def _plain_loop(built):
+    """The closed loop as a plain Python composition of the public pieces: the ground truth
+    computed from its definitions, the sensor's ``sense``, the pure controller step, the
+    pure plant sample. Returns the log, the plant data and the controller buffers at the end.
+    """
+    model, data = rigid.make(built)
+    R, n, K = model.robot, built.robot.n, built.n_samples
+    P = built.controller
+    log = loop.allocate_log(K, n)
+    ss = built.sensor_state
+    W = ctl.controller_work(n, built.controller_state.xhat.shape[0] - 2)
+    B = ctl.controller_buffers(built.controller_state)
+    controller_step = functional.pure(ctl.controller_step_into)
+    advance = functional.pure(rigid.advance)
+    for k in range(K):
+        t = k * P.T
+        # the truth at t_k: λ(t_k⁻) is the multiplier with the previous command held
+        phi, normal3, _, _, _ = contact.surface_terms(R, model.surface, data.q, data.qd)
+        lam = rigid.accelerations(model, data)[1]
+        truth = Truth(data.q.copy(), data.qd.copy(), np.array([lam]), np.array([phi]),
+                      np.array([normal3[c] if c < 3 else 0.0 for c in R.task_rows]),
+                      chain.forward_kinematics(R, data.q))
+        ss, y = sensor.sense(built.sensor, ss, truth.q, built.noise[k])
+        _, (W, B, _, _) = controller_step(P, W, B, t, y)
+        status, (data, _, _) = advance(model, data, B.tau, truth)
+        assert status == Status.OK
+        loop.record(log, k, t, truth, y, B, n)
+    return log, data, B
+
+
 @pytest.mark.parametrize("overrides", [
     ["task.duration=0.08"],
     ["task.duration=0.06", "sensor.noise_std=1e-6", "seed=3", "plant.substeps=2",
      "sensor.delay=1", "sensor.resolution=1e-6", "model_error.scale=0.05"]])
-def test_rollout_equals_the_plain_loop(overrides):
+def test_the_compiled_loop_equals_the_plain_loop(overrides):
     built = build(load_scenario("paper-simulation", overrides))
-    K = built.n_samples
-    log = loop.allocate_log(K, 3)
-    status, k, plant_state, ctrl_state = loop.rollout(
-        built.plant, built.sensor, built.controller, built.plant_state, built.sensor_state,
-        built.controller_state, built.noise, built.substeps, built.robot.velocity_limits, 0.5,
-        log)
-    assert (status, k) == (loop.OK, K)
-    ref = loop.allocate_log(K, 3)
-    ps, ss, cs = built.plant_state, built.sensor_state, built.controller_state
-    lam = rigid.contact_force(built.plant, ps, cs.tau)
-    for j in range(K):
-        t = j * built.controller.T
-        ss, y = sensor.sense(built.sensor, ss, ps.q, built.noise[j])
-        cs, tau, est = ctl.controller_step(built.controller, cs, t, y)
-        phi, normal3, _, _, _ = contact.surface_terms(built.plant.robot, built.plant.surface,
-                                                      ps.q, ps.qd)
-        loop.record(ref, j, t, ps.q, ps.qd, y, tau, lam, phi,
-                    loop.task_normal(built.plant.robot, normal3), est, cs.xhat[1],
-                    chain.forward_kinematics(built.plant.robot, ps.q), 3)
-        ps, lam, _ = rigid.sample_step(built.plant, ps, tau, built.substeps)
-    for name, a, b in zip(loop.Log._fields, log, ref, strict=True):
+    K, n = built.n_samples, built.robot.n
+    assert built.plant.substeps == built.substeps
+    ref, ref_data, ref_B = _plain_loop(built)
+    status, log = loop.simulate(built, "rigid")
+    assert (status, len(log.t)) == (Status.OK, K)
+    py_status, py_log = loop.simulate(built, "rigid", loop.run_samples.py_func)
+    assert (py_status, len(py_log.t)) == (Status.OK, K)
+    for name, a, b, c in zip(loop.Log._fields, log, ref, py_log, strict=True):
         np.testing.assert_array_equal(a, b, err_msg=name)
-    np.testing.assert_array_equal(plant_state.q, ps.q)
-    np.testing.assert_array_equal(ctrl_state.xhat, cs.xhat)
+        np.testing.assert_array_equal(c, b, err_msg=f"py_func {name}")
+    # the states the loop ends with (run_samples itself, as simulate calls it)
+    model, data = rigid.make(built)
+    B = ctl.controller_buffers(built.controller_state)
+    direct = loop.allocate_log(K, n)
+    out = loop.run_samples(loop.loop_params(built), model, data, allocate_truth(n), built.sensor,
+                           built.sensor_state.held.copy(), built.noise, built.controller,
+                           ctl.controller_work(n, built.controller_state.xhat.shape[0] - 2), B,
+                           np.empty(n), direct)
+    assert out == (Status.OK, K)
+    np.testing.assert_array_equal(direct.q, ref.q)
+    np.testing.assert_array_equal(data.q, ref_data.q)
+    np.testing.assert_array_equal(data.qd, ref_data.qd)
+    for name, a, b in zip(ctl.ControllerBuffers._fields, B, ref_B, strict=True):
+        np.testing.assert_array_equal(a, b, err_msg=name)
 
 
 _ALLOCATIONS = """
-import gc
 import numpy as np
 from numba.core.runtime import rtsys
 from palpate import loop
+from palpate.control import controller as ctl
 from palpate.scenarios import load_scenario
 from palpate.scenarios.build import build
+from palpate.sim import rigid
+from palpate.sim.truth import allocate_truth
+from palpate.status import Status
 
 
 def allocations(duration):
     built = build(load_scenario("paper-simulation", [f"task.duration={duration}"]))
-    log = loop.allocate_log(built.n_samples, 3)
+    n, state = built.robot.n, built.controller_state
+    model, data = rigid.make(built)
+    log = loop.allocate_log(built.n_samples, n)
+    args = (loop.loop_params(built), model, data, allocate_truth(n), built.sensor,
+            built.sensor_state.held.copy(), built.noise, built.controller,
+            ctl.controller_work(n, state.xhat.shape[0] - 2), ctl.controller_buffers(state),
+            np.empty(n), log)
     before = rtsys.get_allocation_stats()
-    out = loop.rollout(built.plant, built.sensor, built.controller, built.plant_state,
-                       built.sensor_state, built.controller_state, built.noise,
-                       built.substeps, built.robot.velocity_limits, 0.5, log)
-    assert out[:2] == (loop.OK, built.n_samples), out[:2]
-    during = rtsys.get_allocation_stats()
-    del out
-    gc.collect()
+    out = loop.run_samples(*args)
     after = rtsys.get_allocation_stats()
-    return (during.alloc - before.alloc, after.alloc - before.alloc,
-            after.free - before.free, float(log.q[-1, 0]))
+    assert out == (Status.OK, built.n_samples), out
+    assert np.isfinite(log.q[-1, 0])
+    # the whole run as palpate run does it (its set-up is Python)
+    start = rtsys.get_allocation_stats()
+    status, whole = loop.simulate(built, "rigid")
+    end = rtsys.get_allocation_stats()
+    assert status == Status.OK and len(whole.t) == built.n_samples
+    np.testing.assert_array_equal(whole.q, log.q)
+    loop_counts = tuple(a - b for a, b in zip(after, before))
+    run_counts = tuple(a - b for a, b in zip(end, start))
+    return loop_counts, run_counts
 
 
 allocations(0.01)  # compile
 short, long = allocations(0.02), allocations(0.2)
 print(short, long)
-assert short[0] == long[0] > 0, "allocations grow with the number of samples"
-assert long[1] == long[2], "the rollout leaks NRT allocations"
-assert np.isfinite(long[3])
+assert short[0] == long[0] == (0, 0, 0, 0), "the compiled loop allocates"
+assert short[1] == long[1], "loop.simulate allocates per sample"
+assert long[1][0] == long[1][1] and long[1][2] == long[1][3], "loop.simulate leaks"
 """
 
 
-def test_rollout_allocates_once_and_frees_everything():
-    """The sample loop runs without numba's reference counting (``_nrt=False``): it must
-    allocate nothing per sample, and every workspace the rollout allocates must be freed
-    once its results are dropped (a missing count would leak or free too early)."""
+def test_the_compiled_loop_allocates_nothing():
+    """The closed loop runs without numba's reference counting (``_nrt=False``): it must
+    allocate nothing at all (identical NRT allocation and free counts before and after,
+    whatever the number of samples), and a whole run must allocate as much for 20 as for
+    200 samples and free all of it."""
     env = dict(os.environ, NUMBA_NRT_STATS="1")
     proc = subprocess.run([sys.executable, "-c", _ALLOCATIONS], env=env, capture_output=True,
                           text=True, timeout=900)
