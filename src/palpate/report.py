@@ -4,15 +4,23 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 
 import palpate
 from palpate.atomic import atomic_output
 from palpate.metrics import angle_between_deg
+
+
+def _pyplot():
+    """matplotlib's pyplot on the file backend, imported only when a figure is drawn (it
+    is a third of the start-up of a run without figures)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
 
 UNITS = {"x": "m", "y": "m", "z": "m", "rx": "rad", "ry": "rad", "rz": "rad"}
 
@@ -63,7 +71,7 @@ def write_netcdf_atomic(result, path: Path) -> None:
 def _save(fig, path: Path) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _pyplot().close(fig)
     return path
 
 
@@ -73,6 +81,8 @@ def _position_rows(result):
 
 def plot_path(result, out: Path) -> Path:
     """Fig. 3 / 9: path in the plane of the first two position coordinates."""
+    plt = _pyplot()
+    plt = _pyplot()
     log = result.log
     names = result.built.robot.task_names
     i, j = _position_rows(result)[:2]
@@ -89,6 +99,7 @@ def plot_path(result, out: Path) -> Path:
 
 def plot_tracking(result, out: Path) -> tuple[Path, Path]:
     """Fig. 4-5 / 10-11: task coordinates against their references, and the errors."""
+    plt = _pyplot()
     log = result.log
     names = result.built.robot.task_names
     n = len(names)
@@ -112,6 +123,7 @@ def plot_tracking(result, out: Path) -> tuple[Path, Path]:
 
 def plot_force(result, out: Path) -> Path:
     """Fig. 6 / 12: desired, real and estimated force; tracking and estimation errors."""
+    plt = _pyplot()
     log = result.log
     fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
     axes[0].plot(log.t, log.lam, "-", label="real λ")
@@ -130,6 +142,7 @@ def plot_force(result, out: Path) -> Path:
 
 def plot_normal(result, out: Path) -> tuple[Path, Path]:
     """Fig. 7 / 13: components of J_φx, real against estimated; and the angle error."""
+    plt = _pyplot()
     log = result.log
     names = result.built.robot.task_names
     n = len(names)
@@ -151,6 +164,7 @@ def plot_normal(result, out: Path) -> tuple[Path, Path]:
 
 def plot_normal_snapshots(result, out: Path, count: int = 6) -> Path:
     """Fig. 14: the estimated unit normal drawn at several times against the true one."""
+    plt = _pyplot()
     log = result.log
     rows = _position_rows(result)
     fig = plt.figure(figsize=(5, 5))

@@ -56,7 +56,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from palpate._jit import allocating, fused, inplace
+from palpate._jit import fused, inplace
 from palpate.small import copy_vector, dot, matmul, matvec, solve_inplace
 
 POSITION_ROWS = (0, 1, 2)
@@ -117,7 +117,6 @@ def chain_work(n):
                      np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n))
 
 
-@allocating
 def _cross(a, b):
     out = np.empty(3)
     out[0] = a[1] * b[2] - a[2] * b[1]
@@ -224,7 +223,6 @@ def _bodies(P, W):
                                      r00, r10, r20, r01, r11, r21, r02, r12, r22)
 
 
-@allocating
 def link_frames(P, q):
     """World placement of every joint frame and of the tool point.
 
@@ -242,7 +240,6 @@ def link_frames(P, q):
     return W.origins, W.axes, W.rots, W.tip, matmul(W.rots[n - 1], P.tip_rot)
 
 
-@allocating
 def _com_world(P, origins, rots):
     n = origins.shape[0]
     c = np.empty((n, 3))
@@ -266,7 +263,6 @@ def _point_jacobian_into(origins, axes, p0, p1, p2, last, Jv, n):
         Jv[2, j] = c2
 
 
-@allocating
 def point_jacobian(origins, axes, point, last):
     """Linear velocity Jacobian (3, n) of a point attached to link ``last``."""
     Jv = np.zeros((3, origins.shape[0]))
@@ -346,7 +342,6 @@ def mass_matrix(P, q):
     return H
 
 
-@allocating
 def mass_matrix_derivatives(P, q):
     """Analytic partial derivatives ``dH[k] = ∂H/∂q_k`` (n, n, n).
 
@@ -389,7 +384,6 @@ def mass_matrix_derivatives(P, q):
     return dH
 
 
-@allocating
 def coriolis_from_derivatives(dH, qd):
     """Christoffel-form ``C(q, q̇)`` from ``∂H/∂q`` (Property 2.2 holds by construction).
 
@@ -406,7 +400,6 @@ def coriolis_from_derivatives(dH, qd):
     return C
 
 
-@allocating
 def coriolis_matrix(P, q, qd):
     """Coriolis/centripetal matrix ``C(q, q̇)`` in Christoffel form."""
     return coriolis_from_derivatives(mass_matrix_derivatives(P, q), qd)
@@ -603,7 +596,6 @@ def _acceleration_bias(origins, axes, p0, p1, p2, v0, v1, v2, qd, n):
     return acc0, acc1, acc2
 
 
-@allocating
 def tip_velocity(P, W, qd):
     """The tool point velocity ``ṗ = J_v q̇`` (three components) from ``W.Jv``."""
     Jv = W.Jv
@@ -615,7 +607,6 @@ def tip_velocity(P, W, qd):
     return v0, v1, v2
 
 
-@allocating
 def tip_acceleration_bias(P, W, v0, v1, v2, qd):
     """``J̇_v q̇`` of the tool point (three components), its velocity ``v`` given."""
     tip = W.tip
@@ -623,7 +614,6 @@ def tip_acceleration_bias(P, W, v0, v1, v2, qd):
                               len(P.joint_ids))
 
 
-@allocating
 def point_acceleration_bias(origins, axes, point, qd):
     """World acceleration (3,) of a point of the last link at ``q̈ = 0`` (``J̇_v q̇``).
 
