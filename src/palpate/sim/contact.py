@@ -14,20 +14,20 @@ from __future__ import annotations
 
 import numpy as np
 
-from palpate._jit import inplace
+from palpate._jit import fused, inplace
 from palpate.robots import chain
 from palpate.small import copy_vector, dot, ldl_factor_into, ldl_solve_inplace
 from palpate.surfaces import surface_eval_into
 
 
-@inplace
+@fused
 def constraint_jacobian_into(Jv, normal, J_phi, n):
     """``J_φ = nᵀ J_v`` (eq. (4) with ``‖J_φx‖ = 1``) into ``J_phi``."""
     for j in range(n):
         J_phi[j] = Jv[0, j] * normal[0] + Jv[1, j] * normal[1] + Jv[2, j] * normal[2]
 
 
-@inplace
+@fused
 def surface_position_into(S, tip, Jv, normal, hess, J_phi, n):
     """Position-level constraint terms at the tool point ``tip`` with its Jacobian ``Jv``.
 
@@ -39,7 +39,7 @@ def surface_position_into(S, tip, Jv, normal, hess, J_phi, n):
     return phi
 
 
-@inplace
+@fused
 def surface_velocity(origins, axes, tip, Jv, normal, hess, J_phi, qd, n):
     """Velocity-level constraint terms ``(φ̇, J̇_φ q̇)`` with the position terms given
     (the frames ``origins``, ``axes``, the tool point and its Jacobian ``Jv``).
@@ -86,7 +86,7 @@ def surface_terms(R, S, q, qd):
     return phi, normal, J_phi, phidot, jdqd
 
 
-@inplace
+@fused
 def constraint_inertia_into(H, J_phi, L, g, n):
     """The τ-independent part of (63) at one configuration: ``L`` receives the LDLᵀ factor
     of ``H``, ``g`` receives ``H⁻¹ J_φᵀ``; returns ``J_φ H⁻¹ J_φᵀ``.
@@ -100,7 +100,7 @@ def constraint_inertia_into(H, J_phi, L, g, n):
     return dot(J_phi, g, n)
 
 
-@inplace
+@fused
 def constrained_acceleration(L, g, inertia, h, tau, J_phi, Jdot_phi_qd, phi, phidot, alpha,
                              beta, qdd, n):
     """``q̈`` of eq. (1) into ``qdd`` and λ of eq. (63), from the terms of
@@ -137,7 +137,7 @@ def contact_solve(H, h, tau, J_phi, Jdot_phi_qd, phi, phidot, alpha, beta):
     return qdd, lam
 
 
-@inplace
+@fused
 def impact_from(g, inertia, J_phi, qd, out, n):
     """:func:`impact_map` from ``g = H⁻¹J_φᵀ`` and ``inertia = J_φ g`` (``out`` may be ``qd``)."""
     scale = dot(J_phi, qd, n) / inertia
