@@ -31,8 +31,9 @@ NUMBA_ENV = ("NUMBA_CACHE_DIR", "NUMBA_CACHE_LOCATOR_CLASSES", "NUMBA_DISABLE_JI
 RUN_KERNEL = """
 import json, numpy as np, palpate
 from palpate.control import estimators as e
-out = e.normal_step(np.array([0.0, 0.0, 1.0]), np.array([0.1, 0.0, 0.0]), 0.01)
-s = e.normal_step.stats
+out = np.empty(3)
+e.normal_step_into(np.array([0.0, 0.0, 1.0]), np.array([0.1, 0.0, 0.0]), 0.01, out, 3)
+s = e.normal_step_into.stats
 print(json.dumps({"package": palpate.__file__, "path": s.cache_path, "out": out.tolist(),
                   "hits": sum(s.cache_hits.values()), "misses": sum(s.cache_misses.values())}))
 """
@@ -102,7 +103,7 @@ def test_the_locator_declines_functions_outside_the_package():
         return x
 
     assert _jit_cache.PalpateLocator.from_function(not_palpate, __file__) is None
-    kernel = estimators.normal_step
+    kernel = estimators.normal_step_into
     locator = _jit_cache.PalpateLocator.from_function(kernel.py_func,
                                                       kernel.py_func.__code__.co_filename)
     assert isinstance(locator, _jit_cache.PalpateLocator)
@@ -172,13 +173,13 @@ def test_stamp_is_keyed_by_the_contents_of_the_closure(tmp_path, monkeypatch):
 def test_a_callee_edit_recompiles_the_caller_and_an_unrelated_edit_does_not(tmp_path):
     copy = _copy_package(tmp_path)
     xdg = tmp_path / "xdg"
-    unit = [0.001, 0.0, 0.9999995]  # normal_step's result, renormalized by small.dot
+    unit = [0.001, 0.0, 0.9999995]  # normal_step_into's result, renormalized by small.dot
 
     def run(expected: list[float] = unit) -> tuple[int, int]:
         out = _python(RUN_KERNEL, pythonpath=copy.parent, XDG_CACHE_HOME=str(xdg))
         assert Path(out["package"]).resolve().parent == copy.resolve()
         assert Path(out["path"]).parent == xdg / "palpate" / "numba"
-        assert list(Path(out["path"]).glob("estimators.normal_step-*.nbi"))
+        assert list(Path(out["path"]).glob("estimators.normal_step_into-*.nbi"))
         assert out["out"] == pytest.approx(expected, abs=1e-7)
         return out["hits"], out["misses"]
 
@@ -186,9 +187,9 @@ def test_a_callee_edit_recompiles_the_caller_and_an_unrelated_edit_does_not(tmp_
     assert run() == (1, 0)  # loaded from the cache
 
     small = copy / "small.py"
-    _append(small, "\n# edited\n")  # small.dot is linked into normal_step
+    _append(small, "\n# edited\n")  # small.dot is linked into normal_step_into
     assert run() == (0, 1)
-    # what numba alone would get wrong: its stamp is normal_step's own file, so it would
+    # what numba alone would get wrong: its stamp is normal_step_into's own file, so it would
     # load the old machine code with the old dot
     source = small.read_text()
     assert source.count("        s += a[i] * b[i]\n    return s\n") == 1

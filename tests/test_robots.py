@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import types
 from pathlib import Path
 
 import mujoco
@@ -213,17 +214,54 @@ def test_exported_urdf_limits(model: RobotModel) -> None:
 
 
 # --- free-motion energy ----------------------------------------------------------------
+class _CompiledGlobals(dict):
+    """Globals in which palpate's plain-Python functions are their compiled twins."""
+
+    def __getitem__(self, key):
+        value = super().__getitem__(key)
+        if isinstance(value, types.FunctionType) and value.__module__.startswith("palpate."):
+            return compiled(value)
+        return value
+
+
+@functools.cache
+def compiled(func: types.FunctionType):
+    """``njit`` of one of palpate's plain-Python helpers (``chain.mass_matrix``, ...), with
+    the plain-Python palpate functions it calls compiled too (its compiled kernels as they
+    are): the same arithmetic, fast enough for 10⁵ RK4 stages."""
+    return njit(cache=False)(types.FunctionType(func.__code__, _CompiledGlobals(func.__globals__),
+                                                func.__name__, func.__defaults__,
+                                                func.__closure__))
+
+
+_coriolis_matrix = compiled(chain.coriolis_matrix)
+_gravity_torque = compiled(chain.gravity_torque)
+_mass_matrix = compiled(chain.mass_matrix)
+_potential_energy = compiled(chain.potential_energy)
+
+
+def test_compiled_twins_are_the_helpers() -> None:
+    model = load("geomagic-touch")
+    q, qd = model.home + 0.1, np.array([0.3, -0.2, 0.5])
+    np.testing.assert_array_equal(_coriolis_matrix(model.params, q, qd),
+                                  chain.coriolis_matrix(model.params, q, qd))
+    np.testing.assert_array_equal(_gravity_torque(model.params, q),
+                                  chain.gravity_torque(model.params, q))
+    np.testing.assert_array_equal(_mass_matrix(model.params, q), chain.mass_matrix(model.params, q))
+    assert _potential_energy(model.params, q) == chain.potential_energy(model.params, q)
+
+
 @njit(cache=False)
 def _acceleration(P: ChainParams, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
     """``q̈`` of ``H q̈ = −C q̇ − D q̇ − g`` (τ = 0), with the Christoffel ``C``."""
-    rhs = -(chain.coriolis_matrix(P, q, qd) @ qd + P.damping * qd + chain.gravity_torque(P, q))
-    return np.linalg.solve(chain.mass_matrix(P, q), rhs)
+    rhs = -(_coriolis_matrix(P, q, qd) @ qd + P.damping * qd + _gravity_torque(P, q))
+    return np.linalg.solve(_mass_matrix(P, q), rhs)
 
 
 @njit(cache=False)
 def _energy(P: ChainParams, q: np.ndarray, qd: np.ndarray) -> tuple[float, float]:
-    kinetic = 0.5 * qd @ chain.mass_matrix(P, q) @ qd
-    return kinetic, chain.potential_energy(P, q)
+    kinetic = 0.5 * qd @ _mass_matrix(P, q) @ qd
+    return kinetic, _potential_energy(P, q)
 
 
 @njit(cache=False)
