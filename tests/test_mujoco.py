@@ -1,7 +1,7 @@
 """The MuJoCo plant: geometry, contact physics against palpate's rigid model, closed loops.
 
 Independent physics: MuJoCo's soft-contact solver is compared with palpate's exact
-multiplier (:func:`palpate.sim.rigid.contact_force`) in a static push and with the rigid
+multiplier (``palpate.sim.rigid.init(...).lam``) in a static push and with the rigid
 plant along the paper's Sec. 4.1 task; the Sec. 4.2 emulation is checked against the
 analytic decay of the normal-estimate error. Measured numbers are printed (``pytest -s``).
 Durations (2 cores): the whole file takes about a minute.
@@ -15,7 +15,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from palpate import cli, loop
+from palpate import cli, functional, loop
+from palpate.control.controller import controller_buffers, controller_step_into, controller_work
 from palpate.errors import InputError
 from palpate.metrics import angle_between_deg
 from palpate.robots import load
@@ -26,6 +27,8 @@ from palpate.scenarios.schema import MujocoSpec
 from palpate.sim import mujoco_plant as mp
 from palpate.sim import rigid
 from palpate.sim.contact import surface_terms
+from palpate.sim.sensor import sense
+from palpate.status import Status
 from palpate.surfaces import (
     SPEC_MODELS,
     Circle,
@@ -189,12 +192,11 @@ def test_static_push_force_equals_the_rigid_multiplier(name: str, friction: floa
     mujoco.mj_forward(m, d)
     lam_mj, count = plant.normal_force()
     q, qd = d.qpos.copy(), d.qvel.copy()
-    P = rigid.RigidPlantParams(robot.params, plane.params, 1e-3, 0.0, 0.0, True, rigid.STOP,
-                               np.full(robot.n, np.inf))
-    lam_rigid = rigid.contact_force(P, rigid.PlantState(q, qd, rigid.IN_CONTACT),
-                                    tau0 - spring * (q - q0))
-    lam_nominal = rigid.contact_force(P, rigid.PlantState(q0, np.zeros(robot.n),
-                                                          rigid.IN_CONTACT), tau0)
+    P = rigid.Model(robot.params, plane.params, 1e-3, 1, 0.0, 0.0, True, rigid.STOP,
+                    np.full(robot.n, np.inf))
+    # the multiplier of the rigid plant at a state for a held torque
+    lam_rigid = float(rigid.init(P, q, qd, rigid.IN_CONTACT, tau0 - spring * (q - q0)).lam[0])
+    lam_nominal = float(rigid.init(P, q0, np.zeros(robot.n), rigid.IN_CONTACT, tau0).lam[0])
     penetration = -plane.value(plant.tip_position())
     print(f"\n{name}, μ = {friction}: MuJoCo λ = {lam_mj:.6f} N, rigid λ at MuJoCo's state = "
           f"{lam_rigid:.6f} N, requested {lam_nominal:.6f} N; penetration {penetration:.3e} m "
@@ -211,17 +213,21 @@ def test_logged_force_is_mujocos_measured_force() -> None:
     """Replay the loop by hand: every logged λ is the first step's contact force."""
     sc = load_scenario("paper-experiment", ["task.duration=0.5", "settle_time_s=0.1"])
     built = build(sc)
-    status, k, log = mp.simulate_mujoco(built)
-    assert status == loop.OK and k == built.n_samples
-    plant = mp.plant_from_built(built)
-    from palpate.control.controller import controller_step
-    from palpate.sim.sensor import sense
-
-    s_state, c_state = built.sensor_state, built.controller_state
+    status, log = loop.simulate(built, "mujoco")
+    k = len(log.t)
+    assert status == Status.OK and k == built.n_samples
+    plant, _ = mp.make(built)
+    s_state = built.sensor_state
+    n = built.robot.n
+    W = controller_work(n, built.controller_state.xhat.shape[0] - 2)
+    B = controller_buffers(built.controller_state)
+    pure_step = functional.pure(controller_step_into)
     for j in range(k):
         s_state, y = sense(built.sensor, s_state, plant.data.qpos.copy(), built.noise[j])
-        c_state, tau, _ = controller_step(built.controller, c_state, j * sc.controller.T, y)
-        plant.data.ctrl[:] = tau
+        _, (W, B, _, _) = pure_step(built.controller, W, B, j * sc.controller.T, y)
+        np.testing.assert_array_equal(log.y[j], y)
+        np.testing.assert_array_equal(log.tau[j], B.tau)
+        plant.data.ctrl[:] = B.tau
         for step in range(plant.substeps):
             mujoco.mj_step(plant.model, plant.data)
             if step == 0:
@@ -245,18 +251,21 @@ def test_no_contact_for_50_ms_is_lost_contact(monkeypatch: pytest.MonkeyPatch) -
     built = build(sc)
     robot = built.robot
 
-    real_step = mp.controller_step
+    real_step = loop.controller_step_into
 
-    def lifting(P, state, t, y):
-        state, _, est = real_step(P, state, t, y)
-        return state, robot.gravity(y) + robot.jacobian(y).T @ np.array([0.0, 0.0, 0.3]), est
+    def lifting(P, W, B, t, y):
+        real_step(P, W, B, t, y)
+        B.tau[:] = robot.gravity(y) + robot.jacobian(y).T @ np.array([0.0, 0.0, 0.3])
 
-    monkeypatch.setattr(mp, "controller_step", lifting)
-    status, k, log = mp.simulate_mujoco(built)
-    lost = np.flatnonzero(log.lam[:k] == 0.0)
-    print(f"\nlifted: status {loop.STATUS_TEXT[status]!r} at t = {log.t[k - 1]:.3f} s, "
+    # the MuJoCo loop is run_samples interpreted: it calls the controller through the
+    # module's globals
+    monkeypatch.setattr(loop, "controller_step_into", lifting)
+    status, log = loop.simulate(built, "mujoco")
+    k = len(log.t)
+    lost = np.flatnonzero(log.lam == 0.0)
+    print(f"\nlifted: status {status.message!r} at t = {log.t[k - 1]:.3f} s, "
           f"first sample without force t = {log.t[lost[0]]:.3f} s")
-    assert status == loop.LOST_CONTACT
+    assert status == Status.LOST_CONTACT
     assert 0.05 - 1e-9 <= log.t[k - 1] - log.t[lost[0]] <= 0.05 + 2 * sc.controller.T
 
 
