@@ -152,8 +152,9 @@ def estimates_of(B: ControllerBuffers) -> Estimates:
 
 @inplace
 def controller_step_into(P, W, B, t, y):
-    """:func:`controller_step` in place: the state in ``B`` advances one sample and ``B``
-    receives the new command ``B.tau`` and the estimates."""
+    """One control sample at time ``t`` from the reading ``y``, in place: the state in ``B``
+    advances one sample and ``B`` receives the new command ``B.tau`` and the estimates;
+    ``W`` is scratch. The pure version is ``palpate.functional.pure(controller_step_into)``."""
     robot = P.robot
     C = W.chain
     n = len(robot.joint_ids)

@@ -66,7 +66,7 @@ def _handle_step(handle, t, y, tau_out):
 class Controller:
     """Real-time API for a user's own servo loop: ``tau = controller.step(t, q_measured)``.
 
-    The same kernels as :func:`controller_step`, with the state kept between calls in
+    The same kernel as the closed loop (:func:`controller_step_into`), with the state kept between calls in
     preallocated :class:`ControllerBuffers` updated in place (through a numba-held
     handle, see :class:`_Handle`) and the torque written into a preallocated buffer (the
     returned array is that buffer). ``state`` and ``estimates`` return copies; the

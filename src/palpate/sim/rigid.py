@@ -263,9 +263,10 @@ def advance(P, D, tau, truth):
     ``truth`` is left alone (this plant's force of the sample, λ(t_k⁻), is known before the
     sample: :func:`truth_into`). A negative multiplier at the start of a substep is a
     separation: with
-    ``STOP`` the state is left as it was and ``LOST_CONTACT`` returned, with ``FREE`` the
-    substep goes on in free motion. ``D`` ends evaluated at the new state, ``D.lam`` at
-    the multiplier there (0 in free motion).
+    ``STOP`` the state and its evaluation are left as they were (``D.tau`` holds the new
+    torque, ``D.lam`` the multiplier of the previous one) and ``LOST_CONTACT`` returned,
+    with ``FREE`` the substep goes on in free motion. Otherwise ``D`` ends evaluated at the
+    new state, ``D.lam`` at the multiplier there (0 in free motion).
     """
     R, S = P.robot, P.surface
     q, qd, qs, vs, acc, sum_v, sum_a = D.q, D.qd, D.qs, D.vs, D.acc, D.sum_v, D.sum_a
