@@ -66,10 +66,10 @@ def _handle_step(handle, t, y, tau_out):
 class Controller:
     """Real-time API for a user's own servo loop: ``tau = controller.step(t, q_measured)``.
 
-    The same kernel as the closed loop (:func:`controller_step_into`), with the state kept between calls in
-    preallocated :class:`ControllerBuffers` updated in place (through a numba-held
-    handle, see :class:`_Handle`) and the torque written into a preallocated buffer (the
-    returned array is that buffer). ``state`` and ``estimates`` return copies; the
+    The same kernel as the closed loop (:func:`controller_step_into`), with the state kept
+    between calls in preallocated :class:`ControllerBuffers` updated in place (through a
+    numba-held handle, see :class:`_Handle`) and the torque written into a preallocated
+    buffer (the returned array is that buffer). ``state`` and ``estimates`` return copies; the
     parameters are used as given at construction.
 
     Parameters
