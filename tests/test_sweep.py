@@ -157,9 +157,9 @@ def test_bad_sweep_file_names_the_field(tmp_path, change, named):
 def test_surface_keys_of_any_surface_type_are_scenario_keys():
     for key in ("surface.type", "surface.radius", "surface.normal", "surface.wave_vector",
                 "surface.text"):
-        sweep._scenario_field_type(key)
+        sweep_spec._scenario_field_type(key)
     with pytest.raises(InputError, match="is a value, not a table"):
-        sweep._scenario_field_type("surface.radius.x")
+        sweep_spec._scenario_field_type("surface.radius.x")
 
 
 def test_bad_sweep_file_exits_2(tmp_path, capsys):
