@@ -1,0 +1,47 @@
+"""The run-status enum: stable integer values (the compiled loops return ints) and texts."""
+
+from __future__ import annotations
+
+import doctest
+
+import pytest
+
+from palpate import loop, status
+from palpate.status import Status
+
+EXPECTED = {"OK": 0, "NOT_FINITE": 1, "LOST_CONTACT": 2, "IK_FAILED": 3, "SATURATED": 4,
+            "RUNAWAY": 5}
+
+
+def test_members_and_values_are_fixed():
+    assert {m.name: m.value for m in Status} == EXPECTED
+
+
+@pytest.mark.parametrize("member", list(Status), ids=lambda m: m.name)
+def test_members_are_the_integers_the_loop_returns(member):
+    code = getattr(loop, member.name)
+    assert member == code and Status(code) is member
+    assert isinstance(member, int) and int(member) == member.value
+
+
+@pytest.mark.parametrize("member", list(Status), ids=lambda m: m.name)
+def test_message_is_the_loop_text(member):
+    assert isinstance(member.message, str) and member.message
+    texts = getattr(loop, "STATUS_TEXT", None)
+    if texts is not None:  # until the loop switches to the enum
+        assert member.message == texts[member.value]
+
+
+def test_messages_are_distinct_and_ok_is_ok():
+    assert Status.OK.message == "ok"
+    assert len({m.message for m in Status}) == len(Status)
+
+
+def test_unknown_code_is_rejected():
+    with pytest.raises(ValueError, match="6"):
+        Status(6)
+
+
+def test_module_doctest():
+    result = doctest.testmod(status, raise_on_error=False, verbose=False)
+    assert result.attempted >= 1 and result.failed == 0
