@@ -1,8 +1,10 @@
 """The ``palpate`` command line.
 
-User mistakes (bad scenario values, unknown names, unreachable targets) print one line
-``palpate: error: ...`` and exit with code 2, without a traceback. A run that stops early
-(divergence, lost contact) still writes what it computed and exits with code 3.
+User mistakes (bad scenario values, unknown names, unreachable targets: every
+:class:`palpate.errors.InputError`) print one line ``palpate: error: ...`` and exit with
+code 2, without a traceback; ``PALPATE_DEBUG=1`` re-raises them. Any other exception is a
+bug and shows its traceback. A run that stops early (divergence, lost contact) still
+writes what it computed and exits with code 3.
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ EXIT_STOPPED = 3
 
 def _free_dir(base: Path) -> Path:
     """``base`` if it is free, else the first free ``base-2``, ``base-3``, ..."""
+    if base.exists() and not base.is_dir():
+        raise InputError(f"--out {str(base)!r}: exists and is not a directory")
     if not base.exists() or not any(base.iterdir()):
         return base
     k = 2
@@ -47,7 +51,11 @@ def cmd_run(args) -> int:
     console = Console(stderr=True)
     with console.status(f"running {sc.name} on the {sc.plant.type} plant"):
         result = run_scenario(sc)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise InputError(f"--out {str(out)!r}: cannot create the directory "
+                         f"({err.strerror or err})") from None
     write_json_atomic(out / "metrics.json", result.metrics)
     write_netcdf_atomic(result, out / "timeseries.nc")
     figures = [] if args.no_figures else result.plot(out)
@@ -102,10 +110,14 @@ def cmd_robot(args) -> int:
         return 0
     if not (args.urdf or args.mjcf):
         raise InputError("robot export: give --urdf FILE and/or --mjcf FILE")
-    if args.urdf:
-        Path(args.urdf).write_text(robot.to_urdf())
-    if args.mjcf:
-        Path(args.mjcf).write_text(robot.to_mjcf())
+    for option, path, text in (("--urdf", args.urdf, robot.to_urdf),
+                               ("--mjcf", args.mjcf, robot.to_mjcf)):
+        if path:
+            try:
+                Path(path).write_text(text())
+            except OSError as err:
+                raise InputError(f"{option} {path!r}: cannot write ({err.strerror or err})"
+                                 ) from None
     return 0
 
 
@@ -152,11 +164,16 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
         return args.func(args)
-    except ValueError as err:  # InputError and the surfaces' validation errors
-        if os.environ.get("PALPATE_DEBUG"):
+    except InputError as err:  # a user mistake; anything else is a bug (traceback)
+        if os.environ.get("PALPATE_DEBUG", "") not in ("", "0"):
             raise
-        print(f"palpate: error: {err}", file=sys.stderr)
+        print(f"palpate: error: {_one_line(str(err))}", file=sys.stderr)
         return EXIT_USAGE
+
+
+def _one_line(text: str) -> str:
+    """``text`` with its line breaks and runs of whitespace folded into single spaces."""
+    return " ".join(text.split())
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@ from collections.abc import Sequence
 import numpy as np
 import sympy
 
+from palpate.errors import InputError
 from palpate.surfaces.expr_parser import SYMBOLS
 from palpate.surfaces.vm import (
     HEADER_LEN,
@@ -55,6 +56,10 @@ _VARIABLE_OPS: dict[sympy.Symbol, int] = dict(zip(SYMBOLS, (OP_X, OP_Y, OP_Z), s
 
 _HALF = sympy.Rational(1, 2)
 
+MAX_POWI = 2**31 - 1
+"""Largest integer exponent compiled to ``POWI`` (the operand is an int64 slot of the
+program); larger ones, e.g. ``x**1e30``, compile to ``POW`` with a float exponent."""
+
 
 def derivative_exprs(expr: sympy.Expr) -> list[sympy.Expr]:
     """Return ``[φ, φx, φy, φz, φxx, φxy, φxz, φyy, φyz, φzz]`` for ``expr``.
@@ -69,10 +74,13 @@ def derivative_exprs(expr: sympy.Expr) -> list[sympy.Expr]:
 
 
 def _real_constant(expr: sympy.Expr) -> float:
-    """Evaluate a symbol-free subexpression to a finite real float or raise ValueError."""
+    """Evaluate a symbol-free subexpression to a finite real float or raise InputError."""
     value = complex(expr.evalf(17))
     if not (math.isfinite(value.real) and math.isfinite(value.imag)) or abs(value.imag) > 0.0:
-        raise ValueError(f"expression: constant subexpression {expr} is not a finite real number")
+        shown = str(expr)
+        if len(shown) > 60:
+            shown = shown[:57] + "..."
+        raise InputError(f"expression: constant subexpression {shown} is not a finite real number")
     return value.real
 
 
@@ -108,7 +116,7 @@ class _Emitter:
             self.emit(expr.args[0], out)
             out.append(_FUNCTION_OPS[expr.func])
         else:
-            raise ValueError(
+            raise InputError(
                 f"expression: cannot compile {type(expr).__name__} node {expr} to the surface VM"
             )
 
@@ -170,7 +178,7 @@ class _Emitter:
             out.append(OP_MUL)
 
     def _pow(self, base: sympy.Expr, exp: sympy.Expr, out: list[int]) -> None:
-        if exp.is_Integer:
+        if exp.is_Integer and abs(int(exp)) <= MAX_POWI:
             n = int(exp)
             if n < 0:
                 self.const(1.0, out)
@@ -210,7 +218,7 @@ def compile_expression(expr: sympy.Expr) -> tuple[np.ndarray, np.ndarray]:
 
     Raises
     ------
-    ValueError
+    InputError
         If a subexpression is not real-valued or cannot be compiled.
     """
     outputs = derivative_exprs(expr)

@@ -16,12 +16,15 @@ unary minus, so ``-x**2 == -(x**2)`` and ``2**-1`` is allowed)::
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
 
 import sympy
+
+from palpate.errors import InputError
 
 FUNCTIONS: dict[str, Callable[[sympy.Expr], sympy.Expr]] = {
     "sin": sympy.sin,
@@ -46,7 +49,10 @@ MAX_LENGTH = 4096
 
 MAX_DEPTH = 100
 """Deepest accepted nesting (parentheses + unary signs); keeps recursion far from
-Python's limit so hostile input yields a ValueError, not a RecursionError."""
+Python's limit so hostile input yields an InputError, not a RecursionError."""
+
+MAX_POWER_BITS = 4096
+"""Largest accepted ``|exponent · log2(base)|`` of a power of two constants."""
 
 _MAX_DECIMAL_EXPONENT = 400  # beyond this, Fraction() would build huge integers for no gain
 
@@ -96,7 +102,7 @@ def tokenize(text: str, variables: Sequence[str]) -> list[Token]:
 
     Raises
     ------
-    ValueError
+    InputError
         On a character that starts no valid token.
     """
     tokens: list[Token] = []
@@ -104,7 +110,7 @@ def tokenize(text: str, variables: Sequence[str]) -> list[Token]:
     while pos < len(text):
         m = _TOKEN_RE.match(text, pos)
         if m is None:
-            raise ValueError(
+            raise InputError(
                 f"expression: invalid character {text[pos]!r} at position {pos} in {text!r}; "
                 + allowed_summary(variables)
             )
@@ -121,12 +127,28 @@ def _number(token: Token) -> sympy.Expr:
     """Convert a numeric literal exactly (as a Rational) so derivatives stay exact."""
     exponent = token.text.lower().partition("e")[2]
     if exponent and abs(int(exponent)) > _MAX_DECIMAL_EXPONENT:
-        raise ValueError(
+        raise InputError(
             f"expression: number {token.text!r} at position {token.pos} is out of range "
             f"(decimal exponent must be within ±{_MAX_DECIMAL_EXPONENT})"
         )
     frac = Fraction(token.text)
     return sympy.Rational(frac.numerator, frac.denominator)
+
+
+def _check_constant_power(base: sympy.Expr, exponent: sympy.Expr, op: Token, text: str) -> None:
+    """Reject a power of two constants whose exact value would have more than
+    :data:`MAX_POWER_BITS` bits: SymPy computes ``9**9**9`` exactly and would never return."""
+    if not (base.is_number and exponent.is_number):
+        return
+    magnitude = abs(complex(base.evalf(15)))
+    if magnitude == 0.0 or not math.isfinite(magnitude):
+        return
+    size = abs(complex(exponent.evalf(15))) * abs(math.log2(magnitude))
+    if size > MAX_POWER_BITS:
+        raise InputError(
+            f"expression: the constant power at position {op.pos} in {text!r} is out of range "
+            f"(|exponent · log2(base)| must be <= {MAX_POWER_BITS})"
+        )
 
 
 class _Parser:
@@ -156,9 +178,9 @@ class _Parser:
             return self._advance()
         return None
 
-    def _error(self, what: str, tok: Token) -> ValueError:
+    def _error(self, what: str, tok: Token) -> InputError:
         shown = repr(tok.text) if tok.kind != "end" else "end of input"
-        return ValueError(
+        return InputError(
             f"expression: {what} {shown} at position {tok.pos} in {self.text!r}; "
             + allowed_summary(self.variables)
         )
@@ -166,7 +188,7 @@ class _Parser:
     def _enter(self) -> None:
         self.depth += 1
         if self.depth > MAX_DEPTH:
-            raise ValueError(
+            raise InputError(
                 f"expression: nesting deeper than {MAX_DEPTH} levels at position "
                 f"{self.tok.pos} in {self.text!r}"
             )
@@ -206,8 +228,10 @@ class _Parser:
 
     def _power(self) -> sympy.Expr:
         base = self._atom()
-        if self._accept("**", "^") is not None:
-            return base ** self._unary()
+        if (op := self._accept("**", "^")) is not None:
+            exponent = self._unary()
+            _check_constant_power(base, exponent, op, self.text)
+            return base**exponent
         return base
 
     def _atom(self) -> sympy.Expr:
@@ -245,22 +269,25 @@ def validate_variables(variables: Sequence[str]) -> tuple[str, str, str]:
 
     Raises
     ------
-    ValueError
+    InputError
         Unless there are exactly 3 distinct identifiers that are not function or
         constant names.
     """
-    names = tuple(variables)
+    try:
+        names = tuple(variables)
+    except TypeError:
+        names = ()
     if len(names) != 3 or not all(isinstance(v, str) for v in names):
-        raise ValueError(
+        raise InputError(
             f"variables: expected 3 names (for the x, y, z coordinates), got {variables!r}"
         )
     for v in names:
         if not re.fullmatch(r"[A-Za-z_][A-Za-z_0-9]*", v):
-            raise ValueError(f"variables: {v!r} is not an identifier ([A-Za-z_][A-Za-z_0-9]*)")
+            raise InputError(f"variables: {v!r} is not an identifier ([A-Za-z_][A-Za-z_0-9]*)")
         if v in FUNCTIONS or v in CONSTANTS:
-            raise ValueError(f"variables: {v!r} is reserved (function or constant name)")
+            raise InputError(f"variables: {v!r} is reserved (function or constant name)")
     if len(set(names)) != 3:
-        raise ValueError(f"variables: names must be distinct, got {names!r}")
+        raise InputError(f"variables: names must be distinct, got {names!r}")
     return names  # type: ignore[return-value]
 
 
@@ -281,15 +308,15 @@ def parse_expression(text: str, variables: Sequence[str] = ("x", "y", "z")) -> s
 
     Raises
     ------
-    ValueError
+    InputError
         On any token outside the grammar (message names it and lists what is allowed),
         unbalanced parentheses, over-long or over-nested input.
     """
     variables = validate_variables(variables)
     if not isinstance(text, str):
-        raise ValueError(f"text: expected a string, got {type(text).__name__}")
+        raise InputError(f"text: expected a string, got {type(text).__name__}")
     if not text.strip():
-        raise ValueError("text: expression is empty")
+        raise InputError("text: expression is empty")
     if len(text) > MAX_LENGTH:
-        raise ValueError(f"text: expression longer than {MAX_LENGTH} characters")
+        raise InputError(f"text: expression longer than {MAX_LENGTH} characters")
     return _Parser(text, variables).parse()

@@ -15,6 +15,7 @@ from typing import Any, ClassVar, Literal
 
 import numpy as np
 
+from palpate.errors import InputError
 from palpate.surfaces.kernel import (
     KIND_CYLINDER,
     KIND_EXPRESSION,
@@ -58,10 +59,10 @@ def _vector(name: str, value: Any, dim: int = 3) -> tuple[float, ...]:
     """Coerce ``value`` to a tuple of ``dim`` finite floats."""
     try:
         arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected {dim} finite numbers, got {value!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"{name}: expected {dim} finite numbers, got {value!r}") from None
     if arr.shape != (dim,) or not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: expected {dim} finite numbers, got {value!r}")
+        raise InputError(f"{name}: expected {dim} finite numbers, got {value!r}")
     return tuple(float(v) for v in arr)
 
 
@@ -70,7 +71,7 @@ def _unit(name: str, value: Any) -> tuple[float, float, float]:
     v = _vector(name, value)
     norm = math.sqrt(sum(c * c for c in v))
     if norm == 0.0:
-        raise ValueError(f"{name}: must be a non-zero vector, got {value!r}")
+        raise InputError(f"{name}: must be a non-zero vector, got {value!r}")
     if abs(norm - 1.0) <= 4 * np.finfo(float).eps:
         return v  # type: ignore[return-value]
     return tuple(c / norm for c in v)  # type: ignore[return-value]
@@ -79,23 +80,23 @@ def _unit(name: str, value: Any) -> tuple[float, float, float]:
 def _finite(name: str, value: Any) -> float:
     try:
         v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected a finite number, got {value!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"{name}: expected a finite number, got {value!r}") from None
     if not math.isfinite(v):
-        raise ValueError(f"{name}: expected a finite number, got {value!r}")
+        raise InputError(f"{name}: expected a finite number, got {value!r}")
     return v
 
 
 def _positive(name: str, value: Any) -> float:
     v = _finite(name, value)
     if v <= 0.0:
-        raise ValueError(f"{name}: must be > 0 (finite, metres), got {value!r}")
+        raise InputError(f"{name}: must be > 0 (finite, metres), got {value!r}")
     return v
 
 
 def _side(value: Any) -> str:
-    if value not in SIDES:
-        raise ValueError(f"side: expected one of {sorted(SIDES)}, got {value!r}")
+    if not isinstance(value, str) or value not in SIDES:
+        raise InputError(f"side: expected one of {sorted(SIDES)}, got {value!r}")
     return str(value)
 
 
@@ -103,12 +104,12 @@ def _point(x: Any) -> np.ndarray:
     """Coerce a query point to a contiguous float64 (3,) array, rejecting NaN/inf."""
     try:
         arr = np.ascontiguousarray(x, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"x: expected 3 finite coordinates, got {x!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"x: expected 3 finite coordinates, got {x!r}") from None
     if arr.shape != (3,):
-        raise ValueError(f"x: expected shape (3,), got shape {arr.shape}")
+        raise InputError(f"x: expected shape (3,), got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"x: coordinates must be finite, got {arr.tolist()}")
+        raise InputError(f"x: coordinates must be finite, got {arr.tolist()}")
     return arr
 
 
@@ -163,14 +164,14 @@ class Surface(ABC):
 
         Raises
         ------
-        ValueError
+        InputError
             If ``x`` is not 3 finite numbers or the surface is not finite at ``x``
             (e.g. outside an expression's domain).
         """
         xa = _point(x)
         phi, n, hess = surface_eval(self.params, xa)
         if not (math.isfinite(phi) and np.all(np.isfinite(n)) and np.all(np.isfinite(hess))):
-            raise ValueError(
+            raise InputError(
                 f"surface {self.describe()} is not finite at x={xa.tolist()} "
                 f"(phi={phi}); the point is outside the surface function's domain"
             )
@@ -197,13 +198,13 @@ class Surface(ABC):
 
         Raises
         ------
-        ValueError
+        InputError
             "surface gradient vanishes at ..." when ‖∇φ_r(x)‖ < :data:`GRADIENT_EPS`.
         """
         xa = _point(x)
         gnorm = self.gradient_norm(xa)
         if not gnorm >= GRADIENT_EPS:
-            raise ValueError(
+            raise InputError(
                 f"surface gradient vanishes at x={xa.tolist()} (|grad phi| = {gnorm:.3g} < "
                 f"{GRADIENT_EPS:g}); the normal of {self.describe()} is undefined there"
             )
@@ -230,28 +231,28 @@ class Surface(ABC):
 
         Raises
         ------
-        ValueError
+        InputError
             If the gradient vanishes on the way, the iteration does not converge within
             ``max_iter`` steps, or leaves the function's domain.
         """
         xa = _point(x)
         tol = _positive("tol", tol)
         if not isinstance(max_iter, int | np.integer) or max_iter < 1:
-            raise ValueError(f"max_iter: must be an integer >= 1, got {max_iter!r}")
+            raise InputError(f"max_iter: must be an integer >= 1, got {max_iter!r}")
         y, iters, status = surface_project(self.params, xa, tol, int(max_iter))
         if status == PROJECT_OK:
             return y
         where = f"{self.describe()} from x={xa.tolist()}"
         if status == PROJECT_DEGENERATE:
-            raise ValueError(
+            raise InputError(
                 f"project: surface gradient vanishes at {y.tolist()} while projecting onto {where}"
             )
         if status == PROJECT_MAX_ITER:
-            raise ValueError(
+            raise InputError(
                 f"project: no convergence to |phi| <= {tol:g} in {iters} Newton steps onto "
                 f"{where}; last point {y.tolist()}"
             )
-        raise ValueError(f"project: left the surface function's domain onto {where}")
+        raise InputError(f"project: left the surface function's domain onto {where}")
 
 
 # ----------------------------------------------------------------------------------------
@@ -369,8 +370,8 @@ class Circle(Surface):
     def __post_init__(self) -> None:
         object.__setattr__(self, "center", _vector("center", self.center, dim=2))
         object.__setattr__(self, "radius", _positive("radius", self.radius))
-        if self.plane not in CIRCLE_PLANES:
-            raise ValueError(f"plane: expected one of {list(CIRCLE_PLANES)}, got {self.plane!r}")
+        if not isinstance(self.plane, str) or self.plane not in CIRCLE_PLANES:
+            raise InputError(f"plane: expected one of {list(CIRCLE_PLANES)}, got {self.plane!r}")
         object.__setattr__(self, "side", _side(self.side))
 
     @cached_property
@@ -470,10 +471,10 @@ class SineWave(Surface):
         object.__setattr__(self, "origin", _vector("origin", self.origin))
         object.__setattr__(self, "up", _unit("up", self.up))
         k = _vector("wave_vector", self.wave_vector)
-        k_norm = math.sqrt(sum(c * c for c in k))
+        k_norm = math.hypot(*k)  # no underflow to 0 for tiny k (nor overflow for huge)
         along = abs(sum(a * b for a, b in zip(k, self.up, strict=True)))
         if along > _PERP_TOL * k_norm:
-            raise ValueError(
+            raise InputError(
                 f"wave_vector: must be perpendicular to up (|k·up|/|k| <= {_PERP_TOL:g}), "
                 f"got k={k} with |k·up|/|k| = {along / k_norm:.3g}"
             )
@@ -488,7 +489,7 @@ class SineWave(Surface):
         )
 
     def describe(self) -> str:
-        k_norm = math.sqrt(sum(c * c for c in self.wave_vector))
+        k_norm = math.hypot(*self.wave_vector)
         wavelength = 2 * math.pi / k_norm if k_norm > 0 else math.inf
         return (
             f"sine wave A={self.amplitude:.6g} m, wavelength {wavelength:.6g} m, up "

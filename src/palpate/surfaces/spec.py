@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+from palpate.errors import InputError
 from palpate.surfaces.shapes import (
     Circle,
     Cylinder,
@@ -51,22 +52,22 @@ def from_spec(spec: Mapping[str, Any]) -> Surface:
 
     Raises
     ------
-    ValueError
+    InputError
         On a missing/unknown type, missing or unknown keys, or invalid values.
     """
     if not isinstance(spec, Mapping):
-        raise ValueError(f"surface spec: expected a mapping, got {type(spec).__name__}")
+        raise InputError(f"surface spec: expected a mapping, got {type(spec).__name__}")
     kind = spec.get("type")
-    if kind not in SURFACE_TYPES:
-        raise ValueError(f"surface spec: 'type' must be one of {list(SURFACE_TYPES)}, got {kind!r}")
+    if not isinstance(kind, str) or kind not in SURFACE_TYPES:
+        raise InputError(f"surface spec: 'type' must be one of {list(SURFACE_TYPES)}, got {kind!r}")
     required, optional = _FIELDS[kind]
     keys = set(spec) - {"type"}
     missing = [k for k in required if k not in keys]
     if missing:
-        raise ValueError(f"surface spec ({kind}): missing required key(s) {missing}")
-    unknown = sorted(keys - set(required) - set(optional))
+        raise InputError(f"surface spec ({kind}): missing required key(s) {missing}")
+    unknown = sorted(keys - set(required) - set(optional), key=str)
     if unknown:
-        raise ValueError(
+        raise InputError(
             f"surface spec ({kind}): unknown key(s) {unknown}; allowed: "
             f"{list(required) + list(optional)}"
         )
