@@ -20,7 +20,9 @@ from palpate.sim import rigid, sensor
 
 def main(seconds: float) -> float:
     """Run ``seconds`` of the paper's simulation sample by sample; returns the last λ error."""
-    scenario = load_scenario("paper-simulation", [f"task.duration={seconds}"])
+    # (no metrics here: the settling time only has to fit into the shorter run)
+    scenario = load_scenario("paper-simulation", [f"task.duration={seconds}",
+                                                  "settle_time_s=0.0"])
     built = build(scenario)  # the "hardware": plant, encoders
     controller = palpate.Controller(scenario)  # what runs on the robot's computer
     plant_state, sensor_state = built.plant_state, built.sensor_state

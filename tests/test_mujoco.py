@@ -210,7 +210,7 @@ def test_logged_force_is_mujocos_measured_force() -> None:
 
 def test_no_contact_for_50_ms_is_lost_contact(monkeypatch: pytest.MonkeyPatch) -> None:
     """A controller that lifts the tool ends the run 50 ms after the contact opens."""
-    sc = load_scenario("paper-experiment", ["task.duration=1.0"])
+    sc = load_scenario("paper-experiment", ["task.duration=1.0", "settle_time_s=0.0"])
     built = build(sc)
     robot = built.robot
 
@@ -366,7 +366,7 @@ def test_animation_writes_a_gif(tmp_path, scenario: str) -> None:
 
     from palpate.animate import animate
 
-    result = run_scenario(load_scenario(scenario, ["task.duration=1.0"]))
+    result = run_scenario(load_scenario(scenario, ["task.duration=1.0", "settle_time_s=0.5"]))
     path = animate(result, tmp_path / "run.gif", seconds=1.0)
     assert path.exists() and path.stat().st_size > 1000
     with Image.open(path) as im:

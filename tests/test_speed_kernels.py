@@ -447,9 +447,9 @@ def test_realtime_controller_state_estimates_and_input_check():
 
 # --- the closed loop ------------------------------------------------------------------------
 @pytest.mark.parametrize("overrides", [
-    ["task.duration=0.08"],
-    ["task.duration=0.06", "sensor.noise_std=1e-6", "seed=3", "plant.substeps=2",
-     "sensor.delay=1", "sensor.resolution=1e-6", "model_error.scale=0.05"]])
+    ["task.duration=0.08", "settle_time_s=0.0"],
+    ["task.duration=0.06", "settle_time_s=0.0", "sensor.noise_std=1e-6", "seed=3",
+     "plant.substeps=2", "sensor.delay=1", "sensor.resolution=1e-6", "model_error.scale=0.05"]])
 def test_rollout_equals_the_plain_loop(overrides):
     built = build(load_scenario("paper-simulation", overrides))
     K = built.n_samples
@@ -488,7 +488,8 @@ from palpate.scenarios.build import build
 
 
 def allocations(duration):
-    built = build(load_scenario("paper-simulation", [f"task.duration={duration}"]))
+    built = build(load_scenario("paper-simulation", [f"task.duration={duration}",
+                                                      "settle_time_s=0.0"]))
     log = loop.allocate_log(built.n_samples, 3)
     before = rtsys.get_allocation_stats()
     out = loop.rollout(built.plant, built.sensor, built.controller, built.plant_state,

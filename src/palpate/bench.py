@@ -86,6 +86,12 @@ QUICK = BenchConfig(rollout_s=0.2, reference_s=0.02, mujoco_s=0.5, controller_ca
                     rtf_duration_s=1.0, cold_duration_s=0.2, repeats=3, cold_repeats=1)
 
 
+def _short(duration: float) -> list[str]:
+    """Overrides for a run of ``duration`` seconds; the metrics start at 0 s so that the
+    run keeps a metric window (the scenario's ``settle_time_s`` may exceed it)."""
+    return [f"task.duration={duration}", "settle_time_s=0.0"]
+
+
 def measure(fn: Callable[[], Any], *, warmup: int = 1, repeats: int = 5) -> np.ndarray:
     """Wall times of ``repeats`` calls of ``fn`` after ``warmup`` untimed calls.
 
@@ -132,9 +138,9 @@ def bench_rollout(cfg: BenchConfig, results: dict, notes: dict) -> None:
     from palpate.scenarios import load_scenario
     from palpate.scenarios.build import build
 
-    compiled = build(load_scenario(SCENARIO, [f"task.duration={cfg.rollout_s}"]))
+    compiled = build(load_scenario(SCENARIO, _short(cfg.rollout_s)))
     c = _per_step(loop.rollout, compiled, cfg.repeats)
-    short = build(load_scenario(SCENARIO, [f"task.duration={cfg.reference_s}"]))
+    short = build(load_scenario(SCENARIO, _short(cfg.reference_s)))
     ref_repeats = max(1, min(3, cfg.repeats))
     py = _per_step(loop.rollout.py_func, short, ref_repeats)
 
@@ -184,7 +190,7 @@ def bench_mujoco(cfg: BenchConfig, results: dict, notes: dict) -> None:
 
     robot = load(ROBOT)
     xml = robot.to_mjcf()
-    built = build(load_scenario(SCENARIO, ["task.duration=0.01"]))
+    built = build(load_scenario(SCENARIO, _short(0.01)))
     surface = built.scenario.surface
     center = (float(surface["center"][0]), float(surface["center"][1]))
     contact_xml, _ = _contact_xml(xml, center, float(surface["radius"]))
@@ -254,7 +260,7 @@ def bench_controller(cfg: BenchConfig, results: dict, notes: dict) -> None:
     from palpate.scenarios.build import build
 
     T_run = cfg.controller_calls * 1e-3
-    built = build(load_scenario(SCENARIO, [f"task.duration={T_run}"]))
+    built = build(load_scenario(SCENARIO, _short(T_run)))
     args = rollout_args(built)
     loop.rollout(*args)
     log = args[-1]
@@ -284,9 +290,9 @@ def bench_real_time_factor(cfg: BenchConfig, results: dict, notes: dict) -> None
     from palpate.run import run_scenario
     from palpate.scenarios import load_scenario
 
-    overrides = [] if cfg.rtf_duration_s is None else [f"task.duration={cfg.rtf_duration_s}"]
+    overrides = [] if cfg.rtf_duration_s is None else _short(cfg.rtf_duration_s)
     sc = load_scenario(SCENARIO, overrides)
-    run_scenario(load_scenario(SCENARIO, ["task.duration=0.05"]))  # warm-up
+    run_scenario(load_scenario(SCENARIO, _short(0.05)))  # warm-up
     repeats = max(1, min(3, cfg.repeats))
     wall = float(np.median(measure(lambda: run_scenario(sc), warmup=0, repeats=repeats)))
     results["paper_simulation.wall_s"] = wall
@@ -299,7 +305,7 @@ def _cold_start(duration: float | None, env: dict[str, str], workdir: Path, tag:
     cmd = [sys.executable, "-m", "palpate.cli", "run", SCENARIO, "--no-figures",
            "--out", str(workdir / tag)]
     if duration is not None:
-        cmd += ["--set", f"task.duration={duration}"]
+        cmd += [arg for item in _short(duration) for arg in ("--set", item)]
     t0 = time.perf_counter_ns()
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
     wall = (time.perf_counter_ns() - t0) * 1e-9

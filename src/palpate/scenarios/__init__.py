@@ -10,7 +10,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from palpate.errors import InputError
-from palpate.scenarios.schema import Scenario
+from palpate.scenarios.schema import UNION_TAGS, Scenario
 
 __all__ = ["Scenario", "apply_overrides", "builtin_names", "load_scenario", "parse_override"]
 
@@ -39,7 +39,14 @@ def _raw(name_or_path: str) -> tuple[dict[str, Any], str]:
     if not path.is_file():
         raise InputError(f"scenario {name_or_path!r} is neither a built-in "
                          f"({', '.join(builtin_names())}) nor a file")
-    return _read_toml(path.read_text(), str(path)), str(path)
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except OSError as err:
+        raise InputError(f"{path}: cannot read the scenario file ({err.strerror or err})"
+                         ) from None
+    except UnicodeDecodeError as err:
+        raise InputError(f"{path}: not valid TOML: not UTF-8 text (byte {err.start})") from None
+    return _read_toml(text, str(path)), str(path)
 
 
 def parse_override(item: str) -> tuple[list[str], Any]:
@@ -79,8 +86,9 @@ def validate(raw: dict[str, Any], origin: str = "scenario") -> Scenario:
     except ValidationError as err:
         lines = []
         for e in err.errors():
-            where = ".".join(str(p) for p in e["loc"])
-            lines.append(f"{origin}: {where}: {e['msg']}")
+            where = ".".join(str(p) for p in e["loc"] if p not in UNION_TAGS)
+            msg = e["msg"].removeprefix("Value error, ")
+            lines.append(f"{origin}: {where}: {msg}" if where else f"{origin}: {msg}")
         raise InputError("; ".join(lines)) from None
 
 

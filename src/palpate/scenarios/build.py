@@ -19,6 +19,7 @@ from palpate.sim import rigid, sensor
 from palpate.sim.contact import surface_terms
 
 START_TOLERANCE_M = 1e-6
+MIN_SOLVED_COMPONENT = 1e-6  # of the unit initial normal estimate on the solved row
 SINGULAR_RATIO = 1e-2  # manipulability along the plan relative to the start
 
 
@@ -53,9 +54,22 @@ def _per_joint(name: str, value, n: int) -> np.ndarray:
 
 def load_robot(spec) -> RobotModel:
     """The scenario's robot model."""
-    if spec.urdf:
-        return from_urdf(spec.urdf, tip_frame=spec.tip_frame, task=spec.task)
-    return load(spec.name)
+    try:
+        if spec.urdf:
+            return from_urdf(spec.urdf, tip_frame=spec.tip_frame, task=spec.task)
+        return load(spec.name)
+    except InputError as err:
+        raise InputError(f"robot.{'urdf' if spec.urdf else 'name'}: {err}") from None
+
+
+def load_surface(spec: dict) -> surfaces.Surface:
+    """The scenario's surface, compiled (an expression's errors show up here)."""
+    try:
+        surface = surfaces.from_spec(spec)
+        surface.params  # noqa: B018 (compiles an expression)
+    except InputError as err:
+        raise InputError(f"surface: {err}") from None
+    return surface
 
 
 def _row_index(robot: RobotModel, name: str, field: str) -> int:
@@ -69,6 +83,23 @@ def _surface_at(robot: RobotModel, surface, q):
     phi, normal3, _, _, _ = surface_terms(robot.params, surface.params, q, np.zeros(robot.n))
     normal = np.array([normal3[c] if c < 3 else 0.0 for c in robot.params.task_rows])
     return phi, normal
+
+
+def _start_ik(robot: RobotModel, x: np.ndarray, hint: np.ndarray) -> np.ndarray:
+    """Inverse kinematics of a start pose; its failure is the user's ``task.start``.
+
+    Floating-point warnings are silenced: a far-off pose (e.g. projected onto a huge
+    surface) overflows on its way to the out-of-reach error, and the result is checked.
+    """
+    try:
+        with np.errstate(all="ignore"):
+            q = robot.inverse_kinematics(x, hint)
+    except InputError as err:
+        raise InputError(f"task.start = {x.tolist()}: {err}") from None
+    if not np.all(np.isfinite(q)):
+        raise InputError(f"task.start = {x.tolist()}: inverse kinematics found no finite "
+                         "joint angles")
+    return q
 
 
 def _solve_row(sc: Scenario, robot: RobotModel, normal: np.ndarray) -> int:
@@ -88,7 +119,7 @@ def _start(sc: Scenario, robot: RobotModel, surface):
     hint = robot.home if sc.task.start_hint is None else _per_joint(
         "task.start_hint", sc.task.start_hint, robot.n)
     x0 = np.asarray(sc.task.start, dtype=float)
-    q0 = robot.inverse_kinematics(x0, hint)
+    q0 = _start_ik(robot, x0, hint)
     phi, normal = _surface_at(robot, surface, q0)
     c = _solve_row(sc, robot, normal)
     if sc.task.project_start:
@@ -99,9 +130,15 @@ def _start(sc: Scenario, robot: RobotModel, surface):
                 raise InputError(f"task.start: cannot project along {robot.task_names[c]}, "
                                  "the surface normal has no component on it")
             x0[c] -= phi / normal[c]
-            q0 = robot.inverse_kinematics(x0, q0)
+            q0 = _start_ik(robot, x0, q0)
             phi, normal = _surface_at(robot, surface, q0)
-    if abs(phi) > START_TOLERANCE_M:
+    if not (np.isfinite(phi) and np.all(np.isfinite(normal)) and np.any(normal != 0.0)):
+        raise InputError(f"surface: at the start pose task.start = {x0.tolist()} the surface "
+                         f"value {phi:.3g} or its normal {normal.tolist()} (in the task "
+                         f"coordinates {', '.join(robot.task_names)}) is not finite or zero; "
+                         "allowed: a finite surface whose normal has a component in the "
+                         "task coordinates")
+    if not abs(phi) <= START_TOLERANCE_M:
         raise InputError(f"task.start is {phi:.3e} m off the surface (allowed: "
                          f"{START_TOLERANCE_M:g} m); set task.project_start = true to project it")
     surface.check_contact_point(robot.tip_position(q0))
@@ -117,6 +154,9 @@ def _initial_normal(sc: Scenario, robot: RobotModel, normal: np.ndarray) -> np.n
         return v / np.linalg.norm(v)
     i = _row_index(robot, t.initial_normal_plane[0], "task.initial_normal_plane")
     j = _row_index(robot, t.initial_normal_plane[1], "task.initial_normal_plane")
+    if i == j:
+        raise InputError(f"task.initial_normal_plane must name two different task "
+                         f"coordinates, got {list(t.initial_normal_plane)}")
     a = np.deg2rad(t.initial_normal_rotation_deg)
     v = normal.copy()
     v[i] = np.cos(a) * normal[i] - np.sin(a) * normal[j]
@@ -251,10 +291,16 @@ def controller_params(sc: Scenario, model: ChainParams, plan: planner.PlannerPar
 def build(sc: Scenario) -> Built:
     """Validate the scenario against its robot and surface and derive every parameter."""
     robot = load_robot(sc.robot)
-    surface = surfaces.from_spec(sc.surface)
+    surface = load_surface(sc.surface)
     n = robot.n
     x0, q0, normal, c = _start(sc, robot, surface)
     J_hat0 = _initial_normal(sc, robot, normal)
+    if not abs(J_hat0[c]) >= MIN_SOLVED_COMPONENT:
+        field = ("task.initial_normal" if sc.task.initial_normal is not None
+                 else "task.initial_normal_rotation_deg")
+        raise InputError(f"{field}: the initial normal estimate {np.round(J_hat0, 6).tolist()} "
+                         f"has no component on the solved row {robot.task_names[c]} (allowed: "
+                         f"|component| >= {MIN_SOLVED_COMPONENT:g} of the unit vector)")
     plan = planner_params(sc, robot, x0, J_hat0, c)
     _check_plan(robot, plan, x0, q0, J_hat0, sc.task.duration)
 
@@ -263,10 +309,7 @@ def build(sc: Scenario) -> Built:
                                      np.random.default_rng(seeds[0]))
     ctrl = controller_params(sc, model, plan, n)
 
-    n_samples = round(sc.task.duration / sc.controller.T)
-    if abs(n_samples * sc.controller.T - sc.task.duration) > 1e-9 * sc.task.duration:
-        raise InputError(f"task.duration = {sc.task.duration} s must be a whole number of "
-                         f"samples of controller.T = {sc.controller.T} s")
+    n_samples = sc.n_samples  # a whole number within the schema's cap
     noise_std = _per_joint("sensor.noise_std", sc.sensor.noise_std, n)
     noise = np.random.default_rng(seeds[1]).normal(size=(n_samples, n)) * noise_std
     adapter = sensor.OPENHAPTICS if sc.sensor.adapter == "openhaptics" else sensor.IDENTITY

@@ -3,22 +3,70 @@
 A scenario is a TOML file whose tables mirror these models; unknown keys are rejected.
 Built-in scenarios live in ``palpate/scenarios/builtin/*.toml`` and only state what differs
 from the defaults below.
+
+Every value that reaches the run is bounded here, so that no scenario ends in a traceback:
+numbers are finite (no NaN, no ±inf), counts that size arrays or loops have a ceiling
+(:data:`MAX_SAMPLES` samples, :data:`MAX_SUBSTEPS` plant steps per sample,
+:data:`MAX_OBSERVER_ORDER`, :data:`MAX_SEED`) and the metric window after ``settle_time_s``
+holds at least one sample. Checks that need the robot or the surface (lengths of per-joint
+values, the start pose, the planned path) are in :mod:`palpate.scenarios.build`.
 """
 
 from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+    field_validator,
+    model_validator,
+)
+
+from palpate.errors import InputError
+
+MAX_SAMPLES = 10**8
+"""Most control samples in a run (``task.duration / controller.T``): the run allocates its
+noise and log arrays for every sample up front."""
+
+MAX_SUBSTEPS = 1000
+"""Most plant steps per control sample (``plant.substeps``; on MuJoCo
+``controller.T / plant.mujoco.timestep``)."""
+
+MAX_SEED = 2**63 - 1
+"""Largest ``seed``: a signed 64-bit integer, as NetCDF attributes and table columns store it
+(sweeps derive their run seeds below it)."""
+
+MAX_OBSERVER_ORDER = 10
+"""Highest Taylor order ``observer.p`` of the GPI observer (the paper uses 2)."""
 
 PositiveFloat = Annotated[float, Field(gt=0)]
+NonNegativeFloat = Annotated[float, Field(ge=0)]
+
+UNION_TAGS = ("number", "list")
+"""The tags of :func:`_number_or_list` unions (pydantic puts them in an error's location)."""
+
+
+def _shape_of(value: Any) -> str:
+    return "list" if isinstance(value, list | tuple) else "number"
+
+
+def _number_or_list(number: Any) -> Any:
+    """``number | tuple[number, ...]`` validated as the one the input looks like, so that a
+    bad value gets one error (for its own shape), not one per member of the union."""
+    return Annotated[Annotated[number, Tag("number")] | Annotated[tuple[number, ...], Tag("list")],
+                     Discriminator(_shape_of)]
+
 Segment = tuple[float, float, float, float]
 
 
 class Strict(BaseModel):
-    """Base: unknown keys are errors, instances are frozen."""
+    """Base: unknown keys are errors, numbers must be finite, instances are frozen."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class RobotSpec(Strict):
@@ -86,8 +134,8 @@ class TaskSpec(Strict):
 class ObserverSpec(Strict):
     """GPI observer (16)-(21): Taylor order and poles (one value = all equal)."""
 
-    p: Annotated[int, Field(ge=1)] = 2
-    poles: float | tuple[float, ...] = -50.0
+    p: Annotated[int, Field(ge=1, le=MAX_OBSERVER_ORDER)] = 2
+    poles: _number_or_list(float) = -50.0
 
 
 class ControllerSpec(Strict):
@@ -112,8 +160,8 @@ class MujocoSpec(Strict):
     friction: Annotated[float, Field(ge=0)] = 0.2
     stiffness: PositiveFloat = 3.0e4
     damping_ratio: PositiveFloat = 1.0
-    joint_coulomb: tuple[float, ...] = (0.0, 0.0, 0.0)
-    joint_viscous: tuple[float, ...] = (0.0, 0.0, 0.0)
+    joint_coulomb: tuple[NonNegativeFloat, ...] = (0.0, 0.0, 0.0)
+    joint_viscous: tuple[NonNegativeFloat, ...] = (0.0, 0.0, 0.0)
     timestep: PositiveFloat = 2.5e-4
 
 
@@ -121,7 +169,7 @@ class PlantSpec(Strict):
     """The simulated plant."""
 
     type: Literal["rigid", "mujoco"] = "rigid"
-    substeps: Annotated[int, Field(ge=1)] = 1
+    substeps: Annotated[int, Field(ge=1, le=MAX_SUBSTEPS)] = 1
     baumgarte: tuple[float, float] = (20.0, 20.0)
     project: bool = True
     on_separation: Literal["stop", "free"] = "stop"
@@ -133,8 +181,8 @@ class PlantSpec(Strict):
 class SensorSpec(Strict):
     """Encoder resolution [rad, driver units], noise std [rad], delay [samples], adapter."""
 
-    resolution: float | tuple[float, ...] = 0.0
-    noise_std: float | tuple[float, ...] = 0.0
+    resolution: _number_or_list(NonNegativeFloat) = 0.0
+    noise_std: _number_or_list(NonNegativeFloat) = 0.0
     delay: Annotated[int, Field(ge=0, le=1)] = 0
     adapter: Literal["identity", "openhaptics"] = "identity"
 
@@ -150,7 +198,7 @@ class Scenario(Strict):
 
     name: str = "custom"
     description: str = ""
-    seed: Annotated[int, Field(ge=0)] = 0
+    seed: Annotated[int, Field(ge=0, le=MAX_SEED)] = 0
     settle_time_s: Annotated[float, Field(ge=0)] = 2.0
     robot: RobotSpec = Field(default_factory=RobotSpec)
     surface: dict[str, Any] = Field(
@@ -161,3 +209,47 @@ class Scenario(Strict):
     plant: PlantSpec = Field(default_factory=PlantSpec)
     sensor: SensorSpec = Field(default_factory=SensorSpec)
     model_error: ModelErrorSpec = Field(default_factory=ModelErrorSpec)
+
+    @field_validator("surface")
+    @classmethod
+    def _surface_valid(cls, spec: dict[str, Any]) -> dict[str, Any]:
+        from palpate.surfaces import from_spec
+
+        try:
+            from_spec(spec)
+        except InputError as err:  # pydantic names the field "surface"
+            raise ValueError(str(err)) from None
+        return spec
+
+    @property
+    def n_samples(self) -> int:
+        """Control samples of the run, ``task.duration / controller.T`` (validated whole)."""
+        return round(self.task.duration / self.controller.T)
+
+    @model_validator(mode="after")
+    def _sample_counts(self):
+        duration, T = self.task.duration, self.controller.T
+        ratio = duration / T
+        if not ratio <= MAX_SAMPLES:
+            raise ValueError(
+                f"task.duration / controller.T = {duration:g} s / {T:g} s = {ratio:.4g} "
+                f"samples; allowed: 1 to {MAX_SAMPLES:.0e} samples")
+        n = round(ratio)
+        if n < 1 or abs(n * T - duration) > 1e-9 * duration:
+            raise ValueError(
+                f"task.duration = {duration} s must be a whole number (>= 1) of samples of "
+                f"controller.T = {T} s")
+        last = (n - 1) * T  # the time of the last sample, as the loop computes it
+        if not self.settle_time_s <= last:
+            raise ValueError(
+                f"settle_time_s = {self.settle_time_s} s leaves no sample to compute the "
+                f"metrics on; allowed: 0 to {last:.12g} s (the last sample of task.duration = "
+                f"{duration} s at controller.T = {T} s)")
+        if self.plant.type == "mujoco":
+            steps = T / self.plant.mujoco.timestep
+            if not steps <= MAX_SUBSTEPS:
+                raise ValueError(
+                    f"controller.T / plant.mujoco.timestep = {T:g} s / "
+                    f"{self.plant.mujoco.timestep:g} s = {steps:.4g} steps per sample; "
+                    f"allowed: 1 to {MAX_SUBSTEPS}")
+        return self
