@@ -26,7 +26,8 @@ def _compare(metrics: dict, golden: dict, rtol: float) -> list[str]:
                 bad.append(f"{key}: {got} != {want}")
         elif isinstance(want, list) and want and isinstance(want[0], float):
             if not (len(got) == len(want)
-                    and all(abs(g - w) <= rtol * max(abs(w), 1e-12) for g, w in zip(got, want))):
+                    and all(abs(g - w) <= rtol * max(abs(w), 1e-12)
+                            for g, w in zip(got, want, strict=True))):
                 bad.append(f"{key}: {got} != {want}")
         elif got != want:
             bad.append(f"{key}: {got!r} != {want!r}")
