@@ -603,9 +603,9 @@ def _plain_loop(built):
 
 
 @pytest.mark.parametrize("overrides", [
-    ["task.duration=0.08"],
-    ["task.duration=0.06", "sensor.noise_std=1e-6", "seed=3", "plant.substeps=2",
-     "sensor.delay=1", "sensor.resolution=1e-6", "model_error.scale=0.05"]])
+    ["task.duration=0.08", "settle_time_s=0.0"],
+    ["task.duration=0.06", "settle_time_s=0.0", "sensor.noise_std=1e-6", "seed=3",
+     "plant.substeps=2", "sensor.delay=1", "sensor.resolution=1e-6", "model_error.scale=0.05"]])
 def test_the_compiled_loop_equals_the_plain_loop(overrides):
     built = build(load_scenario("paper-simulation", overrides))
     K, n = built.n_samples, built.robot.n
@@ -647,7 +647,8 @@ from palpate.status import Status
 
 
 def allocations(duration):
-    built = build(load_scenario("paper-simulation", [f"task.duration={duration}"]))
+    built = build(load_scenario("paper-simulation", [f"task.duration={duration}",
+                                                      "settle_time_s=0.0"]))
     n, state = built.robot.n, built.controller_state
     model, data = rigid.make(built)
     log = loop.allocate_log(built.n_samples, n)

@@ -10,7 +10,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from palpate.errors import InputError
-from palpate.scenarios.schema import Scenario
+from palpate.scenarios.schema import UNION_TAGS, Scenario
 from palpate.surfaces.registry import SPEC_MODELS
 
 __all__ = ["Scenario", "apply_overrides", "builtin_names", "load_scenario", "parse_override"]
@@ -40,7 +40,14 @@ def _raw(name_or_path: str) -> tuple[dict[str, Any], str]:
     if not path.is_file():
         raise InputError(f"scenario {name_or_path!r} is neither a built-in "
                          f"({', '.join(builtin_names())}) nor a file")
-    return _read_toml(path.read_text(), str(path)), str(path)
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except OSError as err:
+        raise InputError(f"{path}: cannot read the scenario file ({err.strerror or err})"
+                         ) from None
+    except UnicodeDecodeError as err:
+        raise InputError(f"{path}: not valid TOML: not UTF-8 text (byte {err.start})") from None
+    return _read_toml(text, str(path)), str(path)
 
 
 def parse_override(item: str) -> tuple[list[str], Any]:
@@ -80,7 +87,7 @@ def validate(raw: dict[str, Any], origin: str = "scenario") -> Scenario:
     except ValidationError as err:
         lines = []
         for e in err.errors():
-            loc, msg = list(e["loc"]), e["msg"]
+            loc, msg = [p for p in e["loc"] if p not in UNION_TAGS], e["msg"]
             if loc and loc[0] == "surface":
                 # the discriminated union puts the type into the path: name the key instead
                 tag = loc.pop(1) if len(loc) > 1 and loc[1] in SPEC_MODELS else None
@@ -92,7 +99,8 @@ def validate(raw: dict[str, Any], origin: str = "scenario") -> Scenario:
                 elif tag is not None:
                     msg = f"{msg} (surface type {tag!r})"
             where = ".".join(str(p) for p in loc)
-            lines.append(f"{origin}: {where}: {msg}")
+            msg = msg.removeprefix("Value error, ")
+            lines.append(f"{origin}: {where}: {msg}" if where else f"{origin}: {msg}")
         raise InputError("; ".join(lines)) from None
 
 

@@ -185,7 +185,7 @@ def vector(name: str, value: Any, dim: int = 3) -> tuple[float, ...]:
     """Coerce ``value`` to a tuple of ``dim`` finite floats."""
     try:
         arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise InputError(f"{name}: expected {dim} finite numbers, got {value!r}") from None
     if arr.shape != (dim,) or not np.all(np.isfinite(arr)):
         raise InputError(f"{name}: expected {dim} finite numbers, got {value!r}")
@@ -207,7 +207,7 @@ def finite(name: str, value: Any) -> float:
     """Coerce to a finite float."""
     try:
         v = float(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise InputError(f"{name}: expected a finite number, got {value!r}") from None
     if not math.isfinite(v):
         raise InputError(f"{name}: expected a finite number, got {value!r}")
@@ -224,7 +224,7 @@ def positive(name: str, value: Any) -> float:
 
 def side(value: Any) -> str:
     """Check a ``side`` value (a key of :data:`SIDES`)."""
-    if value not in SIDES:
+    if not isinstance(value, str) or value not in SIDES:
         raise InputError(f"side: expected one of {sorted(SIDES)}, got {value!r}")
     return str(value)
 
@@ -232,16 +232,16 @@ def side(value: Any) -> str:
 def point(x: Any) -> np.ndarray:
     """Coerce a query point to a contiguous float64 (3,) array, rejecting NaN/inf.
 
-    A query point is the caller's argument, not a spec field: this raises ``ValueError``.
+    A query point is the caller's argument: a bad one is the caller's mistake (``InputError``).
     """
     try:
         arr = np.ascontiguousarray(x, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"x: expected 3 finite coordinates, got {x!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"x: expected 3 finite coordinates, got {x!r}") from None
     if arr.shape != (3,):
-        raise ValueError(f"x: expected shape (3,), got shape {arr.shape}")
+        raise InputError(f"x: expected shape (3,), got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"x: coordinates must be finite, got {arr.tolist()}")
+        raise InputError(f"x: coordinates must be finite, got {arr.tolist()}")
     return arr
 
 
@@ -338,14 +338,14 @@ class Surface(ABC):
 
         Raises
         ------
-        ValueError
+        InputError
             If ``x`` is not 3 finite numbers or the surface is not finite at ``x``
             (e.g. outside an expression's domain).
         """
         xa = point(x)
         phi, n, hess = _kernel().surface_eval(self.params, xa)
         if not (math.isfinite(phi) and np.all(np.isfinite(n)) and np.all(np.isfinite(hess))):
-            raise ValueError(
+            raise InputError(
                 f"surface {self.describe()} is not finite at x={xa.tolist()} "
                 f"(phi={phi}); the point is outside the surface function's domain"
             )
@@ -372,13 +372,13 @@ class Surface(ABC):
 
         Raises
         ------
-        ValueError
+        InputError
             "surface gradient vanishes at ..." when ‖∇φ_r(x)‖ < :data:`GRADIENT_EPS`.
         """
         xa = point(x)
         gnorm = self.gradient_norm(xa)
         if not gnorm >= GRADIENT_EPS:
-            raise ValueError(
+            raise InputError(
                 f"surface gradient vanishes at x={xa.tolist()} (|grad phi| = {gnorm:.3g} < "
                 f"{GRADIENT_EPS:g}); the normal of {self.describe()} is undefined there"
             )
@@ -405,7 +405,7 @@ class Surface(ABC):
 
         Raises
         ------
-        ValueError
+        InputError
             If the gradient vanishes on the way, the iteration does not converge within
             ``max_iter`` steps, or leaves the function's domain.
         """
@@ -413,21 +413,21 @@ class Surface(ABC):
         xa = point(x)
         tol = positive("tol", tol)
         if not isinstance(max_iter, int | np.integer) or max_iter < 1:
-            raise ValueError(f"max_iter: must be an integer >= 1, got {max_iter!r}")
+            raise InputError(f"max_iter: must be an integer >= 1, got {max_iter!r}")
         y, iters, status = kernel.surface_project(self.params, xa, tol, int(max_iter))
         if status == kernel.PROJECT_OK:
             return y
         where = f"{self.describe()} from x={xa.tolist()}"
         if status == kernel.PROJECT_DEGENERATE:
-            raise ValueError(
+            raise InputError(
                 f"project: surface gradient vanishes at {y.tolist()} while projecting onto {where}"
             )
         if status == kernel.PROJECT_MAX_ITER:
-            raise ValueError(
+            raise InputError(
                 f"project: no convergence to |phi| <= {tol:g} in {iters} Newton steps onto "
                 f"{where}; last point {y.tolist()}"
             )
-        raise ValueError(f"project: left the surface function's domain onto {where}")
+        raise InputError(f"project: left the surface function's domain onto {where}")
 
 
 # ----------------------------------------------------------------------------------------

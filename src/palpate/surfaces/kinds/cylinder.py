@@ -159,7 +159,7 @@ class Circle(Surface):
     def __post_init__(self) -> None:
         object.__setattr__(self, "center", vector("center", self.center, dim=2))
         object.__setattr__(self, "radius", positive("radius", self.radius))
-        if self.plane not in CIRCLE_PLANES:
+        if not isinstance(self.plane, str) or self.plane not in CIRCLE_PLANES:
             raise InputError(f"plane: expected one of {list(CIRCLE_PLANES)}, got {self.plane!r}")
         object.__setattr__(self, "side", side(self.side))
 

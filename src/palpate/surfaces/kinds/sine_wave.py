@@ -111,7 +111,7 @@ class SineWave(Surface):
         object.__setattr__(self, "origin", vector("origin", self.origin))
         object.__setattr__(self, "up", unit("up", self.up))
         k = vector("wave_vector", self.wave_vector)
-        k_norm = math.sqrt(sum(c * c for c in k))
+        k_norm = math.hypot(*k)  # no underflow to 0 for tiny k (nor overflow for huge)
         along = abs(sum(a * b for a, b in zip(k, self.up, strict=True)))
         if along > PERP_TOL * k_norm:
             raise InputError(
@@ -129,7 +129,7 @@ class SineWave(Surface):
         )
 
     def describe(self) -> str:
-        k_norm = math.sqrt(sum(c * c for c in self.wave_vector))
+        k_norm = math.hypot(*self.wave_vector)
         wavelength = 2 * math.pi / k_norm if k_norm > 0 else math.inf
         return (
             f"sine wave A={self.amplitude:.6g} m, wavelength {wavelength:.6g} m, up "
