@@ -37,7 +37,8 @@ def test_one_closed_loop_step_agrees_to_1e12():
 
 def test_short_rollout_agrees_with_noise_passed_in():
     built = build(load_scenario("paper-simulation", ["sensor.noise_std=1e-6", "seed=7",
-                                                     "task.duration=0.04"]))
+                                                     "task.duration=0.04",
+                                                     "settle_time_s=0.0"]))
     assert built.n_samples == 40
     logs = []
     for runner in (loop.run_samples, reference.pure(loop.run_samples)):

@@ -130,7 +130,8 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument("--out", help="output directory (default palpate-out/NAME/)")
     run.add_argument("--set", action="append", metavar="KEY=VALUE",
                      help="override a scenario value, e.g. controller.gamma=0.3")
-    run.add_argument("--plant", choices=["rigid", "mujoco"], help="override plant.type")
+    run.add_argument("--plant", help="override plant.type (a plant of palpate.sim.PLANTS: "
+                     "rigid, mujoco)")
     run.add_argument("--no-figures", action="store_true", help="skip the figures")
     run.add_argument("--animate", action="store_true", help="also write an animation")
     run.set_defaults(func=cmd_run)

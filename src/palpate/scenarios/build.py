@@ -14,7 +14,7 @@ from palpate.errors import InputError
 from palpate.robots import RobotModel, chain, from_urdf, load
 from palpate.robots.chain import ChainParams
 from palpate.scenarios.schema import Scenario
-from palpate.sim import rigid, sensor
+from palpate.sim import plant_module, rigid, sensor
 from palpate.sim.contact import surface_terms
 
 START_TOLERANCE_M = 1e-6
@@ -287,6 +287,7 @@ def controller_params(sc: Scenario, model: ChainParams, plan: planner.PlannerPar
 
 def build(sc: Scenario) -> Built:
     """Validate the scenario against its robot and surface and derive every parameter."""
+    plant_module(sc.plant.type)  # a registered plant (InputError naming the allowed ones)
     robot = load_robot(sc.robot)
     surface = load_surface(sc.surface)
     n = robot.n

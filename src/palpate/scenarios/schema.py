@@ -169,7 +169,8 @@ class MujocoSpec(Strict):
 class PlantSpec(Strict):
     """The simulated plant."""
 
-    type: Literal["rigid", "mujoco"] = "rigid"
+    # a name of the plant registry (palpate.sim.PLANTS), checked when the scenario is built
+    type: str = "rigid"
     substeps: Annotated[int, Field(ge=1, le=MAX_SUBSTEPS)] = 1
     baumgarte: tuple[float, float] = (20.0, 20.0)
     project: bool = True
