@@ -15,7 +15,7 @@ What a cached kernel is checked against
     numba validates a cached function against its *own* source file only (numba 0.68
     hashes its content; older releases compared its modification time and size). A palpate
     kernel calls kernels of other modules, and numba links each callee into the caller's
-    compiled code: a cached ``loop.rollout`` holds its own copies of the ``robots.chain``
+    compiled code: a cached ``loop.run_samples`` holds its own copies of the ``robots.chain``
     kernels the plant calls. So the source stamp of a kernel here is a SHA-256 over the
     *contents* of its own file and of every palpate module that runs when that file is
     imported: the transitive closure of its import statements, read with :mod:`ast`

@@ -1,4 +1,4 @@
-"""Running a scenario: rollout, result object, metrics, atomic output."""
+"""Running a scenario: the closed loop, the result object, metrics, atomic output."""
 
 from __future__ import annotations
 

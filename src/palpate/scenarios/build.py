@@ -24,7 +24,7 @@ SINGULAR_RATIO = 1e-2  # manipulability along the plan relative to the start
 
 @dataclass(frozen=True)
 class Built:
-    """Everything a rollout needs, derived once from a scenario."""
+    """Everything a run needs, derived once from a scenario."""
 
     scenario: Scenario
     robot: RobotModel
