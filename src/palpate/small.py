@@ -7,11 +7,9 @@ matrices; they are not meant for large ones.
 
 The ``*_inplace`` solvers write into caller-owned buffers: a numba array allocation costs
 about 30 ns, as much as the arithmetic of a 3x3 solve, so the hot path allocates nothing.
-They, the copies and :func:`dot` are inlined into their callers (``inline="always"``),
-which keeps those callers free of calls (see :mod:`palpate.robots.chain` on why that
-matters).
+They are small enough for LLVM to inline them into their callers after linking.
 
-Sizes: the inlined kernels take the size ``n`` as an argument instead of reading it from
+Sizes: the in-place kernels take the size ``n`` as an argument instead of reading it from
 an array's shape. The hot path passes the joint count of
 :attr:`palpate.robots.chain.ChainParams.joint_ids`, which numba knows at compile time, so
 LLVM sees loops of fixed trip count and unrolls them (a 3x3 LDLᵀ factor and solve: 43 ns

@@ -2,8 +2,8 @@
 
 Every built-in robot (and every serial revolute URDF) is a :class:`ChainParams`, a
 NamedTuple of arrays, so that one set of numba kernels serves all of them and runs
-unchanged inside a compiled closed loop. The functions are plain NumPy-style scalar
-code: calling ``kernel.py_func`` runs the very same arithmetic uncompiled, which is the
+unchanged inside a compiled closed loop. The kernels are plain NumPy-style scalar code:
+``palpate.reference.pure(kernel)`` runs the very same arithmetic uncompiled, which is the
 NumPy reference path the compiled path is tested against.
 
 Model (eq. (1) of the paper without the contact term):
@@ -29,25 +29,24 @@ Speed: every kernel that needs the placement of the links at ``q`` reads it from
 :func:`_bodies` (world COMs and inertias), so ``H``, ``N``, ``J``, ``J̇q̇`` and the
 contact terms of one plant evaluation share a single forward pass. The ``*_into`` kernels
 write into caller-owned buffers and allocate nothing (a numba allocation costs about as
-much as a 3x3 product); the public kernels (:func:`mass_matrix`, :func:`jacobian`, ...) are
-thin wrappers that allocate a workspace and return new arrays, with the same arithmetic in
-the same order, hence bit-identical results.
+much as a 3x3 product); the allocating functions (:func:`mass_matrix`, :func:`jacobian`,
+...) are plain Python that allocates a workspace and calls the kernels, so they compile
+nothing of their own and give the kernels' results bit for bit.
 
-The ``*_into`` kernels are *leaves*: they call no other compiled function (small helpers
-are inlined), and keep 3-vectors and 3x3 products in scalar locals. The ones of the
-closed loop's hot path are themselves inlined into their callers at numba's IR level
-(``inline="always"``): a numba call passes each array of its NamedTuple arguments by value
-(``ChainParams`` and ``ChainWork`` hold 25 arrays), which for a 3-joint arm costs about as
-much as the arithmetic. The price is compile time (a cold start compiles each inlined
-copy), paid once per source version thanks to the on-disk cache
-(:mod:`palpate._jit_cache`).
+The ``*_into`` kernels keep 3-vectors and 3x3 products in scalar locals. The frames,
+bodies, inertia matrix and tool Jacobian of one configuration are one kernel,
+:func:`position_into` (its pieces fused into it: one call instead of four, each passing
+the 25 arrays of ``ChainParams`` and ``ChainWork``), and :func:`newton_euler_into` is
+fused into its callers (called, it measured 280 ns against 53 ns); see
+:mod:`palpate._jit` and ``docs/design.md`` for the compile-time rules.
 
 The joint count of the hot kernels is ``n = len(P.joint_ids)``, the length of a tuple,
 which is part of its numba type: every loop over the joints then has a trip count fixed
 at compile time, which LLVM unrolls, and kernels without ``P`` receive that ``n`` as an
 argument. Reading ``n`` from an array's shape instead leaves LLVM generic loops with
-run-time guards: the paper-simulation closed loop was about 1.35x slower that way
-(measured, 3-joint arm). A chain of another length compiles its own copy.
+run-time guards: the paper-simulation closed loop was about 1.8x slower that way, and
+compiled no faster (measured, 3-joint arm). A chain of another length compiles its own
+copy, about 30 s once, cached from then on.
 """
 
 from __future__ import annotations
