@@ -178,3 +178,16 @@ def test_cli_unreadable_scenario_files_and_bad_out(capsys, tmp_path):
         a for s in SHORT for a in ("--set", s)))
     assert code == 2 and err == f"palpate: error: --out {str(afile)!r}: exists and is not a " \
                                 "directory\n"
+
+
+def test_a_closed_pipe_ends_quietly():
+    """``palpate ... | head``: a reader that left is no error; no traceback, the shell's 141."""
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-m", "palpate.cli", "robot", "info",
+                             "crs-a465-planar"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()  # gone before the first line is written (the import takes longer)
+    err = proc.stderr.read().decode()
+    assert proc.wait() == 141
+    assert "Traceback" not in err and "BrokenPipe" not in err

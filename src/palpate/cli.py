@@ -18,6 +18,7 @@ from palpate.errors import InputError
 
 EXIT_USAGE = 2
 EXIT_STOPPED = 3
+EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, as the shell reports a reader that left
 
 
 def _free_dir(base: Path) -> Path:
@@ -170,6 +171,11 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"palpate: error: {_one_line(str(err))}", file=sys.stderr)
         return EXIT_USAGE
+    except BrokenPipeError:
+        # the reader of our output went away (palpate ... | head): stop quietly, and keep
+        # Python from reporting the pipe again when it flushes stdout at exit
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_BROKEN_PIPE
 
 
 def _one_line(text: str) -> str:
