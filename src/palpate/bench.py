@@ -53,7 +53,9 @@ class BenchConfig:
     Attributes
     ----------
     rollout_s : float
-        Horizon of the compiled closed loop [s].
+        Horizon of the compiled closed loop [s]: the full run uses the scenario's own 25 s,
+        the run ``palpate run`` makes, so that the per-run set-up (the plant's start state,
+        the log) weighs on a step as it does there.
     reference_s : float
         Horizon of the uncompiled reference and of ``py_func`` [s].
     mujoco_s : float
@@ -80,7 +82,7 @@ class BenchConfig:
     cold_repeats: int
 
 
-FULL = BenchConfig(rollout_s=2.0, reference_s=0.1, mujoco_s=5.0, controller_calls=5000,
+FULL = BenchConfig(rollout_s=25.0, reference_s=0.1, mujoco_s=5.0, controller_calls=5000,
                    rtf_duration_s=None, cold_duration_s=None, repeats=5, cold_repeats=3)
 QUICK = BenchConfig(rollout_s=0.2, reference_s=0.02, mujoco_s=0.5, controller_calls=500,
                     rtf_duration_s=1.0, cold_duration_s=0.2, repeats=3, cold_repeats=1)
