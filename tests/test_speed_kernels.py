@@ -609,7 +609,7 @@ def _plain_loop(built):
 def test_the_compiled_loop_equals_the_plain_loop(overrides):
     built = build(load_scenario("paper-simulation", overrides))
     K, n = built.n_samples, built.robot.n
-    assert built.plant.substeps == built.substeps
+    assert built.plant.substeps == built.scenario.plant.substeps
     ref, ref_data, ref_B = _plain_loop(built)
     status, log = loop.simulate(built, "rigid")
     assert (status, len(log.t)) == (Status.OK, K)

@@ -36,7 +36,6 @@ class Built:
     controller_state: ControllerState
     noise: np.ndarray  # (K, n) measurement noise samples
     n_samples: int
-    substeps: int
     x0: np.ndarray
     q0: np.ndarray
     model_factors: np.ndarray  # controller model scale factor per parameter group
@@ -330,5 +329,5 @@ def build(sc: Scenario) -> Built:
     return Built(
         scenario=sc, robot=robot, surface=surface, plant=plant, sensor=sens, controller=ctrl,
         sensor_state=sensor_state, controller_state=initial_state(ctrl, y0, J_hat0),
-        noise=noise, n_samples=n_samples, substeps=sc.plant.substeps, x0=x0, q0=q0,
+        noise=noise, n_samples=n_samples, x0=x0, q0=q0,
         model_factors=factors)
