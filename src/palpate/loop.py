@@ -63,6 +63,7 @@ class Log(NamedTuple):
     x: np.ndarray  # (K, n) true task coordinates
     x_d: np.ndarray  # (K, n)
     q_d: np.ndarray  # (K, n)
+    phase: np.ndarray  # (K,) the controller's contact phase (palpate.control.phases)
 
 
 def allocate_log(n_samples: int, n: int) -> Log:
@@ -70,7 +71,7 @@ def allocate_log(n_samples: int, n: int) -> Log:
     vec = lambda: np.full(n_samples, np.nan)  # noqa: E731
     mat = lambda: np.full((n_samples, n), np.nan)  # noqa: E731
     return Log(vec(), mat(), mat(), mat(), mat(), vec(), vec(), mat(), vec(), vec(), mat(),
-               mat(), mat(), mat(), mat())
+               mat(), mat(), mat(), mat(), vec())
 
 
 def truncate(log: Log, k: int) -> Log:
@@ -86,6 +87,7 @@ def record(log, k, t, truth, y, B, n):
     log.phi[k] = truth.phi[0]
     log.lam_hat[k] = B.lam_hat[0]
     log.lam_d[k] = B.lam_d[0]
+    log.phase[k] = B.phase.phase[0]
     for i in range(n):
         log.q[k, i] = truth.q[i]
         log.qd[k, i] = truth.qd[i]

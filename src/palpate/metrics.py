@@ -9,7 +9,14 @@ from __future__ import annotations
 import numpy as np
 
 import palpate
+from palpate.control import phases
 from palpate.status import Status
+
+LOSS_MIN_S = 0.010
+"""A separation shorter than this is not counted as a contact loss (``contact_losses``)."""
+
+SETTLE_BAND = 0.05
+"""``time_to_force_settle_s``: |λ − λ_d| within this fraction of λ_d for good."""
 
 
 def angle_between_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -36,6 +43,75 @@ def _rms(values: np.ndarray) -> float:
     if values.size == 0:
         return float("nan")
     return float(np.sqrt(np.mean(values**2)))
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """``(start, stop)`` index pairs of the runs of True in ``mask``."""
+    edges = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
+    return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True))
+
+
+def phase_metrics(log, T: float, detect_N: float, enabled: bool) -> dict:
+    """Metrics of the contact phases (:mod:`palpate.control.phases`) from the log.
+
+    * ``phase_transitions``: ``[t, from, to]`` for every switch of the controller's phase;
+    * ``phase_time_s``: time spent in each phase;
+    * ``acquisitions``: switches into ``contact`` (a start in contact with the paper's
+      start-up counts as one at ``t₀``);
+    * ``contact_losses``: unplanned separations (true λ = 0) longer than
+      :data:`LOSS_MIN_S` after the first acquisition; unplanned means they begin while the
+      controller is in ``contact`` and (with the phases) commands more than the detection
+      threshold;
+    * ``detection_latency_s``: from the first true touch of a start off the surface to the
+      first acquisition;
+    * ``time_to_force_settle_s``: the time after which |λ − λ_d| < 5 % of λ_d for good,
+      on the samples in ``contact`` with λ_d > 0, and ``rms_force_error_after_settle_N``
+      the RMS of λ − λ_d on those samples after it.
+    """
+    phase = log.phase.astype(np.int64)
+    t = log.t
+    if not len(t):
+        return {}
+    switches = np.flatnonzero(np.diff(phase)) + 1
+    transitions = [[float(t[i]), phases.PHASE_NAMES[phase[i - 1]], phases.PHASE_NAMES[phase[i]]]
+                   for i in switches]
+    time_in = {name: float(np.sum(phase == code) * T)
+               for code, name in enumerate(phases.PHASE_NAMES) if np.any(phase == code)}
+    entries = [i for i in switches if phase[i] == phases.CONTACT]
+    if phase[0] == phases.CONTACT:
+        entries = [0, *entries]
+    first = entries[0] if entries else len(t)
+    touching = log.lam > 0.0
+    losses = 0
+    for start, stop in _runs(~touching):
+        if start <= first or (stop - start) * T < LOSS_MIN_S - 0.5 * T:
+            continue
+        planned = phase[start - 1] != phases.CONTACT or (
+            enabled and not log.lam_d[start - 1] > detect_N)
+        losses += not planned
+    latency = None
+    if not touching[0] and np.any(touching) and entries:
+        latency = float(t[first] - t[np.argmax(touching)])
+    in_contact = (phase == phases.CONTACT) & (log.lam_d > 0.0)
+    err = np.abs(log.lam - log.lam_d)
+    bad = np.flatnonzero(in_contact & ~(err < SETTLE_BAND * log.lam_d))
+    good_after = np.flatnonzero(in_contact)
+    settle = None
+    rms_after = float("nan")
+    if good_after.size:
+        later = good_after[good_after > bad[-1]] if bad.size else good_after
+        if later.size:
+            settle = float(t[later[0]])
+            rms_after = _rms((log.lam - log.lam_d)[later])
+    return {
+        "phase_transitions": transitions,
+        "phase_time_s": time_in,
+        "acquisitions": len(entries),
+        "contact_losses": int(losses),
+        "detection_latency_s": latency,
+        "time_to_force_settle_s": settle,
+        "rms_force_error_after_settle_N": rms_after,
+    }
 
 
 def _finite_or_none(value: float):
@@ -86,6 +162,8 @@ def compute_metrics(result, *, wall_time_s: float, plant: str) -> dict:
         "seed": sc.seed,
         "palpate_version": palpate.__version__,
     }
+    Q = built.controller.phases
+    metrics.update(phase_metrics(log, sc.controller.T, Q.detect, bool(Q.enabled)))
     if plant == "mujoco":
         mj = sc.plant.mujoco
         metrics["friction_coefficient"] = mj.friction

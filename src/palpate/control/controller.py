@@ -35,7 +35,8 @@ from typing import NamedTuple
 import numpy as np
 
 from palpate._jit import inplace
-from palpate.control import estimators, law, observer, planner
+from palpate.control import estimators, law, observer, phases, planner
+from palpate.control.phases import PhaseBuffers, PhaseParams
 from palpate.control.planner import PlannerParams
 from palpate.robots import chain
 from palpate.robots.chain import ChainParams, ChainWork
@@ -57,6 +58,7 @@ class ControllerParams(NamedTuple):
     signed_force: bool
     free_motion: bool
     planner: PlannerParams
+    phases: PhaseParams  # contact phases (disabled: the paper's start-up)
 
 
 class ControllerState(NamedTuple):
@@ -70,6 +72,7 @@ class ControllerState(NamedTuple):
     tau: np.ndarray  # (n,) last command
     q_d: np.ndarray  # (n,) last joint reference
     qd_d: np.ndarray  # (n,) its rate (with q_d, the IK's starting guess)
+    phase: PhaseBuffers  # the contact phase machine
 
 
 class Estimates(NamedTuple):
@@ -79,6 +82,7 @@ class Estimates(NamedTuple):
     J_hat: np.ndarray
     x: np.ndarray
     reference: planner.Reference
+    phase: int  # the contact phase (palpate.control.phases)
 
 
 class ControllerWork(NamedTuple):
@@ -118,6 +122,7 @@ class ControllerBuffers(NamedTuple):
     lam_hat: np.ndarray  # (1,) λ̂ of (23)
     lam_d: np.ndarray  # (1,) λ_d
     ik_residual: np.ndarray  # (1,) of the reference's inverse kinematics
+    phase: PhaseBuffers  # the contact phase machine
 
 
 def controller_work(n: int, p: int) -> ControllerWork:
@@ -134,30 +139,41 @@ def controller_buffers(state: ControllerState) -> ControllerBuffers:
     return ControllerBuffers(state.xhat.copy(), state.J_hat.copy(), state.x_a.copy(),
                              state.int_e1.copy(), state.tau.copy(), state.q_d.copy(),
                              np.zeros(n), np.zeros(n), np.zeros(n), state.qd_d.copy(),
-                             np.array([state.dF]), np.zeros(1), np.zeros(1), np.zeros(1))
+                             np.array([state.dF]), np.zeros(1), np.zeros(1), np.zeros(1),
+                             phases.copy_buffers(state.phase))
 
 
 def state_of(B: ControllerBuffers) -> ControllerState:
     """A copy of the :class:`ControllerState` held in ``B``."""
     return ControllerState(B.xhat.copy(), B.J_hat.copy(), B.x_a.copy(), B.int_e1.copy(),
-                           float(B.dF[0]), B.tau.copy(), B.q_d.copy(), B.qd_d.copy())
+                           float(B.dF[0]), B.tau.copy(), B.q_d.copy(), B.qd_d.copy(),
+                           phases.copy_buffers(B.phase))
 
 
 def estimates_of(B: ControllerBuffers) -> Estimates:
     """A copy of the :class:`Estimates` held in ``B``."""
     ref = planner.Reference(B.x_d.copy(), B.xd_d.copy(), B.q_d.copy(), B.qd_d.copy(),
                             float(B.lam_d[0]), float(B.ik_residual[0]))
-    return Estimates(float(B.lam_hat[0]), B.J_hat.copy(), B.x.copy(), ref)
+    return Estimates(float(B.lam_hat[0]), B.J_hat.copy(), B.x.copy(), ref,
+                     int(B.phase.phase[0]))
 
 
 @inplace
 def controller_step_into(P, W, B, t, y):
     """One control sample at time ``t`` from the reading ``y``, in place: the state in ``B``
     advances one sample and ``B`` receives the new command ``B.tau`` and the estimates;
-    ``W`` is scratch. The pure version is ``palpate.functional.pure(controller_step_into)``."""
+    ``W`` is scratch. The pure version is ``palpate.functional.pure(controller_step_into)``.
+
+    With the contact phases enabled (:mod:`palpate.control.phases`) the phase machine
+    runs on the estimates first; outside ``CONTACT`` the law is the free-motion PID on a
+    line or on the lifted tangent plane, and the normal estimate, filter (27) and ΔF̄ of
+    (34) are held.
+    """
     robot = P.robot
     C = W.chain
     n = len(robot.joint_ids)
+    T = P.T
+    Q, S = P.phases, B.phase
     # everything at the reading q1 = y from one evaluation of the frames
     chain.position_into(robot, y, C, W.H)
     chain.newton_euler_into(robot, C, B.xhat[1], C.zero, True, W.N)
@@ -166,47 +182,94 @@ def controller_step_into(P, W, B, t, y):
     # observer (16)-(21), with the torque held over the last sample
     observer.observer_derivative_into(P.obs_gains, B.xhat, y, B.tau, W.H, W.N, W.M, W.v, W.d,
                                       n)
-    observer.observer_step_into(P.T, B.xhat, W.d, n)
+    observer.observer_step_into(T, B.xhat, W.d, n)
     # force (23) and normal (24)-(26) estimates; both read the previous Ĵ_φx
     estimators.force_vector_into(W.H, W.J, B.xhat[2], W.M, W.f_hat, n)
     lam_hat = estimators.force_estimate(W.f_hat, B.J_hat, P.signed_force, n)
+    t_task = t
+    phase = phases.CONTACT
+    event = 0
+    if Q.enabled:
+        t_task = S.task_k[0] * T
+        lam_planned, _ = planner.profile_value(P.planner.profiles, P.planner.n_segments,
+                                               P.planner.force_profile, t_task)
+        event = phases.next_phase(Q, S, T, B.J_hat, B.x, W.f_hat,
+                                  estimators.force_estimate(W.f_hat, B.J_hat, True, n),
+                                  estimators.force_estimate(W.f_hat, B.J_hat, False, n),
+                                  lam_planned, n)
+        phase = S.phase[0]
+        if event == phases.ENTERED_CONTACT:  # bumpless: (27) restarts here, (34) goes on
+            for i in range(n):
+                B.x_a[i] = B.x[i]
+            B.dF[0] = law.bumpless_force_integral(W.J, B.J_hat, P.Ki, B.int_e1, S.lam0[0],
+                                                  P.kFi, n)
+        elif event == phases.ENTERED_FREE:  # the tangent plane lifted to the retreat's end
+            for i in range(n):
+                B.x_a[i] = S.line0[i] + Q.retreat_distance * S.line_dir[i]
     estimators.normal_rate_into(W.f_hat, lam_hat, B.J_hat, P.gamma, P.eps,
                                 P.estimator_variant, W.rate, n)
-    estimators.normal_step_into(B.J_hat, W.rate, P.T, B.J_hat, n)
+    if phase == phases.CONTACT and (not Q.enabled or lam_hat >= Q.release):
+        estimators.normal_step_into(B.J_hat, W.rate, T, B.J_hat, n)
+    else:  # (24) gated: its gain γ/(λ̂ + ε) would turn Ĵ_φx toward noise
+        for i in range(n):
+            W.rate[i] = 0.0
     # reference: filter (27), tangent plane (28), IK started from the previous reference
     # advanced by one sample (q_d + T q̇_d), which leaves Newton one step from convergence
     q_d, qd_d = B.q_d, B.qd_d
     for i in range(n):
-        q_d[i] = q_d[i] + P.T * qd_d[i]
-    lam_d_ref, ik_res = planner.plan_into(P.planner, robot, C, t, B.x, B.x_a, B.J_hat, W.rate,
-                                          B.q_d, B.x_d, B.xd_d, B.qd_d, W.xa_rate, W.M, W.err,
-                                          W.dq)
+        q_d[i] = q_d[i] + T * qd_d[i]
+    x_a, xa_rate = B.x_a, W.xa_rate
+    if phase == phases.CONTACT or phase == phases.FREE:
+        planner.filter_rate_into(P.planner.eta if phase == phases.CONTACT else 0.0, B.x, x_a,
+                                 xa_rate, n)
+        planner.task_reference_into(P.planner, t_task, x_a, xa_rate, B.J_hat, W.rate, S.offset,
+                                    event != 0, x_a if phase == phases.FREE else B.x, B.x_d,
+                                    B.xd_d, n)
+    else:
+        length = Q.retreat_distance if phase == phases.RETREAT else Q.max_distance
+        phases.line_reference_into(S, 0.0 if phase == phases.WARMUP else Q.speed, length,
+                                   B.x_d, B.xd_d, n)
+        for i in range(n):
+            xa_rate[i] = 0.0
+    ik_res = planner.joint_reference_into(robot, C, B.x_d, B.xd_d, q_d, qd_d, W.M, W.err, W.dq)
+    lam_d_ref, _ = planner.profile_value(P.planner.profiles, P.planner.n_segments,
+                                         P.planner.force_profile, t_task)
+    if Q.enabled:
+        lam_d_ref = phases.ramped_force(S, Q.ramp_time, lam_d_ref) \
+            if phase == phases.CONTACT else 0.0
     e1 = W.e1
     for i in range(n):
         e1[i] = y[i] - q_d[i]
     lam_d = lam_d_ref
     kFi = P.kFi
-    if P.free_motion:
+    free_motion = P.free_motion or phase != phases.CONTACT
+    if free_motion:
         lam_d = 0.0
         kFi = 0.0
     dF = B.dF[0]
     int_e1 = B.int_e1
     law.hybrid_torque_into(W.J, B.J_hat, e1, B.xhat[1], B.qd_d, int_e1, lam_d, dF, P.Kp,
-                           P.Kv, P.Ki, kFi, P.free_motion, W.J_phi, B.tau, n)
+                           P.Kv, P.Ki, kFi, free_motion, W.J_phi, B.tau, n)
     # the integrators advance after the law, which reads their previous values
-    T = P.T
-    x_a, xa_rate = B.x_a, W.xa_rate
     for i in range(n):
         x_a[i] = x_a[i] + T * xa_rate[i]
         int_e1[i] = int_e1[i] + T * e1[i]
-    B.dF[0] = dF + T * (lam_hat - lam_d)
+    if phase == phases.CONTACT:
+        B.dF[0] = dF + T * (lam_hat - lam_d)
     B.lam_hat[0] = lam_hat
     B.lam_d[0] = lam_d_ref
     B.ik_residual[0] = ik_res
+    if Q.enabled:
+        S.since[0] += T
+        if phase == phases.CONTACT or phase == phases.FREE:
+            S.task_k[0] += 1
 
 
-def initial_state(P: ControllerParams, q0: np.ndarray, J_hat0: np.ndarray) -> ControllerState:
-    """Cold start at rest at the reading ``q0`` with the initial normal guess ``J_hat0``."""
+def initial_state(P: ControllerParams, q0: np.ndarray, J_hat0: np.ndarray,
+                  phase: int = phases.CONTACT,
+                  direction: np.ndarray | None = None) -> ControllerState:
+    """Cold start at rest at the reading ``q0`` with the initial normal guess ``J_hat0``, in
+    the contact ``phase`` (an approach along the unit ``direction``)."""
     p = P.obs_gains.shape[0] - 2
     n = q0.shape[0]
     x0 = chain.forward_kinematics(P.robot, q0)
@@ -219,4 +282,6 @@ def initial_state(P: ControllerParams, q0: np.ndarray, J_hat0: np.ndarray) -> Co
         tau=np.zeros(n),
         q_d=q0.copy(),
         qd_d=np.zeros(n),
+        phase=phases.initial_buffers(phase, x0, np.zeros(n) if direction is None
+                                     else direction),
     )

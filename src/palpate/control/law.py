@@ -52,3 +52,25 @@ def hybrid_torque(J, J_hat, e1, qd_hat, qd_d, int_e1, lam_d, dF, Kp, Kv, Ki, kFi
     hybrid_torque_into(J, J_hat, e1, qd_hat, qd_d, int_e1, lam_d, dF, Kp, Kv, Ki, kFi,
                        free_motion, np.empty(n), tau, n)
     return tau
+
+
+@fused
+def bumpless_force_integral(J, J_hat, Ki, int_e1, lam_d, kFi, n):
+    """The ``ΔF̄`` of (34) that makes (29) continuous at a switch from the free-motion law.
+
+    Both laws share the PD part; along ``Ĵ_φᵀ`` the free-motion law applies ``−Ĵ_φ⁺ a``
+    with ``a = Ĵ_φ K_i ∫e1`` (the share of the integral that (32)'s ``Q̂`` removes), and
+    (29) applies ``Ĵ_φ⁺ (−‖Ĵ_φ‖² λ_d + k_Fi ΔF̄)``; equal for
+    ``ΔF̄ = (‖Ĵ_φ‖² λ_d − a) / k_Fi`` (0 without a force integral).
+    """
+    if kFi <= 0.0:
+        return 0.0
+    norm2 = 0.0
+    along = 0.0
+    for j in range(n):
+        s = 0.0
+        for i in range(n):
+            s += J[i, j] * J_hat[i]
+        norm2 += s * s
+        along += s * (Ki[j] * int_e1[j])
+    return (norm2 * lam_d - along) / kFi

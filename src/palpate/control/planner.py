@@ -105,8 +105,10 @@ def _planar_angle(J_hat, J_rate, rows):
 
 
 @fused
-def offline_rows_into(P, t, J_hat, J_rate, x_d, xd_d):
-    """:func:`offline_rows` into ``x_d``, ``xd_d`` (the solved row is set to 0)."""
+def offline_rows_into(P, t, J_hat, J_rate, offset, x_d, xd_d):
+    """:func:`offline_rows` into ``x_d``, ``xd_d`` (the solved row is set to 0), each
+    profile row translated by ``offset`` (zero but after a contact phase switch, see
+    :mod:`palpate.control.phases`)."""
     row_kind, row_profile = P.row_kind, P.row_profile
     center, radius = P.row_center, P.row_radius
     profiles, n_segments = P.profiles, P.n_segments
@@ -125,13 +127,13 @@ def offline_rows_into(P, t, J_hat, J_rate, x_d, xd_d):
             continue
         s, sd = profile_value(profiles, n_segments, row_profile[r], t)
         if kind == COS:
-            x_d[r] = center[r] + radius[r] * np.cos(s)
+            x_d[r] = center[r] + radius[r] * np.cos(s) + offset[r]
             xd_d[r] = -radius[r] * np.sin(s) * sd
         elif kind == SIN:
-            x_d[r] = center[r] + radius[r] * np.sin(s)
+            x_d[r] = center[r] + radius[r] * np.sin(s) + offset[r]
             xd_d[r] = radius[r] * np.cos(s) * sd
         else:
-            x_d[r] = s
+            x_d[r] = s + offset[r]
             xd_d[r] = sd
 
 
@@ -140,7 +142,7 @@ def offline_rows(P, t, J_hat, J_rate):
     n = P.row_kind.shape[0]
     x_d = np.zeros(n)
     xd_d = np.zeros(n)
-    offline_rows_into(P, t, J_hat, J_rate, x_d, xd_d)
+    offline_rows_into(P, t, J_hat, J_rate, np.zeros(n), x_d, xd_d)
     return x_d, xd_d
 
 
@@ -160,29 +162,48 @@ def solve_tangent_plane(P, x_d, xd_d, x_a, xa_rate, J_hat, J_rate, n):
     xd_d[c] = xa_rate[c] - sd / J_hat[c]
 
 
-@inplace
-def plan_into(P, robot, W, t, x, x_a, J_hat, J_rate, q_d, x_d, xd_d, qd_d, xa_rate, M, err,
-              dq):
-    """:func:`plan` into caller buffers; returns ``(λ_d, ik_residual)``.
-
-    ``q_d`` holds the IK hint on entry and the joint reference on return; ``W`` is the
-    robot's :class:`~palpate.robots.chain.ChainWork` (left at the frames of ``q_d``);
-    ``M`` (n, n), ``err`` and ``dq`` (n,) are scratch.
-    """
-    eta = P.eta
-    n = len(robot.joint_ids)
+@fused
+def filter_rate_into(eta, x, x_a, xa_rate, n):
+    """``ẋ_a = η (x − x_a)`` of filter (27)."""
     for i in range(n):
         xa_rate[i] = eta * (x[i] - x_a[i])
-    offline_rows_into(P, t, J_hat, J_rate, x_d, xd_d)
+
+
+@fused
+def task_reference_into(P, t, x_a, xa_rate, J_hat, J_rate, offset, rebase, x_ref, x_d, xd_d,
+                        n):
+    """``x_d``, ``ẋ_d`` at ``t``: the offline rows and the row solved from (28).
+
+    With ``rebase`` the path is first translated (``offset`` updated) so that its profile
+    rows pass through ``x_ref`` now: a contact phase switch (:mod:`palpate.control.phases`)
+    goes on from where the tool is.
+    """
+    offline_rows_into(P, t, J_hat, J_rate, offset, x_d, xd_d)
+    if rebase:
+        for r in range(n):
+            kind = P.row_kind[r]
+            if kind == QUINTIC or kind == COS or kind == SIN:
+                offset[r] += x_ref[r] - x_d[r]
+                x_d[r] = x_ref[r]
     solve_tangent_plane(P, x_d, xd_d, x_a, xa_rate, J_hat, J_rate, n)
+
+
+@inplace
+def joint_reference_into(robot, W, x_d, xd_d, q_d, qd_d, M, err, dq):
+    """``q_d`` by inverse kinematics of ``x_d`` (from the hint held in ``q_d``) and
+    ``q̇_d = J(q_d)⁻¹ ẋ_d``; returns the IK residual.
+
+    ``W`` is the robot's :class:`~palpate.robots.chain.ChainWork` (left at the frames of
+    ``q_d``); ``M`` (n, n), ``err`` and ``dq`` (n,) are scratch.
+    """
+    n = len(robot.joint_ids)
     res, _ = chain.inverse_kinematics_into(robot, W, x_d, q_d, IK_TOL, IK_MAX_ITER, M, err, dq)
     # q̇_d = J(q_d)⁻¹ ẋ_d, with the frames the IK left at q_d
     chain.tip_jacobian_into(robot, W)
     chain.task_jacobian_from(robot, W, M)
     copy_vector(xd_d, qd_d, n)
     solve_inplace(M, qd_d, n)
-    lam_d, _ = profile_value(P.profiles, P.n_segments, P.force_profile, t)
-    return lam_d, res
+    return res
 
 
 def plan(P, robot, t, x, x_a, J_hat, J_rate, q_hint):
@@ -197,8 +218,11 @@ def plan(P, robot, t, x, x_a, J_hat, J_rate, q_hint):
     xd_d = np.empty(n)
     qd_d = np.empty(n)
     xa_rate = np.empty(n)
-    lam_d, res = plan_into(P, robot, chain.chain_work(n), t, x, x_a, J_hat, J_rate, q_d, x_d,
-                           xd_d, qd_d, xa_rate, np.empty((n, n)), np.empty(n), np.empty(n))
+    filter_rate_into(P.eta, x, x_a, xa_rate, n)
+    task_reference_into(P, t, x_a, xa_rate, J_hat, J_rate, np.zeros(n), False, x, x_d, xd_d, n)
+    res = joint_reference_into(robot, chain.chain_work(n), x_d, xd_d, q_d, qd_d,
+                               np.empty((n, n)), np.empty(n), np.empty(n))
+    lam_d, _ = profile_value(P.profiles, P.n_segments, P.force_profile, t)
     return Reference(x_d, xd_d, q_d, qd_d, lam_d, res), xa_rate
 
 

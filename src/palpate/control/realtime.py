@@ -111,6 +111,8 @@ class Controller:
         for name in ("xhat", "J_hat", "x_a", "int_e1", "tau", "q_d", "qd_d"):
             getattr(B, name)[...] = getattr(state, name)
         B.dF[0] = state.dF
+        for target, source in zip(B.phase, state.phase, strict=True):
+            target[...] = source
 
     @property
     def estimates(self) -> Estimates | None:

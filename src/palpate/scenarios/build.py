@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from palpate import surfaces
-from palpate.control import estimators, planner
+from palpate.control import estimators, phases, planner
 from palpate.control.controller import ControllerParams, ControllerState, initial_state
 from palpate.control.observer import gains_from_poles
 from palpate.errors import InputError
@@ -280,8 +280,48 @@ def controller_params(sc: Scenario, model: ChainParams, plan: planner.PlannerPar
     return ControllerParams(
         robot=model, T=c.T, obs_gains=gains_from_poles(sc.observer.poles, sc.observer.p),
         Kp=gains["Kp"], Kv=gains["Kv"], Ki=gains["Ki"], kFi=c.kFi, gamma=c.gamma, eps=c.eps,
-        estimator_variant=variant, signed_force=c.signed_force, free_motion=c.free_motion,
-        planner=plan)
+        estimator_variant=variant, signed_force=c.signed, free_motion=c.free_motion,
+        planner=plan, phases=phases.disabled(n))
+
+
+def phase_params(sc: Scenario, robot: RobotModel, J_hat0: np.ndarray) -> phases.PhaseParams:
+    """The contact phases of the robust start-up (``[contact]``)."""
+    k = sc.contact
+    rows = np.array([1.0 if c < 3 else 0.0 for c in robot.params.task_rows])
+    if k.approach_direction is None:
+        direction = -J_hat0 * rows
+    else:
+        direction = _per_joint("contact.approach_direction", k.approach_direction,
+                               robot.n) * rows
+    if not np.linalg.norm(direction) > 0:
+        raise InputError(f"contact.approach_direction = {direction.tolist()} has no component "
+                         f"on the position coordinates ({', '.join(robot.task_names)}); "
+                         "allowed: a non-zero vector")
+    release = k.liftoff_threshold_N if k.liftoff_threshold_N is not None \
+        else 0.5 * k.detect_threshold_N
+    if not release < k.detect_threshold_N:
+        raise InputError(f"contact.liftoff_threshold_N = {release} must be below "
+                         f"contact.detect_threshold_N = {k.detect_threshold_N}")
+    return phases.PhaseParams(
+        enabled=True, direction=direction / np.linalg.norm(direction), position_rows=rows,
+        speed=k.approach_speed, max_distance=k.approach_max_distance,
+        detect=k.detect_threshold_N, release=release, persistence=k.detect_persistence_s,
+        ramp_time=k.ramp_time_s, retreat_distance=k.retreat_distance, warmup=k.warmup_s,
+        normal_from_force=k.normal_guess == "force")
+
+
+def _start_phase(sc: Scenario, robot: RobotModel, surface, q0) -> int:
+    """The controller's phase at ``t₀``: the paper's CONTACT, else WARMUP on the surface and
+    APPROACH off it."""
+    phi0, _ = _surface_at(robot, surface, q0)
+    in_contact = abs(phi0) <= START_TOLERANCE_M
+    if sc.controller.startup == "paper":
+        if not in_contact:
+            raise InputError(f"controller.startup = 'paper' assumes contact at t0, but the "
+                             f"start is {phi0:.3g} m off the surface; allowed: a start on "
+                             "the surface, or controller.startup = 'robust'")
+        return phases.CONTACT
+    return phases.WARMUP if in_contact else phases.APPROACH
 
 
 def build(sc: Scenario) -> Built:
@@ -305,6 +345,9 @@ def build(sc: Scenario) -> Built:
     model, factors = perturbed_model(robot.params, sc.model_error.scale,
                                      np.random.default_rng(seeds[0]))
     ctrl = controller_params(sc, model, plan, n)
+    if sc.controller.startup == "robust":
+        ctrl = ctrl._replace(phases=phase_params(sc, robot, J_hat0))
+    start_phase = _start_phase(sc, robot, surface, q0)
 
     n_samples = sc.n_samples  # a whole number within the schema's cap
     noise_std = _per_joint("sensor.noise_std", sc.sensor.noise_std, n)
@@ -328,6 +371,7 @@ def build(sc: Scenario) -> Built:
     sensor_state = sensor.SensorState(y0.copy())
     return Built(
         scenario=sc, robot=robot, surface=surface, plant=plant, sensor=sens, controller=ctrl,
-        sensor_state=sensor_state, controller_state=initial_state(ctrl, y0, J_hat0),
+        sensor_state=sensor_state, controller_state=initial_state(ctrl, y0, J_hat0, start_phase,
+                                                          ctrl.phases.direction),
         noise=noise, n_samples=n_samples, x0=x0, q0=q0,
         model_factors=factors)

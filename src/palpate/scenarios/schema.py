@@ -26,6 +26,7 @@ from pydantic import (
     model_validator,
 )
 
+from palpate.control.phases import ContactSpec
 from palpate.surfaces.kinds.cylinder import CircleSpec
 from palpate.surfaces.registry import SurfaceSpec
 
@@ -119,14 +120,14 @@ class TaskSpec(Strict):
 
     @field_validator("force")
     @classmethod
-    def _force_positive(cls, segs):
+    def _force_not_negative(cls, segs):
         if not segs:
             raise ValueError("at least one segment [t0, t1, v0, v1] is needed")
         for s in segs:
-            if not (s[2] > 0 and s[3] > 0):
+            if not (s[2] >= 0 and s[3] >= 0):
                 raise ValueError(
-                    f"segment {list(s)}: the desired force must stay > 0 N on its whole profile"
-                )
+                    f"segment {list(s)}: the desired force must stay >= 0 N on its whole "
+                    "profile")
             if not s[1] > s[0]:
                 raise ValueError(f"segment {list(s)}: t1 must be > t0")
         return segs
@@ -151,8 +152,16 @@ class ControllerSpec(Strict):
     eps: PositiveFloat = 1e-4
     eta: PositiveFloat = 500.0
     estimator: Literal["projected", "lowpass"] = "projected"
-    signed_force: bool = False
+    # None: the signed estimate with the robust start-up, (23) with the paper's
+    signed_force: bool | None = None
     free_motion: bool = False
+    # "paper": contact at t0, cold observer, one phase; "robust": palpate's contact phases
+    startup: Literal["paper", "robust"] = "robust"
+
+    @property
+    def signed(self) -> bool:
+        """Whether the force loop reads the signed estimate ``Ĵ_φx f̂`` instead of (23)."""
+        return self.startup == "robust" if self.signed_force is None else self.signed_force
 
 
 class MujocoSpec(Strict):
@@ -215,6 +224,7 @@ class Scenario(Strict):
     plant: PlantSpec = Field(default_factory=PlantSpec)
     sensor: SensorSpec = Field(default_factory=SensorSpec)
     model_error: ModelErrorSpec = Field(default_factory=ModelErrorSpec)
+    contact: ContactSpec = Field(default_factory=ContactSpec)
 
     @property
     def n_samples(self) -> int:
@@ -240,6 +250,13 @@ class Scenario(Strict):
                 f"settle_time_s = {self.settle_time_s} s leaves no sample to compute the "
                 f"metrics on; allowed: 0 to {last:.12g} s (the last sample of task.duration = "
                 f"{duration} s at controller.T = {T} s)")
+        if self.controller.startup == "paper":
+            for seg in self.task.force:
+                if not (seg[2] > 0 and seg[3] > 0):
+                    raise ValueError(
+                        f"task.force: segment {list(seg)} reaches 0 N; allowed with "
+                        "controller.startup = 'paper': > 0 N on the whole profile (the paper "
+                        "assumes contact throughout; 'robust' plans contact phases from λ_d)")
         if self.plant.type == "mujoco":
             steps = T / self.plant.mujoco.timestep
             if not steps <= MAX_SUBSTEPS:

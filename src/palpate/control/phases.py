@@ -1,0 +1,242 @@
+"""Contact phases: from free space to contact and back (Remark 3.2, made a mode machine).
+
+The paper assumes contact at ``t₀`` and a cold observer (``controller.startup = "paper"``:
+one phase, ``CONTACT``, from the first sample). palpate's default start-up, ``"robust"``,
+runs the same law (29)-(34) inside explicit phases, switched on the controller's own
+estimates only:
+
+``WARMUP``
+    (a start in contact) the observer (16)-(21) converges while a joint PID holds the start
+    pose (free-motion law, Remark 3.4 step 2: ``Q̂x ≡ I``, ``λ_d = k_Fi = 0``). After
+    ``warmup_s``: ``CONTACT`` if the signed estimate ``Ĵ_φx f̂`` is above the detection
+    threshold, else ``APPROACH`` along ``−Ĵ_φx``.
+``APPROACH`` / ``REAPPROACH``
+    free motion along a line at ``approach_speed`` (the first one along
+    ``approach_direction``, a re-approach after an unplanned lift-off along ``−Ĵ_φx``),
+    until contact is *detected*: ``‖f̂‖`` of eq. (22)-(23) above ``detect_threshold_N`` for
+    ``detect_persistence_s`` (Remark 3.2).
+``CONTACT``
+    the paper's law. Entering it is *bumpless*: the filter state ``x_a`` of (27) restarts at
+    the measured tip, ``ΔF̄`` of (34) at 0, the planned path is translated so that it goes on
+    from where the tool is, and ``λ_d`` is ramped from the current estimate to the planned
+    one by a rest-to-rest quintic over ``ramp_time_s``. With ``normal_guess = "force"`` the
+    first acquisition sets ``Ĵ_φx`` to the direction of ``f̂``. An *unplanned lift-off*, the
+    signed estimate below ``liftoff_threshold_N`` for ``detect_persistence_s`` while the
+    commanded force is above the detection threshold, leads to ``REAPPROACH``. A *planned
+    release*, the planned ``λ_d`` falling to 0, leads to ``RETREAT``.
+``RETREAT``
+    free motion ``retreat_distance`` along ``+Ĵ_φx``, then ``FREE``.
+``FREE``
+    free motion along the planned path on the estimated tangent plane lifted by
+    ``retreat_distance`` (eq. (28) with ``x_a`` held there), until the planned ``λ_d``
+    turns positive again: ``APPROACH`` along ``−Ĵ_φx``.
+
+The normal estimator (24) runs only in ``CONTACT`` with the estimate above the lift-off
+threshold: its gain ``γ/(λ̂ + ε)`` would otherwise turn ``Ĵ_φx`` toward noise, the very
+normal a re-approach needs. The task clock, which times the planned path and ``λ_d``,
+runs in ``CONTACT`` and ``FREE`` only: an approach takes as long as the surface is far.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal, NamedTuple
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from palpate._jit import fused
+from palpate.control.planner import quintic
+
+CONTACT = 0
+WARMUP = 1
+APPROACH = 2
+REAPPROACH = 3
+RETREAT = 4
+FREE = 5
+
+PHASE_NAMES = ("contact", "warmup", "approach", "reapproach", "retreat", "free")
+"""Names of the phases, indexed by their codes (the log's ``phase`` series)."""
+
+
+class ContactSpec(BaseModel):
+    """The ``[contact]`` table: how the robust start-up finds, keeps and leaves the surface.
+
+    Used when ``controller.startup = "robust"`` (see :mod:`palpate.control.phases`).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    approach_direction: tuple[float, ...] | None = None  # task coordinates; None: −Ĵ_φx(t₀)
+    approach_speed: Annotated[float, Field(gt=0, le=1.0)] = 0.01  # [m/s]
+    approach_max_distance: Annotated[float, Field(gt=0)] = 0.1  # [m], then the line ends
+    detect_threshold_N: Annotated[float, Field(gt=0)] = 0.5
+    liftoff_threshold_N: Annotated[float, Field(gt=0)] | None = None  # None: half the above
+    detect_persistence_s: Annotated[float, Field(ge=0)] = 0.003
+    ramp_time_s: Annotated[float, Field(gt=0)] = 0.5
+    retreat_distance: Annotated[float, Field(ge=0)] = 0.01  # [m]
+    warmup_s: Annotated[float, Field(ge=0)] = 0.1
+    normal_guess: Literal["task", "force"] = "task"
+
+
+class PhaseParams(NamedTuple):
+    """Frozen phase parameters (``enabled`` False: the paper's single ``CONTACT`` phase)."""
+
+    enabled: bool
+    direction: np.ndarray  # (n,) unit approach direction (0 on angle rows)
+    position_rows: np.ndarray  # (n,) 1.0 on position rows, 0.0 on angle rows
+    speed: float  # [m/s]
+    max_distance: float  # [m]
+    detect: float  # [N]
+    release: float  # [N]
+    persistence: float  # [s]
+    ramp_time: float  # [s]
+    retreat_distance: float  # [m]
+    warmup: float  # [s]
+    normal_from_force: bool
+
+
+class PhaseBuffers(NamedTuple):
+    """The phase machine's state (scalars as arrays of shape (1,), updated in place)."""
+
+    phase: np.ndarray  # (1,) int64 phase code
+    task_k: np.ndarray  # (1,) int64 samples of task clock
+    since: np.ndarray  # (1,) time in the phase [s]
+    persist: np.ndarray  # (1,) time the switching condition has held [s]
+    lam0: np.ndarray  # (1,) estimate at the switch into CONTACT (start of the ramp)
+    lam_prev: np.ndarray  # (1,) planned λ_d of the previous sample
+    acquisitions: np.ndarray  # (1,) int64 switches into CONTACT so far
+    line0: np.ndarray  # (n,) start of the approach / retreat line
+    line_dir: np.ndarray  # (n,) its unit direction
+    offset: np.ndarray  # (n,) translation of the planned path
+
+
+def disabled(n: int) -> PhaseParams:
+    """The paper's start-up: no phases."""
+    rows = np.zeros(n)
+    return PhaseParams(False, rows, rows, 1.0, 1.0, 1.0, 1.0, 0.0, 1.0, 0.0, 0.0, False)
+
+
+def initial_buffers(phase: int, x0: np.ndarray, direction: np.ndarray) -> PhaseBuffers:
+    """Phase state at ``t₀`` in ``phase``, a line (if any) starting at the tip ``x0``."""
+    n = x0.shape[0]
+    return PhaseBuffers(np.array([phase], dtype=np.int64), np.zeros(1, dtype=np.int64),
+                        np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1),
+                        np.zeros(1, dtype=np.int64), np.array(x0, dtype=float),
+                        np.array(direction, dtype=float), np.zeros(n))
+
+
+def copy_buffers(S: PhaseBuffers) -> PhaseBuffers:
+    """An independent copy of ``S``."""
+    return PhaseBuffers(*(a.copy() for a in S))
+
+
+@fused
+def start_line(S, x, direction, sign, phase, n):
+    """Enter a line phase at the measured tip ``x`` along ``sign · direction`` (position
+    rows, normalized)."""
+    norm2 = 0.0
+    for i in range(n):
+        norm2 += direction[i] * direction[i]
+    scale = sign / np.sqrt(norm2)
+    for i in range(n):
+        S.line0[i] = x[i]
+        S.line_dir[i] = scale * direction[i]
+    S.phase[0] = phase
+    S.since[0] = 0.0
+    S.persist[0] = 0.0
+
+
+@fused
+def line_reference_into(S, speed, length, x_d, xd_d, n):
+    """The line phases' reference: ``x_d = line0 + dir · min(v t, length)``, ``ẋ_d``."""
+    s = speed * S.since[0]
+    v = speed
+    if s >= length:
+        s = length
+        v = 0.0
+    for i in range(n):
+        x_d[i] = S.line0[i] + s * S.line_dir[i]
+        xd_d[i] = v * S.line_dir[i]
+
+
+@fused
+def persisted(S, condition, T, persistence):
+    """Accumulate how long ``condition`` has held; True once for ``persistence``."""
+    if condition:
+        S.persist[0] += T
+    else:
+        S.persist[0] = 0.0
+    return condition and S.persist[0] >= persistence - 0.5 * T
+
+
+@fused
+def ramped_force(S, ramp_time, lam_planned):
+    """``λ_d`` of a ``CONTACT`` phase: from the estimate at the switch to the plan by a
+    rest-to-rest quintic over ``ramp_time``."""
+    s, _ = quintic(S.since[0], 0.0, ramp_time, 0.0, 1.0)
+    return S.lam0[0] + (lam_planned - S.lam0[0]) * s
+
+
+@fused
+def set_direction_from(J_hat, f_hat, rows, n):
+    """``Ĵ_φx`` to the unit direction of ``f̂`` on the position rows (first acquisition with
+    ``normal_guess = "force"``)."""
+    norm2 = 0.0
+    for i in range(n):
+        norm2 += (rows[i] * f_hat[i]) ** 2
+    if norm2 > 0.0:
+        scale = 1.0 / np.sqrt(norm2)
+        for i in range(n):
+            J_hat[i] = rows[i] * f_hat[i] * scale
+
+
+ENTERED_CONTACT = 1
+ENTERED_FREE = 2
+
+
+@fused
+def next_phase(P, S, T, J_hat, x, f_hat, lam_signed, lam_norm, lam_planned, n):
+    """Advance the phase machine by one sample; returns :data:`ENTERED_CONTACT` or
+    :data:`ENTERED_FREE` when that phase was just entered (the caller then restarts the
+    path there, see the module docstring), else 0.
+
+    ``lam_signed = Ĵ_φx f̂`` and ``lam_norm = ‖f̂‖`` are the estimates at this sample,
+    ``lam_planned`` the planned ``λ_d`` at the task clock.
+    """
+    phase = S.phase[0]
+    entered = False
+    event = 0
+    if phase == WARMUP:
+        if S.since[0] >= P.warmup - 0.5 * T:
+            if lam_signed >= P.detect:
+                entered = True
+            else:
+                start_line(S, x, J_hat, -1.0, APPROACH, n)
+    elif phase == APPROACH or phase == REAPPROACH:
+        if persisted(S, lam_norm >= P.detect, T, P.persistence):
+            entered = True
+    elif phase == CONTACT:
+        if lam_planned <= 0.0 < S.lam_prev[0]:
+            start_line(S, x, J_hat, 1.0, RETREAT, n)
+        elif persisted(S, lam_signed < P.release and lam_planned > P.detect
+                       and S.since[0] >= P.ramp_time, T, P.persistence):
+            start_line(S, x, J_hat, -1.0, REAPPROACH, n)
+    elif phase == RETREAT:
+        if P.speed * S.since[0] >= P.retreat_distance:
+            S.phase[0] = FREE
+            S.since[0] = 0.0
+            event = ENTERED_FREE
+    elif phase == FREE:
+        if lam_planned > 0.0:
+            start_line(S, x, J_hat, -1.0, APPROACH, n)
+    if entered:
+        S.phase[0] = CONTACT
+        S.since[0] = 0.0
+        S.persist[0] = 0.0
+        S.lam0[0] = max(lam_signed, 0.0)
+        if P.normal_from_force and S.acquisitions[0] == 0:
+            set_direction_from(J_hat, f_hat, P.position_rows, n)
+        S.acquisitions[0] += 1
+        event = ENTERED_CONTACT
+    S.lam_prev[0] = lam_planned
+    return event
