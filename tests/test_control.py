@@ -211,7 +211,8 @@ def test_realtime_api_matches_the_pure_step():
         assert out is buf
         np.testing.assert_array_equal(out, B.tau)
     for a, b in zip(ctrl.state, state_of(B), strict=True):
-        np.testing.assert_array_equal(a, b)
+        for u, v in zip(a, b, strict=True) if isinstance(a, tuple) else [(a, b)]:
+            np.testing.assert_array_equal(u, v)
 
 
 @pytest.mark.parametrize(("override", "text"), [
@@ -219,7 +220,7 @@ def test_realtime_api_matches_the_pure_step():
     ("observer.poles=5.0", "left half plane"),
     ("observer.p=0", "greater than or equal to 1"),
     ("plant.substeps=2.5", "substeps"),
-    ("task.force=[[0.0, 10.0, 10.0, 0.0]]", "must stay > 0"),
+    ("task.force=[[0.0, 10.0, 10.0, 0.0]]", "reaches 0 N; allowed with controller.startup"),
     ("task.project_start=false", "off the surface"),
     ("controller.Kv=[1.0, 2.0]", "3 values"),
     ("robot.name='puma'", "unknown robot"),

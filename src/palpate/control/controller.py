@@ -193,9 +193,8 @@ def controller_step_into(P, W, B, t, y):
         t_task = S.task_k[0] * T
         lam_planned, _ = planner.profile_value(P.planner.profiles, P.planner.n_segments,
                                                P.planner.force_profile, t_task)
-        event = phases.next_phase(Q, S, T, B.J_hat, B.x, W.f_hat,
+        event = phases.next_phase(Q, S, T, B.J_hat, B.x_d, W.f_hat,
                                   estimators.force_estimate(W.f_hat, B.J_hat, True, n),
-                                  estimators.force_estimate(W.f_hat, B.J_hat, False, n),
                                   lam_planned, n)
         phase = S.phase[0]
         if event == phases.ENTERED_CONTACT:  # bumpless: (27) restarts here, (34) goes on

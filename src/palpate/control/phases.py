@@ -13,8 +13,9 @@ estimates only:
 ``APPROACH`` / ``REAPPROACH``
     free motion along a line at ``approach_speed`` (the first one along
     ``approach_direction``, a re-approach after an unplanned lift-off along ``−Ĵ_φx``),
-    until contact is *detected*: ``‖f̂‖`` of eq. (22)-(23) above ``detect_threshold_N`` for
-    ``detect_persistence_s`` (Remark 3.2).
+    until contact is *detected*: the estimated force ``f̂`` of eq. (22) pushing back against
+    the motion by more than ``detect_threshold_N`` for ``detect_persistence_s``
+    (Remark 3.2; a line starts at the last reference, so the command stays continuous).
 ``CONTACT``
     the paper's law. Entering it is *bumpless*: the filter state ``x_a`` of (27) restarts at
     the measured tip, ``ΔF̄`` of (34) at 0, the planned path is translated so that it goes on
@@ -22,7 +23,8 @@ estimates only:
     one by a rest-to-rest quintic over ``ramp_time_s``. With ``normal_guess = "force"`` the
     first acquisition sets ``Ĵ_φx`` to the direction of ``f̂``. An *unplanned lift-off*, the
     signed estimate below ``liftoff_threshold_N`` for ``detect_persistence_s`` while the
-    commanded force is above the detection threshold, leads to ``REAPPROACH``. A *planned
+    planned force is above the detection threshold and not decreasing (the ramp over),
+    leads to ``REAPPROACH``. A *planned
     release*, the planned ``λ_d`` falling to 0, leads to ``RETREAT``.
 ``RETREAT``
     free motion ``retreat_distance`` along ``+Ĵ_φx``, then ``FREE``.
@@ -132,8 +134,8 @@ def copy_buffers(S: PhaseBuffers) -> PhaseBuffers:
 
 @fused
 def start_line(S, x, direction, sign, phase, n):
-    """Enter a line phase at the measured tip ``x`` along ``sign · direction`` (position
-    rows, normalized)."""
+    """Enter a line phase at ``x`` (the last reference: the command stays continuous) along
+    ``sign · direction`` (position rows, normalized)."""
     norm2 = 0.0
     for i in range(n):
         norm2 += direction[i] * direction[i]
@@ -195,13 +197,14 @@ ENTERED_FREE = 2
 
 
 @fused
-def next_phase(P, S, T, J_hat, x, f_hat, lam_signed, lam_norm, lam_planned, n):
+def next_phase(P, S, T, J_hat, x_ref, f_hat, lam_signed, lam_planned, n):
     """Advance the phase machine by one sample; returns :data:`ENTERED_CONTACT` or
     :data:`ENTERED_FREE` when that phase was just entered (the caller then restarts the
     path there, see the module docstring), else 0.
 
-    ``lam_signed = Ĵ_φx f̂`` and ``lam_norm = ‖f̂‖`` are the estimates at this sample,
-    ``lam_planned`` the planned ``λ_d`` at the task clock.
+    ``lam_signed = Ĵ_φx f̂`` is the estimate at this sample, ``lam_planned`` the planned
+    ``λ_d`` at the task clock, ``x_ref`` the last reference, where a new line starts. On a
+    line, contact is the surface pushing back against the motion: ``−dir · f̂``.
     """
     phase = S.phase[0]
     entered = False
@@ -211,16 +214,21 @@ def next_phase(P, S, T, J_hat, x, f_hat, lam_signed, lam_norm, lam_planned, n):
             if lam_signed >= P.detect:
                 entered = True
             else:
-                start_line(S, x, J_hat, -1.0, APPROACH, n)
+                start_line(S, x_ref, J_hat, -1.0, APPROACH, n)
     elif phase == APPROACH or phase == REAPPROACH:
-        if persisted(S, lam_norm >= P.detect, T, P.persistence):
+        against = 0.0
+        for i in range(n):
+            against -= S.line_dir[i] * f_hat[i]
+        if persisted(S, against >= P.detect, T, P.persistence):
             entered = True
     elif phase == CONTACT:
         if lam_planned <= 0.0 < S.lam_prev[0]:
-            start_line(S, x, J_hat, 1.0, RETREAT, n)
+            start_line(S, x_ref, J_hat, 1.0, RETREAT, n)
+        # not during the ramp nor a planned decrease, which the force may lag
         elif persisted(S, lam_signed < P.release and lam_planned > P.detect
-                       and S.since[0] >= P.ramp_time, T, P.persistence):
-            start_line(S, x, J_hat, -1.0, REAPPROACH, n)
+                       and lam_planned >= S.lam_prev[0] and S.since[0] >= P.ramp_time, T,
+                       P.persistence):
+            start_line(S, x_ref, J_hat, -1.0, REAPPROACH, n)
     elif phase == RETREAT:
         if P.speed * S.since[0] >= P.retreat_distance:
             S.phase[0] = FREE
@@ -228,7 +236,7 @@ def next_phase(P, S, T, J_hat, x, f_hat, lam_signed, lam_norm, lam_planned, n):
             event = ENTERED_FREE
     elif phase == FREE:
         if lam_planned > 0.0:
-            start_line(S, x, J_hat, -1.0, APPROACH, n)
+            start_line(S, x_ref, J_hat, -1.0, APPROACH, n)
     if entered:
         S.phase[0] = CONTACT
         S.since[0] = 0.0
