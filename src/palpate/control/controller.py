@@ -102,6 +102,7 @@ class ControllerWork(NamedTuple):
     J_phi: np.ndarray  # (n,) Ĵ_φᵀ of (30)
     err: np.ndarray  # (n,) IK task error
     dq: np.ndarray  # (n,) IK Newton step
+    x_ref: np.ndarray  # (n,) the last reference, where a phase switch restarts the path
 
 
 class ControllerBuffers(NamedTuple):
@@ -130,7 +131,7 @@ def controller_work(n: int, p: int) -> ControllerWork:
     vec = lambda: np.zeros(n)  # noqa: E731
     return ControllerWork(chain.chain_work(n), np.zeros((n, n)), vec(), np.zeros((n, n)),
                           np.zeros((p + 2, n)), np.zeros((n, n)), vec(), vec(), vec(), vec(),
-                          vec(), vec(), vec(), vec())
+                          vec(), vec(), vec(), vec(), vec())
 
 
 def controller_buffers(state: ControllerState) -> ControllerBuffers:
@@ -221,9 +222,10 @@ def controller_step_into(P, W, B, t, y):
     if phase == phases.CONTACT or phase == phases.FREE:
         planner.filter_rate_into(P.planner.eta if phase == phases.CONTACT else 0.0, B.x, x_a,
                                  xa_rate, n)
+        for i in range(n):  # a switch goes on from the last reference: no jump in q_d
+            W.x_ref[i] = B.x_d[i]
         planner.task_reference_into(P.planner, t_task, x_a, xa_rate, B.J_hat, W.rate, S.offset,
-                                    event != 0, x_a if phase == phases.FREE else B.x, B.x_d,
-                                    B.xd_d, n)
+                                    event != 0, W.x_ref, B.x_d, B.xd_d, n)
     else:
         length = Q.retreat_distance if phase == phases.RETREAT else Q.max_distance
         phases.line_reference_into(S, 0.0 if phase == phases.WARMUP else Q.speed, length,

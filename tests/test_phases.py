@@ -1,0 +1,124 @@
+"""Contact phases (palpate.control.phases): the robust start-up against the paper's.
+
+Runs on the rigid plant from the built-in paper-simulation, shortened; the numbers are
+the issue's: the paper's start-up loses contact at λ_d = 5 N even with an exact normal
+guess, the robust one keeps it over the initial-error grid.
+"""
+
+import numpy as np
+import pytest
+
+from palpate.control import phases
+from palpate.errors import InputError
+from palpate.metrics import compute_metrics
+from palpate.run import run_scenario
+from palpate.scenarios import load_scenario
+from palpate.scenarios.build import build
+from palpate.status import Status
+
+ROBUST = ['controller.startup="robust"', 'plant.on_separation="free"']
+RELEASE = "task.force=[[0.0,1.0,10.0,10.0],[2.0,2.5,10.0,0.0],[4.0,4.01,0.0,10.0]]"
+
+
+def _run(duration: float, *sets: str):
+    sc = load_scenario("paper-simulation", [f"task.duration={duration}",
+                                            f"settle_time_s={min(2.0, duration / 2)}", *sets])
+    result = run_scenario(sc)
+    return result, compute_metrics(result, wall_time_s=0.0, plant="rigid")
+
+
+def _entries(log, code):
+    switches = np.flatnonzero(np.diff(log.phase)) + 1
+    return [k for k in switches if log.phase[k] == code]
+
+
+def test_the_paper_start_up_is_one_contact_phase():
+    result, metrics = _run(1.0)
+    assert np.all(result.log.phase == phases.CONTACT)
+    assert metrics["acquisitions"] == 1 and metrics["phase_transitions"] == []
+    assert not build(result.built.scenario).controller.phases.enabled
+
+
+def test_robust_start_warms_up_then_switches_without_a_torque_step():
+    result, metrics = _run(0.5, *ROBUST, "task.initial_normal_rotation_deg=60")
+    log = result.log
+    (k,) = _entries(log, phases.CONTACT)
+    assert log.t[k] == pytest.approx(0.1)  # contact.warmup_s
+    assert np.all(log.phase[:k] == phases.WARMUP)
+    step = np.abs(np.diff(log.tau, axis=0)).max(axis=1)
+    # without the bumpless switch (reference restarted at the measured tip, ΔF̄ at 0) the
+    # step is 2.0 N m; the torques themselves are about 5 N m
+    assert step[k - 1] < 0.5
+    assert metrics["contact_losses"] == 0 and result.ok
+
+
+def test_robust_start_keeps_the_contact_the_paper_loses():
+    low = "task.force=[[0.0,1.0,5.0,5.0]]"
+    paper, _ = _run(1.5, low)
+    assert paper.status == Status.LOST_CONTACT
+    for angle in (-30, 0, 60):
+        result, metrics = _run(1.5, *ROBUST, low, f"task.initial_normal_rotation_deg={angle}")
+        assert result.ok, angle
+        assert metrics["contact_losses"] == 0, angle
+        assert np.all(result.log.lam[result.log.t > 0.2] > 0.0), angle
+
+
+def test_planned_release_retreats_goes_free_and_reacquires():
+    result, metrics = _run(7.0, *ROBUST, RELEASE)
+    log = result.log
+    names = [phases.PHASE_NAMES[int(p)] for p in dict.fromkeys(log.phase.astype(int))]
+    assert names == ["warmup", "contact", "retreat", "free", "approach"]
+    assert [t[1:] for t in metrics["phase_transitions"]] == [
+        ["warmup", "contact"], ["contact", "retreat"], ["retreat", "free"],
+        ["free", "approach"], ["approach", "contact"]]
+    assert metrics["acquisitions"] == 2 and metrics["contact_losses"] == 0
+    free = log.phase == phases.FREE
+    # 10 mm above the last contact point's tangent plane (the circle curves toward it)
+    assert 0.005 < log.phi[free].max() < 0.0105
+    assert np.all(log.lam[free] == 0.0)
+    # the second approach starts when the plan asks for force again: task time 4.0 s,
+    # plus the warm-up and the retreat's 1 s, during which the task clock stands
+    (k_approach,) = _entries(log, phases.APPROACH)
+    assert log.t[k_approach] == pytest.approx(0.1 + 4.0 + 1.0, abs=2e-3)
+    k_touch = k_approach + np.argmax(log.lam[k_approach:] > 0)
+    k_contact = _entries(log, phases.CONTACT)[-1]
+    assert 0 <= log.t[k_contact] - log.t[k_touch] <= 0.02  # detected within 20 ms
+
+
+def test_the_normal_estimate_is_held_outside_contact():
+    result, _ = _run(6.0, *ROBUST, RELEASE)
+    log = result.log
+    held = log.phase != phases.CONTACT
+    for a, b in zip(*[np.flatnonzero(np.diff(np.r_[0, held, 0]) == e) for e in (1, -1)],
+                    strict=True):
+        run = log.J_hat[a:b]
+        np.testing.assert_array_equal(run, np.broadcast_to(run[0], run.shape))
+
+
+def test_detection_needs_the_force_for_the_persistence_time():
+    n = 3
+    P = phases.PhaseParams(True, np.array([0.0, -1.0, 0.0]), np.array([1.0, 1.0, 0.0]), 0.01,
+                           0.1, 0.5, 0.25, 0.003, 0.5, 0.01, 0.1, False)
+    S = phases.initial_buffers(phases.APPROACH, np.zeros(n), P.direction)
+    J_hat = np.array([0.0, 1.0, 0.0])
+    push = np.array([0.0, 2.0, 0.0])  # the surface pushing back against the motion
+    step = phases.next_phase.py_func
+    assert step(P, S, 1e-3, J_hat, np.zeros(n), push, 2.0, 10.0, n) == 0
+    assert step(P, S, 1e-3, J_hat, np.zeros(n), np.zeros(n), 0.0, 10.0, n) == 0  # a blip
+    assert S.persist[0] == 0.0
+    sideways = np.array([2.0, 0.0, 0.0])  # a transient across the motion is no contact
+    for _ in range(10):
+        assert step(P, S, 1e-3, J_hat, np.zeros(n), sideways, 0.0, 10.0, n) == 0
+    events = [step(P, S, 1e-3, J_hat, np.zeros(n), push, 2.0, 10.0, n) for _ in range(3)]
+    assert events == [0, 0, phases.ENTERED_CONTACT]
+    assert S.phase[0] == phases.CONTACT and S.lam0[0] == 2.0 and S.acquisitions[0] == 1
+
+
+@pytest.mark.parametrize(("sets", "text"), [
+    (["contact.liftoff_threshold_N=0.6"], "must be below contact.detect_threshold_N"),
+    (["contact.approach_direction=[0.0, 0.0, 1.0]"], "no component on the position"),
+    (["contact.approach_speed=0.0"], "greater than 0"),
+])
+def test_bad_contact_tables_name_the_field(sets, text):
+    with pytest.raises(InputError, match=text):
+        build(load_scenario("paper-simulation", [*ROBUST, *sets]))
