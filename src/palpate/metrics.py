@@ -62,6 +62,7 @@ def phase_metrics(log, T: float, detect_N: float, enabled: bool) -> dict:
       :data:`LOSS_MIN_S` after the first acquisition; unplanned means they begin while the
       controller is in ``contact`` and (with the phases) commands more than the detection
       threshold;
+    * ``longest_contact_loss_s``: the longest of them (inf when still open at the end);
     * ``detection_latency_s``: from the first true touch of a start off the surface to the
       first acquisition;
     * ``time_to_force_settle_s``: the time after which |λ − λ_d| < 5 % of λ_d for good,
@@ -83,12 +84,16 @@ def phase_metrics(log, T: float, detect_N: float, enabled: bool) -> dict:
     first = entries[0] if entries else len(t)
     touching = log.lam > 0.0
     losses = 0
+    longest = 0.0
     for start, stop in _runs(~touching):
         if start <= first or (stop - start) * T < LOSS_MIN_S - 0.5 * T:
             continue
         planned = phase[start - 1] != phases.CONTACT or (
             enabled and not log.lam_d[start - 1] > detect_N)
-        losses += not planned
+        if not planned:
+            losses += 1
+            # a separation still open at the end has not been recovered from
+            longest = max(longest, float("inf") if stop == len(t) else (stop - start) * T)
     latency = None
     if not touching[0] and np.any(touching) and entries:
         latency = float(t[first] - t[np.argmax(touching)])
@@ -108,6 +113,7 @@ def phase_metrics(log, T: float, detect_N: float, enabled: bool) -> dict:
         "phase_time_s": time_in,
         "acquisitions": len(entries),
         "contact_losses": int(losses),
+        "longest_contact_loss_s": longest if losses else None,
         "detection_latency_s": latency,
         "time_to_force_settle_s": settle,
         "rms_force_error_after_settle_N": rms_after,
