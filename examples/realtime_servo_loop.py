@@ -16,6 +16,7 @@ import palpate
 from palpate.scenarios import load_scenario
 from palpate.scenarios.build import build
 from palpate.sim import rigid, sensor
+from palpate.sim.inputs import allocate_input
 from palpate.sim.truth import allocate_truth
 from palpate.status import Status
 
@@ -29,12 +30,13 @@ def main(seconds: float) -> float:
     controller = palpate.Controller(scenario)  # what runs on the robot's computer
     model, plant = rigid.make(built)
     sensor_state, truth = built.sensor_state, allocate_truth(built.robot.n)
+    u = allocate_input(built.robot.n)  # what reaches the robot: torques, brakes, pushes
     for k in range(built.n_samples):
         t = k * scenario.controller.T
         sensor_state, q_read = sensor.sense(built.sensor, sensor_state, plant.q,
                                             np.zeros(built.robot.n))
-        tau = controller.step(t, q_read)
-        if rigid.advance(model, plant, tau, truth) != Status.OK:
+        u.tau[:] = controller.step(t, q_read)
+        if rigid.advance(model, plant, u, truth) != Status.OK:
             raise SystemExit(f"lost contact at t = {t:.3f} s")
     lam = float(plant.lam[0])
     lam_d = controller.estimates.reference.lam_d

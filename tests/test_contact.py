@@ -8,6 +8,7 @@ import pytest
 from palpate import surfaces
 from palpate.robots import chain, load
 from palpate.sim import contact, rigid, sensor
+from palpate.sim.inputs import PlantInput
 from palpate.sim.truth import allocate_truth
 from palpate.status import Status
 
@@ -26,9 +27,16 @@ def _contact_force(plant, q, qd, contact_mode, tau):
     return float(rigid.init(plant, q, qd, contact_mode, tau).lam[0])
 
 
-def _advance(plant, data, tau):
+def _input(tau, brake=0, f_ext=(0.0, 0.0, 0.0)):
+    """A :class:`PlantInput` holding ``tau``, the brake flag and an external force."""
+    return PlantInput(np.asarray(tau, dtype=float), np.array([brake], dtype=np.int64),
+                      np.asarray(f_ext, dtype=float))
+
+
+def _advance(plant, data, tau, truth=None, **inputs):
     """One control sample of the rigid plant in place; returns its status."""
-    return rigid.advance(plant, data, tau, allocate_truth(len(data.q)))
+    truth = allocate_truth(len(data.q)) if truth is None else truth
+    return rigid.advance(plant, data, _input(tau, **inputs), truth)
 
 
 def _on_surface(robot, surface, q_guess):

@@ -28,6 +28,7 @@ from palpate.robots.chain import ChainParams
 from palpate.scenarios import load_scenario
 from palpate.scenarios.build import build
 from palpate.sim import contact, rigid, sensor
+from palpate.sim.inputs import allocate_input
 from palpate.sim.truth import Truth, allocate_truth
 from palpate.small import (
     copy_vector,
@@ -369,6 +370,13 @@ def _reference_advance(P, state, tau):
     return state, lam, separated
 
 
+def _input(tau):
+    """The plant input of a sample: ``tau``, brakes released, no external force."""
+    u = allocate_input(len(tau))
+    u.tau[:] = tau
+    return u
+
+
 def _on_circle():
     robot = load("crs-a465-planar")
     surface = surfaces.Circle(center=(0.15, 0.0), radius=0.1)
@@ -411,9 +419,10 @@ def test_advance_equals_the_plain_composition(on_separation, project, substeps):
         ref_state, ref_lam, ref_sep = _reference_advance(P, state, tau)
         # the pure twin through the plant dispatch: the same kernel, its inputs untouched
         before = functional.copy_tree(D)
-        pub_status, (pub_D, _, _) = functional.pure(sim.advance)(P, D, tau, truth)
+        u = _input(tau)
+        pub_status, (pub_D, _, _) = functional.pure(sim.advance)(P, D, u, truth)
         _assert_same_data(D, before)
-        status = rigid.advance(P, D, tau, truth)
+        status = rigid.advance(P, D, u, truth)
         stopped = ref_sep and on_separation == rigid.STOP
         assert status == pub_status == (Status.LOST_CONTACT if stopped else Status.OK)
         np.testing.assert_array_equal(D.q, ref_state[0])
@@ -441,7 +450,7 @@ def test_one_substep_and_settle_into():
     for c in (rigid.IN_CONTACT, rigid.FREE_MOTION):
         tau = RNG.normal(size=3)
         D = rigid.init(P, q0, qd, c)
-        assert rigid.advance(P, D, tau, allocate_truth(3)) == Status.OK
+        assert rigid.advance(P, D, _input(tau), allocate_truth(3)) == Status.OK
         ref, ref_lam, _ = _reference_advance(P, (q0, qd, c), tau)
         np.testing.assert_array_equal(D.q, ref[0])
         np.testing.assert_array_equal(D.qd, ref[1])
@@ -593,12 +602,12 @@ def _plain_loop(built):
         lam = rigid.accelerations(model, data)[1]
         truth = Truth(data.q.copy(), data.qd.copy(), np.array([lam]), np.array([phi]),
                       np.array([normal3[c] if c < 3 else 0.0 for c in R.task_rows]),
-                      chain.forward_kinematics(R, data.q))
+                      chain.forward_kinematics(R, data.q), np.zeros(1))
         ss, y = sensor.sense(built.sensor, ss, truth.q, built.noise[k])
         _, (W, B, _, _) = controller_step(P, W, B, t, y)
-        status, (data, _, _) = advance(model, data, B.tau, truth)
+        status, (data, _, truth) = advance(model, data, _input(B.tau), truth)
         assert status == Status.OK
-        loop.record(log, k, t, truth, y, B, n)
+        loop.record(log, k, t, truth, y, _input(B.tau), B, n)
     return log, data, B
 
 
@@ -620,12 +629,11 @@ def test_the_compiled_loop_equals_the_plain_loop(overrides):
         np.testing.assert_array_equal(c, b, err_msg=f"py_func {name}")
     # the states the loop ends with (run_samples itself, as simulate calls it)
     model, data = rigid.make(built)
-    B = ctl.controller_buffers(built.controller_state)
     direct = loop.allocate_log(K, n)
-    out = loop.run_samples(loop.loop_params(built), model, data, allocate_truth(n), built.sensor,
-                           built.sensor_state.held.copy(), built.noise, built.controller,
-                           ctl.controller_work(n, built.controller_state.xhat.shape[0] - 2), B,
-                           np.empty(n), direct)
+    args = loop.loop_arguments(built, model, data, direct)
+    B = args[12]
+    assert isinstance(B, ctl.ControllerBuffers)
+    out = loop.run_samples(*args)
     assert out == (Status.OK, K)
     np.testing.assert_array_equal(direct.q, ref.q)
     np.testing.assert_array_equal(data.q, ref_data.q)
@@ -642,20 +650,15 @@ from palpate.control import controller as ctl
 from palpate.scenarios import load_scenario
 from palpate.scenarios.build import build
 from palpate.sim import rigid
-from palpate.sim.truth import allocate_truth
 from palpate.status import Status
 
 
 def allocations(duration):
     built = build(load_scenario("paper-simulation", [f"task.duration={duration}",
                                                       "settle_time_s=0.0"]))
-    n, state = built.robot.n, built.controller_state
     model, data = rigid.make(built)
-    log = loop.allocate_log(built.n_samples, n)
-    args = (loop.loop_params(built), model, data, allocate_truth(n), built.sensor,
-            built.sensor_state.held.copy(), built.noise, built.controller,
-            ctl.controller_work(n, state.xhat.shape[0] - 2), ctl.controller_buffers(state),
-            np.empty(n), log)
+    log = loop.allocate_log(built.n_samples, built.robot.n)
+    args = loop.loop_arguments(built, model, data, log)
     before = rtsys.get_allocation_stats()
     out = loop.run_samples(*args)
     after = rtsys.get_allocation_stats()

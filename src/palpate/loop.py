@@ -2,13 +2,18 @@
 
 ::
 
-        ┌──────── ground truth (q, q̇, λ, φ, n, x): log and metrics only ──────────┐
-        │                                                                       v
-   τ_k ─┴─> [plant.advance: τ held over T] ─q(t_k+1)─> [sensor] ─y_k+1─> [controller]
-    ^                                                                          │
-    └──────────────────────────────────────────────────────────────────────────┘
+        ┌──────── ground truth (q, q̇, λ, φ, n, x, impulse): log and metrics only ──────┐
+        │                                                                            v
+   u_k ─┴─> [plant.advance: u held over T] ─q(t_k+1)─> [sensor, faults] ─y_k+1─> [controller]
+    ^                                                                               │
+    └──────────── u.tau ← τ_k (the safety supervisor's place), u.f_ext ← faults ────┘
 
-``t_k = k · T``. :func:`run_samples` is written once for every plant: the plant is reached
+``t_k = k · T``. The plant's input is one :class:`~palpate.sim.inputs.PlantInput` ``u``,
+updated in place every sample: the command ``u.tau`` (a copy of the controller's
+``τ_k``), the brakes ``u.brake`` and the world's force on the tool ``u.f_ext`` (the
+``external_pull`` faults, :func:`palpate.sim.faults.pull_into`). Reading faults
+(:func:`palpate.sim.faults.reading_faults_into`) act on ``y_k`` between the sensor and
+the controller. :func:`run_samples` is written once for every plant: the plant is reached
 through :func:`palpate.sim.advance` and :func:`palpate.sim.truth_into`, which dispatch on
 the plant model's type. For a compiled plant (the rigid one) the loop is compiled with it
 into one kernel; for a Python plant (MuJoCo, stepped from Python) the same source runs
@@ -29,8 +34,11 @@ import numpy as np
 from palpate import sim
 from palpate._jit import fused, inplace
 from palpate.control.controller import controller_buffers, controller_step_into, controller_work
+from palpate.sim.faults import fault_state, pull_into, reading_faults_into
+from palpate.sim.inputs import allocate_input
 from palpate.sim.sensor import sense_into
 from palpate.sim.truth import allocate_truth
+from palpate.small import copy_vector
 from palpate.status import Status
 
 IK_FAIL_RESIDUAL = 1e-6
@@ -51,8 +59,8 @@ class Log(NamedTuple):
     t: np.ndarray  # (K,)
     q: np.ndarray  # (K, n) true
     qd: np.ndarray  # (K, n) true
-    y: np.ndarray  # (K, n) reading
-    tau: np.ndarray  # (K, n) command
+    y: np.ndarray  # (K, n) reading (after the reading faults: what the controller saw)
+    tau: np.ndarray  # (K, n) torque command that reached the plant (u.tau)
     lam: np.ndarray  # (K,) true contact force of the sample (see the plant's advance)
     phi: np.ndarray  # (K,) constraint value
     normal: np.ndarray  # (K, n) true J_φx in task coordinates
@@ -63,6 +71,7 @@ class Log(NamedTuple):
     x: np.ndarray  # (K, n) true task coordinates
     x_d: np.ndarray  # (K, n)
     q_d: np.ndarray  # (K, n)
+    impulse: np.ndarray  # (K,) contact impulse of the sample [N s] (see the plant's advance)
 
 
 def allocate_log(n_samples: int, n: int) -> Log:
@@ -70,7 +79,7 @@ def allocate_log(n_samples: int, n: int) -> Log:
     vec = lambda: np.full(n_samples, np.nan)  # noqa: E731
     mat = lambda: np.full((n_samples, n), np.nan)  # noqa: E731
     return Log(vec(), mat(), mat(), mat(), mat(), vec(), vec(), mat(), vec(), vec(), mat(),
-               mat(), mat(), mat(), mat())
+               mat(), mat(), mat(), mat(), vec())
 
 
 def truncate(log: Log, k: int) -> Log:
@@ -79,18 +88,20 @@ def truncate(log: Log, k: int) -> Log:
 
 
 @fused
-def record(log, k, t, truth, y, B, n):
-    """Write sample ``k`` into the log (the controller's signals from its buffers ``B``)."""
+def record(log, k, t, truth, y, u, B, n):
+    """Write sample ``k`` into the log (the torque from the plant input ``u``, the
+    controller's signals from its buffers ``B``)."""
     log.t[k] = t
     log.lam[k] = truth.lam[0]
     log.phi[k] = truth.phi[0]
+    log.impulse[k] = truth.impulse[0]
     log.lam_hat[k] = B.lam_hat[0]
     log.lam_d[k] = B.lam_d[0]
     for i in range(n):
         log.q[k, i] = truth.q[i]
         log.qd[k, i] = truth.qd[i]
         log.y[k, i] = y[i]
-        log.tau[k, i] = B.tau[i]
+        log.tau[k, i] = u.tau[i]
         log.normal[k, i] = truth.normal[i]
         log.J_hat[k, i] = B.J_hat[i]
         log.qd_hat[k, i] = B.xhat[1, i]
@@ -132,12 +143,15 @@ def health(L, tau, qd, ik_residual, saturated_for, n):
 
 
 @inplace
-def run_samples(L, plant, plant_data, truth, sensor, held, noise, ctrl, ctrl_work, B, y, log):
+def run_samples(L, plant, plant_data, truth, u, sensor, held, noise, faults, fault_state, ctrl,
+                ctrl_work, B, y, log):
     """The closed loop for ``len(log.t)`` samples; returns ``(status, samples_done)``.
 
-    Per sample: the plant's truth at ``t_k``, the reading ``y_k``, the controller's command
-    ``τ_k``, the health check, the plant's advance to ``t_{k+1}`` with ``τ_k`` held, the log
-    row. The first status other than OK ends the run (its sample is logged).
+    Per sample: the plant's truth at ``t_k``, the reading ``y_k`` (sensor, then the reading
+    faults), the controller's command ``τ_k``, the plant input ``u`` (``u.tau`` from the
+    command, ``u.f_ext`` from the external-pull faults), the health check, the plant's
+    advance to ``t_{k+1}`` with ``u`` held, the log row. The first status other than OK
+    ends the run (its sample is logged).
     """
     n = y.shape[0]
     saturated_for = 0.0
@@ -145,11 +159,14 @@ def run_samples(L, plant, plant_data, truth, sensor, held, noise, ctrl, ctrl_wor
         t = k * L.T
         sim.truth_into(plant, plant_data, truth)
         sense_into(sensor, held, truth.q, noise[k], y, n)
+        reading_faults_into(faults, fault_state, k, truth, y, n)
         controller_step_into(ctrl, ctrl_work, B, t, y)
-        status, saturated_for = health(L, B.tau, truth.qd, B.ik_residual[0], saturated_for, n)
+        copy_vector(B.tau, u.tau, n)  # the command reaches the motors
+        pull_into(faults, k, u.f_ext)
+        status, saturated_for = health(L, u.tau, truth.qd, B.ik_residual[0], saturated_for, n)
         if status == Status.OK:
-            status = sim.advance(plant, plant_data, B.tau, truth)
-        record(log, k, t, truth, y, B, n)
+            status = sim.advance(plant, plant_data, u, truth)
+        record(log, k, t, truth, y, u, B, n)
         if status != Status.OK:
             return status, k + 1
     return Status.OK, log.t.shape[0]
@@ -172,13 +189,22 @@ def simulate(built, plant: str, runner=None) -> tuple[Status, Log]:
     the log truncated to the samples that were run.
     """
     model, data = sim.plant_module(plant).make(built)
-    n = built.robot.n
-    state = built.controller_state
     if runner is None:
         runner = run_samples if sim.is_compiled(plant) else run_samples.py_func
-    log = allocate_log(built.n_samples, n)
-    status, done = runner(loop_params(built), model, data, allocate_truth(n), built.sensor,
-                          built.sensor_state.held.copy(), built.noise, built.controller,
-                          controller_work(n, state.xhat.shape[0] - 2),
-                          controller_buffers(state), np.empty(n), log)
+    log = allocate_log(built.n_samples, built.robot.n)
+    status, done = runner(*loop_arguments(built, model, data, log))
     return Status(status), truncate(log, done)
+
+
+def loop_arguments(built, model, data, log: Log) -> tuple:
+    """The arguments of :func:`run_samples` for a built scenario on a plant's ``(model,
+    data)``, every buffer fresh: the loop parameters, the plant, a truth, a zero plant
+    input (brakes released, no external force), the sensor and its held reading, the
+    noise, the faults and their state, the controller, and the reading and log buffers."""
+    n = built.robot.n
+    state = built.controller_state
+    return (loop_params(built), model, data, allocate_truth(n), allocate_input(n),
+            built.sensor, built.sensor_state.held.copy(), built.noise, built.faults,
+            fault_state(built.faults, built.sensor_state.held), built.controller,
+            controller_work(n, state.xhat.shape[0] - 2), controller_buffers(state),
+            np.empty(n), log)

@@ -2,6 +2,16 @@
 
 Ground truth enters here, never the controller: the true contact force λ, the true normal
 ``J_φx`` and the true joint velocity are compared with the controller's estimates.
+
+Impact (a tool that arrives on the surface from free space during the run; a run that
+starts in contact and keeps it has none, and both keys are None):
+
+* ``impact_impulse_Ns`` — rigid plant: the impulse of the first impact, the first nonzero
+  ``Log.impulse`` (the inelastic impact map's ``|J_φ q̇⁻| / (J_φ H⁻¹ J_φᵀ)``); None on
+  MuJoCo, whose soft contact has no impulsive force (its ``Log.impulse`` is ``∫ λ dt``).
+* ``impact_peak_force_N`` — the largest logged λ within :data:`IMPACT_WINDOW_S` of the
+  first contact sample (rigid: the sample of the first impact; MuJoCo: the first sample
+  with λ > 0 after one with λ ≤ 0).
 """
 
 from __future__ import annotations
@@ -10,6 +20,8 @@ import numpy as np
 
 import palpate
 from palpate.status import Status
+
+IMPACT_WINDOW_S = 0.05  # after the first contact sample: where the impact's peak force is
 
 
 def angle_between_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -42,6 +54,39 @@ def _finite_or_none(value: float):
     return value if np.isfinite(value) else None
 
 
+def first_impact(log, plant: str) -> int | None:
+    """The sample of the first arrival on the surface from free space, or None.
+
+    Parameters
+    ----------
+    log : palpate.loop.Log
+        The run's log.
+    plant : str
+        The plant's name: ``"rigid"`` reads the impulse of the impact map, any other plant
+        the force (the first ``λ_k > 0`` with ``λ_{k−1} ≤ 0``).
+
+    Returns
+    -------
+    int or None
+    """
+    if plant == "rigid":
+        hits = np.flatnonzero(log.impulse > 0.0)
+    else:
+        lam = log.lam
+        hits = np.flatnonzero((lam[1:] > 0.0) & ~(lam[:-1] > 0.0)) + 1
+    return int(hits[0]) if hits.size else None
+
+
+def _impact_metrics(log, plant: str) -> tuple[float | None, float | None]:
+    """``(impact_impulse_Ns, impact_peak_force_N)`` (see the module docstring)."""
+    k = first_impact(log, plant)
+    if k is None:
+        return None, None
+    window = (log.t >= log.t[k]) & (log.t <= log.t[k] + IMPACT_WINDOW_S)
+    peak = float(np.max(log.lam[window]))
+    return (float(log.impulse[k]) if plant == "rigid" else None), peak
+
+
 def compute_metrics(result, *, wall_time_s: float, plant: str) -> dict:
     """All metrics of a :class:`palpate.run.RunResult`."""
     built = result.built
@@ -54,6 +99,7 @@ def compute_metrics(result, *, wall_time_s: float, plant: str) -> dict:
     angle = angle_between_deg(log.J_hat, log.normal) if len(log.t) else np.zeros(0)
     lost = bool(result.status == Status.LOST_CONTACT or (len(log.lam) and log.lam.min() < 0))
     after_angle = angle[after]
+    impulse, peak = _impact_metrics(log, plant)
     metrics = {
         "status": "ok" if result.ok else "stopped",
         "message": result.message,
@@ -71,6 +117,8 @@ def compute_metrics(result, *, wall_time_s: float, plant: str) -> dict:
         "max_constraint_violation_m": float(np.abs(log.phi).max()) if len(log.t) else 0.0,
         "min_contact_force_N": float(log.lam.min()) if len(log.t) else float("nan"),
         "lost_contact": lost,
+        "impact_impulse_Ns": impulse,
+        "impact_peak_force_N": peak,
         "max_abs_torque_Nm": np.abs(log.tau).max(axis=0).tolist() if len(log.t) else [],
         "max_torque_fraction_of_limit": (np.abs(log.tau).max(axis=0)
                                          / built.robot.torque_limits).tolist()

@@ -51,6 +51,8 @@ def to_dataset(result):
         "lam_hat": ("time", log.lam_hat, {"units": "N", "long_name": "estimated force (23)"}),
         "lam_d": ("time", log.lam_d, {"units": "N", "long_name": "desired force"}),
         "phi": ("time", log.phi, {"units": "m", "long_name": "constraint value"}),
+        "impulse": ("time", log.impulse, {"units": "N s",
+                                          "long_name": "contact impulse of the sample"}),
     }
     sc = result.built.scenario
     attrs = {

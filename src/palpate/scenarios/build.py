@@ -16,8 +16,11 @@ from palpate.robots.chain import ChainParams
 from palpate.scenarios.schema import Scenario
 from palpate.sim import plant_module, rigid, sensor
 from palpate.sim.contact import surface_terms
+from palpate.sim.faults import FaultParams, fault_params
 
 START_TOLERANCE_M = 1e-6
+OFF_SURFACE_TOL_M = 1e-12  # |φ(q0) − task.start_distance| at which the start search stops
+MIN_NORMAL_SLOPE = 0.1  # dφ/ds along the start normal below which the search gives up
 MIN_SOLVED_COMPONENT = 1e-6  # of the unit initial normal estimate on the solved row
 SINGULAR_RATIO = 1e-2  # manipulability along the plan relative to the start
 
@@ -36,9 +39,11 @@ class Built:
     controller_state: ControllerState
     noise: np.ndarray  # (K, n) measurement noise samples
     n_samples: int
-    x0: np.ndarray
-    q0: np.ndarray
+    x0: np.ndarray  # start pose in task coordinates (off the surface by task.start_distance)
+    q0: np.ndarray  # start joint positions, the inverse kinematics of x0
     model_factors: np.ndarray  # controller model scale factor per parameter group
+    faults: FaultParams  # the injected faults, as frozen arrays (sim.faults)
+    x_surface: np.ndarray  # the on-surface start (task.start, projected): x0 at distance 0
 
 
 def _per_joint(name: str, value, n: int) -> np.ndarray:
@@ -82,20 +87,21 @@ def _surface_at(robot: RobotModel, surface, q):
     return phi, normal
 
 
-def _start_ik(robot: RobotModel, x: np.ndarray, hint: np.ndarray) -> np.ndarray:
-    """Inverse kinematics of a start pose; its failure is the user's ``task.start``.
+def _start_ik(robot: RobotModel, x: np.ndarray, hint: np.ndarray,
+              field: str = "task.start") -> np.ndarray:
+    """Inverse kinematics of a start pose; its failure is the user's ``field``.
 
     Floating-point warnings are silenced: a far-off pose (e.g. projected onto a huge
     surface) overflows on its way to the out-of-reach error, and the result is checked.
     """
+    what = f"task.start = {x.tolist()}" if field == "task.start" else field
     try:
         with np.errstate(all="ignore"):
             q = robot.inverse_kinematics(x, hint)
     except InputError as err:
-        raise InputError(f"task.start = {x.tolist()}: {err}") from None
+        raise InputError(f"{what}: {err}") from None
     if not np.all(np.isfinite(q)):
-        raise InputError(f"task.start = {x.tolist()}: inverse kinematics found no finite "
-                         "joint angles")
+        raise InputError(f"{what}: inverse kinematics found no finite joint angles")
     return q
 
 
@@ -108,8 +114,52 @@ def _solve_row(sc: Scenario, robot: RobotModel, normal: np.ndarray) -> int:
     return int(np.argmax(np.abs(normal)))
 
 
+def _off_surface(robot: RobotModel, surface, x_on: np.ndarray, q_on: np.ndarray,
+                 normal: np.ndarray, distance: float) -> tuple[np.ndarray, np.ndarray]:
+    """The start pose ``distance`` [m] off the surface along the outward normal at ``x_on``.
+
+    The position rows move along the line ``x_on + s n`` (``n`` the true normal at the
+    on-surface start in task coordinates, 0 on the angle rows, which are kept), and ``s``
+    solves ``φ(q(s)) = distance`` by Newton steps ``s ← s − (φ − d) / (n(s) · n)``, each with
+    the inverse kinematics continued from the last: exact in one step for signed-distance
+    surfaces, a few for a normalized φ (sine wave) or a normal with a component outside the
+    task coordinates.
+
+    Returns
+    -------
+    (x0, q0)
+        The start pose and its joint positions, with ``|φ(q0) − distance| ≤
+        START_TOLERANCE_M``.
+    """
+    field = f"task.start_distance = {distance} m"
+    s = distance
+    x, q = x_on, q_on
+    for _ in range(50):
+        x = x_on + s * normal
+        q = _start_ik(robot, x, q, field)
+        phi, here = _surface_at(robot, surface, q)
+        if not np.isfinite(phi) or abs(phi - distance) <= OFF_SURFACE_TOL_M:
+            break
+        slope = float(here @ normal)
+        if not slope > MIN_NORMAL_SLOPE:
+            raise InputError(f"{field}: moving the start along the surface normal "
+                             f"{normal.tolist()} does not lead away from the surface (it "
+                             "curves back); allowed: a smaller distance")
+        s -= (phi - distance) / slope
+    if not abs(phi - distance) <= START_TOLERANCE_M:
+        raise InputError(f"{field}: the start found is {phi:.6g} m from the surface; "
+                         "allowed: a distance the start can be moved along the normal")
+    return x, q
+
+
 def _start(sc: Scenario, robot: RobotModel, surface):
-    """Start pose on the surface (projected along the solved row when asked)."""
+    """Start pose: on the surface (projected along the solved row when asked), then moved
+    ``task.start_distance`` off it along the true outward normal.
+
+    Returns ``(x0, q0, normal, solved_row, x_surface)``: the start pose and joint
+    positions, the true normal at the on-surface start (task coordinates), the solved
+    row, and the on-surface start pose.
+    """
     if len(sc.task.start) != robot.n:
         raise InputError(f"task.start must hold {robot.n} task coordinates "
                          f"({', '.join(robot.task_names)}), got {len(sc.task.start)}")
@@ -139,7 +189,10 @@ def _start(sc: Scenario, robot: RobotModel, surface):
         raise InputError(f"task.start is {phi:.3e} m off the surface (allowed: "
                          f"{START_TOLERANCE_M:g} m); set task.project_start = true to project it")
     surface.check_contact_point(robot.tip_position(q0))
-    return x0, q0, normal, c
+    x_surface = x0.copy()
+    if sc.task.start_distance > 0:
+        x0, q0 = _off_surface(robot, surface, x_surface, q0, normal, sc.task.start_distance)
+    return x0, q0, normal, c, x_surface
 
 
 def _initial_normal(sc: Scenario, robot: RobotModel, normal: np.ndarray) -> np.ndarray:
@@ -290,7 +343,7 @@ def build(sc: Scenario) -> Built:
     robot = load_robot(sc.robot)
     surface = load_surface(sc.surface)
     n = robot.n
-    x0, q0, normal, c = _start(sc, robot, surface)
+    x0, q0, normal, c, x_surface = _start(sc, robot, surface)
     J_hat0 = _initial_normal(sc, robot, normal)
     if not abs(J_hat0[c]) >= MIN_SOLVED_COMPONENT:
         field = ("task.initial_normal" if sc.task.initial_normal is not None
@@ -330,4 +383,5 @@ def build(sc: Scenario) -> Built:
         scenario=sc, robot=robot, surface=surface, plant=plant, sensor=sens, controller=ctrl,
         sensor_state=sensor_state, controller_state=initial_state(ctrl, y0, J_hat0),
         noise=noise, n_samples=n_samples, x0=x0, q0=q0,
-        model_factors=factors)
+        model_factors=factors,
+        faults=fault_params(sc.faults, sc.controller.T, n_samples, n), x_surface=x_surface)

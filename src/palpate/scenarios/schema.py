@@ -26,6 +26,7 @@ from pydantic import (
     model_validator,
 )
 
+from palpate.sim.faults import FaultSpec, check_windows
 from palpate.surfaces.kinds.cylinder import CircleSpec
 from palpate.surfaces.registry import SurfaceSpec
 
@@ -105,11 +106,17 @@ class RowSpec(Strict):
 
 
 class TaskSpec(Strict):
-    """The task: start pose, row profiles, desired force and initial normal guess."""
+    """The task: start pose, row profiles, desired force and initial normal guess.
+
+    ``start`` is a pose on the surface (or projected onto it with ``project_start``);
+    ``start_distance`` [m] moves the actual start off the surface along the true outward
+    normal there, into free space (0: the run starts in contact).
+    """
 
     duration: PositiveFloat = 25.0
     start: tuple[float, ...] = ()
     project_start: bool = False
+    start_distance: NonNegativeFloat = 0.0
     start_hint: tuple[float, ...] | None = None
     rows: dict[str, RowSpec] = Field(default_factory=dict)
     force: tuple[Segment, ...] = ((0.0, 1.0, 10.0, 10.0),)
@@ -174,7 +181,9 @@ class PlantSpec(Strict):
     substeps: Annotated[int, Field(ge=1, le=MAX_SUBSTEPS)] = 1
     baumgarte: tuple[float, float] = (20.0, 20.0)
     project: bool = True
-    on_separation: Literal["stop", "free"] = "stop"
+    # "free": the tool may leave the surface and come back (palpate's default; the paper's
+    # scenarios set "stop": the paper assumes contact throughout)
+    on_separation: Literal["stop", "free"] = "free"
     saturate: bool = True
     max_saturation_s: PositiveFloat = 0.5
     mujoco: MujocoSpec = Field(default_factory=MujocoSpec)
@@ -199,7 +208,8 @@ class Scenario(Strict):
     """A complete, reproducible run (the seed is part of it).
 
     ``surface`` is one of the registered kinds' spec models, chosen by its ``type``
-    (:data:`palpate.surfaces.registry.SurfaceSpec`).
+    (:data:`palpate.surfaces.registry.SurfaceSpec`). ``faults`` is the array of tables
+    ``[[faults]]`` of injected sensor and world faults (:class:`palpate.sim.faults.FaultSpec`).
     """
 
     name: str = "custom"
@@ -215,6 +225,7 @@ class Scenario(Strict):
     plant: PlantSpec = Field(default_factory=PlantSpec)
     sensor: SensorSpec = Field(default_factory=SensorSpec)
     model_error: ModelErrorSpec = Field(default_factory=ModelErrorSpec)
+    faults: tuple[FaultSpec, ...] = ()
 
     @property
     def n_samples(self) -> int:
@@ -247,4 +258,5 @@ class Scenario(Strict):
                     f"controller.T / plant.mujoco.timestep = {T:g} s / "
                     f"{self.plant.mujoco.timestep:g} s = {steps:.4g} steps per sample; "
                     f"allowed: 1 to {MAX_SUBSTEPS}")
+        check_windows(self.faults, T, n)
         return self

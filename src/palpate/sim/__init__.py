@@ -4,8 +4,11 @@ A plant module defines (see :mod:`palpate.sim.rigid`, the reference):
 
 * ``Model`` (frozen parameters) and ``Data`` (state and buffers, updated in place);
 * ``make(built) -> (model, data)``: the plant of a built scenario at its start state;
-* ``advance(model, data, tau, truth) -> Status``: one control sample with ``tau`` held;
-  writes the sample's contact force into ``truth.lam``;
+* ``advance(model, data, u, truth) -> Status``: one control sample with the input ``u``
+  (:class:`palpate.sim.inputs.PlantInput`: the joint torques ``u.tau``, the brakes
+  ``u.brake``, the external force ``u.f_ext`` on the tool point) held; writes the contact
+  force it reports for the sample into ``truth.lam`` (or leaves the value of
+  ``truth_into``) and the contact impulse of the sample into ``truth.impulse``;
 * ``truth_into(model, data, truth)``: the ground truth at the current state.
 
 :func:`advance` and :func:`truth_into` here dispatch on the model's type, from Python and
@@ -55,9 +58,9 @@ def _module_of(model) -> ModuleType:
     raise TypeError(f"no registered plant has the model type {type(model).__name__}")
 
 
-def advance(model, data, tau, truth):
+def advance(model, data, u, truth):
     """One control sample of the plant that ``model`` belongs to (see the module docstring)."""
-    return _module_of(model).advance(model, data, tau, truth)
+    return _module_of(model).advance(model, data, u, truth)
 
 
 def truth_into(model, data, truth):
@@ -70,14 +73,14 @@ def _compiled_plant(model) -> ModuleType | None:
 
 
 @overload(advance)
-def _advance_compiled(model, data, tau, truth):
+def _advance_compiled(model, data, u, truth):
     module = _compiled_plant(model)
     if module is None:
         return None
     kernel = module.advance
 
-    def impl(model, data, tau, truth):
-        return kernel(model, data, tau, truth)
+    def impl(model, data, u, truth):
+        return kernel(model, data, u, truth)
 
     return impl
 

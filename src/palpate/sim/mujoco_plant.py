@@ -48,18 +48,35 @@ Joints
 Time
     ``timestep`` [s] must divide the control period ``T``: ``m = T / timestep`` MuJoCo
     steps per sample with the torque held (``implicitfast`` integrator). The run starts at
-    rest at the scenario's start pose, exactly at zero penetration (no pre-load). The
+    rest at the scenario's start pose: on the surface exactly at zero penetration (no
+    pre-load), or ``task.start_distance`` off it in free space. From a start in contact the
     first sample already carries the force of the first command (the impedance ``d``
     transmits a push at once); the penetration settles to ``λ/k`` with the contact time
     constant.
+
+Input (:class:`palpate.sim.inputs.PlantInput`, held over the sample like ``τ``)
+    ``u.tau`` goes to the motors (``ctrl``, limited by MuJoCo's ``ctrlrange``). The external
+    force ``u.f_ext`` (world frame, on the tool point, not saturated) enters as the
+    generalized force ``qfrc_applied = J_v(q_k)ᵀ f_ext`` with the ``tip`` site's Jacobian
+    (``mj_jacSite``) at the sample's start. ``u.brake[0] == 1`` locks every joint: no step
+    is taken, ``qpos`` is held and ``qvel`` set to 0, and one forward pass at that state
+    with the held command evaluates the contact force (the force MuJoCo's constraint
+    solver gives at the locked pose).
 
 Logged ground truth of sample ``k`` (:func:`truth_into`, :func:`advance`)
     ``λ_k``: MuJoCo's normal force between tool and surface (``mj_contactForce``, summed over
     the tool–surface contacts) from the forward pass at ``(q_k, q̇_k, τ_k)``, i.e. of the
     first step of the sample; ``φ_k``: the surface's own φ at the ``tip`` site;
-    the true normal: the surface normal there; ``q̇_k = data.qvel``.
-    No tool–surface contact for more than :data:`LOST_CONTACT_S` stops the run with
-    ``Status.LOST_CONTACT``.
+    the true normal: the surface normal there; ``q̇_k = data.qvel``; the impulse of the
+    sample: ``∫ λ dt`` over its steps (each step's force times the time step; a soft
+    contact has no impulsive force, so an impact shows as a force peak instead).
+
+Separation (``plant.on_separation``)
+    MuJoCo's contact is unilateral by construction: the tool leaves and meets the surface
+    by itself. With ``"stop"``, no tool–surface contact for more than
+    :data:`LOST_CONTACT_S` after the tool has touched the surface once stops the run with
+    ``Status.LOST_CONTACT`` (a run that starts off the surface is not stopped before its
+    first touch; locked joints never count); with ``"free"`` the run goes on.
 """
 
 from __future__ import annotations
@@ -73,6 +90,7 @@ import numpy as np
 from palpate.errors import InputError
 from palpate.robots import chain
 from palpate.robots.chain import ChainParams
+from palpate.sim.rigid import FREE, STOP
 from palpate.status import Status
 from palpate.surfaces import Surface, SurfaceParams, surface_eval
 
@@ -238,6 +256,7 @@ class MujocoPlant:
     surface_geom: int
     robot: ChainParams  # the true robot, for the logged task coordinates
     surface: SurfaceParams  # the true surface, for the logged φ and normal
+    on_separation: int = STOP  # palpate.sim.rigid.STOP or FREE (see the module docstring)
 
     def normal_force(self) -> tuple[float, int]:
         """Normal force of the tool on the surface and the number of tool–surface contacts.
@@ -308,7 +327,7 @@ def _per_joint(name: str, value: float | tuple[float, ...], n: int) -> np.ndarra
 
 def make_plant(robot: RobotModel, surface: Surface, knobs: MujocoSpec, T: float,
                q0: np.ndarray, saturate: bool = True,
-               tip_radius: float = TIP_RADIUS_M) -> MujocoPlant:
+               tip_radius: float = TIP_RADIUS_M, on_separation: int = STOP) -> MujocoPlant:
     """Assemble and compile robot + surface, set the contact, start at rest at ``q0``.
 
     Parameters
@@ -327,6 +346,9 @@ def make_plant(robot: RobotModel, surface: Surface, knobs: MujocoSpec, T: float,
         Limit the motor torques to ``±robot.torque_limits``.
     tip_radius : float, default :data:`TIP_RADIUS_M`
         Tool sphere radius [m].
+    on_separation : int, default ``STOP``
+        :data:`palpate.sim.rigid.STOP` (a separation of more than :data:`LOST_CONTACT_S`
+        ends the run) or :data:`palpate.sim.rigid.FREE` (the run goes on).
 
     Returns
     -------
@@ -385,7 +407,7 @@ def make_plant(robot: RobotModel, surface: Surface, knobs: MujocoSpec, T: float,
         tip_site=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, TIP_SITE),
         tip_geom=tip_geom,
         surface_geom=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, SURFACE_GEOM),
-        robot=robot.params, surface=surface.params)
+        robot=robot.params, surface=surface.params, on_separation=int(on_separation))
 
 
 Model = MujocoPlant  # the plant API's name for the frozen part (see palpate.sim)
@@ -396,13 +418,17 @@ class Data:
     """What the MuJoCo plant carries between samples besides ``mjData``."""
 
     without_contact_s: float = 0.0  # time since the last tool–surface contact
+    touched: bool = False  # the tool has touched the surface at least once
+    jacp: np.ndarray | None = None  # (3, nv) scratch: the tip site's linear Jacobian
 
 
 def make(built: Built) -> tuple[MujocoPlant, Data]:
     """The MuJoCo plant of a built scenario, at rest at its start pose."""
     sc = built.scenario
-    return make_plant(built.robot, built.surface, sc.plant.mujoco, sc.controller.T, built.q0,
-                      saturate=sc.plant.saturate), Data()
+    plant = make_plant(built.robot, built.surface, sc.plant.mujoco, sc.controller.T,
+                       built.q0, saturate=sc.plant.saturate,
+                       on_separation=STOP if sc.plant.on_separation == "stop" else FREE)
+    return plant, Data(jacp=np.zeros((3, plant.model.nv)))
 
 
 def truth_into(plant: MujocoPlant, data: Data, truth) -> None:
@@ -420,28 +446,63 @@ def truth_into(plant: MujocoPlant, data: Data, truth) -> None:
     truth.normal[:] = [normal3[c] if c < 3 else 0.0 for c in rows]
     truth.x[:] = chain.forward_kinematics(plant.robot, truth.q)
     truth.lam[0] = plant.normal_force()[0]
+    truth.impulse[0] = 0.0  # nothing applied yet at t_k: advance writes the sample's
 
 
-def advance(plant: MujocoPlant, data: Data, tau: np.ndarray, truth) -> Status:
-    """One control sample: ``plant.substeps`` MuJoCo steps with ``tau`` held (a non-finite
-    command is replaced by zero torque).
+def advance(plant: MujocoPlant, data: Data, u, truth) -> Status:
+    """One control sample: ``plant.substeps`` MuJoCo steps with the input ``u``
+    (:class:`palpate.sim.inputs.PlantInput`) held; a non-finite command is replaced by
+    zero torque.
 
     ``truth.lam`` receives MuJoCo's normal force between tool and surface from the forward
-    pass of the sample's first step, at ``(q_k, q̇_k, τ_k)``. No tool–surface contact for
-    more than :data:`LOST_CONTACT_S` is ``LOST_CONTACT``; a state MuJoCo flags as bad is
-    ``NOT_FINITE``.
+    pass of the sample's first step, at ``(q_k, q̇_k, τ_k)``, and ``truth.impulse`` the
+    sample's ``∫ λ dt`` (the sum of every step's force times the time step). With the
+    brakes on (``u.brake[0] == 1``) no step is taken: ``qpos`` is held, ``qvel`` set to 0,
+    and ``truth.lam`` is the force of one forward pass at that state (``truth.impulse``
+    ``λ T``). The external force ``u.f_ext`` is applied as ``J_v(q_k)ᵀ f_ext``
+    (``qfrc_applied``, held over the sample). With ``on_separation = STOP``, no
+    tool–surface contact for more than :data:`LOST_CONTACT_S` after the first touch is
+    ``LOST_CONTACT``; a state MuJoCo flags as bad is ``NOT_FINITE``.
     """
     model, d, n = plant.model, plant.data, plant.n
+    tau = u.tau
     d.ctrl[:n] = tau if np.all(np.isfinite(tau)) else 0.0
     dt = model.opt.timestep
+    if u.brake[0] == 1:
+        d.qvel[:] = 0.0
+        d.qfrc_applied[:] = 0.0  # the locked joints take every load
+        mujoco.mj_forward(model, d)
+        lam, count = plant.normal_force()
+        truth.lam[0] = lam
+        truth.impulse[0] = lam * dt * plant.substeps
+        data.touched = data.touched or count > 0
+        d.time += dt * plant.substeps
+        return Status.OK
+    f = u.f_ext
+    if f[0] != 0.0 or f[1] != 0.0 or f[2] != 0.0:
+        if data.jacp is None:
+            data.jacp = np.zeros((3, model.nv))
+        # the Jacobian at q_k: the kinematics and the com-based frames of this state
+        mujoco.mj_kinematics(model, d)
+        mujoco.mj_comPos(model, d)
+        mujoco.mj_jacSite(model, d, data.jacp, None, plant.tip_site)
+        d.qfrc_applied[:] = data.jacp.T @ f
+    elif d.qfrc_applied.any():
+        d.qfrc_applied[:] = 0.0
+    impulse = 0.0
     for j in range(plant.substeps):
         mujoco.mj_step(model, d)
         lam, count = plant.normal_force()  # of the forward pass at the step's start
+        impulse += lam * dt
+        data.touched = data.touched or count > 0
         data.without_contact_s = 0.0 if count else data.without_contact_s + dt
         if j == 0:
             truth.lam[0] = lam
-        if data.without_contact_s > LOST_CONTACT_S:
+        if (plant.on_separation == STOP and data.touched
+                and data.without_contact_s > LOST_CONTACT_S):
+            truth.impulse[0] = impulse
             return Status.LOST_CONTACT
+    truth.impulse[0] = impulse
     if diverged(d):
         return Status.NOT_FINITE
     return Status.OK

@@ -5,12 +5,19 @@ The plant API (every plant module has it, see :mod:`palpate.sim`):
 * :class:`Model` — frozen parameters; :func:`make` builds them from a built scenario;
 * :class:`Data` — the state and every buffer, updated in place (MuJoCo's ``mjData``);
   :func:`init` allocates and evaluates it at a start state;
-* :func:`advance` ``(model, data, tau, truth) -> status`` — one control sample with the
-  torque held (zero-order hold), in an integer number of RK4 substeps (``t_k = k · dt``);
+* :func:`advance` ``(model, data, u, truth) -> status`` — one control sample with the
+  input ``u`` (:class:`palpate.sim.inputs.PlantInput`) held (zero-order hold), in an
+  integer number of RK4 substeps (``t_k = k · dt``);
 * :func:`truth_into` ``(model, data, truth)`` — the ground truth at the current state for
   the log and the metrics (never for the controller); its force is the multiplier at
-  ``t_k`` with the previous torque held, λ(t_k⁻): the estimate at ``t_k`` can only know
+  ``t_k`` with the previous input held, λ(t_k⁻): the estimate at ``t_k`` can only know
   the past torques.
+
+The generalized force of a sample is ``τ_sat + J_v(q_k)ᵀ f_ext``: the motors' command
+saturated at ``±torque_limit``, plus the external force on the tool point
+(``u.f_ext``, world frame, not saturated: it is not the motors'), with the Jacobian at the
+sample's start state and both held over the sample. ``u.brake[0] == 1`` locks every joint
+(the brakes): ``q`` is held, ``q̇ = 0``, nothing is integrated.
 
 In contact the constraint acceleration is that of :func:`palpate.sim.contact.contact_solve`
 (computed from the shared factor by :func:`palpate.sim.contact.constrained_acceleration`)
@@ -21,7 +28,10 @@ Unilateral contact: when the multiplier turns negative the tool leaves the surfa
 ``on_separation = STOP`` :func:`advance` leaves the state as it was and reports
 ``Status.LOST_CONTACT``; with ``FREE`` the plant continues in free motion, detects re-contact
 (``φ ≤ 0`` at the end of a substep), projects onto the surface and applies the inelastic
-impact map.
+impact map ``q̇⁺ = q̇⁻ − H⁻¹J_φᵀ Λ`` with the impulse ``Λ = J_φ q̇⁻ / (J_φ H⁻¹ J_φᵀ)``
+(the momentum jump is ``−J_φᵀ Λ``; :func:`palpate.sim.contact.impact_map`), whose
+magnitude :func:`advance` reports in ``truth.impulse``. A run starts in free motion when
+the start pose is more than :data:`START_CONTACT_M` off the surface (:func:`make`).
 
 Speed: everything of eq. (1)-(2) that does not depend on τ (``H`` and its LDLᵀ factor, ``h``,
 the contact terms, ``H⁻¹J_φᵀ`` and ``J_φH⁻¹J_φᵀ``) is evaluated once per state and kept in
@@ -30,7 +40,7 @@ multiplier after it, the projection's Newton step and the impact map all reuse t
 evaluation, so each acceleration costs one triangular solve. The evaluation and the
 accelerations are fused (:data:`palpate._jit.fused`) into :func:`advance` at one call site
 each for the RK4 stages, and into :func:`settle_into` for the end point of a substep (which
-the start of a run shares).
+the start of a run shares, and so does a locked sample).
 """
 
 from __future__ import annotations
@@ -48,9 +58,10 @@ from palpate.sim.contact import (
     constraint_inertia_into,
     impact_from,
     surface_position_into,
+    surface_terms,
     surface_velocity,
 )
-from palpate.small import ldl_solve_inplace
+from palpate.small import copy_vector, dot, ldl_solve_inplace
 from palpate.status import Status
 from palpate.surfaces import SurfaceParams
 
@@ -61,6 +72,7 @@ FREE_MOTION = 0
 IN_CONTACT = 1
 
 PROJECTION_TOL = 1e-14  # |φ| [m] at which the position projection stops
+START_CONTACT_M = 1e-6  # φ(q0) [m] above which a run starts in free motion
 
 
 class Model(NamedTuple):
@@ -89,7 +101,7 @@ class Data(NamedTuple):
     q: np.ndarray  # (n,) joint positions
     qd: np.ndarray  # (n,) joint velocities
     contact: np.ndarray  # (1,) int64: IN_CONTACT or FREE_MOTION
-    tau: np.ndarray  # (n,) held torque, saturated
+    tau: np.ndarray  # (n,) held generalized force: saturated torque + J_vᵀ f_ext
     lam: np.ndarray  # (1,) multiplier at the state for the held torque (0 in free motion)
     chain: ChainWork  # frames and bodies at the state
     H: np.ndarray  # (n, n) inertia matrix
@@ -113,10 +125,16 @@ class Data(NamedTuple):
 
 def make(built) -> tuple[Model, Data]:
     """The plant of a built scenario (:class:`palpate.scenarios.build.Built`), at rest at
-    its start pose, holding the controller's first command."""
+    its start pose, holding the controller's first command.
+
+    The start mode follows the start pose: free motion when ``φ(q0) > START_CONTACT_M``
+    (a start off the surface, ``task.start_distance``), in contact otherwise.
+    """
     model = built.plant
-    return model, init(model, built.q0, np.zeros(len(built.q0)), IN_CONTACT,
-                       built.controller_state.tau)
+    n = len(built.q0)
+    phi = surface_terms(model.robot, model.surface, built.q0, np.zeros(n))[0]
+    mode = FREE_MOTION if phi > START_CONTACT_M else IN_CONTACT
+    return model, init(model, built.q0, np.zeros(n), mode, built.controller_state.tau)
 
 
 def init(model: Model, q: np.ndarray, qd: np.ndarray, contact: int,
@@ -256,58 +274,98 @@ def _project(R, S, D):
 
 
 @inplace
-def advance(P, D, tau, truth):
+def advance(P, D, u, truth):
     """One control sample: ``P.substeps`` RK4 substeps of the state in ``D`` with the
-    saturated torque ``tau`` held; returns a :class:`palpate.status.Status` code.
+    input ``u`` held; returns a :class:`palpate.status.Status` code.
 
-    ``truth`` is left alone (this plant's force of the sample, λ(t_k⁻), is known before the
-    sample: :func:`truth_into`). A negative multiplier at the start of a substep is a
-    separation: with
-    ``STOP`` the state and its evaluation are left as they were (``D.tau`` holds the new
-    torque, ``D.lam`` the multiplier of the previous one) and ``LOST_CONTACT`` returned,
-    with ``FREE`` the substep goes on in free motion. Otherwise ``D`` ends evaluated at the
-    new state, ``D.lam`` at the multiplier there (0 in free motion).
+    The held generalized force is ``D.tau = sat(u.tau) + J_v(q_k)ᵀ u.f_ext`` (the
+    external force on the tool point, world frame, is not saturated; with ``f_ext = 0``
+    nothing is added, so the arithmetic is that of the torque alone).
+
+    Brakes (``u.brake[0] == 1``): every joint is locked, ``q`` held and ``q̇`` set to 0,
+    nothing integrated, no separation declared; ``D`` is evaluated at ``(q, 0)`` so that a
+    release resumes from rest, and ``D.lam`` keeps the multiplier it held when the sample
+    began (the brakes take the load, the contact keeps its preload: the force of a locked
+    arm on a rigid surface is not determined by the rigid model, and this is the value
+    the log shows). A released brake resumes normally.
+
+    A negative multiplier at the start of a substep is a separation: with ``STOP`` the
+    state and its evaluation are left as they were (``D.tau`` holds the new force, ``D.lam``
+    the multiplier of the previous one) and ``LOST_CONTACT`` returned, with ``FREE`` the
+    substep goes on in free motion. Otherwise ``D`` ends evaluated at the new state,
+    ``D.lam`` at the multiplier there (0 in free motion).
+
+    ``truth.impulse`` receives the sum over the substeps of the impacts' impulse
+    magnitudes ``|J_φ q̇⁻| / (J_φ H⁻¹ J_φᵀ)`` [N s] at a re-contact from free motion (0
+    without one). The projection of ``q̇`` onto ``J_φ q̇ = 0`` after a substep in contact
+    removes round-off drift and is not counted. The rest of ``truth`` is left alone (this
+    plant's force of the sample, λ(t_k⁻), is known before the sample: :func:`truth_into`).
     """
     R, S = P.robot, P.surface
     q, qd, qs, vs, acc, sum_v, sum_a = D.q, D.qd, D.qs, D.vs, D.acc, D.sum_v, D.sum_a
     dt = P.dt
     n = len(R.joint_ids)
-    saturate_into(tau, P.torque_limit, D.tau, n)
-    contact = D.contact[0]
-    for _ in range(P.substeps):
-        lam = _accelerations(P, D, contact, D.a1)
-        if contact == IN_CONTACT and lam < 0.0:
-            if P.on_separation == STOP:
-                return Status.LOST_CONTACT
-            contact = FREE_MOTION
-            _accelerations(P, D, contact, D.a1)
-        # classical RK4: stages 2-4 at (q + c dt v, q̇ + c dt a) of the stage before, the
-        # sums accumulated in the order of q̇ + 2 v2 + 2 v3 + v4; the end point evaluated
-        # (and projected) by settle_into, which the start of a run shares
-        for stage in range(3):
-            step = dt if stage == 2 else 0.5 * dt
-            for i in range(n):
-                if stage == 0:
-                    qs[i] = q[i] + step * qd[i]
-                    vs[i] = qd[i] + step * D.a1[i]
-                else:
-                    qs[i] = q[i] + step * vs[i]
-                    vs[i] = qd[i] + step * acc[i]
-            _position_terms(R, S, D, qs)
-            _velocity_terms(R, D, vs, contact)
-            _accelerations(P, D, contact, acc)
-            for i in range(n):
-                if stage == 0:
-                    sum_v[i] = qd[i] + 2.0 * vs[i]
-                    sum_a[i] = D.a1[i] + 2.0 * acc[i]
-                elif stage == 1:
-                    sum_v[i] = sum_v[i] + 2.0 * vs[i]
-                    sum_a[i] = sum_a[i] + 2.0 * acc[i]
-        sixth = dt / 6.0
+    saturate_into(u.tau, P.torque_limit, D.tau, n)
+    f = u.f_ext
+    if f[0] != 0.0 or f[1] != 0.0 or f[2] != 0.0:
+        Jv = D.chain.Jv  # at the state: the evaluation D holds
         for i in range(n):
-            q[i] = q[i] + sixth * (sum_v[i] + vs[i])
-            qd[i] = qd[i] + sixth * (sum_a[i] + acc[i])
-        contact = settle_into(P, D, contact, True)
+            D.tau[i] = D.tau[i] + (Jv[0, i] * f[0] + Jv[1, i] * f[1] + Jv[2, i] * f[2])
+    truth.impulse[0] = 0.0
+    locked = u.brake[0] == 1
+    held_lam = D.lam[0]
+    contact = D.contact[0]
+    impulse = 0.0
+    # a locked sample runs once through the substep's end point (settle_into, one call
+    # site for both) with q̇ = 0 and no projection: q and its evaluation stay as they are
+    for _ in range(1 if locked else P.substeps):
+        if locked:
+            for i in range(n):
+                qd[i] = 0.0
+        else:
+            lam = _accelerations(P, D, contact, D.a1)
+            if contact == IN_CONTACT and lam < 0.0:
+                if P.on_separation == STOP:
+                    return Status.LOST_CONTACT
+                contact = FREE_MOTION
+                _accelerations(P, D, contact, D.a1)
+            # classical RK4: stages 2-4 at (q + c dt v, q̇ + c dt a) of the stage before,
+            # the sums accumulated in the order of q̇ + 2 v2 + 2 v3 + v4; the end point
+            # evaluated (and projected) by settle_into, which the start of a run shares
+            for stage in range(3):
+                step = dt if stage == 2 else 0.5 * dt
+                for i in range(n):
+                    if stage == 0:
+                        qs[i] = q[i] + step * qd[i]
+                        vs[i] = qd[i] + step * D.a1[i]
+                    else:
+                        qs[i] = q[i] + step * vs[i]
+                        vs[i] = qd[i] + step * acc[i]
+                _position_terms(R, S, D, qs)
+                _velocity_terms(R, D, vs, contact)
+                _accelerations(P, D, contact, acc)
+                for i in range(n):
+                    if stage == 0:
+                        sum_v[i] = qd[i] + 2.0 * vs[i]
+                        sum_a[i] = D.a1[i] + 2.0 * acc[i]
+                    elif stage == 1:
+                        sum_v[i] = sum_v[i] + 2.0 * vs[i]
+                        sum_a[i] = sum_a[i] + 2.0 * acc[i]
+            sixth = dt / 6.0
+            for i in range(n):
+                q[i] = q[i] + sixth * (sum_v[i] + vs[i])
+                qd[i] = qd[i] + sixth * (sum_a[i] + acc[i])
+            if contact == FREE_MOTION:
+                copy_vector(qd, vs, n)  # q̇⁻, for the impulse of a re-contact
+        before = contact
+        contact = settle_into(P, D, contact, not locked)
+        if before == FREE_MOTION and contact == IN_CONTACT:
+            # the impact map's Λ = J_φ q̇⁻ / (J_φ H⁻¹ J_φᵀ), at the projected state that
+            # settle_into left evaluated in D (the numbers the map itself used)
+            impulse += abs(dot(D.J_phi, vs, n)) / D.inertia[0]
+    if locked:
+        D.lam[0] = held_lam
+    truth.impulse[0] = impulse
     return Status.OK
 
 
@@ -323,6 +381,7 @@ def truth_into(P, D, truth):
         truth.normal[i] = D.normal[code] if code < 3 else 0.0
     truth.phi[0] = D.phi[0]
     truth.lam[0] = D.lam[0]
+    truth.impulse[0] = 0.0  # nothing applied yet at t_k: advance writes the sample's
     chain.task_coordinates_from(R, D.chain, D.q, truth.x)
 
 
