@@ -320,3 +320,172 @@ def test_sensor_quantization_delay_and_openhaptics_adapter():
     np.testing.assert_allclose(y1, q)
     _, y2 = sensor.sense(delayed, st, q + 2.0, np.zeros(3))
     np.testing.assert_allclose(y2, q + 1.0)
+
+
+# --- the plant input: brakes, external force; impacts ----------------------------------------
+def _tip_jacobian_fd(robot, q, h=1e-6):
+    """``J_v`` by central differences of the tool point (not the chain's Jacobian)."""
+    return np.array([(robot.tip_position(q + h * e) - robot.tip_position(q - h * e)) / (2 * h)
+                     for e in np.eye(robot.n)]).T
+
+
+def _effective_mass(robot, surface, q):
+    """``1 / (J_φ H⁻¹ J_φᵀ)`` at ``q``, from the mass matrix and the surface terms."""
+    _, _, J_phi, _, _ = contact.surface_terms(robot.params, surface.params, q, np.zeros(robot.n))
+    return 1.0 / (J_phi @ np.linalg.solve(robot.mass_matrix(q), J_phi))
+
+
+def test_brakes_lock_every_joint_hold_the_force_and_release_from_rest():
+    robot = load("crs-a465-planar")
+    q0 = _on_surface(robot, _SURFACE, np.array([1.6, -2.3, -0.85]))
+    plant = _plant(robot, _SURFACE, on_separation=rigid.FREE, substeps=2)
+    push, _ = _push_torque(robot, _SURFACE, q0, 5.0)
+    state = rigid.init(plant, q0, np.zeros(3), rigid.IN_CONTACT, push)
+    for _ in range(50):  # slide, so that the lock has a velocity to stop
+        tau, _ = _push_torque(robot, _SURFACE, state.q, 5.0)
+        slide = _tangential(plant, state, np.array([2.0, -1.0, 0.0]))
+        assert _advance(plant, state, tau + slide) == Status.OK
+    assert np.abs(state.qd).max() > 1e-3 and state.contact[0] == rigid.IN_CONTACT
+    q_lock, lam_lock = state.q.copy(), float(state.lam[0])
+    pull, _ = _push_torque(robot, _SURFACE, q_lock, -20.0)
+    truth = allocate_truth(3)
+    for _ in range(20):  # a pull off the surface and a spin: nothing moves, no separation
+        assert _advance(plant, state, pull + 3.0, truth, brake=1) == Status.OK
+        np.testing.assert_array_equal(state.q, q_lock)
+        np.testing.assert_array_equal(state.qd, 0.0)
+        assert state.contact[0] == rigid.IN_CONTACT
+        assert state.lam[0] == lam_lock and truth.impulse[0] == 0.0
+    # released, the plant resumes as a plant at rest at the locked pose does
+    rest = rigid.init(plant, q_lock, np.zeros(3), rigid.IN_CONTACT)
+    tau = push + _tangential(plant, rest, np.array([2.0, -1, 0]))
+    assert _advance(plant, state, tau) == Status.OK
+    assert _advance(plant, rest, tau) == Status.OK
+    np.testing.assert_array_equal(state.q, rest.q)
+    np.testing.assert_array_equal(state.qd, rest.qd)
+    assert state.lam[0] == rest.lam[0]
+    assert np.abs(state.q - q_lock).max() > 1e-9  # it moves again
+
+
+def test_brakes_hold_an_arm_in_free_motion_against_gravity():
+    robot = load("crs-a465-planar")
+    far = surfaces.Plane(normal=(0, 1, 0), point=(0, -10.0, 0))
+    plant = _plant(robot, far)
+    state = rigid.init(plant, robot.home.copy(), np.array([0.4, -0.2, 0.3]), rigid.FREE_MOTION)
+    for _ in range(10):
+        assert _advance(plant, state, np.zeros(3), brake=1) == Status.OK
+        np.testing.assert_array_equal(state.q, robot.home)
+        np.testing.assert_array_equal(state.qd, 0.0)
+        assert state.lam[0] == 0.0
+    assert _advance(plant, state, np.zeros(3)) == Status.OK  # released: gravity takes it
+    assert np.abs(state.qd).max() > 1e-3
+
+
+@pytest.mark.parametrize(("name", "surface", "q_guess"), [CASES[1], CASES[3]])
+def test_external_force_adds_its_jacobian_transpose_unsaturated(name, surface, q_guess):
+    """``f_ext`` adds ``J_v(q)ᵀ f`` to the held torque, past the torque limits; along the
+    normal it moves the multiplier by exactly its size (a pull of F: λ0 − F)."""
+    robot = load(name)
+    q = _on_surface(robot, surface, q_guess)
+    plant = _plant(robot, surface)
+    push, normal = _push_torque(robot, surface, q, 5.0)
+    Jv = _tip_jacobian_fd(robot, q)
+    f = np.array([1.5, -2.0, 0.7])
+    # (held motors too weak to push: the tool leaves, in free motion)
+    tiny = plant._replace(torque_limit=np.full(robot.n, 1e-3), on_separation=rigid.FREE)
+    for P in (plant, tiny):
+        state = rigid.init(P, q, np.zeros(robot.n), rigid.IN_CONTACT, push)
+        assert _advance(P, state, push, f_ext=f) == Status.OK
+        held = np.clip(push, -P.torque_limit, P.torque_limit)
+        np.testing.assert_allclose(state.tau, held + Jv.T @ f, rtol=0, atol=1e-8)
+    for F in (2.0, -3.0, 4.5):  # outward (a pull) and inward (a push)
+        state = rigid.init(plant, q, np.zeros(robot.n), rigid.IN_CONTACT, push)
+        assert _advance(plant, state, push, f_ext=F * normal) == Status.OK
+        assert state.contact[0] == rigid.IN_CONTACT
+        # the arm stays at rest: the surface takes the normal force
+        assert np.abs(state.qd).max() < 1e-8
+        assert state.lam[0] == pytest.approx(5.0 - F, rel=1e-8)
+
+
+def test_a_pull_larger_than_the_push_separates_and_the_tool_comes_back():
+    """An external pull of 8 N against a 5 N push: STOP reports the separation, FREE flies
+    off (> 10 µm) and, the pull gone, meets the surface again with an impact."""
+    robot = load("crs-a465-planar")
+    q0 = _on_surface(robot, _SURFACE, np.array([1.6, -2.3, -0.85]))
+    push, normal = _push_torque(robot, _SURFACE, q0, 5.0)
+    stop = _plant(robot, _SURFACE)
+    stopped = rigid.init(stop, q0, np.zeros(3), rigid.IN_CONTACT, push)
+    assert _advance(stop, stopped, push, f_ext=3.0 * normal) == Status.OK  # λ = 2 N: holds
+    assert _advance(stop, stopped, push, f_ext=8.0 * normal) == Status.LOST_CONTACT
+
+    free = _plant(robot, _SURFACE, on_separation=rigid.FREE)
+    state = rigid.init(free, q0, np.zeros(3), rigid.IN_CONTACT, push)
+    truth = allocate_truth(3)
+    for _ in range(30):
+        tau, _ = _push_torque(robot, _SURFACE, state.q, 5.0)
+        assert _advance(free, state, tau, truth, f_ext=8.0 * normal) == Status.OK
+        assert state.contact[0] == rigid.FREE_MOTION and state.lam[0] == 0.0
+        assert truth.impulse[0] == 0.0
+    assert _SURFACE.value(robot.tip_position(state.q)) > 1e-5  # really off
+    impacts = []
+    for _ in range(500):
+        tau, _ = _push_torque(robot, _SURFACE, state.q, 5.0)
+        q_before, qd_before = state.q.copy(), state.qd.copy()
+        assert _advance(free, state, tau, truth) == Status.OK
+        if truth.impulse[0] > 0.0:
+            impacts.append((truth.impulse[0], q_before, qd_before))
+        if state.contact[0] == rigid.IN_CONTACT:
+            break
+    assert state.contact[0] == rigid.IN_CONTACT and len(impacts) == 1
+    impulse, q_before, qd_before = impacts[0]
+    _, _, J_phi, _, _ = contact.surface_terms(robot.params, _SURFACE.params, q_before, qd_before)
+    # the approach speed at the start of the impact sample (1 ms before the impact)
+    assert impulse == pytest.approx(_effective_mass(robot, _SURFACE, q_before)
+                                    * -(J_phi @ qd_before), rel=0.05)
+    _, _, _, phidot, _ = contact.surface_terms(robot.params, _SURFACE.params, state.q, state.qd)
+    assert abs(phidot) < 1e-10
+    assert abs(_SURFACE.value(robot.tip_position(state.q))) < 1e-12
+    assert state.lam[0] > 0.0
+
+
+def test_impact_impulse_is_the_effective_mass_times_the_normal_speed():
+    """A tool flying into a plane at ``v_n = 5 cm/s`` (no gravity, no damping, 10 µs
+    steps): one impact with ``Λ = m_eff v_n``, ``m_eff = 1/(J_φ H⁻¹ J_φᵀ)``, and the
+    kinetic energy lost is ``Λ² / (2 m_eff)`` (perfectly inelastic along the normal)."""
+    robot = load("crs-a465-planar")
+    plane = surfaces.Plane(normal=(0, 1, 0), point=(0, 0.09, 0))
+    q_on = _on_surface(robot, plane, np.array([1.6, -2.3, -0.85]))
+    x0 = robot.forward_kinematics(q_on) + np.array([0.0, 2e-6, 0.0])  # 2 µm above
+    q0 = robot.inverse_kinematics(x0, q_on)
+    v_n = 0.05
+    qd0 = np.linalg.solve(robot.jacobian(q0), np.array([0.03, -v_n, 0.0]))
+    plant = _plant(robot, plane, dt=1e-5, damping=np.zeros(3), on_separation=rigid.FREE)
+    plant = plant._replace(robot=plant.robot._replace(gravity=np.zeros(3)))
+    state = rigid.init(plant, q0, qd0, rigid.FREE_MOTION)
+    e0 = rigid.total_energy(plant.robot, state)
+    truth = allocate_truth(3)
+    impulses = []
+    for _ in range(20):
+        assert _advance(plant, state, np.zeros(3), truth) == Status.OK
+        impulses.append(truth.impulse[0])
+    hits = np.flatnonzero(impulses)
+    assert hits.size == 1 and state.contact[0] == rigid.IN_CONTACT
+    impulse = impulses[hits[0]]
+    m_eff = _effective_mass(robot, plane, q0)
+    print(f"\nimpact at {v_n} m/s: Λ = {impulse:.6e} N s, m_eff v_n = {m_eff * v_n:.6e} N s")
+    assert impulse == pytest.approx(m_eff * v_n, rel=1e-4)
+    lost = e0 - rigid.total_energy(plant.robot, state)
+    assert lost == pytest.approx(impulse**2 / (2.0 * m_eff), rel=1e-3)
+
+
+def test_make_starts_in_free_motion_off_the_surface():
+    from palpate.scenarios import load_scenario
+    from palpate.scenarios.build import build
+
+    for distance, mode in ((0.0, rigid.IN_CONTACT), (5e-7, rigid.IN_CONTACT),
+                           (2e-6, rigid.FREE_MOTION), (0.02, rigid.FREE_MOTION)):
+        built = build(load_scenario("paper-simulation", [f"task.start_distance={distance}"]))
+        _, data = rigid.make(built)
+        assert data.contact[0] == mode
+        assert data.phi[0] == pytest.approx(distance, abs=1e-12)
+        if mode == rigid.FREE_MOTION:
+            assert data.lam[0] == 0.0

@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from palpate import cli, functional, loop
+from palpate import cli, functional, loop, metrics, run
 from palpate.control.controller import controller_buffers, controller_step_into, controller_work
 from palpate.errors import InputError
 from palpate.metrics import angle_between_deg
@@ -27,7 +27,9 @@ from palpate.scenarios.schema import MujocoSpec
 from palpate.sim import mujoco_plant as mp
 from palpate.sim import rigid
 from palpate.sim.contact import surface_terms
+from palpate.sim.inputs import PlantInput
 from palpate.sim.sensor import sense
+from palpate.sim.truth import allocate_truth
 from palpate.status import Status
 from palpate.surfaces import (
     SPEC_MODELS,
@@ -411,3 +413,153 @@ def test_animation_writes_a_gif(tmp_path, scenario: str) -> None:
     assert path.exists() and path.stat().st_size > 1000
     with Image.open(path) as im:
         assert im.n_frames == 15
+
+
+# --- the plant input: brakes, external force; separation and impact ----------------------
+def _input(tau, brake=0, f_ext=(0.0, 0.0, 0.0)) -> PlantInput:
+    return PlantInput(np.asarray(tau, dtype=float), np.array([brake], dtype=np.int64),
+                      np.asarray(f_ext, dtype=float))
+
+
+def _pressed_touch(force: float = 1.0):
+    """The Touch on the plane z = 0.06 at rest, and the torque pushing ``force`` down."""
+    robot = load("geomagic-touch")
+    plane = Plane((0, 0, 1), TOUCH_START)
+    q = robot.inverse_kinematics(TOUCH_START, robot.home)
+    plant = touch_plant(plane, q, friction=0.0)
+    _, _, J_phi, _, _ = surface_terms(robot.params, plane.params, q, np.zeros(3))
+    return robot, plane, plant, robot.gravity(q) - J_phi * force
+
+
+def test_brakes_hold_the_mujoco_pose_and_still_read_the_force() -> None:
+    _, _, plant, tau = _pressed_touch(1.0)
+    data, truth = mp.Data(), allocate_truth(3)
+    spin = tau + np.array([0.05, -0.05, 0.05])
+    for _ in range(30):  # pressing and sliding: the arm moves
+        assert mp.advance(plant, data, _input(spin), truth) == Status.OK
+    q_lock = plant.data.qpos.copy()
+    assert np.abs(plant.data.qvel).max() > 1e-3
+    for _ in range(20):
+        assert mp.advance(plant, data, _input(spin, brake=1), truth) == Status.OK
+        np.testing.assert_array_equal(plant.data.qpos, q_lock)
+        np.testing.assert_array_equal(plant.data.qvel, 0.0)
+        assert truth.lam[0] > 0.5  # still pressed: the force is evaluated
+        assert truth.impulse[0] == pytest.approx(truth.lam[0] * 1e-3)
+    assert mp.advance(plant, data, _input(spin), truth) == Status.OK  # released
+    assert np.abs(plant.data.qpos - q_lock).max() > 1e-7
+
+
+def _tip_jacobian_fd(robot, q, h=1e-6):
+    return np.array([(robot.tip_position(q + h * e) - robot.tip_position(q - h * e)) / (2 * h)
+                     for e in np.eye(robot.n)]).T
+
+
+def test_external_force_moves_both_plants_alike_in_free_space() -> None:
+    """``f_ext`` is ``qfrc_applied = J_vᵀ f``; in free space (gravity compensated, 0.2 s)
+    MuJoCo and the rigid plant move the tool the same way under it."""
+    robot = load("geomagic-touch")
+    far = Plane((0, 0, 1), (0.0, 0.0, -1.0))
+    q0 = robot.inverse_kinematics(TOUCH_START + np.array([0.0, 0.0, 0.03]), robot.home)
+    tau = robot.gravity(q0)
+    f = np.array([0.01, -0.015, 0.02])
+    rigid_model = rigid.Model(robot.params, far.params, 5e-4, 2, 20.0, 20.0, True, rigid.FREE,
+                              robot.torque_limits)
+    ends = {}
+    for force in (np.zeros(3), f):
+        plant = touch_plant(far, q0, friction=0.0)
+        data, truth = mp.Data(), allocate_truth(3)
+        state = rigid.init(rigid_model, q0, np.zeros(3), rigid.FREE_MOTION, tau)
+        for k in range(200):
+            q_k = plant.data.qpos.copy()
+            assert mp.advance(plant, data, _input(tau, f_ext=force), truth) == Status.OK
+            if k == 0:
+                np.testing.assert_allclose(plant.data.qfrc_applied,
+                                           _tip_jacobian_fd(robot, q_k).T @ force, atol=1e-9)
+            assert rigid.advance(rigid_model, state, _input(tau, f_ext=force),
+                                 truth) == Status.OK
+        ends[bool(force.any())] = (robot.tip_position(plant.data.qpos),
+                                   robot.tip_position(state.q))
+    (mj0, rg0), (mj1, rg1) = ends[False], ends[True]
+    moved = np.linalg.norm(mj1 - mj0)
+    gap = np.linalg.norm((mj1 - mj0) - (rg1 - rg0))
+    print(f"\nf_ext {f} N for 0.2 s: the tool moves {moved * 1e3:.3f} mm on MuJoCo, "
+          f"{np.linalg.norm(rg1 - rg0) * 1e3:.3f} mm on the rigid plant (gap "
+          f"{gap * 1e6:.2f} µm)")
+    assert moved > 2e-3
+    assert gap < 0.02 * moved
+
+
+def _pull_run(monkeypatch: pytest.MonkeyPatch, on_separation: str):
+    """The Touch pressing 1 N down on the plane z = 0.06 with a fixed law (gravity plus
+    ``J_vᵀ (0, 0, −1 N)`` at the reading: the paper's controller runs away once the tool
+    is off, issue 11), pulled up by 1.6 N during [0.2, 0.23) s (the ``external_pull``
+    fault, through the loop), 0.5 s."""
+    sc = load_scenario("paper-experiment", [
+        "task.duration=0.5", "settle_time_s=0.0", f'plant.on_separation="{on_separation}"',
+        'faults=[{type="external_pull", t_s=0.2, duration_s=0.03, force=[0.0, 0.0, 1.6]}]'])
+    built = build(sc)
+    robot = built.robot
+    real_step = loop.controller_step_into
+
+    def pressing(P, W, B, t, y):
+        real_step(P, W, B, t, y)
+        B.tau[:] = robot.gravity(y) + robot.jacobian(y).T @ np.array([0.0, 0.0, -1.0])
+
+    monkeypatch.setattr(loop, "controller_step_into", pressing)
+    return run.simulate(built)
+
+
+def test_external_pull_separates_the_tool_and_free_lets_it_come_back(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """With "stop" the run ends 50 ms into the separation; with "free" it goes on, the tool
+    comes back, and the impact's peak force is reported."""
+    stop = _pull_run(monkeypatch, "stop")
+    assert stop.status == Status.LOST_CONTACT
+    off = stop.log.lam <= 0.0
+    t_off = stop.log.t[np.flatnonzero(off)[0]]
+    assert 0.2 <= t_off < 0.23
+    assert 0.05 - 1e-9 <= stop.log.t[-1] - t_off <= 0.05 + 2 * 2e-3
+    free = _pull_run(monkeypatch, "free")
+    log, m = free.log, free.metrics
+    assert free.ok and len(log.t) == 250
+    off = log.lam <= 0.0
+    back = next(k for k in range(1, len(log.t)) if off[k - 1] and not off[k])
+    print(f"\npull: stop at t = {stop.log.t[-1]:.3f} s; free: off at {t_off:.3f} s for "
+          f"{off.sum()} samples, back at t = {log.t[back]:.3f} s, impact peak "
+          f"{m['impact_peak_force_N']:.3f} N")
+    assert off.sum() * 2e-3 >= 0.02  # a real separation: λ = 0 for 20 ms or more
+    assert not off[:100].any() and not off[-50:].any()  # in contact before and after
+    assert metrics.first_impact(log, "mujoco") == back
+    window = (log.t >= log.t[back]) & (log.t <= log.t[back] + 0.05)
+    assert m["impact_peak_force_N"] == float(log.lam[window].max()) > 1.0
+    assert m["impact_impulse_Ns"] is None  # MuJoCo's soft contact has no impulse
+    # the logged impulse is ∫ λ dt over the sample: about λ T while pressed at rest
+    pressed = (log.t > 0.1) & (log.t < 0.2)
+    np.testing.assert_allclose(log.impulse[pressed], log.lam[pressed] * 2e-3, rtol=0.02)
+
+
+def test_a_start_off_the_surface_falls_onto_it_without_a_lost_contact(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """``task.start_distance = 5 mm``: MuJoCo starts in free space (no contact, φ = 5 mm),
+    the pressing law brings the tool down, and "stop" does not count the time before the
+    first touch as a separation."""
+    sc = load_scenario("paper-experiment", ["task.duration=0.3", "settle_time_s=0.0",
+                                            "task.start_distance=0.005"])
+    built = build(sc)
+    robot = built.robot
+    real_step = loop.controller_step_into
+
+    def pressing(P, W, B, t, y):
+        real_step(P, W, B, t, y)
+        B.tau[:] = robot.gravity(y) + robot.jacobian(y).T @ np.array([0.0, 0.0, -0.3])
+
+    monkeypatch.setattr(loop, "controller_step_into", pressing)
+    result = run.simulate(built)
+    log = result.log
+    assert result.ok and built.scenario.plant.on_separation == "stop"
+    assert log.phi[0] == pytest.approx(0.005, abs=1e-9) and log.lam[0] == 0.0
+    back = metrics.first_impact(log, "mujoco")
+    print(f"\nstart 5 mm off: first contact at t = {log.t[back]:.3f} s, peak "
+          f"{result.metrics['impact_peak_force_N']:.3f} N")
+    assert log.t[back] > 0.05  # more than the 50 ms of "stop" in free space first
+    assert not (log.lam[back:] <= 0.0).any() and result.metrics["impact_peak_force_N"] > 0.3

@@ -132,12 +132,25 @@ def _off_surface(robot: RobotModel, surface, x_on: np.ndarray, q_on: np.ndarray,
         START_TOLERANCE_M``.
     """
     field = f"task.start_distance = {distance} m"
+    with np.errstate(all="ignore"):  # a far-off distance fails below, with its message
+        x, q, phi = _along_normal(robot, surface, x_on, q_on, normal, distance, field)
+    if not abs(phi - distance) <= START_TOLERANCE_M:
+        raise InputError(f"{field}: the start found is {phi:.6g} m from the surface; "
+                         "allowed: a distance the start can be moved along the normal")
+    return x, q
+
+
+def _along_normal(robot: RobotModel, surface, x_on: np.ndarray, q_on: np.ndarray,
+                  normal: np.ndarray, distance: float, field: str
+                  ) -> tuple[np.ndarray, np.ndarray, float]:
+    """The Newton search of :func:`_off_surface`; returns ``(x, q, φ(q))``."""
     s = distance
-    x, q = x_on, q_on
+    x, q, phi = x_on, q_on, 0.0
     for _ in range(50):
         x = x_on + s * normal
         q = _start_ik(robot, x, q, field)
         phi, here = _surface_at(robot, surface, q)
+        phi = float(phi)
         if not np.isfinite(phi) or abs(phi - distance) <= OFF_SURFACE_TOL_M:
             break
         slope = float(here @ normal)
@@ -146,10 +159,7 @@ def _off_surface(robot: RobotModel, surface, x_on: np.ndarray, q_on: np.ndarray,
                              f"{normal.tolist()} does not lead away from the surface (it "
                              "curves back); allowed: a smaller distance")
         s -= (phi - distance) / slope
-    if not abs(phi - distance) <= START_TOLERANCE_M:
-        raise InputError(f"{field}: the start found is {phi:.6g} m from the surface; "
-                         "allowed: a distance the start can be moved along the normal")
-    return x, q
+    return x, q, phi
 
 
 def _start(sc: Scenario, robot: RobotModel, surface):

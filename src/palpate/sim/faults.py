@@ -170,13 +170,17 @@ def check_windows(faults: tuple[FaultSpec, ...], T: float, n_samples: int) -> No
         Samples of the run, ``task.duration / T``.
     """
     duration = n_samples * T
+    last = (n_samples - 1) * T
     for i, f in enumerate(faults):
-        start, stop = f.window(T, n_samples)
-        if start >= n_samples:
+        # in seconds first: a huge t_s or duration_s must not reach the sample arithmetic
+        if not f.t_s <= last + SAMPLE_TOL * T:
             raise ValueError(f"faults.{i}.t_s = {f.t_s} s starts after the last sample; "
-                             f"allowed: 0 to {(n_samples - 1) * T:.12g} s (task.duration = "
+                             f"allowed: 0 to {last:.12g} s (task.duration = "
                              f"{duration:.12g} s at controller.T = {T:g} s)")
-        if stop > n_samples:
+        too_long = (f.duration_s is not None and not f.duration_s <= duration) or (
+            f.samples is not None and not f.samples <= n_samples)
+        start, stop = (0, 0) if too_long else f.window(T, n_samples)
+        if too_long or stop > n_samples:
             what = (f"samples = {f.samples}" if f.samples is not None
                     else f"duration_s = {f.duration_s} s")
             raise ValueError(f"faults.{i}: t_s = {f.t_s} s with {what} ends after "
