@@ -115,15 +115,15 @@ class FaultSpec(BaseModel):
         extra = sorted(given - _ALLOWED[self.type])
         if extra:
             allowed = ", ".join(sorted(_ALLOWED[self.type])) or "none"
-            raise ValueError(f"{', '.join(extra)}: not a key of a {self.type!r} fault "
+            raise ValueError(f"{', '.join(extra)}: not a key of fault type {self.type!r} "
                              f"(its optional keys: {allowed})")
         for key in _REQUIRED.get(self.type, ()):
             if getattr(self, key) is None:
-                raise ValueError(f"a {self.type!r} fault needs {key}")
+                raise ValueError(f"fault type {self.type!r} needs {key}")
         if self.samples is not None and self.duration_s is not None:
             raise ValueError("give samples or duration_s, not both")
         if self.type == "external_pull" and self.samples is None and self.duration_s is None:
-            raise ValueError("an 'external_pull' fault needs duration_s (or samples)")
+            raise ValueError("fault type 'external_pull' needs duration_s (or samples)")
         if self.type == "spike" and self.magnitude == 0.0:
             raise ValueError("magnitude: a spike of 0 rad changes nothing; allowed: nonzero")
         return self
@@ -179,7 +179,7 @@ def check_windows(faults: tuple[FaultSpec, ...], T: float, n_samples: int) -> No
                              f"{duration:.12g} s at controller.T = {T:g} s)")
         too_long = (f.duration_s is not None and not f.duration_s <= duration) or (
             f.samples is not None and not f.samples <= n_samples)
-        start, stop = (0, 0) if too_long else f.window(T, n_samples)
+        stop = 0 if too_long else f.window(T, n_samples)[1]
         if too_long or stop > n_samples:
             what = (f"samples = {f.samples}" if f.samples is not None
                     else f"duration_s = {f.duration_s} s")
