@@ -483,7 +483,8 @@ def test_make_starts_in_free_motion_off_the_surface():
 
     for distance, mode in ((0.0, rigid.IN_CONTACT), (5e-7, rigid.IN_CONTACT),
                            (2e-6, rigid.FREE_MOTION), (0.02, rigid.FREE_MOTION)):
-        built = build(load_scenario("paper-simulation", [f"task.start_distance={distance}"]))
+        built = build(load_scenario("paper-simulation", [f"task.start_distance={distance}",
+                                                         "controller.startup=\"robust\""]))
         _, data = rigid.make(built)
         assert data.contact[0] == mode
         assert data.phi[0] == pytest.approx(distance, abs=1e-12)

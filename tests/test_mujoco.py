@@ -544,7 +544,9 @@ def test_a_start_off_the_surface_falls_onto_it_without_a_lost_contact(
     the pressing law brings the tool down, and "stop" does not count the time before the
     first touch as a separation."""
     sc = load_scenario("paper-experiment", ["task.duration=0.3", "settle_time_s=0.0",
-                                            "task.start_distance=0.005"])
+                                            "task.start_distance=0.005",
+                                            'controller.startup="robust"',
+                                            'plant.on_separation="stop"'])
     built = build(sc)
     robot = built.robot
     real_step = loop.controller_step_into
