@@ -203,6 +203,10 @@ def controller_step_into(P, W, B, t, y):
                 B.x_a[i] = B.x[i]
             B.dF[0] = law.bumpless_force_integral(W.J, B.J_hat, P.Ki, B.int_e1, S.lam0[0],
                                                   P.kFi, n)
+        elif event == phases.LEFT_CONTACT and phase == phases.RETREAT:
+            # bumpless: (34)'s push goes to ∫e1 (after a lift-off it is wound up: dropped)
+            law.bumpless_position_integral_into(W.J, B.J_hat, P.Ki, B.int_e1, B.lam_d[0],
+                                                P.kFi, B.dF[0], n)
         elif event == phases.ENTERED_FREE:  # the tangent plane lifted to the retreat's end
             for i in range(n):
                 B.x_a[i] = S.line0[i] + Q.retreat_distance * S.line_dir[i]
@@ -225,7 +229,8 @@ def controller_step_into(P, W, B, t, y):
         for i in range(n):  # a switch goes on from the last reference: no jump in q_d
             W.x_ref[i] = B.x_d[i]
         planner.task_reference_into(P.planner, t_task, x_a, xa_rate, B.J_hat, W.rate, S.offset,
-                                    event != 0, W.x_ref, B.x_d, B.xd_d, n)
+                                    event in (phases.ENTERED_CONTACT, phases.ENTERED_FREE),
+                                    W.x_ref, B.x_d, B.xd_d, n)
     else:
         length = Q.retreat_distance if phase == phases.RETREAT else Q.max_distance
         phases.line_reference_into(S, 0.0 if phase == phases.WARMUP else Q.speed, length,
@@ -255,7 +260,9 @@ def controller_step_into(P, W, B, t, y):
     for i in range(n):
         x_a[i] = x_a[i] + T * xa_rate[i]
         int_e1[i] = int_e1[i] + T * e1[i]
-    if phase == phases.CONTACT:
+    # (34) integrates in contact; with the phases not during the ramp, whose impact
+    # transient in λ̂ would wind it up and pull the tool off again
+    if phase == phases.CONTACT and (not Q.enabled or S.since[0] >= Q.ramp_time):
         B.dF[0] = dF + T * (lam_hat - lam_d)
     B.lam_hat[0] = lam_hat
     B.lam_d[0] = lam_d_ref

@@ -74,3 +74,29 @@ def bumpless_force_integral(J, J_hat, Ki, int_e1, lam_d, kFi, n):
         norm2 += s * s
         along += s * (Ki[j] * int_e1[j])
     return (norm2 * lam_d - along) / kFi
+
+
+@fused
+def bumpless_position_integral_into(J, J_hat, Ki, int_e1, lam_d, kFi, dF, n):
+    """Move the force loop's push into ``∫e1`` at a switch from (29) to the free-motion
+    law, so that the torque stays continuous (the inverse of
+    :func:`bumpless_force_integral`).
+
+    Along ``Ĵ_φᵀ`` (29) applies ``Ĵ_φ⁺ (−‖Ĵ_φ‖² λ_d + k_Fi ΔF̄)`` and the free-motion law
+    ``−Ĵ_φ⁺ a`` with ``a = Ĵ_φ K_i ∫e1``; ``∫e1 += c K_i⁻¹ Ĵ_φᵀ`` changes ``a`` by
+    ``c ‖Ĵ_φ‖²`` and nothing across ``Ĵ_φᵀ``: ``c = (‖Ĵ_φ‖² λ_d − k_Fi ΔF̄ − a) / ‖Ĵ_φ‖²``.
+    """
+    norm2 = 0.0
+    along = 0.0
+    for j in range(n):
+        s = 0.0
+        for i in range(n):
+            s += J[i, j] * J_hat[i]
+        norm2 += s * s
+        along += s * (Ki[j] * int_e1[j])
+    c = (norm2 * lam_d - kFi * dF - along) / norm2
+    for j in range(n):
+        s = 0.0
+        for i in range(n):
+            s += J[i, j] * J_hat[i]
+        int_e1[j] += c * s / Ki[j]

@@ -6,10 +6,11 @@ runs the same law (29)-(34) inside explicit phases, switched on the controller's
 estimates only:
 
 ``WARMUP``
-    (a start in contact) the observer (16)-(21) converges while a joint PID holds the start
-    pose (free-motion law, Remark 3.4 step 2: ``Q̂x ≡ I``, ``λ_d = k_Fi = 0``). After
+    (every robust start, on the surface or off it) the observer (16)-(21) converges while a
+    joint PID holds the start pose (free-motion law, Remark 3.4 step 2: ``Q̂x ≡ I``,
+    ``λ_d = k_Fi = 0``): a cold observer's transient would read as a contact. After
     ``warmup_s``: ``CONTACT`` if the signed estimate ``Ĵ_φx f̂`` is above the detection
-    threshold, else ``APPROACH`` along ``−Ĵ_φx``.
+    threshold, else ``APPROACH`` along ``approach_direction``.
 ``APPROACH`` / ``REAPPROACH``
     free motion along a line at ``approach_speed`` (the first one along
     ``approach_direction``, a re-approach after an unplanned lift-off along ``−Ĵ_φx``),
@@ -194,13 +195,15 @@ def set_direction_from(J_hat, f_hat, rows, n):
 
 ENTERED_CONTACT = 1
 ENTERED_FREE = 2
+LEFT_CONTACT = 3
 
 
 @fused
 def next_phase(P, S, T, J_hat, x_ref, f_hat, lam_signed, lam_planned, n):
     """Advance the phase machine by one sample; returns :data:`ENTERED_CONTACT` or
     :data:`ENTERED_FREE` when that phase was just entered (the caller then restarts the
-    path there, see the module docstring), else 0.
+    path there, see the module docstring), :data:`LEFT_CONTACT` when ``CONTACT`` was just
+    left (the caller hands the force loop's push to the position loop), else 0.
 
     ``lam_signed = Ĵ_φx f̂`` is the estimate at this sample, ``lam_planned`` the planned
     ``λ_d`` at the task clock, ``x_ref`` the last reference, where a new line starts. On a
@@ -214,7 +217,7 @@ def next_phase(P, S, T, J_hat, x_ref, f_hat, lam_signed, lam_planned, n):
             if lam_signed >= P.detect:
                 entered = True
             else:
-                start_line(S, x_ref, J_hat, -1.0, APPROACH, n)
+                start_line(S, x_ref, P.direction, 1.0, APPROACH, n)
     elif phase == APPROACH or phase == REAPPROACH:
         against = 0.0
         for i in range(n):
@@ -224,11 +227,13 @@ def next_phase(P, S, T, J_hat, x_ref, f_hat, lam_signed, lam_planned, n):
     elif phase == CONTACT:
         if lam_planned <= 0.0 < S.lam_prev[0]:
             start_line(S, x_ref, J_hat, 1.0, RETREAT, n)
+            event = LEFT_CONTACT
         # not during the ramp nor a planned decrease, which the force may lag
         elif persisted(S, lam_signed < P.release and lam_planned > P.detect
                        and lam_planned >= S.lam_prev[0] and S.since[0] >= P.ramp_time, T,
                        P.persistence):
             start_line(S, x_ref, J_hat, -1.0, REAPPROACH, n)
+            event = LEFT_CONTACT
     elif phase == RETREAT:
         if P.speed * S.since[0] >= P.retreat_distance:
             S.phase[0] = FREE

@@ -374,8 +374,8 @@ def phase_params(sc: Scenario, robot: RobotModel, J_hat0: np.ndarray) -> phases.
 
 
 def _start_phase(sc: Scenario, robot: RobotModel, surface, q0) -> int:
-    """The controller's phase at ``t₀``: the paper's CONTACT, else WARMUP on the surface and
-    APPROACH off it."""
+    """The controller's phase at ``t₀``: the paper's CONTACT (which needs a start in
+    contact), else WARMUP."""
     phi0, _ = _surface_at(robot, surface, q0)
     in_contact = abs(phi0) <= START_TOLERANCE_M
     if sc.controller.startup == "paper":
@@ -384,7 +384,7 @@ def _start_phase(sc: Scenario, robot: RobotModel, surface, q0) -> int:
                              f"start is {phi0:.3g} m off the surface; allowed: a start on "
                              "the surface, or controller.startup = 'robust'")
         return phases.CONTACT
-    return phases.WARMUP if in_contact else phases.APPROACH
+    return phases.WARMUP
 
 
 def build(sc: Scenario) -> Built:
