@@ -48,7 +48,7 @@ def test_robust_start_warms_up_then_switches_without_a_torque_step():
     step = np.abs(np.diff(log.tau, axis=0)).max(axis=1)
     # without the bumpless switch (reference restarted at the measured tip, ΔF̄ at 0) the
     # step is 2.0 N m; the torques themselves are about 5 N m
-    assert step[k - 1] < 0.5
+    assert step[k - 1] < 0.3 and step[k] < 0.3
     assert metrics["contact_losses"] == 0 and result.ok
 
 

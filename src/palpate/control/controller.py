@@ -198,11 +198,10 @@ def controller_step_into(P, W, B, t, y):
                                   estimators.force_estimate(W.f_hat, B.J_hat, True, n),
                                   lam_planned, n)
         phase = S.phase[0]
-        if event == phases.ENTERED_CONTACT:  # bumpless: (27) restarts here, (34) goes on
+        if event == phases.ENTERED_CONTACT:  # (27) restarts here; (34) below
             for i in range(n):
                 B.x_a[i] = B.x[i]
-            B.dF[0] = law.bumpless_force_integral(W.J, B.J_hat, P.Ki, B.int_e1, S.lam0[0],
-                                                  P.kFi, n)
+            B.dF[0] = 0.0
         elif event == phases.LEFT_CONTACT and phase == phases.RETREAT:
             # bumpless: (34)'s push goes to ∫e1 (after a lift-off it is wound up: dropped)
             law.bumpless_position_integral_into(W.J, B.J_hat, P.Ki, B.int_e1, B.lam_d[0],
@@ -254,8 +253,15 @@ def controller_step_into(P, W, B, t, y):
         kFi = 0.0
     dF = B.dF[0]
     int_e1 = B.int_e1
+    if event == phases.ENTERED_CONTACT:
+        for i in range(n):
+            W.x_ref[i] = B.tau[i]  # the last command, free-motion law
     law.hybrid_torque_into(W.J, B.J_hat, e1, B.xhat[1], B.qd_d, int_e1, lam_d, dF, P.Kp,
                            P.Kv, P.Ki, kFi, free_motion, W.J_phi, B.tau, n)
+    if event == phases.ENTERED_CONTACT:
+        # bumpless: (34) starts at the ΔF̄ that keeps the push along Ĵ_φᵀ as it was
+        dF = law.bumpless_force_integral_into(W.J_phi, W.x_ref, kFi, B.tau, n)
+        B.dF[0] = dF
     # the integrators advance after the law, which reads their previous values
     for i in range(n):
         x_a[i] = x_a[i] + T * xa_rate[i]

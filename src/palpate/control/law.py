@@ -55,25 +55,26 @@ def hybrid_torque(J, J_hat, e1, qd_hat, qd_d, int_e1, lam_d, dF, Kp, Kv, Ki, kFi
 
 
 @fused
-def bumpless_force_integral(J, J_hat, Ki, int_e1, lam_d, kFi, n):
-    """The ``ΔF̄`` of (34) that makes (29) continuous at a switch from the free-motion law.
+def bumpless_force_integral_into(J_phi, tau_before, kFi, tau, n):
+    """The ``ΔF̄`` of (34) at a switch from the free-motion law to (29) that keeps the
+    command's component along ``Ĵ_φᵀ`` (the push on the surface) as it was; ``tau``, the
+    command of (29) with ``ΔF̄ = 0``, receives the term ``Ĵ_φ⁺ k_Fi ΔF̄``.
 
-    Both laws share the PD part; along ``Ĵ_φᵀ`` the free-motion law applies ``−Ĵ_φ⁺ a``
-    with ``a = Ĵ_φ K_i ∫e1`` (the share of the integral that (32)'s ``Q̂`` removes), and
-    (29) applies ``Ĵ_φ⁺ (−‖Ĵ_φ‖² λ_d + k_Fi ΔF̄)``; equal for
-    ``ΔF̄ = (‖Ĵ_φ‖² λ_d − a) / k_Fi`` (0 without a force integral).
+    The term adds ``k_Fi ΔF̄`` to ``Ĵ_φ τ``, so ``ΔF̄ = Ĵ_φ (τ_before − τ) / k_Fi``: the
+    switch drops the PD push of a reference an approach has pushed past the touch and the
+    share of ``∫e1`` that (32)'s ``Q̂`` removes, and ``ΔF̄`` takes both over (0 without a
+    force integral).
     """
     if kFi <= 0.0:
         return 0.0
     norm2 = 0.0
-    along = 0.0
-    for j in range(n):
-        s = 0.0
-        for i in range(n):
-            s += J[i, j] * J_hat[i]
-        norm2 += s * s
-        along += s * (Ki[j] * int_e1[j])
-    return (norm2 * lam_d - along) / kFi
+    jump = 0.0
+    for i in range(n):
+        norm2 += J_phi[i] * J_phi[i]
+        jump += J_phi[i] * (tau_before[i] - tau[i])
+    for i in range(n):
+        tau[i] += J_phi[i] / norm2 * jump
+    return jump / kFi
 
 
 @fused
