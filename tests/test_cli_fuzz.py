@@ -86,20 +86,22 @@ def _set(raw: dict[str, Any], path: tuple[str, ...], value: Any) -> None:
 EXTRA_KEYS = [tuple(k.split(".")) for k in (
     "robot.urdf", "robot.tip_frame", "robot.task", "surface.side", "surface.plane",
     "surface.normal", "surface.point", "surface.axis", "surface.text", "surface.variables",
-    "task.start_hint", "task.initial_normal", "task.rows.x.center", "task.rows.x.radius",
+    "task.start_hint", "task.start_distance", "task.initial_normal", "task.rows.x.center",
+    "task.rows.x.radius",
     "task.rows.rz.segments", "task.rows.z.type", "controller.estimator",
     "controller.signed_force", "controller.free_motion", "plant.baumgarte", "plant.project",
     "plant.on_separation", "plant.saturate", "plant.max_saturation_s", "plant.mujoco",
     "plant.mujoco.friction", "plant.mujoco.stiffness", "plant.mujoco.damping_ratio",
     "plant.mujoco.joint_coulomb", "plant.mujoco.joint_viscous", "plant.mujoco.timestep",
     "sensor.resolution", "sensor.noise_std", "sensor.delay", "sensor.adapter",
-    "model_error.scale", "model_error")]
+    "model_error.scale", "model_error", "faults")]
 KNOWN_KEYS = sorted(set(_paths(BASE)) | set(EXTRA_KEYS))
 LEAF_KEYS = [p for p in sorted(_paths(BASE)) if not isinstance(_get(BASE, p), dict)]
 
 # every Literal of the schema but "mujoco" (see the module docstring), names, row names
 WORDS = ["rigid", "stop", "free", "projected", "lowpass", "identity", "openhaptics", "hold",
-         "quintic", "solved", "normal", "circle_cos", "circle_sin", "plane", "circle",
+         "dropout", "nan", "stuck", "spike", "jitter", "external_pull", "quintic", "solved",
+         "normal", "circle_cos", "circle_sin", "plane", "circle",
          "cylinder", "sphere", "sine_wave", "expression", "outside", "inside", "xy", "yz",
          "xz", "x", "y", "z", "rz", "crs-a465-planar", "geomagic-touch", "tip", "", " "]
 

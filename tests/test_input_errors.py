@@ -47,6 +47,10 @@ def test_input_error_is_a_value_error():
     ("seed=-1", r"seed: Input should be greater than or equal to 0"),
     ("surface.side=[1]", r"surface\.side: Input should be 'outside' or 'inside'"),
     ("surface.type=['circle']", r"surface: 'type' must be one of plane, circle"),
+    ("task.start_distance=-0.01", r"task\.start_distance: Input should be greater than or "
+                                  r"equal to 0"),
+    ("task.start_distance=nan", r"task\.start_distance: Input should be a finite number"),
+    ('plant.on_separation="bounce"', r"plant\.on_separation: Input should be 'stop' or 'free'"),
 ])
 def test_schema_rejects_with_field_and_range(override, text):
     with pytest.raises(InputError, match=text) as info:
@@ -90,6 +94,12 @@ def test_the_bounds_themselves_are_allowed():
     (['robot.name="geomagic-touch"'], r"task\.start = .*: inverse kinematics"),
     (['robot.urdf="no-such-file.urdf"'], r"robot\.urdf: path: URDF file"),
     (['robot.name="puma"'], r"robot\.name: unknown robot 'puma'"),
+    (["task.start_distance=5.0"], r"task\.start_distance = 5\.0 m: inverse kinematics: .* out "
+                                  r"of reach"),
+    # a start inside the surface stays an error, off the surface or not
+    (["task.project_start=false", "task.start=[0.1934, 0.089, -1.5707963267948966]",
+      "task.start_distance=0.01"], r"task\.start is -9\.820e-04 m off the surface \(allowed: "
+                                   r"1e-06 m\); set task\.project_start"),
 ])
 def test_build_rejects_with_the_field(overrides, text):
     with pytest.raises(InputError, match=text) as info:
