@@ -1,7 +1,9 @@
 """Drive palpate's controller from your own servo loop (here: the rigid plant in Python).
 
 The controller object is what a real arm's 1 kHz loop would call: it receives the time and
-the joint reading, nothing else, and returns the torque in a preallocated buffer.
+the joint reading (None when none arrived), nothing else, and returns the torque in a
+preallocated buffer. Its safety supervisor may end in a safe stop: the loop then engages
+the brakes (``controller.brake``) and stops, reporting ``controller.stop_reason``.
 
 Run: ``python examples/realtime_servo_loop.py [--seconds 1.0]``
 """
@@ -34,6 +36,8 @@ def main(seconds: float) -> float:
         sensor_state, q_read = sensor.sense(built.sensor, sensor_state, plant.q,
                                             np.zeros(built.robot.n))
         tau = controller.step(t, q_read)
+        if controller.brake:  # a real arm: engage the brakes, cut the drives' power
+            raise SystemExit(f"safe stop at t = {t:.3f} s: {controller.stop_reason.message}")
         if rigid.advance(model, plant, tau, truth) != Status.OK:
             raise SystemExit(f"lost contact at t = {t:.3f} s")
     lam = float(plant.lam[0])

@@ -7,10 +7,10 @@ through :func:`palpate.cli.main` as a user would type it. A run that would be va
 to a few control samples (``task.duration`` and ``settle_time_s`` overridden at the end),
 so the loop, the metrics and the output files run as well, quickly.
 
-The properties: :func:`~palpate.cli.main` returns (never raises), with exit code 0, 2 or 3;
+The properties: :func:`~palpate.cli.main` returns (never raises), with exit code 0, 2, 3 or 4;
 nothing prints a traceback; a 2 prints exactly one line ``palpate: error: ...`` that starts
 with the scenario file, a scenario field or an option, and raised no warning (which would
-print more lines); a 0 or 3 wrote ``metrics.json``. 2,000 examples in all (about 30 s with
+print more lines); a 0, 3 or 4 wrote ``metrics.json``. 2,000 examples in all (about 30 s with
 a warm numba cache); ``--hypothesis-show-statistics`` shows how many reached each exit code.
 
 The MuJoCo plant is left out of the value pool (``plant.type`` is never ``"mujoco"``): its
@@ -93,7 +93,8 @@ EXTRA_KEYS = [tuple(k.split(".")) for k in (
     "plant.mujoco.friction", "plant.mujoco.stiffness", "plant.mujoco.damping_ratio",
     "plant.mujoco.joint_coulomb", "plant.mujoco.joint_viscous", "plant.mujoco.timestep",
     "sensor.resolution", "sensor.noise_std", "sensor.delay", "sensor.adapter",
-    "model_error.scale", "model_error")]
+    "model_error.scale", "model_error", "supervisor.max_force_N", "supervisor.watchdog_s",
+    "supervisor.stop_damping", "supervisor.joint_limit_margin_rad", "supervisor.stuck_steps")]
 KNOWN_KEYS = sorted(set(_paths(BASE)) | set(EXTRA_KEYS))
 LEAF_KEYS = [p for p in sorted(_paths(BASE)) if not isinstance(_get(BASE, p), dict)]
 
@@ -293,7 +294,7 @@ def _check(scenario: str, sets: list[str], out_root: Path, data: st.DataObject) 
         code = main(argv)
     err = stderr.getvalue()
     event(f"exit code {code}")  # shown by --hypothesis-show-statistics
-    assert code in (0, 2, 3), (code, err)
+    assert code in (0, 2, 3, 4), (code, err)
     assert "Traceback" not in err, err
     if code == 2:
         lines = err.splitlines()

@@ -251,15 +251,17 @@ def test_no_contact_for_50_ms_is_lost_contact(monkeypatch: pytest.MonkeyPatch) -
     built = build(sc)
     robot = built.robot
 
-    real_step = loop.controller_step_into
+    real_step = loop.supervised_step_into
 
-    def lifting(P, W, B, t, y):
-        real_step(P, W, B, t, y)
-        B.tau[:] = robot.gravity(y) + robot.jacobian(y).T @ np.array([0.0, 0.0, 0.3])
+    def lifting(P, W, B, S, SB, t, y, u):
+        code = real_step(P, W, B, S, SB, t, y, u)
+        # the command sent (u.tau), and the one the observer reads as sent (B.tau)
+        u.tau[:] = B.tau[:] = robot.gravity(y) + robot.jacobian(y).T @ np.array([0.0, 0.0, 0.3])
+        return code
 
-    # the MuJoCo loop is run_samples interpreted: it calls the controller through the
-    # module's globals
-    monkeypatch.setattr(loop, "controller_step_into", lifting)
+    # the MuJoCo loop is run_samples interpreted: it calls the supervised controller through
+    # the module's globals
+    monkeypatch.setattr(loop, "supervised_step_into", lifting)
     status, log = loop.simulate(built, "mujoco")
     k = len(log.t)
     lost = np.flatnonzero(log.lam == 0.0)

@@ -21,13 +21,14 @@ import pytest
 import palpate
 from palpate import functional, loop, sim, surfaces
 from palpate.control import controller as ctl
-from palpate.control import estimators, law, observer, planner
+from palpate.control import estimators, law, observer, planner, supervisor
 from palpate.errors import InputError
 from palpate.robots import chain, load
 from palpate.robots.chain import ChainParams
 from palpate.scenarios import load_scenario
 from palpate.scenarios.build import build
 from palpate.sim import contact, rigid, sensor
+from palpate.sim.inputs import allocate_input
 from palpate.sim.truth import Truth, allocate_truth
 from palpate.small import (
     copy_vector,
@@ -574,8 +575,9 @@ def test_realtime_controller_state_estimates_and_input_check():
 # --- the closed loop ------------------------------------------------------------------------
 def _plain_loop(built):
     """The closed loop as a plain Python composition of the public pieces: the ground truth
-    computed from its definitions, the sensor's ``sense``, the pure controller step, the
-    pure plant sample. Returns the log, the plant data and the controller buffers at the end.
+    computed from its definitions, the sensor's ``sense``, the pure supervised controller
+    step, the pure plant sample. Returns the log, the plant data and the controller buffers
+    at the end.
     """
     model, data = rigid.make(built)
     R, n, K = model.robot, built.robot.n, built.n_samples
@@ -584,7 +586,10 @@ def _plain_loop(built):
     ss = built.sensor_state
     W = ctl.controller_work(n, built.controller_state.xhat.shape[0] - 2)
     B = ctl.controller_buffers(built.controller_state)
-    controller_step = functional.pure(ctl.controller_step_into)
+    S = built.supervisor
+    SB = supervisor.supervisor_buffers(S, built.controller_state)
+    u = allocate_input(n)
+    supervised_step = functional.pure(supervisor.supervised_step_into)
     advance = functional.pure(rigid.advance)
     for k in range(K):
         t = k * P.T
@@ -595,10 +600,10 @@ def _plain_loop(built):
                       np.array([normal3[c] if c < 3 else 0.0 for c in R.task_rows]),
                       chain.forward_kinematics(R, data.q))
         ss, y = sensor.sense(built.sensor, ss, truth.q, built.noise[k])
-        _, (W, B, _, _) = controller_step(P, W, B, t, y)
-        status, (data, _, _) = advance(model, data, B.tau, truth)
-        assert status == Status.OK
-        loop.record(log, k, t, truth, y, B, n)
+        code, (W, B, _, SB, _, _, u) = supervised_step(P, W, B, S, SB, t, y, u)
+        status, (data, _, _) = advance(model, data, u.tau, truth)
+        assert status == code == Status.OK
+        loop.record(log, k, t, truth, y, B, SB, u, n)
     return log, data, B
 
 
@@ -625,7 +630,9 @@ def test_the_compiled_loop_equals_the_plain_loop(overrides):
     out = loop.run_samples(loop.loop_params(built), model, data, allocate_truth(n), built.sensor,
                            built.sensor_state.held.copy(), built.noise, built.controller,
                            ctl.controller_work(n, built.controller_state.xhat.shape[0] - 2), B,
-                           np.empty(n), direct)
+                           built.supervisor,
+                           supervisor.supervisor_buffers(built.supervisor, built.controller_state),
+                           np.empty(n), allocate_input(n), direct)
     assert out == (Status.OK, K)
     np.testing.assert_array_equal(direct.q, ref.q)
     np.testing.assert_array_equal(data.q, ref_data.q)
@@ -639,9 +646,11 @@ import numpy as np
 from numba.core.runtime import rtsys
 from palpate import loop
 from palpate.control import controller as ctl
+from palpate.control.supervisor import supervisor_buffers
 from palpate.scenarios import load_scenario
 from palpate.scenarios.build import build
 from palpate.sim import rigid
+from palpate.sim.inputs import allocate_input
 from palpate.sim.truth import allocate_truth
 from palpate.status import Status
 
@@ -655,7 +664,8 @@ def allocations(duration):
     args = (loop.loop_params(built), model, data, allocate_truth(n), built.sensor,
             built.sensor_state.held.copy(), built.noise, built.controller,
             ctl.controller_work(n, state.xhat.shape[0] - 2), ctl.controller_buffers(state),
-            np.empty(n), log)
+            built.supervisor, supervisor_buffers(built.supervisor, state), np.empty(n),
+            allocate_input(n), log)
     before = rtsys.get_allocation_stats()
     out = loop.run_samples(*args)
     after = rtsys.get_allocation_stats()

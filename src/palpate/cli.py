@@ -4,7 +4,9 @@ User mistakes (bad scenario values, unknown names, unreachable targets: every
 :class:`palpate.errors.InputError`) print one line ``palpate: error: ...`` and exit with
 code 2, without a traceback; ``PALPATE_DEBUG=1`` re-raises them. Any other exception is a
 bug and shows its traceback. A run that stops early (divergence, lost contact) still
-writes what it computed and exits with code 3.
+writes what it computed and exits with code 3; a run that ends in a safe stop of the
+supervisor (``palpate.control.supervisor``: brakes engaged, ``stop_reason`` in the metrics)
+writes it as well and exits with code 4.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from palpate.errors import InputError
 
 EXIT_USAGE = 2
 EXIT_STOPPED = 3
+EXIT_SAFE_STOP = 4
 EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, as the shell reports a reader that left
 
 
@@ -70,12 +73,14 @@ def cmd_run(args) -> int:
     for key in ("rms_position_error_m", "rms_force_error_N", "rms_force_estimation_error_N",
                 "final_normal_angle_error_deg", "max_normal_angle_error_deg",
                 "rms_velocity_estimation_error", "min_contact_force_N", "lost_contact",
-                "wall_time_s"):
+                "stop_reason", "wall_time_s"):
         value = result.metrics.get(key)
         table.add_row(key, f"{value:.4g}" if isinstance(value, float) else str(value))
     Console().print(table)
     print(f"wrote {out}/metrics.json, timeseries.nc and {len(figures)} figures")
-    return 0 if result.ok else EXIT_STOPPED
+    if result.ok:
+        return 0
+    return EXIT_SAFE_STOP if result.status.is_safe_stop else EXIT_STOPPED
 
 
 def cmd_scenarios(args) -> int:

@@ -1,11 +1,11 @@
-"""The one closed loop: plant -> sensor -> controller -> plant, one integer sample at a time.
+"""The one closed loop: plant -> sensor -> supervisor and controller -> plant, per sample.
 
 ::
 
         ┌──────── ground truth (q, q̇, λ, φ, n, x): log and metrics only ──────────┐
         │                                                                       v
-   τ_k ─┴─> [plant.advance: τ held over T] ─q(t_k+1)─> [sensor] ─y_k+1─> [controller]
-    ^                                                                          │
+   u_k ─┴─> [plant.advance: u held over T] ─q(t_k+1)─> [sensor] ─y_k+1─> [supervisor
+    ^                                                                    + controller]
     └──────────────────────────────────────────────────────────────────────────┘
 
 ``t_k = k · T``. :func:`run_samples` is written once for every plant: the plant is reached
@@ -16,7 +16,9 @@ interpreted (``run_samples.py_func``) and calls the same compiled sensor, contro
 and health kernels. :func:`simulate` picks which; ``palpate run``, ``sweep`` and ``bench``
 all go through it.
 
-The controller's step receives the time and the reading ``y`` only; the plant's
+The controller's step receives the time and the reading ``y`` only, through the safety
+supervisor (:func:`palpate.control.supervisor.supervised_step_into`), which writes the
+plant's input ``u`` (:class:`~palpate.sim.inputs.PlantInput`); the plant's
 :class:`~palpate.sim.truth.Truth` goes to :func:`record` and the health check alone.
 """
 
@@ -28,7 +30,9 @@ import numpy as np
 
 from palpate import sim
 from palpate._jit import fused, inplace
-from palpate.control.controller import controller_buffers, controller_step_into, controller_work
+from palpate.control.controller import controller_buffers, controller_work
+from palpate.control.supervisor import stop_status, supervised_step_into, supervisor_buffers
+from palpate.sim.inputs import allocate_input
 from palpate.sim.sensor import sense_into
 from palpate.sim.truth import allocate_truth
 from palpate.status import Status
@@ -63,14 +67,18 @@ class Log(NamedTuple):
     x: np.ndarray  # (K, n) true task coordinates
     x_d: np.ndarray  # (K, n)
     q_d: np.ndarray  # (K, n)
+    stop: np.ndarray  # (K,) int64: the supervisor's safe-stop reason (a Status code), 0: none
+    brake: np.ndarray  # (K,) int64: 1 when the brakes were engaged over the sample
+    held: np.ndarray  # (K,) int64: 1 when the supervisor replaced the reading by the last valid
 
 
 def allocate_log(n_samples: int, n: int) -> Log:
-    """NaN-filled log arrays (unreached samples stand out)."""
+    """NaN-filled log arrays, −1 in the integer series (unreached samples stand out)."""
     vec = lambda: np.full(n_samples, np.nan)  # noqa: E731
     mat = lambda: np.full((n_samples, n), np.nan)  # noqa: E731
+    code = lambda: np.full(n_samples, -1, dtype=np.int64)  # noqa: E731
     return Log(vec(), mat(), mat(), mat(), mat(), vec(), vec(), mat(), vec(), vec(), mat(),
-               mat(), mat(), mat(), mat())
+               mat(), mat(), mat(), mat(), code(), code(), code())
 
 
 def truncate(log: Log, k: int) -> Log:
@@ -79,9 +87,13 @@ def truncate(log: Log, k: int) -> Log:
 
 
 @fused
-def record(log, k, t, truth, y, B, n):
-    """Write sample ``k`` into the log (the controller's signals from its buffers ``B``)."""
+def record(log, k, t, truth, y, B, SB, u, n):
+    """Write sample ``k`` into the log (the controller's signals from its buffers ``B``, the
+    supervisor's from ``SB`` and the plant input ``u``)."""
     log.t[k] = t
+    log.stop[k] = SB.reason[0]
+    log.brake[k] = u.brake[0]
+    log.held[k] = SB.held[0]
     log.lam[k] = truth.lam[0]
     log.phi[k] = truth.phi[0]
     log.lam_hat[k] = B.lam_hat[0]
@@ -132,12 +144,15 @@ def health(L, tau, qd, ik_residual, saturated_for, n):
 
 
 @inplace
-def run_samples(L, plant, plant_data, truth, sensor, held, noise, ctrl, ctrl_work, B, y, log):
+def run_samples(L, plant, plant_data, truth, sensor, held, noise, ctrl, ctrl_work, B, sup, SB,
+                y, u, log):
     """The closed loop for ``len(log.t)`` samples; returns ``(status, samples_done)``.
 
-    Per sample: the plant's truth at ``t_k``, the reading ``y_k``, the controller's command
-    ``τ_k``, the health check, the plant's advance to ``t_{k+1}`` with ``τ_k`` held, the log
-    row. The first status other than OK ends the run (its sample is logged).
+    Per sample: the plant's truth at ``t_k``, the reading ``y_k``, the supervised
+    controller's plant input ``u_k``, the health check, the plant's advance to ``t_{k+1}``
+    with ``u_k`` held, the log row. The first status other than OK ends the run (its sample
+    is logged), and so does the sample where the supervisor's safe stop engaged the brakes.
+    Once a safe stop began, the run ends with its reason (:func:`stop_status`).
     """
     n = y.shape[0]
     saturated_for = 0.0
@@ -145,14 +160,14 @@ def run_samples(L, plant, plant_data, truth, sensor, held, noise, ctrl, ctrl_wor
         t = k * L.T
         sim.truth_into(plant, plant_data, truth)
         sense_into(sensor, held, truth.q, noise[k], y, n)
-        controller_step_into(ctrl, ctrl_work, B, t, y)
-        status, saturated_for = health(L, B.tau, truth.qd, B.ik_residual[0], saturated_for, n)
+        braked = supervised_step_into(ctrl, ctrl_work, B, sup, SB, t, y, u)
+        status, saturated_for = health(L, u.tau, truth.qd, B.ik_residual[0], saturated_for, n)
         if status == Status.OK:
-            status = sim.advance(plant, plant_data, B.tau, truth)
-        record(log, k, t, truth, y, B, n)
-        if status != Status.OK:
-            return status, k + 1
-    return Status.OK, log.t.shape[0]
+            status = sim.advance(plant, plant_data, u.tau, truth)
+        record(log, k, t, truth, y, B, SB, u, n)
+        if status != Status.OK or braked != Status.OK:
+            return stop_status(SB, status), k + 1
+    return stop_status(SB, Status.OK), log.t.shape[0]
 
 
 def loop_params(built) -> LoopParams:
@@ -180,5 +195,7 @@ def simulate(built, plant: str, runner=None) -> tuple[Status, Log]:
     status, done = runner(loop_params(built), model, data, allocate_truth(n), built.sensor,
                           built.sensor_state.held.copy(), built.noise, built.controller,
                           controller_work(n, state.xhat.shape[0] - 2),
-                          controller_buffers(state), np.empty(n), log)
+                          controller_buffers(state), built.supervisor,
+                          supervisor_buffers(built.supervisor, state), np.empty(n),
+                          allocate_input(n), log)
     return Status(status), truncate(log, done)

@@ -54,6 +54,7 @@ def compute_metrics(result, *, wall_time_s: float, plant: str) -> dict:
     angle = angle_between_deg(log.J_hat, log.normal) if len(log.t) else np.zeros(0)
     lost = bool(result.status == Status.LOST_CONTACT or (len(log.lam) and log.lam.min() < 0))
     after_angle = angle[after]
+    stops = log.stop[log.stop > 0]
     metrics = {
         "status": "ok" if result.ok else "stopped",
         "message": result.message,
@@ -71,6 +72,10 @@ def compute_metrics(result, *, wall_time_s: float, plant: str) -> dict:
         "max_constraint_violation_m": float(np.abs(log.phi).max()) if len(log.t) else 0.0,
         "min_contact_force_N": float(log.lam.min()) if len(log.t) else float("nan"),
         "lost_contact": lost,
+        # the supervisor's safe stop: its reason (None without one), and the readings it
+        # replaced by the last valid one (NaN/inf, missing or spikes)
+        "stop_reason": Status(int(stops[0])).stop_reason if stops.size else None,
+        "held_readings": int(np.sum(log.held)),
         "max_abs_torque_Nm": np.abs(log.tau).max(axis=0).tolist() if len(log.t) else [],
         "max_torque_fraction_of_limit": (np.abs(log.tau).max(axis=0)
                                          / built.robot.torque_limits).tolist()

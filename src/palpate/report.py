@@ -51,6 +51,11 @@ def to_dataset(result):
         "lam_hat": ("time", log.lam_hat, {"units": "N", "long_name": "estimated force (23)"}),
         "lam_d": ("time", log.lam_d, {"units": "N", "long_name": "desired force"}),
         "phi": ("time", log.phi, {"units": "m", "long_name": "constraint value"}),
+        "stop": ("time", log.stop, {"units": "1", "long_name": "safe-stop reason of the "
+                                    "supervisor (palpate.status.Status code, 0: none)"}),
+        "brake": ("time", log.brake, {"units": "1", "long_name": "brakes engaged (1)"}),
+        "held": ("time", log.held, {"units": "1", "long_name": "reading replaced by the last "
+                                    "valid one (1)"}),
     }
     sc = result.built.scenario
     attrs = {

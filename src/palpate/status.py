@@ -29,6 +29,13 @@ class Status(IntEnum):
     IK_FAILED = 3
     SATURATED = 4
     RUNAWAY = 5
+    # safe stops of the supervisor (palpate.control.supervisor): the brakes engaged
+    SAFE_STOP_TORQUE = 6
+    SAFE_STOP_FORCE = 7
+    SAFE_STOP_JOINT_LIMIT = 8
+    SAFE_STOP_VELOCITY = 9
+    SAFE_STOP_SENSOR = 10
+    SAFE_STOP_STUCK_ENCODER = 11
 
     @property
     def message(self) -> str:
@@ -41,6 +48,32 @@ class Status(IntEnum):
         """
         return _MESSAGES[self]
 
+    @property
+    def is_safe_stop(self) -> bool:
+        """True for the supervisor's safe stops (``SAFE_STOP_*``).
+
+        Returns
+        -------
+        bool
+            Whether the run ended with the brakes engaged by the safety supervisor.
+        """
+        return self.name.startswith(_SAFE_STOP)
+
+    @property
+    def stop_reason(self) -> str | None:
+        """The safe stop's reason, the member's name without ``SAFE_STOP_`` in lower case.
+
+        Returns
+        -------
+        str or None
+            ``"torque"``, ``"force"``, ``"joint_limit"``, ``"velocity"``, ``"sensor"`` or
+            ``"stuck_encoder"``; None for a status that is not a safe stop.
+        """
+        return self.name.removeprefix(_SAFE_STOP).lower() if self.is_safe_stop else None
+
+
+_SAFE_STOP = "SAFE_STOP_"
+
 
 _MESSAGES: dict[Status, str] = {
     Status.OK: "ok",
@@ -51,4 +84,13 @@ _MESSAGES: dict[Status, str] = {
                        "singular)"),
     Status.SATURATED: "a joint torque stayed at its limit for longer than the allowed time",
     Status.RUNAWAY: "a joint velocity exceeded 10x its limit",
+    Status.SAFE_STOP_TORQUE: ("safe stop: the command was not finite or stayed at a torque "
+                              "limit for longer than supervisor.max_saturation_s"),
+    Status.SAFE_STOP_FORCE: "safe stop: the estimated contact force exceeded its limit",
+    Status.SAFE_STOP_JOINT_LIMIT: "safe stop: a joint reading reached its position limit",
+    Status.SAFE_STOP_VELOCITY: "safe stop: an estimated joint velocity exceeded its limit",
+    Status.SAFE_STOP_SENSOR: ("safe stop: no valid joint reading (missing, NaN/inf or a "
+                              "spike) for longer than supervisor.watchdog_s"),
+    Status.SAFE_STOP_STUCK_ENCODER: ("safe stop: a joint's encoder stood still while its "
+                                     "reference moved (stuck encoder or blocked joint)"),
 }

@@ -1,10 +1,12 @@
 """The controller in a user's own servo loop: ``tau = Controller(...).step(t, q_measured)``.
 
-The same kernel as the closed loop (:func:`palpate.control.controller.controller_step_into`),
-with parameters, workspace and buffers held in one numba StructRef: numba unboxes every
-array argument of a call from Python separately (about 0.1 µs each, some 60 arrays here), a
-StructRef once. (Views rebuilt from flat buffers inside the compiled call were measured at
-about 1 µs more per call, mostly ``reshape``.)
+The same kernel as the closed loop, the supervised step
+(:func:`palpate.control.supervisor.supervised_step_into`, which runs
+:func:`palpate.control.controller.controller_step_into`), with parameters, workspace and
+buffers held in one numba StructRef: numba unboxes every array argument of a call from
+Python separately (about 0.1 µs each, some 60 arrays here), a StructRef once. (Views rebuilt
+from flat buffers inside the compiled call were measured at about 1 µs more per call,
+mostly ``reshape``.)
 """
 
 from __future__ import annotations
@@ -20,15 +22,23 @@ from palpate.control.controller import (
     ControllerState,
     Estimates,
     controller_buffers,
-    controller_step_into,
     controller_work,
     estimates_of,
     state_of,
 )
+from palpate.control.supervisor import (
+    SupervisorBuffers,
+    SupervisorParams,
+    reset_buffers,
+    supervised_step_into,
+    supervisor_buffers,
+)
 from palpate.errors import InputError
 from palpate.scenarios import Scenario, load_scenario
 from palpate.scenarios.build import build
+from palpate.sim.inputs import PlantInput, allocate_input
 from palpate.small import copy_vector
+from palpate.status import Status
 
 
 @structref.register
@@ -45,59 +55,82 @@ class _Handle(structref.StructRefProxy):
     """
 
 
-structref.define_proxy(_Handle, _HandleType, ["params", "work", "buffers"])
+structref.define_proxy(_Handle, _HandleType,
+                       ["params", "work", "buffers", "supervisor", "sup_buffers", "input"])
 
 
 @allocating
-def _new_handle(params, work, buffers):
-    return _Handle(params, work, buffers)
+def _new_handle(params, work, buffers, supervisor, sup_buffers, plant_input):
+    return _Handle(params, work, buffers, supervisor, sup_buffers, plant_input)
 
 
 @allocating
 def _handle_step(handle, t, y, tau_out):
-    """:func:`controller_step_into` on a :class:`_Handle`, the command copied to ``tau_out``
-    (the call path of :meth:`Controller.step`)."""
-    P, W, B = handle.params, handle.work, handle.buffers
-    controller_step_into(P, W, B, t, y)
-    copy_vector(B.tau, tau_out, len(P.robot.joint_ids))
-
+    """:func:`supervised_step_into` on a :class:`_Handle`, the command copied to ``tau_out``
+    (the call path of :meth:`Controller.step`); returns the supervised step's status code."""
+    P, u = handle.params, handle.input
+    code = supervised_step_into(P, handle.work, handle.buffers, handle.supervisor,
+                                handle.sup_buffers, t, y, u)
+    copy_vector(u.tau, tau_out, len(P.robot.joint_ids))
+    return code
 
 
 class Controller:
     """Real-time API for a user's own servo loop: ``tau = controller.step(t, q_measured)``.
 
-    The same kernel as the closed loop (:func:`controller_step_into`), with the state kept
-    between calls in preallocated :class:`ControllerBuffers` updated in place (through a
+    The same kernel as the closed loop, the safety supervisor's step
+    (:func:`supervised_step_into`, which runs
+    :func:`~palpate.control.controller.controller_step_into`), with the state
+    kept between calls in preallocated :class:`ControllerBuffers` and
+    :class:`~palpate.control.supervisor.SupervisorBuffers` updated in place (through a
     numba-held handle, see :class:`_Handle`) and the torque written into a preallocated
     buffer (the returned array is that buffer). ``state`` and ``estimates`` return copies; the
     parameters are used as given at construction.
 
+    How a servo loop must react, every sample: send ``tau`` to the drives, and when
+    :attr:`brake` is True engage the robot's brakes (and cut the drives' power, as the
+    robot's stop procedure says). :attr:`brake` turns True once the supervisor's safe stop
+    has slowed the arm down (:attr:`stop_reason` tells why, from the first violation on);
+    from then on ``step`` returns zero torque and :attr:`brake` stays True: a stop is
+    latched, and a new ``Controller`` is the restart, after someone found the cause. A
+    reading that did not arrive is passed as ``None`` (or with NaN entries): a single one is
+    bridged with the last valid reading, a run of them longer than
+    ``supervisor.watchdog_s`` stops.
+
     Parameters
     ----------
     config : Scenario or str
-        A scenario (or a built-in name / TOML path) whose controller, robot model, task and
-        initial normal guess are used; the state starts at the scenario's start pose.
+        A scenario (or a built-in name / TOML path) whose controller, supervisor, robot
+        model, task and initial normal guess are used; the state starts at the scenario's
+        start pose.
     """
 
     def __init__(self, config):
         scenario = config if isinstance(config, Scenario) else load_scenario(str(config))
         built = build(scenario)
-        self._init(built.controller, built.controller_state)
+        self._init(built.controller, built.controller_state, built.supervisor)
 
     @classmethod
-    def from_params(cls, params: ControllerParams, state: ControllerState) -> Controller:
-        """A controller from already-built parameters and state."""
+    def from_params(cls, params: ControllerParams, state: ControllerState,
+                    supervisor: SupervisorParams) -> Controller:
+        """A controller from already-built parameters, state and supervisor parameters."""
         self = cls.__new__(cls)
-        self._init(params, state)
+        self._init(params, state, supervisor)
         return self
 
-    def _init(self, params: ControllerParams, state: ControllerState) -> None:
+    def _init(self, params: ControllerParams, state: ControllerState,
+              supervisor: SupervisorParams) -> None:
         self.params = params
+        self.supervisor = supervisor
         n = state.tau.shape[0]
         self._buffers: ControllerBuffers = controller_buffers(state)
+        self._sup_buffers: SupervisorBuffers = supervisor_buffers(supervisor, state)
+        self._input: PlantInput = allocate_input(n)
         work = controller_work(n, state.xhat.shape[0] - 2)
-        self._handle = _new_handle(params, work, self._buffers)
+        self._handle = _new_handle(params, work, self._buffers, supervisor, self._sup_buffers,
+                                   self._input)
         self._stepped = False
+        self._missing = np.full(n, np.nan)
         self.tau = np.zeros(n)
 
     @property
@@ -111,6 +144,20 @@ class Controller:
         for name in ("xhat", "J_hat", "x_a", "int_e1", "tau", "q_d", "qd_d"):
             getattr(B, name)[...] = getattr(state, name)
         B.dF[0] = state.dF
+        # the reading checks restart at the new state; a safe stop stays latched
+        reset_buffers(self._sup_buffers, self.supervisor, state)
+
+    @property
+    def brake(self) -> bool:
+        """True once the safe stop engaged the brakes (latched; see the class docstring)."""
+        return bool(self._input.brake[0])
+
+    @property
+    def stop_reason(self) -> Status | None:
+        """The safe stop's ``Status.SAFE_STOP_*`` from its first sample on, None without one
+        (the arm may still be slowing down: :attr:`brake` says when it is held)."""
+        code = int(self._sup_buffers.reason[0])
+        return Status(code) if code else None
 
     @property
     def estimates(self) -> Estimates | None:
@@ -119,12 +166,16 @@ class Controller:
             return None
         return estimates_of(self._buffers)
 
-    def step(self, t: float, q_measured: np.ndarray) -> np.ndarray:
-        """Advance one sample with the joint positions read at ``t``; returns ``τ``."""
-        q = np.ascontiguousarray(q_measured, dtype=np.float64)
-        if q.shape != self.tau.shape:
-            # the compiled step does not check bounds
-            raise InputError(f"q_measured must have shape {self.tau.shape}, got {q.shape}")
+    def step(self, t: float, q_measured: np.ndarray | None) -> np.ndarray:
+        """Advance one sample with the joint positions read at ``t`` (None: no reading
+        arrived); returns ``τ`` (see the class docstring for :attr:`brake`)."""
+        if q_measured is None:
+            q = self._missing
+        else:
+            q = np.ascontiguousarray(q_measured, dtype=np.float64)
+            if q.shape != self.tau.shape:
+                # the compiled step does not check bounds
+                raise InputError(f"q_measured must have shape {self.tau.shape}, got {q.shape}")
         _handle_step(self._handle, float(t), q, self.tau)
         self._stepped = True
         return self.tau

@@ -10,6 +10,7 @@ from palpate import surfaces
 from palpate.control import estimators, planner
 from palpate.control.controller import ControllerParams, ControllerState, initial_state
 from palpate.control.observer import gains_from_poles
+from palpate.control.supervisor import FORCE_LIMIT_FACTOR, SupervisorParams
 from palpate.errors import InputError
 from palpate.robots import RobotModel, chain, from_urdf, load
 from palpate.robots.chain import ChainParams
@@ -32,6 +33,7 @@ class Built:
     plant: rigid.Model  # the rigid plant's model (other plants derive theirs from it)
     sensor: sensor.SensorParams
     controller: ControllerParams
+    supervisor: SupervisorParams
     sensor_state: sensor.SensorState
     controller_state: ControllerState
     noise: np.ndarray  # (K, n) measurement noise samples
@@ -284,6 +286,64 @@ def controller_params(sc: Scenario, model: ChainParams, plan: planner.PlannerPar
         planner=plan)
 
 
+def _samples(seconds: float, T: float) -> int:
+    """A duration as a whole number of samples, at least one."""
+    return max(1, round(seconds / T))
+
+
+def supervisor_params(sc: Scenario, robot: RobotModel, sens: sensor.SensorParams,
+                      ctrl: ControllerParams) -> SupervisorParams:
+    """The frozen supervisor parameters: the ``[supervisor]`` table over the robot's limits,
+    the encoders of the sensor and the controller's gains.
+
+    The encoder map ``M`` is the driver convention's linear map (``sensor.to_driver`` of the
+    unit vectors), in whose coordinates ``sensor.resolution`` is given. The jump gate of
+    joint ``i`` admits ``jump_speed_factor x velocity_limit_i x T`` per sample plus
+    ``jump_steps`` times the resolution seen on that joint, ``Σ_j |M⁻¹_ij| res_j`` (one step
+    of every encoder it is read from). Durations become whole samples.
+    """
+    spec, n, T = sc.supervisor, robot.n, sc.controller.T
+    M = np.column_stack([sensor.to_driver(sens.adapter, e) for e in np.eye(n)])
+    res = sens.resolution
+    damping = ctrl.Kv if spec.stop_damping is None else _per_joint(
+        "supervisor.stop_damping", spec.stop_damping, n)
+    max_force = spec.max_force_N
+    if max_force is None:
+        max_force = FORCE_LIMIT_FACTOR * max(max(s[2], s[3]) for s in sc.task.force)
+    limits = robot.position_limits
+    margin = spec.joint_limit_margin_rad
+    if spec.joint_limits and not np.all(limits[:, 1] - limits[:, 0] > 2 * margin):
+        raise InputError(f"supervisor.joint_limit_margin_rad = {margin}: leaves no range "
+                         f"between the position limits {limits.tolist()} rad")
+    return SupervisorParams(
+        encoder_map=M,
+        jump_per_sample=spec.jump_speed_factor * np.asarray(robot.velocity_limits) * T,
+        jump_quantization=spec.jump_steps * (np.abs(np.linalg.inv(M)) @ res),
+        watchdog_samples=_samples(spec.watchdog_s, T),
+        stuck_samples=_samples(spec.stuck_window_s, T),
+        stuck_tolerance=np.maximum(0.5 * res, 1e-12),
+        stuck_travel=np.maximum(spec.stuck_steps * res, spec.stuck_min_travel_rad),
+        torque_limit=np.asarray(robot.torque_limits, dtype=float),
+        saturation_samples=_samples(spec.max_saturation_s, T), max_force=float(max_force),
+        velocity_limit=spec.velocity_factor * np.asarray(robot.velocity_limits, dtype=float),
+        joint_limits=spec.joint_limits, position_low=limits[:, 0] + margin,
+        position_high=limits[:, 1] - margin, stop_damping=np.asarray(damping, dtype=float),
+        standstill_speed=spec.standstill_speed_rad_s, stop_samples=_samples(spec.max_stop_s, T))
+
+
+def _check_start_limits(S: SupervisorParams, robot: RobotModel, y0: np.ndarray) -> None:
+    """A start reading outside the supervised position limits would stop at once."""
+    if not S.joint_limits:
+        return
+    for i, name in enumerate(robot.joint_names):
+        if not S.position_low[i] <= y0[i] <= S.position_high[i]:
+            raise InputError(
+                f"task.start: joint {name} starts at {y0[i]:.4f} rad, outside its supervised "
+                f"limits [{S.position_low[i]:.4f}, {S.position_high[i]:.4f}] rad (the robot's "
+                "position limits less supervisor.joint_limit_margin_rad); allowed: a start "
+                "inside them, or supervisor.joint_limits = false")
+
+
 def build(sc: Scenario) -> Built:
     """Validate the scenario against its robot and surface and derive every parameter."""
     plant_module(sc.plant.type)  # a registered plant (InputError naming the allowed ones)
@@ -326,8 +386,10 @@ def build(sc: Scenario) -> Built:
     y0 = sensor.from_driver(adapter, sensor.quantize(sensor.to_driver(adapter, q0),
                                                      sens.resolution))
     sensor_state = sensor.SensorState(y0.copy())
+    supervisor = supervisor_params(sc, robot, sens, ctrl)
+    _check_start_limits(supervisor, robot, y0)
     return Built(
         scenario=sc, robot=robot, surface=surface, plant=plant, sensor=sens, controller=ctrl,
-        sensor_state=sensor_state, controller_state=initial_state(ctrl, y0, J_hat0),
-        noise=noise, n_samples=n_samples, x0=x0, q0=q0,
-        model_factors=factors)
+        supervisor=supervisor, sensor_state=sensor_state,
+        controller_state=initial_state(ctrl, y0, J_hat0), noise=noise, n_samples=n_samples,
+        x0=x0, q0=q0, model_factors=factors)

@@ -26,6 +26,7 @@ from pydantic import (
     model_validator,
 )
 
+from palpate.control.supervisor import SupervisorSpec
 from palpate.surfaces.kinds.cylinder import CircleSpec
 from palpate.surfaces.registry import SurfaceSpec
 
@@ -199,7 +200,8 @@ class Scenario(Strict):
     """A complete, reproducible run (the seed is part of it).
 
     ``surface`` is one of the registered kinds' spec models, chosen by its ``type``
-    (:data:`palpate.surfaces.registry.SurfaceSpec`).
+    (:data:`palpate.surfaces.registry.SurfaceSpec`); ``supervisor`` is the safety
+    supervisor's table (:class:`palpate.control.supervisor.SupervisorSpec`).
     """
 
     name: str = "custom"
@@ -214,6 +216,7 @@ class Scenario(Strict):
     controller: ControllerSpec = Field(default_factory=ControllerSpec)
     plant: PlantSpec = Field(default_factory=PlantSpec)
     sensor: SensorSpec = Field(default_factory=SensorSpec)
+    supervisor: SupervisorSpec = Field(default_factory=SupervisorSpec)
     model_error: ModelErrorSpec = Field(default_factory=ModelErrorSpec)
 
     @property

@@ -1,0 +1,361 @@
+"""The safety supervisor: one block between the controller and the robot.
+
+::
+
+    y_k ──> accept ──y_used──> controller_step_into ──B.tau──> checks ──> u.tau, u.brake
+            (finite,                                           (torque, force, joint
+             jump gate)                                         limits, velocity, watchdog,
+                                                                stuck encoder)
+
+As in Franka's FCI or a ros2_control safety layer, every limit is checked in this one place
+and a violation ends in a defined stop with its reason, never in silence. The supervisor
+sees what the controller sees (the sampled, quantized readings and the controller's own
+buffers), never the plant's ground truth.
+
+:func:`supervised_step_into` ``(P, W, B, S, SB, t, y, u)``, one sample:
+
+1. **Accept the reading.** A reading with a NaN/inf entry (a missing reading is passed as
+   NaN), or one that jumped from the last valid reading by more than the velocity limit and
+   the encoder resolution allow over the samples in between (a spike: ``|y − y_valid| >
+   (m + 1) jump_per_sample + jump_quantization`` after ``m`` invalid readings), is replaced
+   by the last valid reading, whole: the observer never sees a NaN, and a single bad sample
+   is survived. The gate reads the sensor's readings only, not the observer's estimate: a
+   diverging observer must not turn good readings into a sensor fault.
+2. :func:`palpate.control.controller.controller_step_into` on the accepted reading,
+   unchanged.
+3. **Checks**, in this order of precedence (the first that holds is the reason):
+   ``SAFE_STOP_SENSOR`` (invalid readings for longer than ``watchdog_s``),
+   ``SAFE_STOP_STUCK_ENCODER`` (below), ``SAFE_STOP_TORQUE`` (a non-finite command, or a
+   command at a torque limit of the robot for longer than ``max_saturation_s``),
+   ``SAFE_STOP_VELOCITY`` (the observer's ``|q̂2|`` above the velocity limit),
+   ``SAFE_STOP_FORCE`` (``|λ̂|`` above its limit) and ``SAFE_STOP_JOINT_LIMIT`` (the accepted
+   reading outside the robot's position limits shrunk by a margin).
+4. **The command.** Without a violation ``u.tau`` is ``B.tau``, bit for bit, and the
+   brakes are released. From the first violation on, a latched **safe stop**:
+
+   * while the reading is valid and the speed estimate above ``standstill_speed_rad_s``,
+     for at most ``max_stop_s``: ``τ = N̂(y, q̂2) − K_d q̂2``, damping on the observer's
+     velocity estimate of this valid reading plus the controller model's gravity, Coriolis
+     and friction torques at the reading (``ControllerWork.N``, already evaluated by the
+     step), clipped to the torque limits. Holding gravity lets the arm come to rest instead
+     of sagging: paper-simulation's CRS arm, stopped in contact at 7.1 s by a velocity
+     limit, is below 0.01 rad/s after 37 ms (0.1 mm of tool travel), while with a
+     damping-only ``−K_d q̂2`` it still moves at 0.04 rad/s when ``max_stop_s`` runs out
+     (0.5 mm);
+   * then the brakes: ``u.brake[0] = 1`` and ``τ = 0``. They engage at once for a sensor
+     or a stuck-encoder stop, on an invalid reading during the stop, or when the stop
+     torque is not finite: the damping needs a valid velocity estimate, and after a
+     sensor stop the last one is ``watchdog_s`` old, while a stuck encoder makes its
+     joint's estimate zero whatever the joint does (Franka, too, engages its brakes at
+     once on a lost connection).
+
+   During the stop ``B.tau`` receives the command sent, so that the observer, which reads
+   ``B.tau`` as the torque held over the last sample, keeps estimating the true motion.
+
+The kernel returns ``Status.OK`` (0), or the safe stop's status once the brakes are
+engaged; :attr:`SupervisorBuffers.reason` holds the reason from the first violation on.
+
+**Stuck encoder.** Per encoder ``j``, in the driver's coordinates ``e = M q`` where the
+quantization happens (:attr:`SupervisorParams.encoder_map`): the reading has stayed at the
+same encoder count (changes below half a step) for at least ``stuck_window_s``, *and*
+since the count last changed the controller's own reference ``(M q_d)_j`` has moved by more
+than ``max(stuck_steps x resolution_j, stuck_min_travel_rad)``. So:
+
+* a robot at rest (a constant count, a constant reference) never stops, nor does a joint
+  that moves slowly or turns round: its count changes before its reference has run the
+  threshold away from it;
+* a stuck encoder on a joint whose reference moves on stops once the reference has moved
+  the threshold away, after ``stuck_window_s`` at the earliest;
+* readings cannot tell a stuck encoder from a joint that is really held while its reference
+  moves on (a collision, friction): both stop, for the same reason. The threshold is the
+  reference's lead a legitimately held joint may build up: measured on paper-experiment
+  (friction holds the Touch's waist for 4.3 s at the start of the circles, the soft gains
+  ``Kp = 2 N m/rad`` need a lead of many steps to break it free) the reference moved 33
+  steps away from an unchanged count, 30 steps on the same scenario on the rigid plant (no
+  friction, but a tracking lag of about 0.15 s at the turning points), against the default
+  of 60. Unquantized readings (paper-simulation) never repeat exactly while a joint moves;
+  for them ``stuck_min_travel_rad`` is the threshold;
+* not detected: a stuck encoder on a joint whose reference follows the reading. In
+  paper-simulation the elbow is such a joint (the solved row of (28) is planned from the
+  measured position: with the elbow's count frozen its reference stands still as well, and
+  the arm slides on with force and contact kept while the true elbow drifts at about
+  10 mrad/s); the shoulder and the wrist stop 50 ms after the fault.
+
+Counters run in samples (``SupervisorParams.*_samples``), so that the limits hold exactly
+at any sample period.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, NamedTuple
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from palpate._jit import inplace
+from palpate.control.controller import ControllerState, controller_step_into
+from palpate.status import Status
+
+__all__ = ["SupervisorBuffers", "SupervisorParams", "SupervisorSpec", "reset_buffers",
+           "stop_status", "supervised_step_into", "supervisor_buffers"]
+
+FORCE_LIMIT_FACTOR = 5.0
+"""The default force limit, as a multiple of the task's largest desired force (the cold
+observer's start transient reaches 2.8 λ_d on paper-simulation, 2.7 on paper-experiment)."""
+
+# the codes as plain integers: the kernels return int64 whatever the branch
+_OK = int(Status.OK)
+_TORQUE = int(Status.SAFE_STOP_TORQUE)
+_FORCE = int(Status.SAFE_STOP_FORCE)
+_JOINT_LIMIT = int(Status.SAFE_STOP_JOINT_LIMIT)
+_VELOCITY = int(Status.SAFE_STOP_VELOCITY)
+_SENSOR = int(Status.SAFE_STOP_SENSOR)
+_STUCK = int(Status.SAFE_STOP_STUCK_ENCODER)
+
+_Positive = Annotated[float, Field(gt=0)]
+_NonNegative = Annotated[float, Field(ge=0)]
+
+
+class SupervisorSpec(BaseModel):
+    """The ``[supervisor]`` table of a scenario: the limits and the safe stop.
+
+    The limits that are robot data (torque, velocity and position limits) come from the
+    robot model; these fields scale them or add what the robot data does not hold.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    max_saturation_s: _Positive = 0.1
+    """Longest time a command may stay at a torque limit of the robot [s]."""
+    max_force_N: _Positive | None = None
+    """Limit on ``|λ̂|`` [N]; None: :data:`FORCE_LIMIT_FACTOR` x the task's largest λ_d."""
+    velocity_factor: _Positive = 1.0
+    """Limit on ``|q̂2|`` as a multiple of the robot's velocity limits."""
+    joint_limits: bool = True
+    """Check the readings against the robot's position limits."""
+    joint_limit_margin_rad: _NonNegative = 0.02
+    """How far inside the robot's position limits the stop begins [rad]."""
+    watchdog_s: _Positive = 0.05
+    """Longest run of invalid readings (missing, NaN/inf, spikes) [s]."""
+    jump_speed_factor: _Positive = 2.0
+    """A valid reading moves at most this multiple of the velocity limit per sample..."""
+    jump_steps: _NonNegative = 4.0
+    """... plus this many encoder steps (:attr:`SupervisorParams.jump_quantization`)."""
+    stuck_window_s: _Positive = 0.05
+    """How long an encoder count must stay unchanged at least to be stuck [s]."""
+    stuck_steps: _Positive = 60.0
+    """The reference's travel since the count last changed that makes it stuck, in steps..."""
+    stuck_min_travel_rad: _Positive = 2e-4
+    """... and at least this much [rad] (for unquantized or very fine encoders)."""
+    stop_damping: tuple[_Positive, ...] | None = None
+    """``K_d`` of the safe stop per joint [N m s/rad]; None: the controller's ``Kv``."""
+    standstill_speed_rad_s: _Positive = 0.01
+    """The brakes engage once every ``|q̂2|`` is at most this [rad/s]..."""
+    max_stop_s: _Positive = 0.1
+    """... or after this long in the damped stop [s]."""
+
+
+class SupervisorParams(NamedTuple):
+    """Frozen supervisor parameters (built once by :mod:`palpate.scenarios.build`)."""
+
+    encoder_map: np.ndarray  # (n, n) M: the driver's encoder coordinates e = M q
+    jump_per_sample: np.ndarray  # (n,) a valid reading's largest motion per sample [rad]
+    jump_quantization: np.ndarray  # (n,) plus its encoders' steps [rad]
+    watchdog_samples: int  # more invalid readings in a row: SAFE_STOP_SENSOR
+    stuck_samples: int  # least samples of an unchanged count that can be stuck
+    stuck_tolerance: np.ndarray  # (n,) a change of e below it is the same count
+    stuck_travel: np.ndarray  # (n,) reference travel of e since the count's change that stops
+    torque_limit: np.ndarray  # (n,) the robot's [N m]
+    saturation_samples: int  # more samples at a torque limit: SAFE_STOP_TORQUE
+    max_force: float  # limit on |λ̂| [N]
+    velocity_limit: np.ndarray  # (n,) limit on |q̂2| [rad/s]
+    joint_limits: bool  # check the readings against position_low/high
+    position_low: np.ndarray  # (n,) [rad], margin included
+    position_high: np.ndarray  # (n,) [rad]
+    stop_damping: np.ndarray  # (n,) K_d [N m s/rad]
+    standstill_speed: float  # [rad/s]
+    stop_samples: int  # longest damped stop before the brakes [samples]
+
+
+class SupervisorBuffers(NamedTuple):
+    """The supervisor's state, updated in place (scalars as arrays of shape (1,))."""
+
+    y_valid: np.ndarray  # (n,) the last valid reading: what the controller receives
+    held: np.ndarray  # (1,) int64: 1 when this sample's reading was replaced
+    invalid: np.ndarray  # (1,) int64: invalid readings in a row
+    encoder: np.ndarray  # (n,) each encoder's count (M y) at its last change
+    reference: np.ndarray  # (n,) the reference M q_d at that change
+    frozen: np.ndarray  # (n,) int64: samples since that change
+    saturated: np.ndarray  # (1,) int64: samples at a torque limit in a row
+    reason: np.ndarray  # (1,) int64: 0, or the SAFE_STOP_* code from the first violation on
+    stopping: np.ndarray  # (1,) int64: samples of the damped stop so far
+    braked: np.ndarray  # (1,) int64: 1 once the brakes are engaged (latched)
+
+
+def supervisor_buffers(S: SupervisorParams, state: ControllerState) -> SupervisorBuffers:
+    """Fresh :class:`SupervisorBuffers` for a controller starting from ``state``.
+
+    The controller's start reading ``q̂1`` is the first valid reading, and each encoder's
+    count starts there with the start reference.
+    """
+    n = state.tau.shape[0]
+    one = lambda: np.zeros(1, dtype=np.int64)  # noqa: E731
+    SB = SupervisorBuffers(np.zeros(n), one(), one(), np.zeros(n), np.zeros(n),
+                           np.zeros(n, dtype=np.int64), one(), one(), one(), one())
+    reset_buffers(SB, S, state)
+    return SB
+
+
+def reset_buffers(SB: SupervisorBuffers, S: SupervisorParams, state: ControllerState) -> None:
+    """Restart the reading checks of ``SB`` at ``state`` in place; a stop stays latched."""
+    SB.y_valid[:] = state.xhat[0]
+    SB.encoder[:] = S.encoder_map @ state.xhat[0]
+    SB.reference[:] = S.encoder_map @ state.q_d
+    for counter in (SB.held, SB.invalid, SB.frozen, SB.saturated):
+        counter[:] = 0
+
+
+@inplace
+def _accept_into(S, SB, y, n):
+    """True, and ``y`` copied into ``SB.y_valid``, when every entry of ``y`` is finite and
+    within the jump gate of the last valid reading; else False, ``SB.y_valid`` kept."""
+    samples = SB.invalid[0] + 1  # since the last valid reading
+    for i in range(n):
+        gate = samples * S.jump_per_sample[i] + S.jump_quantization[i]
+        # written so that a NaN reading fails the test
+        if not abs(y[i] - SB.y_valid[i]) <= gate:
+            return False
+    for i in range(n):
+        SB.y_valid[i] = y[i]
+    return True
+
+
+@inplace
+def _stuck(S, SB, q_d, valid, n):
+    """Advance the stuck-encoder check by one sample; True when an encoder is stuck (see
+    the module docstring)."""
+    M = S.encoder_map
+    stuck = False
+    for j in range(n):
+        e = 0.0
+        d = 0.0
+        for i in range(n):
+            e += M[j, i] * SB.y_valid[i]
+            d += M[j, i] * q_d[i]
+        if valid:  # a held reading is the watchdog's business, not a count that stands
+            if abs(e - SB.encoder[j]) < S.stuck_tolerance[j]:
+                SB.frozen[j] += 1
+            else:
+                SB.frozen[j] = 0
+                SB.encoder[j] = e
+                SB.reference[j] = d
+        if SB.frozen[j] >= S.stuck_samples and abs(d - SB.reference[j]) > S.stuck_travel[j]:
+            stuck = True
+    return stuck
+
+
+@inplace
+def _violation(S, B, SB, valid, n):
+    """The reason of this sample's first violation in the order of precedence, or 0. Every
+    counter advances first, whichever check holds."""
+    sensor = SB.invalid[0] > S.watchdog_samples
+    stuck = _stuck(S, SB, B.q_d, valid, n)
+    finite = True
+    at_limit = False
+    fast = False
+    outside = False
+    for i in range(n):
+        tau = B.tau[i]
+        if not np.isfinite(tau):
+            finite = False
+        elif abs(tau) >= S.torque_limit[i]:
+            at_limit = True
+        if not abs(B.xhat[1, i]) <= S.velocity_limit[i]:
+            fast = True
+        if S.joint_limits and not (S.position_low[i] <= SB.y_valid[i] <= S.position_high[i]):
+            outside = True
+    SB.saturated[0] = SB.saturated[0] + 1 if at_limit else 0
+    if sensor:
+        return _SENSOR
+    if stuck:
+        return _STUCK
+    if not finite or SB.saturated[0] > S.saturation_samples:
+        return _TORQUE
+    if fast:
+        return _VELOCITY
+    if not abs(B.lam_hat[0]) <= S.max_force:
+        return _FORCE
+    if outside:
+        return _JOINT_LIMIT
+    return _OK
+
+
+@inplace
+def _safe_stop_into(S, W, B, SB, valid, u, n):
+    """One sample of the latched safe stop (see the module docstring); returns 0 while the
+    arm is being slowed down, the reason once the brakes are engaged."""
+    if SB.braked[0] == 0:
+        slow = True
+        for i in range(n):
+            if not abs(B.xhat[1, i]) <= S.standstill_speed:
+                slow = False
+        # no damping without a valid velocity estimate: not after a sensor or a stuck
+        # encoder stop, nor on an invalid reading
+        reason = SB.reason[0]
+        damp = (valid and reason != _SENSOR and reason != _STUCK and not slow
+                and SB.stopping[0] < S.stop_samples)
+        if damp:
+            for i in range(n):
+                tau = W.N[i] - S.stop_damping[i] * B.xhat[1, i]
+                if not np.isfinite(tau):
+                    damp = False
+                u.tau[i] = min(max(tau, -S.torque_limit[i]), S.torque_limit[i])
+        if damp:
+            SB.stopping[0] += 1
+            u.brake[0] = 0
+            for i in range(n):
+                B.tau[i] = u.tau[i]
+            return _OK
+        SB.braked[0] = 1
+    u.brake[0] = 1
+    for i in range(n):
+        u.tau[i] = 0.0
+        B.tau[i] = 0.0
+    return SB.reason[0]
+
+
+@inplace
+def supervised_step_into(P, W, B, S, SB, t, y, u):
+    """One supervised control sample at time ``t`` from the reading ``y`` (NaN entries for a
+    missing reading), in place: the controller's step on the accepted reading, the checks,
+    and the command into ``u.tau`` and ``u.brake`` (see the module docstring).
+
+    Returns 0 (``Status.OK``), or the ``SAFE_STOP_*`` code once the brakes are engaged.
+    """
+    n = len(P.robot.joint_ids)
+    valid = _accept_into(S, SB, y, n)
+    if valid:
+        SB.held[0] = 0
+        SB.invalid[0] = 0
+    else:
+        SB.held[0] = 1
+        SB.invalid[0] += 1
+    controller_step_into(P, W, B, t, SB.y_valid)
+    if SB.reason[0] == _OK:
+        SB.reason[0] = _violation(S, B, SB, valid, n)
+    if SB.reason[0] == _OK:
+        for i in range(n):
+            u.tau[i] = B.tau[i]
+        u.brake[0] = 0
+        return _OK
+    return _safe_stop_into(S, W, B, SB, valid, u, n)
+
+
+@inplace
+def stop_status(SB, status):
+    """The status a run ends with: the safe stop's reason once the supervisor began one
+    (what happens during the stop, such as the tool lifting off once the push is withdrawn,
+    follows from it), else ``status``."""
+    if SB.reason[0] != _OK:
+        return SB.reason[0]
+    return status
