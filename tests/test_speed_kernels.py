@@ -548,7 +548,8 @@ def _pure_controller_step(P, state, t, y):
 
 def test_realtime_controller_state_estimates_and_input_check():
     built = build(load_scenario("paper-simulation"))
-    ctrl = palpate.Controller.from_params(built.controller, built.controller_state)
+    ctrl = palpate.Controller.from_params(built.controller, built.controller_state,
+                                          built.supervisor)
     assert ctrl.estimates is None
     state = built.controller_state
     for k in range(5):

@@ -79,7 +79,11 @@ than ``max(stuck_steps x resolution_j, stuck_min_travel_rad)``. So:
   paper-simulation the elbow is such a joint (the solved row of (28) is planned from the
   measured position: with the elbow's count frozen its reference stands still as well, and
   the arm slides on with force and contact kept while the true elbow drifts at about
-  10 mrad/s); the shoulder and the wrist stop 50 ms after the fault.
+  10 mrad/s); the shoulder and the wrist stop 50 ms after the fault, the tool 0.8 mm from
+  where it was. On paper-experiment (MuJoCo, an encoder frozen at 10 s) the waist stops
+  after 0.57 s (9.7 mm: the soft gains let the reference run 60 steps ahead only slowly),
+  the shoulder and the elbow, which carry the solved row z, are not detected (the frozen
+  elbow runs the tool 94 mm off until the plant reports the lost contact at 0.72 s).
 
 Counters run in samples (``SupervisorParams.*_samples``), so that the limits hold exactly
 at any sample period.
@@ -92,7 +96,7 @@ from typing import Annotated, NamedTuple
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from palpate._jit import inplace
+from palpate._jit import fused, inplace
 from palpate.control.controller import ControllerState, controller_step_into
 from palpate.status import Status
 
@@ -218,19 +222,27 @@ def reset_buffers(SB: SupervisorBuffers, S: SupervisorParams, state: ControllerS
 @inplace
 def _accept_into(S, SB, y, n):
     """True, and ``y`` copied into ``SB.y_valid``, when every entry of ``y`` is finite and
-    within the jump gate of the last valid reading; else False, ``SB.y_valid`` kept."""
+    within the jump gate of the last valid reading; else False, ``SB.y_valid`` kept. The
+    counters of invalid readings advance."""
+    valid = True
     samples = SB.invalid[0] + 1  # since the last valid reading
     for i in range(n):
         gate = samples * S.jump_per_sample[i] + S.jump_quantization[i]
         # written so that a NaN reading fails the test
         if not abs(y[i] - SB.y_valid[i]) <= gate:
-            return False
-    for i in range(n):
-        SB.y_valid[i] = y[i]
-    return True
+            valid = False
+    if valid:
+        for i in range(n):
+            SB.y_valid[i] = y[i]
+        SB.held[0] = 0
+        SB.invalid[0] = 0
+    else:
+        SB.held[0] = 1
+        SB.invalid[0] += 1
+    return valid
 
 
-@inplace
+@fused
 def _stuck(S, SB, q_d, valid, n):
     """Advance the stuck-encoder check by one sample; True when an encoder is stuck (see
     the module docstring)."""
@@ -254,7 +266,7 @@ def _stuck(S, SB, q_d, valid, n):
     return stuck
 
 
-@inplace
+@fused
 def _violation(S, B, SB, valid, n):
     """The reason of this sample's first violation in the order of precedence, or 0. Every
     counter advances first, whichever check holds."""
@@ -290,8 +302,8 @@ def _violation(S, B, SB, valid, n):
     return _OK
 
 
-@inplace
-def _safe_stop_into(S, W, B, SB, valid, u, n):
+@fused
+def _safe_stop_into(S, N, B, SB, valid, u, n):
     """One sample of the latched safe stop (see the module docstring); returns 0 while the
     arm is being slowed down, the reason once the brakes are engaged."""
     if SB.braked[0] == 0:
@@ -306,7 +318,7 @@ def _safe_stop_into(S, W, B, SB, valid, u, n):
                 and SB.stopping[0] < S.stop_samples)
         if damp:
             for i in range(n):
-                tau = W.N[i] - S.stop_damping[i] * B.xhat[1, i]
+                tau = N[i] - S.stop_damping[i] * B.xhat[1, i]
                 if not np.isfinite(tau):
                     damp = False
                 u.tau[i] = min(max(tau, -S.torque_limit[i]), S.torque_limit[i])
@@ -325,22 +337,9 @@ def _safe_stop_into(S, W, B, SB, valid, u, n):
 
 
 @inplace
-def supervised_step_into(P, W, B, S, SB, t, y, u):
-    """One supervised control sample at time ``t`` from the reading ``y`` (NaN entries for a
-    missing reading), in place: the controller's step on the accepted reading, the checks,
-    and the command into ``u.tau`` and ``u.brake`` (see the module docstring).
-
-    Returns 0 (``Status.OK``), or the ``SAFE_STOP_*`` code once the brakes are engaged.
-    """
-    n = len(P.robot.joint_ids)
-    valid = _accept_into(S, SB, y, n)
-    if valid:
-        SB.held[0] = 0
-        SB.invalid[0] = 0
-    else:
-        SB.held[0] = 1
-        SB.invalid[0] += 1
-    controller_step_into(P, W, B, t, SB.y_valid)
+def _command_into(S, SB, B, N, valid, u, n):
+    """After the controller's step: the checks, then the command into ``u`` (the
+    controller's, or the safe stop's from ``N``, the model's bias torques at the reading)."""
     if SB.reason[0] == _OK:
         SB.reason[0] = _violation(S, B, SB, valid, n)
     if SB.reason[0] == _OK:
@@ -348,10 +347,31 @@ def supervised_step_into(P, W, B, S, SB, t, y, u):
             u.tau[i] = B.tau[i]
         u.brake[0] = 0
         return _OK
-    return _safe_stop_into(S, W, B, SB, valid, u, n)
+    return _safe_stop_into(S, N, B, SB, valid, u, n)
 
 
-@inplace
+@fused
+def supervised_step_into(P, W, B, S, SB, t, y, u):
+    """One supervised control sample at time ``t`` from the reading ``y`` (NaN entries for a
+    missing reading), in place: the controller's step on the accepted reading, the checks,
+    and the command into ``u.tau`` and ``u.brake`` (see the module docstring).
+
+    Returns 0 (``Status.OK``), or the ``SAFE_STOP_*`` code once the brakes are engaged.
+
+    Fused into its two callers (the closed loop and the real-time handle): called, it passes
+    the controller's parameters, workspace and buffers (some 70 arrays) through one more
+    call level, and a sample took 2.2 µs instead of 1.2 µs (a compiled loop over
+    paper-simulation's readings). Its two halves are called kernels without reference
+    counting: fused into the real-time handle, which counts references, they took 0.7 µs
+    more per ``Controller.step``.
+    """
+    n = len(P.robot.joint_ids)
+    valid = _accept_into(S, SB, y, n)
+    controller_step_into(P, W, B, t, SB.y_valid)
+    return _command_into(S, SB, B, W.N, valid, u, n)
+
+
+@fused
 def stop_status(SB, status):
     """The status a run ends with: the safe stop's reason once the supervisor began one
     (what happens during the stop, such as the tool lifting off once the push is withdrawn,
