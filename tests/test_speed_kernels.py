@@ -21,7 +21,7 @@ import pytest
 import palpate
 from palpate import functional, loop, sim, surfaces
 from palpate.control import controller as ctl
-from palpate.control import estimators, law, observer, planner
+from palpate.control import estimators, law, observer, planner, supervisor
 from palpate.errors import InputError
 from palpate.robots import chain, load
 from palpate.robots.chain import ChainParams
@@ -556,7 +556,8 @@ def _pure_controller_step(P, state, t, y):
 
 def test_realtime_controller_state_estimates_and_input_check():
     built = build(load_scenario("paper-simulation"))
-    ctrl = palpate.Controller.from_params(built.controller, built.controller_state)
+    ctrl = palpate.Controller.from_params(built.controller, built.controller_state,
+                                          built.supervisor)
     assert ctrl.estimates is None
     state = built.controller_state
     for k in range(5):
@@ -583,8 +584,9 @@ def test_realtime_controller_state_estimates_and_input_check():
 # --- the closed loop ------------------------------------------------------------------------
 def _plain_loop(built):
     """The closed loop as a plain Python composition of the public pieces: the ground truth
-    computed from its definitions, the sensor's ``sense``, the pure controller step, the
-    pure plant sample. Returns the log, the plant data and the controller buffers at the end.
+    computed from its definitions, the sensor's ``sense``, the pure supervised controller
+    step, the pure plant sample. Returns the log, the plant data and the controller buffers
+    at the end.
     """
     model, data = rigid.make(built)
     R, n, K = model.robot, built.robot.n, built.n_samples
@@ -593,7 +595,10 @@ def _plain_loop(built):
     ss = built.sensor_state
     W = ctl.controller_work(n, built.controller_state.xhat.shape[0] - 2)
     B = ctl.controller_buffers(built.controller_state)
-    controller_step = functional.pure(ctl.controller_step_into)
+    S = built.supervisor
+    SB = supervisor.supervisor_buffers(S, built.controller_state)
+    u = allocate_input(n)
+    supervised_step = functional.pure(supervisor.supervised_step_into)
     advance = functional.pure(rigid.advance)
     for k in range(K):
         t = k * P.T
@@ -604,10 +609,10 @@ def _plain_loop(built):
                       np.array([normal3[c] if c < 3 else 0.0 for c in R.task_rows]),
                       chain.forward_kinematics(R, data.q), np.zeros(1))
         ss, y = sensor.sense(built.sensor, ss, truth.q, built.noise[k])
-        _, (W, B, _, _) = controller_step(P, W, B, t, y)
-        status, (data, _, truth) = advance(model, data, _input(B.tau), truth)
-        assert status == Status.OK
-        loop.record(log, k, t, truth, y, _input(B.tau), B, n)
+        code, (W, B, _, SB, _, _, u) = supervised_step(P, W, B, S, SB, t, y, u)
+        status, (data, _, truth) = advance(model, data, u, truth)
+        assert status == code == Status.OK
+        loop.record(log, k, t, truth, y, B, SB, u, n)
     return log, data, B
 
 
@@ -647,6 +652,7 @@ import numpy as np
 from numba.core.runtime import rtsys
 from palpate import loop
 from palpate.control import controller as ctl
+from palpate.control.supervisor import supervisor_buffers
 from palpate.scenarios import load_scenario
 from palpate.scenarios.build import build
 from palpate.sim import rigid

@@ -1,12 +1,12 @@
-"""The one closed loop: plant -> sensor -> controller -> plant, one integer sample at a time.
+"""The one closed loop: plant -> sensor -> supervisor and controller -> plant, per sample.
 
 ::
 
         ┌──────── ground truth (q, q̇, λ, φ, n, x, impulse): log and metrics only ──────┐
         │                                                                            v
-   u_k ─┴─> [plant.advance: u held over T] ─q(t_k+1)─> [sensor, faults] ─y_k+1─> [controller]
-    ^                                                                               │
-    └──────────── u.tau ← τ_k (the safety supervisor's place), u.f_ext ← faults ────┘
+   u_k ─┴─> [plant.advance: u held over T] ─q(t_k+1)─> [sensor, faults] ─y_k+1─> [supervisor
+    ^                                                                         + controller]
+    └──────────── u.tau, u.brake ← the supervisor, u.f_ext ← faults ─────────────────┘
 
 ``t_k = k · T``. The plant's input is one :class:`~palpate.sim.inputs.PlantInput` ``u``,
 updated in place every sample: the command ``u.tau`` (a copy of the controller's
@@ -21,7 +21,9 @@ interpreted (``run_samples.py_func``) and calls the same compiled sensor, contro
 and health kernels. :func:`simulate` picks which; ``palpate run``, ``sweep`` and ``bench``
 all go through it.
 
-The controller's step receives the time and the reading ``y`` only; the plant's
+The controller's step receives the time and the reading ``y`` only, through the safety
+supervisor (:func:`palpate.control.supervisor.supervised_step_into`), which writes the
+plant's input ``u`` (:class:`~palpate.sim.inputs.PlantInput`); the plant's
 :class:`~palpate.sim.truth.Truth` goes to :func:`record` and the health check alone.
 """
 
@@ -33,12 +35,12 @@ import numpy as np
 
 from palpate import sim
 from palpate._jit import fused, inplace
-from palpate.control.controller import controller_buffers, controller_step_into, controller_work
+from palpate.control.controller import controller_buffers, controller_work
+from palpate.control.supervisor import stop_status, supervised_step_into
 from palpate.sim.faults import fault_state, pull_into, reading_faults_into
 from palpate.sim.inputs import allocate_input
 from palpate.sim.sensor import sense_into
 from palpate.sim.truth import allocate_truth
-from palpate.small import copy_vector
 from palpate.status import Status
 
 IK_FAIL_RESIDUAL = 1e-6
@@ -73,14 +75,18 @@ class Log(NamedTuple):
     q_d: np.ndarray  # (K, n)
     phase: np.ndarray  # (K,) the controller's contact phase (palpate.control.phases)
     impulse: np.ndarray  # (K,) contact impulse of the sample [N s] (see the plant's advance)
+    stop: np.ndarray  # (K,) int64: the supervisor's safe-stop reason (a Status code), 0: none
+    brake: np.ndarray  # (K,) int64: 1 when the brakes were engaged over the sample
+    held: np.ndarray  # (K,) int64: 1 when the supervisor replaced the reading by the last valid
 
 
 def allocate_log(n_samples: int, n: int) -> Log:
-    """NaN-filled log arrays (unreached samples stand out)."""
+    """NaN-filled log arrays, −1 in the integer series (unreached samples stand out)."""
     vec = lambda: np.full(n_samples, np.nan)  # noqa: E731
     mat = lambda: np.full((n_samples, n), np.nan)  # noqa: E731
+    code = lambda: np.full(n_samples, -1, dtype=np.int64)  # noqa: E731
     return Log(vec(), mat(), mat(), mat(), mat(), vec(), vec(), mat(), vec(), vec(), mat(),
-               mat(), mat(), mat(), mat(), vec(), vec())
+               mat(), mat(), mat(), mat(), vec(), vec(), code(), code(), code())
 
 
 def truncate(log: Log, k: int) -> Log:
@@ -89,10 +95,13 @@ def truncate(log: Log, k: int) -> Log:
 
 
 @fused
-def record(log, k, t, truth, y, u, B, n):
-    """Write sample ``k`` into the log (the torque from the plant input ``u``, the
-    controller's signals from its buffers ``B``)."""
+def record(log, k, t, truth, y, B, SB, u, n):
+    """Write sample ``k`` into the log (the controller's signals from its buffers ``B``, the
+    supervisor's from ``SB`` and the plant input ``u``)."""
     log.t[k] = t
+    log.stop[k] = SB.reason[0]
+    log.brake[k] = u.brake[0]
+    log.held[k] = SB.held[0]
     log.lam[k] = truth.lam[0]
     log.phi[k] = truth.phi[0]
     log.impulse[k] = truth.impulse[0]
@@ -146,14 +155,15 @@ def health(L, tau, qd, ik_residual, saturated_for, n):
 
 @inplace
 def run_samples(L, plant, plant_data, truth, u, sensor, held, noise, faults, fault_state, ctrl,
-                ctrl_work, B, y, log):
+                ctrl_work, B, sup, SB, y, log):
     """The closed loop for ``len(log.t)`` samples; returns ``(status, samples_done)``.
 
     Per sample: the plant's truth at ``t_k``, the reading ``y_k`` (sensor, then the reading
-    faults), the controller's command ``τ_k``, the plant input ``u`` (``u.tau`` from the
-    command, ``u.f_ext`` from the external-pull faults), the health check, the plant's
-    advance to ``t_{k+1}`` with ``u`` held, the log row. The first status other than OK
-    ends the run (its sample is logged).
+    faults), the supervised controller's plant input ``u_k`` (``u.tau``, ``u.brake``; then
+    ``u.f_ext`` from the external-pull faults), the health check, the plant's advance to
+    ``t_{k+1}`` with ``u_k`` held, the log row. The first status other than OK ends the run
+    (its sample is logged), and so does the sample where the supervisor's safe stop engaged
+    the brakes. Once a safe stop began, the run ends with its reason (:func:`stop_status`).
     """
     n = y.shape[0]
     saturated_for = 0.0
@@ -162,16 +172,15 @@ def run_samples(L, plant, plant_data, truth, u, sensor, held, noise, faults, fau
         sim.truth_into(plant, plant_data, truth)
         sense_into(sensor, held, truth.q, noise[k], y, n)
         reading_faults_into(faults, fault_state, k, truth, y, n)
-        controller_step_into(ctrl, ctrl_work, B, t, y)
-        copy_vector(B.tau, u.tau, n)  # the command reaches the motors
+        braked = supervised_step_into(ctrl, ctrl_work, B, sup, SB, t, y, u)
         pull_into(faults, k, u.f_ext)
         status, saturated_for = health(L, u.tau, truth.qd, B.ik_residual[0], saturated_for, n)
         if status == Status.OK:
             status = sim.advance(plant, plant_data, u, truth)
-        record(log, k, t, truth, y, u, B, n)
-        if status != Status.OK:
-            return status, k + 1
-    return Status.OK, log.t.shape[0]
+        record(log, k, t, truth, y, B, SB, u, n)
+        if status != Status.OK or braked != Status.OK:
+            return stop_status(SB, status), k + 1
+    return stop_status(SB, Status.OK), log.t.shape[0]
 
 
 def loop_params(built) -> LoopParams:
@@ -202,7 +211,8 @@ def loop_arguments(built, model, data, log: Log) -> tuple:
     """The arguments of :func:`run_samples` for a built scenario on a plant's ``(model,
     data)``, every buffer fresh: the loop parameters, the plant, a truth, a zero plant
     input (brakes released, no external force), the sensor and its held reading, the
-    noise, the faults and their state, the controller, and the reading and log buffers."""
+    noise, the faults and their state, the controller, the supervisor, and the reading and
+    log buffers."""
     n = built.robot.n
     state = built.controller_state
     return (loop_params(built), model, data, allocate_truth(n), allocate_input(n),

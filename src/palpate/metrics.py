@@ -181,6 +181,7 @@ def compute_metrics(result, *, wall_time_s: float, plant: str) -> dict:
     lost = bool(result.status == Status.LOST_CONTACT or (len(log.lam) and log.lam.min() < 0))
     after_angle = angle[after]
     impulse, peak = _impact_metrics(log, plant)
+    stops = log.stop[log.stop > 0]
     metrics = {
         "status": "ok" if result.ok else "stopped",
         "message": result.message,
@@ -200,6 +201,10 @@ def compute_metrics(result, *, wall_time_s: float, plant: str) -> dict:
         "lost_contact": lost,
         "impact_impulse_Ns": impulse,
         "impact_peak_force_N": peak,
+        # the supervisor's safe stop: its reason (None without one), and the readings it
+        # replaced by the last valid one (NaN/inf, missing or spikes)
+        "stop_reason": Status(int(stops[0])).stop_reason if stops.size else None,
+        "held_readings": int(np.sum(log.held)),
         "max_abs_torque_Nm": np.abs(log.tau).max(axis=0).tolist() if len(log.t) else [],
         "max_torque_fraction_of_limit": (np.abs(log.tau).max(axis=0)
                                          / built.robot.torque_limits).tolist()

@@ -53,6 +53,11 @@ def to_dataset(result):
         "phi": ("time", log.phi, {"units": "m", "long_name": "constraint value"}),
         "impulse": ("time", log.impulse, {"units": "N s",
                                           "long_name": "contact impulse of the sample"}),
+        "stop": ("time", log.stop, {"units": "1", "long_name": "safe-stop reason of the "
+                                    "supervisor (palpate.status.Status code, 0: none)"}),
+        "brake": ("time", log.brake, {"units": "1", "long_name": "brakes engaged (1)"}),
+        "held": ("time", log.held, {"units": "1", "long_name": "reading replaced by the last "
+                                    "valid one (1)"}),
     }
     sc = result.built.scenario
     attrs = {

@@ -27,6 +27,7 @@ from pydantic import (
 )
 
 from palpate.control.phases import ContactSpec
+from palpate.control.supervisor import SupervisorSpec
 from palpate.sim.faults import FaultSpec, check_windows
 from palpate.surfaces.kinds.cylinder import CircleSpec
 from palpate.surfaces.registry import SurfaceSpec
@@ -218,7 +219,10 @@ class Scenario(Strict):
 
     ``surface`` is one of the registered kinds' spec models, chosen by its ``type``
     (:data:`palpate.surfaces.registry.SurfaceSpec`). ``faults`` is the array of tables
-    ``[[faults]]`` of injected sensor and world faults (:class:`palpate.sim.faults.FaultSpec`).
+    ``[[faults]]`` of injected sensor and world faults (:class:`palpate.sim.faults.FaultSpec`);
+    ``supervisor`` is the safety supervisor's table
+    (:class:`palpate.control.supervisor.SupervisorSpec`); ``contact`` the robust start-up's
+    contact phases (:class:`palpate.control.phases.ContactSpec`).
     """
 
     name: str = "custom"
@@ -233,6 +237,7 @@ class Scenario(Strict):
     controller: ControllerSpec = Field(default_factory=ControllerSpec)
     plant: PlantSpec = Field(default_factory=PlantSpec)
     sensor: SensorSpec = Field(default_factory=SensorSpec)
+    supervisor: SupervisorSpec = Field(default_factory=SupervisorSpec)
     model_error: ModelErrorSpec = Field(default_factory=ModelErrorSpec)
     contact: ContactSpec = Field(default_factory=ContactSpec)
     faults: tuple[FaultSpec, ...] = ()
