@@ -36,7 +36,7 @@ import numpy as np
 from palpate import sim
 from palpate._jit import fused, inplace
 from palpate.control.controller import controller_buffers, controller_work
-from palpate.control.supervisor import stop_status, supervised_step_into
+from palpate.control.supervisor import stop_status, supervised_step_into, supervisor_buffers
 from palpate.sim.faults import fault_state, pull_into, reading_faults_into
 from palpate.sim.inputs import allocate_input
 from palpate.sim.sensor import sense_into
@@ -219,4 +219,4 @@ def loop_arguments(built, model, data, log: Log) -> tuple:
             built.sensor, built.sensor_state.held.copy(), built.noise, built.faults,
             fault_state(built.faults, built.sensor_state.held), built.controller,
             controller_work(n, state.xhat.shape[0] - 2), controller_buffers(state),
-            np.empty(n), log)
+            built.supervisor, supervisor_buffers(built.supervisor, state), np.empty(n), log)
