@@ -222,11 +222,12 @@ def test_reading_faults_in_the_closed_loop(name):
     st = k[0.25]
     np.testing.assert_array_equal(y[st:k[0.29], 2], read[st, 2])
     np.testing.assert_array_equal(y[st:k[0.29], :2], read[st:k[0.29], :2])
-    # NaN: the whole reading at 0.29 s (what follows is the safety layer's business; without
-    # one, the NaN torque ends the run at once)
+    # NaN: the whole reading at 0.29 s; the supervisor holds the last valid reading for the
+    # controller (the log's held series) and the run goes on, with no NaN torque
     assert np.isnan(y[k[0.29]]).all()
-    assert len(log.t) == k[0.29] + 1 and faulty.status == Status.NOT_FINITE
-    assert np.isfinite(log.tau[:k[0.29]]).all()
+    assert log.held[k[0.29]] == 1
+    assert len(log.t) == len(clean.log.t) and faulty.ok
+    assert np.isfinite(log.tau).all()
 
 
 def test_external_pull_changes_the_rigid_multiplier_by_its_normal_component():

@@ -501,13 +501,14 @@ def _pull_run(monkeypatch: pytest.MonkeyPatch, on_separation: str):
         'faults=[{type="external_pull", t_s=0.2, duration_s=0.03, force=[0.0, 0.0, 1.6]}]'])
     built = build(sc)
     robot = built.robot
-    real_step = loop.controller_step_into
+    real_step = loop.supervised_step_into
 
-    def pressing(P, W, B, t, y):
-        real_step(P, W, B, t, y)
-        B.tau[:] = robot.gravity(y) + robot.jacobian(y).T @ np.array([0.0, 0.0, -1.0])
+    def pressing(P, W, B, S, SB, t, y, u):
+        code = real_step(P, W, B, S, SB, t, y, u)
+        u.tau[:] = robot.gravity(y) + robot.jacobian(y).T @ np.array([0.0, 0.0, -1.0])
+        return code
 
-    monkeypatch.setattr(loop, "controller_step_into", pressing)
+    monkeypatch.setattr(loop, "supervised_step_into", pressing)
     return run.simulate(built)
 
 
@@ -551,13 +552,14 @@ def test_a_start_off_the_surface_falls_onto_it_without_a_lost_contact(
                                             'plant.on_separation="stop"'])
     built = build(sc)
     robot = built.robot
-    real_step = loop.controller_step_into
+    real_step = loop.supervised_step_into
 
-    def pressing(P, W, B, t, y):
-        real_step(P, W, B, t, y)
-        B.tau[:] = robot.gravity(y) + robot.jacobian(y).T @ np.array([0.0, 0.0, -0.3])
+    def pressing(P, W, B, S, SB, t, y, u):
+        code = real_step(P, W, B, S, SB, t, y, u)
+        u.tau[:] = robot.gravity(y) + robot.jacobian(y).T @ np.array([0.0, 0.0, -0.3])
+        return code
 
-    monkeypatch.setattr(loop, "controller_step_into", pressing)
+    monkeypatch.setattr(loop, "supervised_step_into", pressing)
     result = run.simulate(built)
     log = result.log
     assert result.ok and built.scenario.plant.on_separation == "stop"

@@ -21,7 +21,7 @@ import pytest
 import palpate
 from palpate import functional, loop, sim, surfaces
 from palpate.control import controller as ctl
-from palpate.control import estimators, law, observer, planner, supervisor
+from palpate.control import estimators, law, observer, phases, planner, supervisor
 from palpate.errors import InputError
 from palpate.robots import chain, load
 from palpate.robots.chain import ChainParams
@@ -518,9 +518,20 @@ def _reference_controller_step(P, state, t, y):
     lam_d, kFi = (0.0, 0.0) if P.free_motion else (ref.lam_d, P.kFi)
     tau = law.hybrid_torque(chain.jacobian(P.robot, y), J_hat, e1, xhat[1], ref.qd_d,
                             state.int_e1, lam_d, state.dF, P.Kp, P.Kv, P.Ki, kFi, P.free_motion)
+    # the paper's start-up: one contact phase, whose state does not change
     new = ctl.ControllerState(xhat, J_hat, state.x_a + P.T * xa_rate, state.int_e1 + P.T * e1,
-                              state.dF + P.T * (lam_hat - lam_d), tau, ref.q_d, ref.qd_d)
-    return new, tau, ctl.Estimates(lam_hat, J_hat, x, ref)
+                              state.dF + P.T * (lam_hat - lam_d), tau, ref.q_d, ref.qd_d,
+                              state.phase)
+    return new, tau, ctl.Estimates(lam_hat, J_hat, x, ref, phases.CONTACT)
+
+
+def _assert_states_equal(a, b):
+    """Field by field, into the nested phase state."""
+    for u, v in zip(a, b, strict=True):
+        if isinstance(u, tuple):
+            _assert_states_equal(u, v)
+        else:
+            np.testing.assert_array_equal(u, v)
 
 
 @pytest.mark.parametrize("overrides", [
@@ -536,8 +547,7 @@ def test_controller_step_into_equals_the_plain_composition(overrides):
         y = built.q0 + 1e-4 * np.sin(np.arange(3) + k)
         state, _, est = _reference_controller_step(P, state, t, y)
         ctl.controller_step_into(P, W, B, t, y)
-        for a, b in zip(ctl.state_of(B), state, strict=True):
-            np.testing.assert_array_equal(a, b)
+        _assert_states_equal(ctl.state_of(B), state)
         got = ctl.estimates_of(B)
         assert got.lam_hat == est.lam_hat
         for a, b in zip(got.reference, est.reference, strict=True):
@@ -565,8 +575,7 @@ def test_realtime_controller_state_estimates_and_input_check():
         tau = ctrl.step(k * 1e-3, list(y))  # any sequence is accepted
         state, ref_tau, est = _pure_controller_step(built.controller, state, k * 1e-3, y)
         np.testing.assert_array_equal(tau, ref_tau)
-    for a, b in zip(ctrl.state, state, strict=True):
-        np.testing.assert_array_equal(a, b)
+    _assert_states_equal(ctrl.state, state)
     assert ctrl.estimates.lam_hat == est.lam_hat
     np.testing.assert_array_equal(ctrl.estimates.reference.q_d, est.reference.q_d)
     # copies: changing them does not touch the controller
@@ -643,8 +652,7 @@ def test_the_compiled_loop_equals_the_plain_loop(overrides):
     np.testing.assert_array_equal(direct.q, ref.q)
     np.testing.assert_array_equal(data.q, ref_data.q)
     np.testing.assert_array_equal(data.qd, ref_data.qd)
-    for name, a, b in zip(ctl.ControllerBuffers._fields, B, ref_B, strict=True):
-        np.testing.assert_array_equal(a, b, err_msg=name)
+    _assert_states_equal(B, ref_B)
 
 
 _ALLOCATIONS = """

@@ -100,7 +100,7 @@ def _servo(seconds: float, overrides: tuple[str, ...] = (), fault: Fault | None 
         reasons.append(ctrl.stop_reason)
         if ctrl.brake:
             break
-        rigid.advance(model, plant, ctrl.tau, truth)
+        rigid.advance(model, plant, ctrl.plant_input, truth)
     return Servo(ctrl, readings, np.array(tau), np.array(tool), np.array(lam), reasons)
 
 

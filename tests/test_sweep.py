@@ -343,6 +343,8 @@ def test_failures_are_recorded_and_the_sweep_finishes(tmp_path):
                 continue
             if isinstance(value, list):
                 expected_columns |= {f"{name}_{i}" for i in range(len(value))}
+            elif isinstance(value, dict):
+                expected_columns |= {f"{name}.{key}" for key in value}
             else:
                 expected_columns.add(name)
     assert expected_columns <= set(df.columns)

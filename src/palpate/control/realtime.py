@@ -150,6 +150,12 @@ class Controller:
         reset_buffers(self._sup_buffers, self.supervisor, state)
 
     @property
+    def plant_input(self) -> PlantInput:
+        """The last step's :class:`~palpate.sim.inputs.PlantInput` (``tau`` and ``brake``;
+        the buffers themselves), the form a palpate plant's ``advance`` takes."""
+        return self._input
+
+    @property
     def brake(self) -> bool:
         """True once the safe stop engaged the brakes (latched; see the class docstring)."""
         return bool(self._input.brake[0])
