@@ -132,7 +132,8 @@ class SupervisorSpec(BaseModel):
     max_saturation_s: _Positive = 0.1
     """Longest time a command may stay at a torque limit of the robot [s]."""
     max_force_N: _Positive | None = None
-    """Limit on ``|λ̂|`` [N]; None: :data:`FORCE_LIMIT_FACTOR` x the task's largest λ_d."""
+    """Limit on ``|λ̂|`` [N]; None: :data:`FORCE_LIMIT_FACTOR` x (the task's largest λ_d
+    plus the task force of the robot's weight at the start, ``‖J⁻ᵀ g‖``)."""
     velocity_factor: _Positive = 1.0
     """Limit on ``|q̂2|`` as a multiple of the robot's velocity limits."""
     joint_limits: bool = True

@@ -394,8 +394,14 @@ def _samples(seconds: float, T: float) -> int:
     return max(1, round(seconds / T))
 
 
+def _weight_at_tool(robot: RobotModel, q: np.ndarray) -> float:
+    """``‖J⁻ᵀ(q) g(q)‖``: the task force of the robot's own weight at ``q`` [N] (what an arm
+    resting on the surface pushes with)."""
+    return float(np.linalg.norm(np.linalg.solve(robot.jacobian(q).T, robot.gravity(q))))
+
+
 def supervisor_params(sc: Scenario, robot: RobotModel, sens: sensor.SensorParams,
-                      ctrl: ControllerParams) -> SupervisorParams:
+                      ctrl: ControllerParams, q0: np.ndarray) -> SupervisorParams:
     """The frozen supervisor parameters: the ``[supervisor]`` table over the robot's limits,
     the encoders of the sensor and the controller's gains.
 
@@ -412,7 +418,8 @@ def supervisor_params(sc: Scenario, robot: RobotModel, sens: sensor.SensorParams
         "supervisor.stop_damping", spec.stop_damping, n)
     max_force = spec.max_force_N
     if max_force is None:
-        max_force = FORCE_LIMIT_FACTOR * max(max(s[2], s[3]) for s in sc.task.force)
+        max_force = FORCE_LIMIT_FACTOR * (max(max(s[2], s[3]) for s in sc.task.force)
+                                          + _weight_at_tool(robot, q0))
     limits = robot.position_limits
     margin = spec.joint_limit_margin_rad
     if spec.joint_limits and not np.all(limits[:, 1] - limits[:, 0] > 2 * margin):
@@ -492,7 +499,7 @@ def build(sc: Scenario) -> Built:
     y0 = sensor.from_driver(adapter, sensor.quantize(sensor.to_driver(adapter, q0),
                                                      sens.resolution))
     sensor_state = sensor.SensorState(y0.copy())
-    supervisor = supervisor_params(sc, robot, sens, ctrl)
+    supervisor = supervisor_params(sc, robot, sens, ctrl, q0)
     _check_start_limits(supervisor, robot, y0)
     return Built(
         scenario=sc, robot=robot, surface=surface, plant=plant, sensor=sens, controller=ctrl,
