@@ -78,6 +78,7 @@ class ContactSpec(BaseModel):
     ramp_time_s: Annotated[float, Field(gt=0)] = 0.5
     retreat_distance: Annotated[float, Field(ge=0)] = 0.01  # [m]
     warmup_s: Annotated[float, Field(ge=0)] = 0.1
+    impact_hold_s: Annotated[float, Field(ge=0)] = 0.05  # ΔF̄ held after a touch
     normal_guess: Literal["task", "force"] = "task"
 
 
@@ -96,6 +97,7 @@ class PhaseParams(NamedTuple):
     retreat_distance: float  # [m]
     warmup: float  # [s]
     normal_from_force: bool
+    impact_hold: float  # [s] after a touch during which ΔF̄ of (34) is held
 
 
 class PhaseBuffers(NamedTuple):
@@ -116,7 +118,7 @@ class PhaseBuffers(NamedTuple):
 def disabled(n: int) -> PhaseParams:
     """The paper's start-up: no phases."""
     rows = np.zeros(n)
-    return PhaseParams(False, rows, rows, 1.0, 1.0, 1.0, 1.0, 0.0, 1.0, 0.0, 0.0, False)
+    return PhaseParams(False, rows, rows, 1.0, 1.0, 1.0, 1.0, 0.0, 1.0, 0.0, 0.0, False, 0.0)
 
 
 def initial_buffers(phase: int, x0: np.ndarray, direction: np.ndarray) -> PhaseBuffers:

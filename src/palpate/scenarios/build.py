@@ -372,7 +372,8 @@ def phase_params(sc: Scenario, robot: RobotModel, J_hat0: np.ndarray) -> phases.
         speed=k.approach_speed, max_distance=k.approach_max_distance,
         detect=k.detect_threshold_N, release=release, persistence=k.detect_persistence_s,
         ramp_time=k.ramp_time_s, retreat_distance=k.retreat_distance, warmup=k.warmup_s,
-        normal_from_force=k.normal_guess == "force")
+        normal_from_force=k.normal_guess == "force",
+        impact_hold=min(k.impact_hold_s, k.ramp_time_s))
 
 
 def _start_phase(sc: Scenario, robot: RobotModel, surface, q0) -> int:
