@@ -43,7 +43,7 @@ def test_robust_start_warms_up_then_switches_without_a_torque_step():
     result, metrics = _run(0.5, *ROBUST, "task.initial_normal_rotation_deg=60")
     log = result.log
     (k,) = _entries(log, phases.CONTACT)
-    assert log.t[k] == pytest.approx(0.1)  # contact.warmup_s
+    assert log.t[k] == pytest.approx(0.2)  # contact.warmup_s
     assert np.all(log.phase[:k] == phases.WARMUP)
     step = np.abs(np.diff(log.tau, axis=0)).max(axis=1)
     # without the bumpless switch (reference restarted at the measured tip, ΔF̄ at 0) the
@@ -79,7 +79,7 @@ def test_planned_release_retreats_goes_free_and_reacquires():
     # the second approach starts when the plan asks for force again: task time 4.0 s,
     # plus the warm-up and the retreat's 1 s, during which the task clock stands
     (k_approach,) = _entries(log, phases.APPROACH)
-    assert log.t[k_approach] == pytest.approx(0.1 + 4.0 + 1.0, abs=2e-3)
+    assert log.t[k_approach] == pytest.approx(0.2 + 4.0 + 1.0, abs=2e-3)
     k_touch = k_approach + np.argmax(log.lam[k_approach:] > 0)
     k_contact = _entries(log, phases.CONTACT)[-1]
     assert 0 <= log.t[k_contact] - log.t[k_touch] <= 0.02  # detected within 20 ms
@@ -98,7 +98,7 @@ def test_the_normal_estimate_is_held_outside_contact():
 def test_detection_needs_the_force_for_the_persistence_time():
     n = 3
     P = phases.PhaseParams(True, np.array([0.0, -1.0, 0.0]), np.array([1.0, 1.0, 0.0]), 0.01,
-                           0.1, 0.5, 0.25, 0.003, 0.5, 0.01, 0.1, False, 0.05)
+                           0.1, 0.5, 0.25, 0.003, 0.5, 0.01, 0.1, False, 0.05, 5.0)
     S = phases.initial_buffers(phases.APPROACH, np.zeros(n), P.direction)
     J_hat = np.array([0.0, 1.0, 0.0])
     push = np.array([0.0, 2.0, 0.0])  # the surface pushing back against the motion

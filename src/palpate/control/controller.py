@@ -266,9 +266,8 @@ def controller_step_into(P, W, B, t, y):
     for i in range(n):
         x_a[i] = x_a[i] + T * xa_rate[i]
         int_e1[i] = int_e1[i] + T * e1[i]
-    # (34) integrates in contact; with the phases not in the first samples after a touch,
-    # whose impact transient in λ̂ would wind it up and pull the tool off again
-    if phase == phases.CONTACT and (not Q.enabled or S.since[0] >= Q.impact_hold):
+    # (34) integrates in contact; with the phases not while held after an impact
+    if phase == phases.CONTACT and (not Q.enabled or S.since[0] >= S.hold[0]):
         B.dF[0] = dF + T * (lam_hat - lam_d)
     B.lam_hat[0] = lam_hat
     B.lam_d[0] = lam_d_ref

@@ -15,7 +15,9 @@ estimates only:
     free motion along a line at ``approach_speed`` (the first one along
     ``approach_direction``, a re-approach after an unplanned lift-off along ``−Ĵ_φx``),
     until contact is *detected*: the estimated force ``f̂`` of eq. (22) pushing back against
-    the motion by more than ``detect_threshold_N`` for ``detect_persistence_s``
+    the motion by more than ``detect_threshold_N``, and by as much above its free-motion
+    bias (a model error's, followed by a low-pass of ``bias_time_s``), for
+    ``detect_persistence_s``
     (Remark 3.2; a line starts at the last reference, so the command stays continuous).
 ``CONTACT``
     the paper's law. Entering it is *bumpless*: the filter state ``x_a`` of (27) restarts at
@@ -77,8 +79,10 @@ class ContactSpec(BaseModel):
     detect_persistence_s: Annotated[float, Field(ge=0)] = 0.003
     ramp_time_s: Annotated[float, Field(gt=0)] = 0.5
     retreat_distance: Annotated[float, Field(ge=0)] = 0.01  # [m]
-    warmup_s: Annotated[float, Field(ge=0)] = 0.1
-    impact_hold_s: Annotated[float, Field(ge=0)] = 0.05  # ΔF̄ held after a touch
+    warmup_s: Annotated[float, Field(ge=0)] = 0.2
+    bias_time_s: Annotated[float, Field(gt=0)] = 0.2  # f̂'s free-motion bias, low-passed
+    # ΔF̄ held after a touch (an approach's impact); None: over the whole ramp
+    impact_hold_s: Annotated[float, Field(ge=0)] | None = None
     normal_guess: Literal["task", "force"] = "task"
 
 
@@ -98,6 +102,7 @@ class PhaseParams(NamedTuple):
     warmup: float  # [s]
     normal_from_force: bool
     impact_hold: float  # [s] after a touch during which ΔF̄ of (34) is held
+    bias_rate: float  # [1/s] of the low-pass that follows f̂'s bias on a line
 
 
 class PhaseBuffers(NamedTuple):
@@ -113,12 +118,15 @@ class PhaseBuffers(NamedTuple):
     line0: np.ndarray  # (n,) start of the approach / retreat line
     line_dir: np.ndarray  # (n,) its unit direction
     offset: np.ndarray  # (n,) translation of the planned path
+    f0: np.ndarray  # (n,) f̂'s bias in free motion on a line (low-passed)
+    hold: np.ndarray  # (1,) time after the switch into CONTACT with ΔF̄ of (34) held [s]
 
 
 def disabled(n: int) -> PhaseParams:
     """The paper's start-up: no phases."""
     rows = np.zeros(n)
-    return PhaseParams(False, rows, rows, 1.0, 1.0, 1.0, 1.0, 0.0, 1.0, 0.0, 0.0, False, 0.0)
+    return PhaseParams(False, rows, rows, 1.0, 1.0, 1.0, 1.0, 0.0, 1.0, 0.0, 0.0, False, 0.0,
+                       0.0)
 
 
 def initial_buffers(phase: int, x0: np.ndarray, direction: np.ndarray) -> PhaseBuffers:
@@ -127,7 +135,8 @@ def initial_buffers(phase: int, x0: np.ndarray, direction: np.ndarray) -> PhaseB
     return PhaseBuffers(np.array([phase], dtype=np.int64), np.zeros(1, dtype=np.int64),
                         np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1),
                         np.zeros(1, dtype=np.int64), np.array(x0, dtype=float),
-                        np.array(direction, dtype=float), np.zeros(n))
+                        np.array(direction, dtype=float), np.zeros(n), np.zeros(n),
+                        np.zeros(1))
 
 
 def copy_buffers(S: PhaseBuffers) -> PhaseBuffers:
@@ -136,9 +145,9 @@ def copy_buffers(S: PhaseBuffers) -> PhaseBuffers:
 
 
 @fused
-def start_line(S, x, direction, sign, phase, n):
+def start_line(S, x, direction, sign, phase, f_hat, n):
     """Enter a line phase at ``x`` (the last reference: the command stays continuous) along
-    ``sign · direction`` (position rows, normalized)."""
+    ``sign · direction`` (position rows, normalized); ``f̂`` of now starts the bias."""
     norm2 = 0.0
     for i in range(n):
         norm2 += direction[i] * direction[i]
@@ -146,6 +155,7 @@ def start_line(S, x, direction, sign, phase, n):
     for i in range(n):
         S.line0[i] = x[i]
         S.line_dir[i] = scale * direction[i]
+        S.f0[i] = f_hat[i]
     S.phase[0] = phase
     S.since[0] = 0.0
     S.persist[0] = 0.0
@@ -219,22 +229,27 @@ def next_phase(P, S, T, J_hat, x_ref, f_hat, lam_signed, lam_planned, n):
             if lam_signed >= P.detect:
                 entered = True
             else:
-                start_line(S, x_ref, P.direction, 1.0, APPROACH, n)
+                start_line(S, x_ref, P.direction, 1.0, APPROACH, f_hat, n)
     elif phase == APPROACH or phase == REAPPROACH:
+        # the push, and the push above f̂'s free-motion bias (a model error's, which drifts
+        # slowly with the pose while a touch builds up in milliseconds): both must show
         against = 0.0
+        above_bias = 0.0
         for i in range(n):
             against -= S.line_dir[i] * f_hat[i]
-        if persisted(S, against >= P.detect, T, P.persistence):
+            above_bias -= S.line_dir[i] * (f_hat[i] - S.f0[i])
+            S.f0[i] += T * P.bias_rate * (f_hat[i] - S.f0[i])
+        if persisted(S, min(against, above_bias) >= P.detect, T, P.persistence):
             entered = True
     elif phase == CONTACT:
         if lam_planned <= 0.0 < S.lam_prev[0]:
-            start_line(S, x_ref, J_hat, 1.0, RETREAT, n)
+            start_line(S, x_ref, J_hat, 1.0, RETREAT, f_hat, n)
             event = LEFT_CONTACT
         # not during the ramp nor a planned decrease, which the force may lag
         elif persisted(S, lam_signed < P.release and lam_planned > P.detect
                        and lam_planned >= S.lam_prev[0] and S.since[0] >= P.ramp_time, T,
                        P.persistence):
-            start_line(S, x_ref, J_hat, -1.0, REAPPROACH, n)
+            start_line(S, x_ref, J_hat, -1.0, REAPPROACH, f_hat, n)
             event = LEFT_CONTACT
     elif phase == RETREAT:
         if P.speed * S.since[0] >= P.retreat_distance:
@@ -243,8 +258,11 @@ def next_phase(P, S, T, J_hat, x_ref, f_hat, lam_signed, lam_planned, n):
             event = ENTERED_FREE
     elif phase == FREE:
         if lam_planned > 0.0:
-            start_line(S, x_ref, J_hat, -1.0, APPROACH, n)
+            start_line(S, x_ref, J_hat, -1.0, APPROACH, f_hat, n)
     if entered:
+        # an approach ends in an impact, whose transient in λ̂ must not wind ΔF̄ up; the
+        # warm-up's estimate is settled, and ΔF̄ corrects its offset during the ramp
+        S.hold[0] = 0.0 if phase == WARMUP else P.impact_hold
         S.phase[0] = CONTACT
         S.since[0] = 0.0
         S.persist[0] = 0.0

@@ -66,6 +66,8 @@ than ``max(stuck_steps x resolution_j, stuck_min_travel_rad)``. So:
   threshold away from it;
 * a stuck encoder on a joint whose reference moves on stops once the reference has moved
   the threshold away, after ``stuck_window_s`` at the earliest;
+* during an approach of the contact phases (:mod:`palpate.control.phases`) a held joint
+  is the contact the approach looks for: the check restarts at every sample there;
 * readings cannot tell a stuck encoder from a joint that is really held while its reference
   moves on (a collision, friction): both stop, for the same reason. The threshold is the
   reference's lead a legitimately held joint may build up: measured on paper-experiment
@@ -97,6 +99,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from palpate._jit import fused, inplace
+from palpate.control import phases
 from palpate.control.controller import ControllerState, controller_step_into
 from palpate.status import Status
 
@@ -244,9 +247,10 @@ def _accept_into(S, SB, y, n):
 
 
 @fused
-def _stuck(S, SB, q_d, valid, n):
+def _stuck(S, SB, q_d, valid, approaching, n):
     """Advance the stuck-encoder check by one sample; True when an encoder is stuck (see
-    the module docstring)."""
+    the module docstring). While the controller approaches the surface a held joint is the
+    contact it looks for: the check restarts at every sample."""
     M = S.encoder_map
     stuck = False
     for j in range(n):
@@ -256,7 +260,7 @@ def _stuck(S, SB, q_d, valid, n):
             e += M[j, i] * SB.y_valid[i]
             d += M[j, i] * q_d[i]
         if valid:  # a held reading is the watchdog's business, not a count that stands
-            if abs(e - SB.encoder[j]) < S.stuck_tolerance[j]:
+            if abs(e - SB.encoder[j]) < S.stuck_tolerance[j] and not approaching:
                 SB.frozen[j] += 1
             else:
                 SB.frozen[j] = 0
@@ -272,7 +276,9 @@ def _violation(S, B, SB, valid, n):
     """The reason of this sample's first violation in the order of precedence, or 0. Every
     counter advances first, whichever check holds."""
     sensor = SB.invalid[0] > S.watchdog_samples
-    stuck = _stuck(S, SB, B.q_d, valid, n)
+    phase = B.phase.phase[0]
+    stuck = _stuck(S, SB, B.q_d, valid, phase == phases.APPROACH or phase == phases.REAPPROACH,
+                   n)
     finite = True
     at_limit = False
     fast = False

@@ -373,7 +373,8 @@ def phase_params(sc: Scenario, robot: RobotModel, J_hat0: np.ndarray) -> phases.
         detect=k.detect_threshold_N, release=release, persistence=k.detect_persistence_s,
         ramp_time=k.ramp_time_s, retreat_distance=k.retreat_distance, warmup=k.warmup_s,
         normal_from_force=k.normal_guess == "force",
-        impact_hold=min(k.impact_hold_s, k.ramp_time_s))
+        impact_hold=k.ramp_time_s if k.impact_hold_s is None else k.impact_hold_s,
+        bias_rate=1.0 / k.bias_time_s)
 
 
 def _start_phase(sc: Scenario, robot: RobotModel, surface, q0) -> int:
