@@ -89,7 +89,7 @@ def test_transient_faults_are_survived_with_the_contact_kept(plant, fault):
 @pytest.mark.parametrize("plant", PLANTS)
 @pytest.mark.parametrize(("fault", "status"), PERSISTENT)
 def test_persistent_faults_end_in_a_safe_stop_within_10_mm(plant, fault, status):
-    result, m = _run("lift-off-recovery", plant, *FAULTED, f"faults=[{fault}]")
+    result, _ = _run("lift-off-recovery", plant, *FAULTED, f"faults=[{fault}]")
     log = result.log
     assert result.status == status, result.message
     assert log.brake[-1] == 1 and np.isfinite(log.tau).all()
