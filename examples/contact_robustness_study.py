@@ -5,7 +5,8 @@ Runs every ``[[cells]]`` sweep of ``examples/contact_robustness_sweep.toml`` (ea
 ``OUT/contact_robustness.png``):
 
 * per cell: runs, runs rejected at build (with their reasons), runs that keep contact
-  (status ok and ``contact_losses`` = 0), runs whose losses all end within 1 s;
+  (acquired, status ok and ``contact_losses`` = 0), runs that never acquire, runs whose
+  losses all end within 1 s;
 * on the rigid plant without model error: the worst RMS of λ − λ_d after
   ``time_to_force_settle_s``, relative to λ_d;
 * the fraction of runs keeping contact per value of every swept factor, for both start-ups
@@ -55,28 +56,54 @@ def cells(values: int | None, duration: float | None) -> list[dict]:
     return out
 
 
+def _column(table: pd.DataFrame, name: str) -> pd.Series:
+    """A swept surface field: ``param.surface.*`` where the runs' metrics also have a
+    ``surface``, ``surface.*`` for the runs rejected at build (no metrics)."""
+    both = [table[c] for c in (f"param.{name}", name) if c in table]
+    out = pd.Series(np.nan, index=table.index, dtype=object)
+    for column in both:
+        out = out.where(out.notna(), column)
+    return out
+
+
+def _surface_labels(table: pd.DataFrame) -> pd.Series:
+    """``circle``, ``plane 0°``, ``plane 30°``, ``sine_wave``, ``sphere`` per run."""
+    kind = _column(table, "surface.type").astype(str)
+    nx = _column(table, "surface.normal_0").astype(float).fillna(0.0).to_numpy()
+    ny = _column(table, "surface.normal_1").astype(float).fillna(1.0).to_numpy()
+    nz = _column(table, "surface.normal_2").astype(float).fillna(0.0).to_numpy()
+    tilt = np.degrees(np.arctan2(np.abs(nx), np.maximum(np.abs(ny), np.abs(nz)))).round()
+    return kind.where(kind != "plane", "plane " + pd.Series(tilt, index=table.index)
+                      .astype(int).astype(str) + "°")
+
+
 def factor_columns(cell: dict, table: pd.DataFrame) -> list[str]:
     """The table's columns of the swept factors (a surface table becomes its type)."""
     names = []
     for p in cell["parameters"]:
         key = p["key"]
-        if key == "surface":
-            table["surface_kind"] = table.get("surface.type", pd.Series(dtype=str))
+        if key == "surface":  # a surface table: its kind, a plane's tilt from vertical
+            table["surface_kind"] = _surface_labels(table)
             names.append("surface_kind")
         elif key in table:
             names.append(key)
+        elif key == "task.force" and "task.force_0_2" in table:  # a constant λ_d [N]
+            table["lambda_d_N"] = table["task.force_0_2"]
+            names.append("lambda_d_N")
         else:  # a list value is expanded as key_0, key_1, ...
             parts = [c for c in table.columns if c.startswith(f"{key}_")]
             if parts:
-                table[key] = table[parts].astype(str).agg(",".join, axis=1)
+                table[key] = table[parts].round(3).astype(str).agg(", ".join, axis=1)
                 names.append(key)
     return names
 
 
 def kept(table: pd.DataFrame) -> pd.Series:
-    """Runs that reached their end without an unplanned contact loss."""
+    """Runs that acquired the surface and reached their end without an unplanned contact
+    loss."""
     losses = table.get("contact_losses", pd.Series(np.nan, index=table.index))
-    return (table["status"] == "ok") & (losses.fillna(1) == 0)
+    acquired = table.get("acquisitions", pd.Series(np.nan, index=table.index))
+    return (table["status"] == "ok") & (losses.fillna(1) == 0) & (acquired.fillna(0) >= 1)
 
 
 def summarize(cell: dict, table: pd.DataFrame) -> dict:
@@ -84,12 +111,13 @@ def summarize(cell: dict, table: pd.DataFrame) -> dict:
     rejected = table["status"] == "failed"
     ran = table[~rejected]
     ok = kept(ran)
-    lost = ran[~ok & (ran["status"] == "ok")]
+    lost = ran[(ran["status"] == "ok") & (ran.get("contact_losses", 0) > 0)]
     longest = lost.get("longest_contact_loss_s", pd.Series(dtype=float))
     recovered = int((longest.fillna(np.inf) <= RECOVERY_S).sum())
     summary = {"runs": len(table), "rejected": int(rejected.sum()),
                "rejected_reasons": sorted(set(table.loc[rejected, "message"].astype(str))),
                "ran": len(ran), "kept_contact": int(ok.sum()),
+               "never_acquired": int((ran.get("acquisitions", 0) == 0).sum()),
                "kept_fraction": float(ok.mean()) if len(ran) else float("nan"),
                "lost_and_recovered_within_1s": recovered,
                "lost_not_recovered": int(len(lost) - recovered),
@@ -105,27 +133,29 @@ def summarize(cell: dict, table: pd.DataFrame) -> dict:
 
 
 def plot(tables: dict[str, pd.DataFrame], factors: dict[str, list[str]], out: Path) -> Path:
-    """Fraction of runs keeping contact per factor value, both start-ups side by side."""
+    """Fraction of the runs (rejected ones left out) keeping contact per factor value, both
+    start-ups side by side on the in-contact runs, and the robust one per start distance."""
     pairs = [("crs-robust", "crs-paper"), ("touch-robust", "touch-paper")]
     rows = [(r, p) for r, p in pairs if r in tables and p in tables]
     width = max(len(factors[r]) for r, _ in rows) if rows else 1
     fig, axes = plt.subplots(max(len(rows), 1), width, figsize=(3.4 * width, 3.0 * len(rows)),
                              squeeze=False)
+    ran = {name: table[table["status"] != "failed"] for name, table in tables.items()}
     for i, (robust, paper) in enumerate(rows):
-        in_contact = tables[robust]
+        in_contact = ran[robust]
         if "task.start_distance" in in_contact:
             in_contact = in_contact[in_contact["task.start_distance"] == 0.0]
         for j, column in enumerate(factors[robust]):
             ax = axes[i][j]
             if column == "task.start_distance":
-                frac = kept(tables[robust]).groupby(tables[robust][column]).mean()
+                frac = kept(ran[robust]).groupby(ran[robust][column]).mean()
                 ax.bar(np.arange(len(frac)), frac.to_numpy(), color="tab:blue",
                        label="robust")
                 ax.set_xticks(np.arange(len(frac)), [str(v) for v in frac.index], fontsize=7)
             else:
                 for k, (name, table, color) in enumerate(
                         [("robust", in_contact, "tab:blue"),
-                         ("paper", tables[paper], "tab:orange")]):
+                         ("paper", ran[paper], "tab:orange")]):
                     frac = kept(table).groupby(table[column]).mean()
                     x = np.arange(len(frac))
                     ax.bar(x + 0.4 * k - 0.2, frac.to_numpy(), 0.4, color=color, label=name)

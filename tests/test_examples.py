@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -16,3 +17,19 @@ def test_realtime_servo_loop_example():
     line = proc.stdout.strip().splitlines()[-1]
     lam = float(line.split("λ = ")[1].split(" N")[0])
     assert abs(lam - 10.0) < 0.5, line
+
+
+def test_contact_robustness_study_reduced(tmp_path):
+    """CI's reduced form of the committed contact sweep: the first value of every grid, 2 s
+    runs. That cell (−60° guess, λ_d = 2 N, the circle, in contact) is one the paper's
+    start-up loses and the robust one keeps."""
+    proc = subprocess.run([sys.executable, str(EXAMPLES / "contact_robustness_study.py"),
+                           "--values", "1", "--duration", "2", "--workers", "1",
+                           "--out", str(tmp_path)], capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert set(summary) == {"crs-robust", "crs-paper", "touch-robust", "touch-paper"}
+    assert summary["crs-robust"]["kept_contact"] == 1
+    assert summary["crs-paper"]["kept_contact"] == 0 and summary["crs-paper"]["stopped"] == 1
+    assert (tmp_path / "contact_robustness.png").stat().st_size > 10_000
