@@ -631,7 +631,7 @@ def test_the_compiled_loop_equals_the_plain_loop(overrides):
     model, data = rigid.make(built)
     direct = loop.allocate_log(K, n)
     args = loop.loop_arguments(built, model, data, direct)
-    B = args[12]
+    B = args[9]
     assert isinstance(B, ctl.ControllerBuffers)
     out = loop.run_samples(*args)
     assert out == (Status.OK, K)

@@ -143,8 +143,8 @@ def health(L, tau, qd, ik_residual, saturated_for, n):
 
 
 @inplace
-def run_samples(L, plant, plant_data, truth, u, sensor, held, noise, faults, fault_state, ctrl,
-                ctrl_work, B, y, log):
+def run_samples(L, plant, plant_data, truth, sensor, held, noise, ctrl, ctrl_work, B, y, log,
+                u, faults, fault_state):
     """The closed loop for ``len(log.t)`` samples; returns ``(status, samples_done)``.
 
     Per sample: the plant's truth at ``t_k``, the reading ``y_k`` (sensor, then the reading
@@ -152,6 +152,11 @@ def run_samples(L, plant, plant_data, truth, u, sensor, held, noise, faults, fau
     command, ``u.f_ext`` from the external-pull faults), the health check, the plant's
     advance to ``t_{k+1}`` with ``u`` held, the log row. The first status other than OK
     ends the run (its sample is logged).
+
+    The plant input and the faults come last in the arguments: every argument is passed on
+    the stack, and inserted before the others they shift the offsets of all of them, which
+    was measured to cost up to 1 µs/step (stack-layout effects on the argument copies of
+    the plant's and the controller's calls), with the same machine code otherwise.
     """
     n = y.shape[0]
     saturated_for = 0.0
@@ -198,13 +203,13 @@ def simulate(built, plant: str, runner=None) -> tuple[Status, Log]:
 
 def loop_arguments(built, model, data, log: Log) -> tuple:
     """The arguments of :func:`run_samples` for a built scenario on a plant's ``(model,
-    data)``, every buffer fresh: the loop parameters, the plant, a truth, a zero plant
-    input (brakes released, no external force), the sensor and its held reading, the
-    noise, the faults and their state, the controller, and the reading and log buffers."""
+    data)``, every buffer fresh: the loop parameters, the plant, a truth, the sensor and
+    its held reading, the noise, the controller, the reading and log buffers, then a zero
+    plant input (brakes released, no external force), the faults and their state."""
     n = built.robot.n
     state = built.controller_state
-    return (loop_params(built), model, data, allocate_truth(n), allocate_input(n),
-            built.sensor, built.sensor_state.held.copy(), built.noise, built.faults,
-            fault_state(built.faults, built.sensor_state.held), built.controller,
+    return (loop_params(built), model, data, allocate_truth(n), built.sensor,
+            built.sensor_state.held.copy(), built.noise, built.controller,
             controller_work(n, state.xhat.shape[0] - 2), controller_buffers(state),
-            np.empty(n), log)
+            np.empty(n), log, allocate_input(n), built.faults,
+            fault_state(built.faults, built.sensor_state.held))

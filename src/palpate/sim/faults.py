@@ -34,7 +34,9 @@ World fault:
   ``J_v(q)ᵀ f_ext`` to the joint torques (:mod:`palpate.sim.inputs`).
 
 With no faults both kernels return after one comparison and leave ``y`` and ``u.f_ext``
-as they were, so every number of a run without faults is unchanged.
+as they were, so every number of a run without faults is unchanged. Both are fused
+(:data:`palpate._jit.fused`) into the loop: called, each passed its ~15 arrays on the stack
+at every sample, and the closed loop measured 0.2 µs/step slower.
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ from typing import Annotated, Literal, NamedTuple
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from palpate._jit import inplace
+from palpate._jit import fused
 from palpate.errors import InputError
 
 DROPOUT = 0
@@ -265,7 +267,7 @@ def fault_state(F: FaultParams, y0: np.ndarray) -> FaultState:
     return FaultState(np.array(y0, dtype=float), np.zeros((F.kind.shape[0], len(y0))))
 
 
-@inplace
+@fused
 def reading_faults_into(F, FS, k, truth, y, n):
     """The reading faults active at sample ``k`` applied to ``y`` in place.
 
@@ -301,7 +303,7 @@ def reading_faults_into(F, FS, k, truth, y, n):
         FS.last[j] = y[j]
 
 
-@inplace
+@fused
 def pull_into(F, k, f_ext):
     """The external force on the tool at sample ``k`` into ``f_ext`` (3,): the sum of the
     active ``external_pull`` faults, 0 between them; untouched without faults."""

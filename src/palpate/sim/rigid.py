@@ -283,11 +283,13 @@ def advance(P, D, u, truth):
     nothing is added, so the arithmetic is that of the torque alone).
 
     Brakes (``u.brake[0] == 1``): every joint is locked, ``q`` held and ``q̇`` set to 0,
-    nothing integrated, no separation declared; ``D`` is evaluated at ``(q, 0)`` so that a
-    release resumes from rest, and ``D.lam`` keeps the multiplier it held when the sample
-    began (the brakes take the load, the contact keeps its preload: the force of a locked
-    arm on a rigid surface is not determined by the rigid model, and this is the value
-    the log shows). A released brake resumes normally.
+    nothing integrated (one substep of zero length), no separation declared; ``D`` is
+    evaluated at ``(q, 0)`` so that a release resumes from rest (in contact, after the
+    usual projection onto φ = 0, which moves ``q`` by round-off at most), and ``D.lam``
+    keeps the multiplier it held when the sample began (the brakes take the load, the
+    contact keeps its preload: the force of a locked arm on a rigid surface is not
+    determined by the rigid model, and this is the value the log shows). A released
+    brake resumes normally.
 
     A negative multiplier at the start of a substep is a separation: with ``STOP`` the
     state and its evaluation are left as they were (``D.tau`` holds the new force, ``D.lam``
@@ -303,7 +305,6 @@ def advance(P, D, u, truth):
     """
     R, S = P.robot, P.surface
     q, qd, qs, vs, acc, sum_v, sum_a = D.q, D.qd, D.qs, D.vs, D.acc, D.sum_v, D.sum_a
-    dt = P.dt
     n = len(R.joint_ids)
     saturate_into(u.tau, P.torque_limit, D.tau, n)
     f = u.f_ext
@@ -312,53 +313,57 @@ def advance(P, D, u, truth):
         for i in range(n):
             D.tau[i] = D.tau[i] + (Jv[0, i] * f[0] + Jv[1, i] * f[1] + Jv[2, i] * f[2])
     truth.impulse[0] = 0.0
+    # locked: one substep of zero length from (q, 0), through the same code as a substep
+    # (the end point's evaluation is what a release resumes from; one call site each of
+    # the fused evaluations, which is what the compile time pays for)
     locked = u.brake[0] == 1
     held_lam = D.lam[0]
+    dt = P.dt
+    substeps = P.substeps
+    if locked:
+        dt = 0.0
+        substeps = 1
+        for i in range(n):
+            qd[i] = 0.0
     contact = D.contact[0]
     impulse = 0.0
-    # a locked sample runs once through the substep's end point (settle_into, one call
-    # site for both) with q̇ = 0 and no projection: q and its evaluation stay as they are
-    for _ in range(1 if locked else P.substeps):
-        if locked:
+    for _ in range(substeps):
+        lam = _accelerations(P, D, contact, D.a1)
+        if contact == IN_CONTACT and lam < 0.0 and not locked:
+            if P.on_separation == STOP:
+                return Status.LOST_CONTACT
+            contact = FREE_MOTION
+            _accelerations(P, D, contact, D.a1)
+        # classical RK4: stages 2-4 at (q + c dt v, q̇ + c dt a) of the stage before, the
+        # sums accumulated in the order of q̇ + 2 v2 + 2 v3 + v4; the end point evaluated
+        # (and projected) by settle_into, which the start of a run shares
+        for stage in range(3):
+            step = dt if stage == 2 else 0.5 * dt
             for i in range(n):
-                qd[i] = 0.0
-        else:
-            lam = _accelerations(P, D, contact, D.a1)
-            if contact == IN_CONTACT and lam < 0.0:
-                if P.on_separation == STOP:
-                    return Status.LOST_CONTACT
-                contact = FREE_MOTION
-                _accelerations(P, D, contact, D.a1)
-            # classical RK4: stages 2-4 at (q + c dt v, q̇ + c dt a) of the stage before,
-            # the sums accumulated in the order of q̇ + 2 v2 + 2 v3 + v4; the end point
-            # evaluated (and projected) by settle_into, which the start of a run shares
-            for stage in range(3):
-                step = dt if stage == 2 else 0.5 * dt
-                for i in range(n):
-                    if stage == 0:
-                        qs[i] = q[i] + step * qd[i]
-                        vs[i] = qd[i] + step * D.a1[i]
-                    else:
-                        qs[i] = q[i] + step * vs[i]
-                        vs[i] = qd[i] + step * acc[i]
-                _position_terms(R, S, D, qs)
-                _velocity_terms(R, D, vs, contact)
-                _accelerations(P, D, contact, acc)
-                for i in range(n):
-                    if stage == 0:
-                        sum_v[i] = qd[i] + 2.0 * vs[i]
-                        sum_a[i] = D.a1[i] + 2.0 * acc[i]
-                    elif stage == 1:
-                        sum_v[i] = sum_v[i] + 2.0 * vs[i]
-                        sum_a[i] = sum_a[i] + 2.0 * acc[i]
-            sixth = dt / 6.0
+                if stage == 0:
+                    qs[i] = q[i] + step * qd[i]
+                    vs[i] = qd[i] + step * D.a1[i]
+                else:
+                    qs[i] = q[i] + step * vs[i]
+                    vs[i] = qd[i] + step * acc[i]
+            _position_terms(R, S, D, qs)
+            _velocity_terms(R, D, vs, contact)
+            _accelerations(P, D, contact, acc)
             for i in range(n):
-                q[i] = q[i] + sixth * (sum_v[i] + vs[i])
-                qd[i] = qd[i] + sixth * (sum_a[i] + acc[i])
-            if contact == FREE_MOTION:
-                copy_vector(qd, vs, n)  # q̇⁻, for the impulse of a re-contact
+                if stage == 0:
+                    sum_v[i] = qd[i] + 2.0 * vs[i]
+                    sum_a[i] = D.a1[i] + 2.0 * acc[i]
+                elif stage == 1:
+                    sum_v[i] = sum_v[i] + 2.0 * vs[i]
+                    sum_a[i] = sum_a[i] + 2.0 * acc[i]
+        sixth = dt / 6.0
+        for i in range(n):
+            q[i] = q[i] + sixth * (sum_v[i] + vs[i])
+            qd[i] = qd[i] + sixth * (sum_a[i] + acc[i])
         before = contact
-        contact = settle_into(P, D, contact, not locked)
+        if before == FREE_MOTION:
+            copy_vector(qd, vs, n)  # q̇⁻, for the impulse of a re-contact
+        contact = settle_into(P, D, contact, True)
         if before == FREE_MOTION and contact == IN_CONTACT:
             # the impact map's Λ = J_φ q̇⁻ / (J_φ H⁻¹ J_φᵀ), at the projected state that
             # settle_into left evaluated in D (the numbers the map itself used)
