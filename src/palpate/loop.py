@@ -159,15 +159,18 @@ def run_samples(L, plant, plant_data, truth, sensor, held, noise, ctrl, ctrl_wor
     the plant's and the controller's calls), with the same machine code otherwise.
     """
     n = y.shape[0]
+    faulty = faults.kind.shape[0] > 0  # (interpreted, for MuJoCo: no kernel calls without)
     saturated_for = 0.0
     for k in range(log.t.shape[0]):
         t = k * L.T
         sim.truth_into(plant, plant_data, truth)
         sense_into(sensor, held, truth.q, noise[k], y, n)
-        reading_faults_into(faults, fault_state, k, truth, y, n)
+        if faulty:
+            reading_faults_into(faults, fault_state, k, truth, y, n)
         controller_step_into(ctrl, ctrl_work, B, t, y)
         copy_vector(B.tau, u.tau, n)  # the command reaches the motors
-        pull_into(faults, k, u.f_ext)
+        if faulty:
+            pull_into(faults, k, u.f_ext)
         status, saturated_for = health(L, u.tau, truth.qd, B.ik_residual[0], saturated_for, n)
         if status == Status.OK:
             status = sim.advance(plant, plant_data, u, truth)

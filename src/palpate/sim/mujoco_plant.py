@@ -420,6 +420,7 @@ class Data:
     without_contact_s: float = 0.0  # time since the last tool–surface contact
     touched: bool = False  # the tool has touched the surface at least once
     jacp: np.ndarray | None = None  # (3, nv) scratch: the tip site's linear Jacobian
+    applied: bool = False  # qfrc_applied holds an external force
 
 
 def make(built: Built) -> tuple[MujocoPlant, Data]:
@@ -471,6 +472,7 @@ def advance(plant: MujocoPlant, data: Data, u, truth) -> Status:
     if u.brake[0] == 1:
         d.qvel[:] = 0.0
         d.qfrc_applied[:] = 0.0  # the locked joints take every load
+        data.applied = False
         mujoco.mj_forward(model, d)
         lam, count = plant.normal_force()
         truth.lam[0] = lam
@@ -487,19 +489,24 @@ def advance(plant: MujocoPlant, data: Data, u, truth) -> Status:
         mujoco.mj_comPos(model, d)
         mujoco.mj_jacSite(model, d, data.jacp, None, plant.tip_site)
         d.qfrc_applied[:] = data.jacp.T @ f
-    elif d.qfrc_applied.any():
+        data.applied = True
+    elif data.applied:
         d.qfrc_applied[:] = 0.0
+        data.applied = False
     impulse = 0.0
     for j in range(plant.substeps):
         mujoco.mj_step(model, d)
         lam, count = plant.normal_force()  # of the forward pass at the step's start
         impulse += lam * dt
-        data.touched = data.touched or count > 0
-        data.without_contact_s = 0.0 if count else data.without_contact_s + dt
+        if count:
+            data.without_contact_s = 0.0
+            data.touched = True
+        else:
+            data.without_contact_s += dt
         if j == 0:
             truth.lam[0] = lam
-        if (plant.on_separation == STOP and data.touched
-                and data.without_contact_s > LOST_CONTACT_S):
+        if (data.without_contact_s > LOST_CONTACT_S and data.touched
+                and plant.on_separation == STOP):
             truth.impulse[0] = impulse
             return Status.LOST_CONTACT
     truth.impulse[0] = impulse
