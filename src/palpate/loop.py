@@ -154,8 +154,8 @@ def health(L, tau, qd, ik_residual, saturated_for, n):
 
 
 @inplace
-def run_samples(L, plant, plant_data, truth, u, sensor, held, noise, faults, fault_state, ctrl,
-                ctrl_work, B, sup, SB, y, log):
+def run_samples(L, plant, plant_data, truth, sensor, held, noise, ctrl, ctrl_work, B, y, log,
+                u, faults, fault_state, sup, SB):
     """The closed loop for ``len(log.t)`` samples; returns ``(status, samples_done)``.
 
     Per sample: the plant's truth at ``t_k``, the reading ``y_k`` (sensor, then the reading
@@ -164,16 +164,25 @@ def run_samples(L, plant, plant_data, truth, u, sensor, held, noise, faults, fau
     ``t_{k+1}`` with ``u_k`` held, the log row. The first status other than OK ends the run
     (its sample is logged), and so does the sample where the supervisor's safe stop engaged
     the brakes. Once a safe stop began, the run ends with its reason (:func:`stop_status`).
+
+    The plant input, the faults and the supervisor come last in the arguments: every
+    argument is passed on the stack, and inserted before the others they shift the offsets
+    of all of them, which was measured to cost up to 1 µs/step (stack-layout effects on the
+    argument copies of the plant's and the controller's calls), with the same machine code
+    otherwise.
     """
     n = y.shape[0]
+    faulty = faults.kind.shape[0] > 0  # (interpreted, for MuJoCo: no kernel calls without)
     saturated_for = 0.0
     for k in range(log.t.shape[0]):
         t = k * L.T
         sim.truth_into(plant, plant_data, truth)
         sense_into(sensor, held, truth.q, noise[k], y, n)
-        reading_faults_into(faults, fault_state, k, truth, y, n)
+        if faulty:
+            reading_faults_into(faults, fault_state, k, truth, y, n)
         braked = supervised_step_into(ctrl, ctrl_work, B, sup, SB, t, y, u)
-        pull_into(faults, k, u.f_ext)
+        if faulty:
+            pull_into(faults, k, u.f_ext)
         status, saturated_for = health(L, u.tau, truth.qd, B.ik_residual[0], saturated_for, n)
         if status == Status.OK:
             status = sim.advance(plant, plant_data, u, truth)
@@ -209,14 +218,15 @@ def simulate(built, plant: str, runner=None) -> tuple[Status, Log]:
 
 def loop_arguments(built, model, data, log: Log) -> tuple:
     """The arguments of :func:`run_samples` for a built scenario on a plant's ``(model,
-    data)``, every buffer fresh: the loop parameters, the plant, a truth, a zero plant
-    input (brakes released, no external force), the sensor and its held reading, the
-    noise, the faults and their state, the controller, the supervisor, and the reading and
-    log buffers."""
+    data)``, every buffer fresh: the loop parameters, the plant, a truth, the sensor and
+    its held reading, the noise, the controller, the reading and log buffers, then a zero
+    plant input (brakes released, no external force), the faults and their state, and the
+    supervisor with its buffers."""
     n = built.robot.n
     state = built.controller_state
-    return (loop_params(built), model, data, allocate_truth(n), allocate_input(n),
-            built.sensor, built.sensor_state.held.copy(), built.noise, built.faults,
-            fault_state(built.faults, built.sensor_state.held), built.controller,
+    return (loop_params(built), model, data, allocate_truth(n), built.sensor,
+            built.sensor_state.held.copy(), built.noise, built.controller,
             controller_work(n, state.xhat.shape[0] - 2), controller_buffers(state),
-            built.supervisor, supervisor_buffers(built.supervisor, state), np.empty(n), log)
+            np.empty(n), log, allocate_input(n), built.faults,
+            fault_state(built.faults, built.sensor_state.held), built.supervisor,
+            supervisor_buffers(built.supervisor, state))
