@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from palpate._jit import fused
+from palpate._jit import fused, inplace
 from palpate.small import dot
 
 
@@ -54,7 +54,7 @@ def hybrid_torque(J, J_hat, e1, qd_hat, qd_d, int_e1, lam_d, dF, Kp, Kv, Ki, kFi
     return tau
 
 
-@fused
+@inplace
 def bumpless_force_integral_into(J_phi, tau_before, kFi, tau, n):
     """The ``ΔF̄`` of (34) at a switch from the free-motion law to (29) that keeps the
     command's component along ``Ĵ_φᵀ`` (the push on the surface) as it was; ``tau``, the
@@ -77,7 +77,7 @@ def bumpless_force_integral_into(J_phi, tau_before, kFi, tau, n):
     return jump / kFi
 
 
-@fused
+@inplace
 def bumpless_position_integral_into(J, J_hat, Ki, int_e1, lam_d, kFi, dF, n):
     """Move the force loop's push into ``∫e1`` at a switch from (29) to the free-motion
     law, so that the torque stays continuous (the inverse of

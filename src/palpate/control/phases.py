@@ -49,7 +49,7 @@ from typing import Annotated, Literal, NamedTuple
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from palpate._jit import fused
+from palpate._jit import fused, inplace
 from palpate.control.planner import quintic
 
 CONTACT = 0
@@ -161,7 +161,7 @@ def start_line(S, x, direction, sign, phase, f_hat, n):
     S.persist[0] = 0.0
 
 
-@fused
+@inplace
 def line_reference_into(S, speed, length, x_d, xd_d, n):
     """The line phases' reference: ``x_d = line0 + dir · min(v t, length)``, ``ẋ_d``."""
     s = speed * S.since[0]
@@ -210,7 +210,7 @@ ENTERED_FREE = 2
 LEFT_CONTACT = 3
 
 
-@fused
+@inplace
 def next_phase(P, S, T, J_hat, x_ref, f_hat, lam_signed, lam_planned, n):
     """Advance the phase machine by one sample; returns :data:`ENTERED_CONTACT` or
     :data:`ENTERED_FREE` when that phase was just entered (the caller then restarts the
