@@ -500,16 +500,22 @@ def _pull_run(monkeypatch: pytest.MonkeyPatch, on_separation: str):
         "task.duration=0.5", "settle_time_s=0.0", f'plant.on_separation="{on_separation}"',
         'faults=[{type="external_pull", t_s=0.2, duration_s=0.03, force=[0.0, 0.0, 1.6]}]'])
     built = build(sc)
+    _press(monkeypatch, built, 1.0)
+    return run.simulate(built)
+
+
+def _press(monkeypatch: pytest.MonkeyPatch, built, push_N: float) -> None:
+    """Replace the controller's command in the loop by a fixed law: gravity plus
+    ``J_vᵀ (0, 0, −push_N)`` at the reading (the supervised step still runs)."""
     robot = built.robot
     real_step = loop.supervised_step_into
 
     def pressing(P, W, B, S, SB, t, y, u):
         code = real_step(P, W, B, S, SB, t, y, u)
-        u.tau[:] = robot.gravity(y) + robot.jacobian(y).T @ np.array([0.0, 0.0, -1.0])
+        u.tau[:] = robot.gravity(y) + robot.jacobian(y).T @ np.array([0.0, 0.0, -push_N])
         return code
 
     monkeypatch.setattr(loop, "supervised_step_into", pressing)
-    return run.simulate(built)
 
 
 def test_external_pull_separates_the_tool_and_free_lets_it_come_back(
@@ -551,15 +557,7 @@ def test_a_start_off_the_surface_falls_onto_it_without_a_lost_contact(
                                             'controller.startup="robust"',
                                             'plant.on_separation="stop"'])
     built = build(sc)
-    robot = built.robot
-    real_step = loop.supervised_step_into
-
-    def pressing(P, W, B, S, SB, t, y, u):
-        code = real_step(P, W, B, S, SB, t, y, u)
-        u.tau[:] = robot.gravity(y) + robot.jacobian(y).T @ np.array([0.0, 0.0, -0.3])
-        return code
-
-    monkeypatch.setattr(loop, "supervised_step_into", pressing)
+    _press(monkeypatch, built, 0.3)
     result = run.simulate(built)
     log = result.log
     assert result.ok and built.scenario.plant.on_separation == "stop"
