@@ -103,6 +103,7 @@ class ControllerWork(NamedTuple):
     err: np.ndarray  # (n,) IK task error
     dq: np.ndarray  # (n,) IK Newton step
     x_ref: np.ndarray  # (n,) the last reference, where a phase switch restarts the path
+    tau_before: np.ndarray  # (n,) the last command, at a switch into contact
 
 
 class ControllerBuffers(NamedTuple):
@@ -131,7 +132,7 @@ def controller_work(n: int, p: int) -> ControllerWork:
     vec = lambda: np.zeros(n)  # noqa: E731
     return ControllerWork(chain.chain_work(n), np.zeros((n, n)), vec(), np.zeros((n, n)),
                           np.zeros((p + 2, n)), np.zeros((n, n)), vec(), vec(), vec(), vec(),
-                          vec(), vec(), vec(), vec(), vec())
+                          vec(), vec(), vec(), vec(), vec(), vec())
 
 
 def controller_buffers(state: ControllerState) -> ControllerBuffers:
@@ -255,12 +256,12 @@ def controller_step_into(P, W, B, t, y):
     int_e1 = B.int_e1
     if event == phases.ENTERED_CONTACT:
         for i in range(n):
-            W.x_ref[i] = B.tau[i]  # the last command, free-motion law
+            W.tau_before[i] = B.tau[i]  # the last command, of the free-motion law
     law.hybrid_torque_into(W.J, B.J_hat, e1, B.xhat[1], B.qd_d, int_e1, lam_d, dF, P.Kp,
                            P.Kv, P.Ki, kFi, free_motion, W.J_phi, B.tau, n)
     if event == phases.ENTERED_CONTACT:
         # bumpless: (34) starts at the ΔF̄ that keeps the push along Ĵ_φᵀ as it was
-        dF = law.bumpless_force_integral_into(W.J_phi, W.x_ref, kFi, B.tau, n)
+        dF = law.bumpless_force_integral_into(W.J_phi, W.tau_before, kFi, B.tau, n)
         B.dF[0] = dF
     # the integrators advance after the law, which reads their previous values
     for i in range(n):
