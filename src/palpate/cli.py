@@ -101,8 +101,11 @@ def cmd_robot(args) -> int:
     robot = load(args.name)
     if args.action == "info":
         np.set_printoptions(precision=6, suppress=True)
-        print(f"{robot.name}: n = {robot.n}, task = {', '.join(robot.task_names)}")
+        task = ", ".join(robot.task_names) or "none (dynamics, tool frame, 6xn Jacobian)"
+        print(f"{robot.name}: n = {robot.n}, task = {task}")
         print(f"joints: {', '.join(robot.joint_names)}")
+        print(f"home [rad]: {robot.home}; tool point at home [m]: "
+              f"{robot.tip_position(robot.home)}")
         print(f"masses [kg]: {robot.params.mass}")
         print(f"armature [kg m^2]: {robot.armature}")
         print(f"damping [N m s/rad]: {robot.damping}")

@@ -224,4 +224,19 @@ def geomagic_touch() -> RobotModel:
     )
 
 
-BUILTIN = {"crs-a465-planar": crs_a465_planar, "geomagic-touch": geomagic_touch}
+def ur5() -> RobotModel:
+    """Universal Robots UR5 (6-DoF) from ``example-robot-data`` (:mod:`palpate.robots.arms`)."""
+    from palpate.robots.arms import ur5 as _ur5
+
+    return _ur5()
+
+
+def panda() -> RobotModel:
+    """Franka Panda (7-DoF) from ``example-robot-data`` (:mod:`palpate.robots.arms`)."""
+    from palpate.robots.arms import panda as _panda
+
+    return _panda()
+
+
+BUILTIN = {"crs-a465-planar": crs_a465_planar, "geomagic-touch": geomagic_touch,
+           "ur5": ur5, "panda": panda}

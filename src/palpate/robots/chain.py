@@ -703,3 +703,73 @@ def inverse_kinematics_newton(P, x, q0, tol, max_iter):
     res, it = inverse_kinematics_into(P, chain_work(n), x, q, tol, max_iter, np.empty((n, n)),
                                       np.empty(n), np.empty(n))
     return q, res, it
+
+
+# --- the tool frame of a spatial arm (any n; plain Python over the kernels above) ---------
+def tip_rotation(P, q):
+    """World rotation (3, 3) of the tool frame ``R_{n−1} tip_rot``."""
+    return link_frames(P, q)[4]
+
+
+def geometric_jacobian(P, q):
+    """The 6×n geometric Jacobian of the tool point in world-aligned axes.
+
+    Rows 0-2 are the linear velocity ``ṗ`` of the tool point, rows 3-5 the angular
+    velocity ``ω`` of the last link, both in the base frame (Pinocchio's
+    ``LOCAL_WORLD_ALIGNED`` at the tool frame): column ``j`` is ``(z_j × (p − o_j), z_j)``.
+
+    Parameters
+    ----------
+    P : ChainParams
+        The chain.
+    q : ndarray (n,)
+        Joint positions [rad].
+
+    Returns
+    -------
+    ndarray (6, n)
+    """
+    n = q.shape[0]
+    W = chain_work(n)
+    frames_into(P, q, W)
+    tip_jacobian_into(P, W)
+    J = np.empty((6, n))
+    J[:3] = W.Jv
+    J[3:] = W.axes.T
+    return J
+
+
+def geometric_jacobian_dot_qd(P, q, qd):
+    """``J̇(q, q̇) q̇`` of the 6×n :func:`geometric_jacobian`: the classical acceleration
+    of the tool frame at ``q̈ = 0``.
+
+    Rows 0-2 are the classical (not spatial) linear acceleration ``p̈`` of the tool point,
+    rows 3-5 the angular acceleration ``ω̇ = Σ_j (ω_{j−1} × z_j) q̇_j``, in the base frame
+    (Pinocchio's ``getFrameClassicalAcceleration`` in ``LOCAL_WORLD_ALIGNED`` with
+    ``a = 0``).
+
+    Parameters
+    ----------
+    P : ChainParams
+        The chain.
+    q, qd : ndarray (n,)
+        Joint positions [rad] and velocities [rad/s].
+
+    Returns
+    -------
+    ndarray (6,)
+    """
+    n = q.shape[0]
+    W = chain_work(n)
+    frames_into(P, q, W)
+    tip_jacobian_into(P, W)
+    v0, v1, v2 = tip_velocity(P, W, qd)
+    out = np.empty(6)
+    out[0], out[1], out[2] = tip_acceleration_bias(P, W, v0, v1, v2, qd)
+    w = np.zeros(3)
+    wd = np.zeros(3)
+    for j in range(n):
+        wd += _cross(w, W.axes[j]) * qd[j]
+        w += W.axes[j] * qd[j]
+    out[3:] = wd
+    return out

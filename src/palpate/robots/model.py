@@ -28,7 +28,13 @@ def _vector(name: str, value, n: int) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class RobotModel:
-    """A non-redundant serial manipulator with task coordinates of its own dimension.
+    """A serial revolute manipulator, with task coordinates of its own dimension or none.
+
+    A model without task coordinates (``task_names == ()``, e.g. the 6- and 7-DoF arms
+    ``ur5`` and ``panda``) has the dynamics, the tool-frame kinematics, the 6×n geometric
+    Jacobian and its ``J̇q̇``; the task methods (:meth:`forward_kinematics`,
+    :meth:`jacobian`, :meth:`jacobian_dot_qd`, :meth:`manipulability`,
+    :meth:`inverse_kinematics`) raise :class:`~palpate.errors.InputError` on it.
 
     Attributes
     ----------
@@ -37,7 +43,8 @@ class RobotModel:
     params : ChainParams
         Arrays consumed by the compiled kernels of :mod:`palpate.robots.chain`.
     joint_names, task_names : tuple of str
-        Joint names and task coordinate names (``x``, ``y``, ``z``, ``rx``, ``ry``, ``rz``).
+        Joint names and task coordinate names (``x``, ``y``, ``z``, ``rx``, ``ry``, ``rz``);
+        ``task_names`` is empty for a model without task coordinates.
     position_limits : ndarray (n, 2)
         Joint position limits [rad] (reported, not enforced by the plant).
     velocity_limits, torque_limits : ndarray (n,)
@@ -101,24 +108,78 @@ class RobotModel:
         """``N(q, q̇) = C q̇ + D q̇ + g`` of eq. (9)."""
         return chain.nonlinear_effects(self.params, self._q(q), _vector("qd", qd, self.n))
 
+    @property
+    def has_task(self) -> bool:
+        """Whether the model has task coordinates (one per joint)."""
+        return len(self.task_names) > 0
+
+    def _need_task(self, what: str) -> None:
+        if not self.has_task:
+            raise InputError(
+                f"{self.name}: {what} needs task coordinates, and this model has none "
+                f"(use tip_position, tip_rotation, geometric_jacobian and "
+                f"geometric_jacobian_dot_qd)"
+            )
+
     def forward_kinematics(self, q) -> np.ndarray:
         """Task coordinates ``x(q)``."""
+        self._need_task("forward_kinematics")
         return chain.forward_kinematics(self.params, self._q(q))
 
     def tip_position(self, q) -> np.ndarray:
         """World position of the tool point ``tip`` (3,)."""
         return chain.tip_position(self.params, self._q(q))
 
+    def tip_rotation(self, q) -> np.ndarray:
+        """World rotation (3, 3) of the tool frame."""
+        return chain.tip_rotation(self.params, self._q(q))
+
+    def geometric_jacobian(self, q) -> np.ndarray:
+        """The 6×n geometric Jacobian of the tool frame, ``(ṗ, ω) = J q̇``.
+
+        Linear rows first, both parts in the base frame: Pinocchio's
+        ``LOCAL_WORLD_ALIGNED`` frame Jacobian at the tool frame.
+
+        Parameters
+        ----------
+        q : array_like (n,)
+            Joint positions [rad].
+
+        Returns
+        -------
+        ndarray (6, n)
+        """
+        return chain.geometric_jacobian(self.params, self._q(q))
+
+    def geometric_jacobian_dot_qd(self, q, qd) -> np.ndarray:
+        """``J̇ q̇`` of :meth:`geometric_jacobian`: the tool frame's classical acceleration
+        ``(p̈, ω̇)`` at ``q̈ = 0``, in the base frame.
+
+        Parameters
+        ----------
+        q, qd : array_like (n,)
+            Joint positions [rad] and velocities [rad/s].
+
+        Returns
+        -------
+        ndarray (6,)
+        """
+        return chain.geometric_jacobian_dot_qd(self.params, self._q(q),
+                                               _vector("qd", qd, self.n))
+
     def jacobian(self, q) -> np.ndarray:
         """Analytic Jacobian ``J(q)`` of eq. (4)."""
+        self._need_task("jacobian")
         return chain.jacobian(self.params, self._q(q))
 
     def jacobian_dot_qd(self, q, qd) -> np.ndarray:
         """``J̇(q, q̇) q̇``."""
+        self._need_task("jacobian_dot_qd")
         return chain.jacobian_dot_qd(self.params, self._q(q), _vector("qd", qd, self.n))
 
     def manipulability(self, q) -> float:
         """``|det J(q)|`` (footnote 1 of the paper: a singularity check)."""
+        self._need_task("manipulability")
         return float(chain.manipulability(self.params, self._q(q)))
 
     def kinetic_energy(self, q, qd) -> float:
@@ -141,6 +202,7 @@ class RobotModel:
         InputError
             When ``x`` is out of reach or the solution is singular.
         """
+        self._need_task("inverse_kinematics")
         x = _vector("x", x, self.n)
         hint = self.home if q_hint is None else self._q(q_hint)
         if self.closed_form_ik is not None:

@@ -15,7 +15,10 @@ and copies its placements, inertias, limits, damping, armature and gravity into 
   ``tip_xyz``/``tip_rot`` (the frame must hang on the last joint).
 
 Angle task rows (``rx``, ``ry``, ``rz``) are the planar angle of the tool frame about a
-base axis; they need every joint axis parallel to that axis.
+base axis; they need every joint axis parallel to that axis. ``task=None`` builds a model
+without task coordinates: its dynamics, tool-frame kinematics, 6×n geometric Jacobian and
+classical tool acceleration work for any ``n`` (the 6- and 7-DoF built-in arms).
+:func:`from_pinocchio` converts an already built (e.g. reduced) Pinocchio model.
 """
 
 from __future__ import annotations
@@ -29,7 +32,12 @@ import numpy as np
 import pinocchio as pin
 
 from palpate.errors import InputError
-from palpate.robots.chain import ChainParams, joint_ids_of, manipulability
+from palpate.robots.chain import (
+    ChainParams,
+    geometric_jacobian,
+    joint_ids_of,
+    manipulability,
+)
 from palpate.robots.model import TASK_CODES, RobotModel
 
 REVOLUTE_TYPES = ("JointModelRX", "JointModelRY", "JointModelRZ",
@@ -81,8 +89,11 @@ def _check_serial_revolute(pmodel: pin.Model) -> None:
             )
 
 
-def _task_codes(task: Sequence[str], n: int) -> np.ndarray:
-    """Task row codes of :data:`palpate.robots.model.TASK_CODES`, checked."""
+def _task_codes(task: Sequence[str] | None, n: int) -> np.ndarray:
+    """Task row codes of :data:`palpate.robots.model.TASK_CODES`, checked (empty for
+    ``task=None``)."""
+    if task is None:
+        return np.zeros(0, dtype=np.int64)
     if isinstance(task, str):
         raise InputError(f"task must be a sequence of {n} names, got the string {task!r}")
     names = list(task)
@@ -179,7 +190,7 @@ def _angle_rows(task_rows: np.ndarray, axes: np.ndarray, tool_rot: np.ndarray,
 
 
 def _chain_params(pmodel: pin.Model, tip_id: int, task_rows: np.ndarray,
-                  task: Sequence[str]) -> ChainParams:
+                  task: Sequence[str] | None) -> ChainParams:
     """The kernels' parameters from a checked Pinocchio model."""
     joints = range(1, pmodel.njoints)
     joint_xyz = np.array([pmodel.jointPlacements[i].translation for i in joints])
@@ -190,7 +201,11 @@ def _chain_params(pmodel: pin.Model, tip_id: int, task_rows: np.ndarray,
     tip_xyz = np.array(tip.translation, dtype=float)
     tip_rot = np.array(tip.rotation, dtype=float)
     axes, tool_rot = _base_axes_at_zero(joint_rot, joint_axis, tip_rot)
-    offset, sign = _angle_rows(task_rows, axes, tool_rot, task)
+    if task is None:
+        n = joint_xyz.shape[0]
+        offset, sign = np.zeros(n), np.zeros((n, n))
+    else:
+        offset, sign = _angle_rows(task_rows, axes, tool_rot, task)
     return ChainParams(
         joint_xyz=joint_xyz,
         joint_rot=joint_rot,
@@ -210,6 +225,14 @@ def _chain_params(pmodel: pin.Model, tip_id: int, task_rows: np.ndarray,
     )
 
 
+def _spatial_manipulability(params: ChainParams, q: np.ndarray) -> float:
+    """Yoshikawa's ``√det(J Jᵀ)`` of the 6×n geometric Jacobian (``√det(Jᵀ J)`` for
+    ``n < 6``)."""
+    J = geometric_jacobian(params, q)
+    G = J @ J.T if J.shape[1] >= 6 else J.T @ J
+    return float(np.sqrt(max(np.linalg.det(G), 0.0)))
+
+
 def _home(params: ChainParams, limits: np.ndarray) -> np.ndarray:
     """A regular configuration: the most manipulable of the limit midpoint and samples."""
     lo = np.where(np.isfinite(limits[:, 0]), limits[:, 0], -UNBOUNDED_RANGE)
@@ -217,12 +240,13 @@ def _home(params: ChainParams, limits: np.ndarray) -> np.ndarray:
     rng = np.random.default_rng(HOME_SEED)
     samples = lo + (hi - lo) * rng.random((HOME_CANDIDATES, lo.shape[0]))
     candidates = np.vstack([0.5 * (lo + hi), samples])
-    scores = [manipulability(params, q) for q in candidates]
+    score = manipulability if params.task_rows.shape[0] else _spatial_manipulability
+    scores = [score(params, q) for q in candidates]
     return candidates[int(np.argmax(scores))].copy()
 
 
 def from_urdf(path: str | PathLike[str], *, tip_frame: str,
-              task: Sequence[str]) -> RobotModel:
+              task: Sequence[str] | None) -> RobotModel:
     """A :class:`RobotModel` of a serial revolute robot described by a URDF file.
 
     Parameters
@@ -232,10 +256,11 @@ def from_urdf(path: str | PathLike[str], *, tip_frame: str,
     tip_frame : str
         Name of a frame (link or fixed joint) rigidly attached to the last joint: the
         tool point ``tip``.
-    task : sequence of str
+    task : sequence of str or None
         One task coordinate per joint, from ``x``, ``y``, ``z`` (tool position in the base
         frame) and ``rx``, ``ry``, ``rz`` (planar tool angle about a base axis; every
-        joint axis must be parallel to it).
+        joint axis must be parallel to it); ``None`` for a model without task coordinates
+        (dynamics, tool-frame kinematics and the geometric Jacobian only).
 
     Returns
     -------
@@ -251,6 +276,43 @@ def from_urdf(path: str | PathLike[str], *, tip_frame: str,
         tip frame, or a bad task.
     """
     pmodel = _read_urdf(path)
+    return from_pinocchio(pmodel, tip_frame=tip_frame, task=task,
+                          source=f"URDF {Path(path)} (Pinocchio {pin.__version__})")
+
+
+def from_pinocchio(pmodel: pin.Model, *, tip_frame: str, task: Sequence[str] | None,
+                   source: str, name: str | None = None, home: np.ndarray | None = None,
+                   provenance: dict[str, str] | None = None) -> RobotModel:
+    """A :class:`RobotModel` of a Pinocchio model of a serial revolute chain.
+
+    Parameters
+    ----------
+    pmodel : pinocchio.Model
+        The model, e.g. from ``pinocchio.buildModelFromUrdf`` or a reduced model with some
+        joints locked (``pinocchio.buildReducedModel``).
+    tip_frame : str
+        A frame rigidly attached to the last joint: the tool point ``tip``.
+    task : sequence of str or None
+        As in :func:`from_urdf`.
+    source : str
+        Where the model comes from (``provenance["source"]``).
+    name : str, optional
+        Registry name; the Pinocchio model's name by default.
+    home : ndarray (n,), optional
+        The home configuration; the most manipulable of the limit midpoint and 256 seeded
+        samples by default.
+    provenance : dict, optional
+        Extra provenance entries.
+
+    Returns
+    -------
+    RobotModel
+
+    Raises
+    ------
+    InputError
+        For a non-serial or non-revolute chain, an unknown tip frame, or a bad task.
+    """
     _check_serial_revolute(pmodel)
     n = pmodel.nq
     task_rows = _task_codes(task, n)
@@ -258,19 +320,20 @@ def from_urdf(path: str | PathLike[str], *, tip_frame: str,
     params = _chain_params(pmodel, tip_id, task_rows, task)
     limits = np.column_stack([pmodel.lowerPositionLimit, pmodel.upperPositionLimit])
     return RobotModel(
-        name=pmodel.name,
+        name=pmodel.name if name is None else name,
         params=params,
         joint_names=tuple(list(pmodel.names)[1:]),
-        task_names=tuple(task),
+        task_names=() if task is None else tuple(task),
         position_limits=limits,
         velocity_limits=np.array(pmodel.velocityLimit, dtype=float),
         torque_limits=np.array(pmodel.effortLimit, dtype=float),
-        home=_home(params, limits),
+        home=_home(params, limits) if home is None else np.array(home, dtype=float),
         closed_form_ik=None,
         provenance={
-            "source": f"URDF {Path(path)} (Pinocchio {pin.__version__})",
+            "source": source,
             "armature": "from the Pinocchio model (URDF stores none: zero unless set)",
             "tip": f"frame {tip_frame!r}",
+            **(provenance or {}),
         },
         link_names=_link_names(pmodel),
     )
