@@ -191,3 +191,12 @@ def test_exported_mjcf_agrees_with_mujoco(arm: RobotModel) -> None:
         worst = max(worst, rel(M, arm.mass_matrix(q)),
                     rel(data.qfrc_bias, arm.nonlinear_effects(q, qd) - arm.damping * qd))
     assert worst <= TOL
+
+
+def test_scenario_with_an_arm_is_a_clear_input_error(capsys: pytest.CaptureFixture[str],
+                                                     tmp_path) -> None:
+    """The closed loop needs task coordinates; a scenario naming ``ur5`` says so."""
+    code = cli.main(["run", "paper-simulation", "--set", "robot.name=ur5",
+                     "--out", str(tmp_path)])
+    assert code == 2
+    assert "robot.name: 'ur5' has no task coordinates" in capsys.readouterr().err

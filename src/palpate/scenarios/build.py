@@ -60,10 +60,15 @@ def load_robot(spec) -> RobotModel:
     """The scenario's robot model."""
     try:
         if spec.urdf:
-            return from_urdf(spec.urdf, tip_frame=spec.tip_frame, task=spec.task)
-        return load(spec.name)
+            robot = from_urdf(spec.urdf, tip_frame=spec.tip_frame, task=spec.task)
+        else:
+            robot = load(spec.name)
     except InputError as err:
         raise InputError(f"robot.{'urdf' if spec.urdf else 'name'}: {err}") from None
+    if not robot.has_task:
+        raise InputError(f"robot.name: {robot.name!r} has no task coordinates (n = {robot.n}); "
+                         f"the closed loop needs one per joint")
+    return robot
 
 
 def load_surface(spec: dict) -> surfaces.Surface:
