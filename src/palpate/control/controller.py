@@ -188,16 +188,16 @@ def controller_step_into(P, W, B, t, y):
     # force (23) and normal (24)-(26) estimates; both read the previous Ĵ_φx
     estimators.force_vector_into(W.H, W.J, B.xhat[2], W.M, W.f_hat, n)
     lam_hat = estimators.force_estimate(W.f_hat, B.J_hat, P.signed_force, n)
-    t_task = t
+    t_task = S.task_k[0] * T if Q.enabled else t
+    lam_planned, _ = planner.profile_value(P.planner.profiles, P.planner.n_segments,
+                                           P.planner.force_profile, t_task)
     phase = phases.CONTACT
     event = 0
     if Q.enabled:
-        t_task = S.task_k[0] * T
-        lam_planned, _ = planner.profile_value(P.planner.profiles, P.planner.n_segments,
-                                               P.planner.force_profile, t_task)
-        event = phases.next_phase(Q, S, T, B.J_hat, B.x_d, W.f_hat,
-                                  estimators.force_estimate(W.f_hat, B.J_hat, True, n),
-                                  lam_planned, n)
+        lam_signed = lam_hat if P.signed_force else estimators.force_estimate(
+            W.f_hat, B.J_hat, True, n)
+        event = phases.next_phase(Q, S, T, B.J_hat, B.x_d, W.f_hat, lam_signed, lam_planned,
+                                  n)
         phase = S.phase[0]
         if event == phases.ENTERED_CONTACT:  # (27) restarts here; (34) below
             for i in range(n):
@@ -210,9 +210,9 @@ def controller_step_into(P, W, B, t, y):
         elif event == phases.ENTERED_FREE:  # the tangent plane lifted to the retreat's end
             for i in range(n):
                 B.x_a[i] = S.line0[i] + Q.retreat_distance * S.line_dir[i]
-    estimators.normal_rate_into(W.f_hat, lam_hat, B.J_hat, P.gamma, P.eps,
-                                P.estimator_variant, W.rate, n)
     if phase == phases.CONTACT and (not Q.enabled or lam_hat >= Q.release):
+        estimators.normal_rate_into(W.f_hat, lam_hat, B.J_hat, P.gamma, P.eps,
+                                    P.estimator_variant, W.rate, n)
         estimators.normal_step_into(B.J_hat, W.rate, T, B.J_hat, n)
     else:  # (24) gated: its gain γ/(λ̂ + ε) would turn Ĵ_φx toward noise
         for i in range(n):
@@ -238,10 +238,9 @@ def controller_step_into(P, W, B, t, y):
         for i in range(n):
             xa_rate[i] = 0.0
     ik_res = planner.joint_reference_into(robot, C, B.x_d, B.xd_d, q_d, qd_d, W.M, W.err, W.dq)
-    lam_d_ref, _ = planner.profile_value(P.planner.profiles, P.planner.n_segments,
-                                         P.planner.force_profile, t_task)
+    lam_d_ref = lam_planned
     if Q.enabled:
-        lam_d_ref = phases.ramped_force(S, Q.ramp_time, lam_d_ref) \
+        lam_d_ref = phases.ramped_force(S, Q.ramp_time, lam_planned) \
             if phase == phases.CONTACT else 0.0
     e1 = W.e1
     for i in range(n):
