@@ -72,7 +72,7 @@ def arm(request: pytest.FixtureRequest) -> RobotModel:
 
 def test_arm_structure(arm: RobotModel) -> None:
     assert arm.n == {"ur5": 6, "panda": 7}[arm.name]
-    assert arm.task_names == () and not arm.has_task
+    assert arm.task_names == ("x", "y", "z") and arm.has_task and arm.spatial and arm.m == 3
     assert arm.params.joint_ids == tuple(range(arm.n))
     assert np.all(arm.params.mass > 0.0)
     assert np.all(arm.position_limits[:, 0] <= arm.home)
@@ -144,21 +144,39 @@ def test_tip_frames() -> None:
                                pin.rpy.rpyToMatrix(0.0, 0.0, -np.pi / 4), atol=1e-15)
 
 
-def test_task_methods_need_a_task(arm: RobotModel) -> None:
-    for call in (lambda: arm.jacobian(arm.home), lambda: arm.manipulability(arm.home),
-                 lambda: arm.forward_kinematics(arm.home),
-                 lambda: arm.jacobian_dot_qd(arm.home, arm.home),
-                 lambda: arm.inverse_kinematics(np.zeros(arm.n))):
+def test_task_less_urdf_model_has_no_task_methods() -> None:
+    user = from_urdf(arms.urdf_path(arms.UR5_URDF), tip_frame="tool0", task=None)
+    for call in (lambda: user.jacobian(user.home), lambda: user.manipulability(user.home),
+                 lambda: user.forward_kinematics(user.home),
+                 lambda: user.jacobian_dot_qd(user.home, user.home),
+                 lambda: user.inverse_kinematics(np.zeros(3))):
         with pytest.raises(InputError, match="needs task coordinates"):
             call()
 
 
-def test_from_urdf_without_task_is_the_builtin() -> None:
+def test_spatial_task_kinematics(arm: RobotModel) -> None:
+    """The spatial task is the tool point: ``x(q)``, ``J = J_v`` (3×n), ``J̇q̇`` the tool
+    point's classical acceleration, Yoshikawa's ``√det(J Jᵀ)`` of the 6×n geometric
+    Jacobian; the pose IK reaches a moved target and keeps the hint's rotation."""
+    q, qd = states(arm, seed=11)[0]
+    np.testing.assert_array_equal(arm.forward_kinematics(q), arm.tip_position(q))
+    np.testing.assert_array_equal(arm.jacobian(q), arm.geometric_jacobian(q)[:3])
+    np.testing.assert_allclose(arm.jacobian_dot_qd(q, qd),
+                               arm.geometric_jacobian_dot_qd(q, qd)[:3], rtol=1e-14)
+    J = arm.geometric_jacobian(q)
+    assert arm.manipulability(q) == pytest.approx(np.sqrt(np.linalg.det(J @ J.T)), rel=1e-12)
+    target = arm.forward_kinematics(arm.home) + np.array([0.05, -0.03, 0.02])
+    q_ik = arm.inverse_kinematics(target, arm.home)
+    np.testing.assert_allclose(arm.forward_kinematics(q_ik), target, atol=1e-12)
+    np.testing.assert_allclose(arm.tip_rotation(q_ik), arm.tip_rotation(arm.home), atol=1e-12)
+
+
+def test_from_urdf_with_the_spatial_task_is_the_builtin() -> None:
     ur5 = load("ur5")
-    user = from_urdf(arms.urdf_path(arms.UR5_URDF), tip_frame="tool0", task=None)
+    user = from_urdf(arms.urdf_path(arms.UR5_URDF), tip_frame="tool0", task=("x", "y", "z"))
     for a, b in zip(user.params, ur5.params, strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    assert user.task_names == ()
+    assert user.task_names == ("x", "y", "z")
 
 
 def test_missing_example_robot_data_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -173,7 +191,7 @@ def test_cli_robot_info(name: str, capsys: pytest.CaptureFixture[str]) -> None:
     assert cli.main(["robot", "info", name]) == 0
     out = capsys.readouterr().out
     n = {"ur5": 6, "panda": 7}[name]
-    assert out.startswith(f"{name}: n = {n}, task = none")
+    assert out.startswith(f"{name}: n = {n}, task = x, y, z")
     assert "example-robot-data" in out
 
 
@@ -193,10 +211,11 @@ def test_exported_mjcf_agrees_with_mujoco(arm: RobotModel) -> None:
     assert worst <= TOL
 
 
-def test_scenario_with_an_arm_is_a_clear_input_error(capsys: pytest.CaptureFixture[str],
-                                                     tmp_path) -> None:
-    """The closed loop needs task coordinates; a scenario naming ``ur5`` says so."""
+def test_paper_scenario_on_an_arm_is_a_clear_input_error(capsys: pytest.CaptureFixture[str],
+                                                        tmp_path) -> None:
+    """paper-simulation on a UR5: its start is out of reach, a one-line error naming it."""
     code = cli.main(["run", "paper-simulation", "--set", "robot.name=ur5",
                      "--out", str(tmp_path)])
     assert code == 2
-    assert "robot.name: 'ur5' has no task coordinates" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert err.startswith("palpate: error: task.start") and err.count("\n") == 1

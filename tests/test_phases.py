@@ -98,7 +98,7 @@ def test_the_normal_estimate_is_held_outside_contact():
 def test_detection_needs_the_force_for_the_persistence_time():
     n = 3
     P = phases.PhaseParams(True, np.array([0.0, -1.0, 0.0]), np.array([1.0, 1.0, 0.0]), 0.01,
-                           0.1, 0.5, 0.25, 0.003, 0.5, 0.01, 0.1, False, 0.05, 5.0)
+                           0.1, 0.5, 0.25, 0.003, 0.5, 0.01, 0.1, False, 0.05, 5.0, False)
     S = phases.initial_buffers(phases.APPROACH, np.zeros(n), P.direction)
     J_hat = np.array([0.0, 1.0, 0.0])
     push = np.array([0.0, 2.0, 0.0])  # the surface pushing back against the motion

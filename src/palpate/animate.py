@@ -76,7 +76,7 @@ def _phi_grid(surface, X: np.ndarray) -> np.ndarray:
     return out.reshape(X.shape[:-1])
 
 
-def _surface_patch(surface, centre: np.ndarray, normal: np.ndarray, half: float):
+def surface_patch(surface, centre: np.ndarray, normal: np.ndarray, half: float):
     """Grid points of the surface near ``centre``: a tangent-plane grid projected onto it."""
     n = normal / np.linalg.norm(normal)
     a = np.eye(3)[int(np.argmin(np.abs(n)))]
@@ -148,7 +148,7 @@ def _draw_3d(ax, result, idx):
     normal = _task_to_world(robot, np.nanmean(log.normal, axis=0))
     if not np.linalg.norm(normal) > 0:
         normal = np.array([0.0, 0.0, 1.0])
-    P = _surface_patch(result.built.surface, centre, normal, 0.5 * size)
+    P = surface_patch(result.built.surface, centre, normal, 0.5 * size)
     ax.plot_surface(P[..., 0], P[..., 1], P[..., 2], color="#81c784", alpha=0.35,
                     linewidth=0)
     ax.plot(tips[:, 0], tips[:, 1], tips[:, 2], ":", color="0.4", lw=0.8)

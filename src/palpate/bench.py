@@ -278,7 +278,7 @@ def bench_controller(cfg: BenchConfig, results: dict, notes: dict) -> None:
         ctrl.step(t, y)
         times[k] = clock() - t0
     times *= 1e-3  # µs
-    period_us = built.controller.T * 1e6
+    period_us = built.core.T * 1e6
     results["controller.step_median_us"] = float(np.median(times))
     results["controller.step_p99_us"] = float(np.percentile(times, 99))
     results["controller.p99_fraction_of_period"] = float(np.percentile(times, 99)) / period_us

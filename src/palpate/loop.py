@@ -35,7 +35,8 @@ import numpy as np
 
 from palpate import sim
 from palpate._jit import fused, inplace
-from palpate.control.controller import controller_buffers, controller_work
+from palpate.control.controller import controller_buffers
+from palpate.control.registry import work_for
 from palpate.control.supervisor import stop_status, supervised_step_into, supervisor_buffers
 from palpate.sim.faults import fault_state, pull_into, reading_faults_into
 from palpate.sim.inputs import allocate_input
@@ -65,13 +66,13 @@ class Log(NamedTuple):
     tau: np.ndarray  # (K, n) torque command that reached the plant (u.tau)
     lam: np.ndarray  # (K,) true contact force of the sample (see the plant's advance)
     phi: np.ndarray  # (K,) constraint value
-    normal: np.ndarray  # (K, n) true J_φx in task coordinates
+    normal: np.ndarray  # (K, m) true J_φx in task coordinates (m = n, or 3: a spatial arm)
     lam_hat: np.ndarray  # (K,)
     lam_d: np.ndarray  # (K,)
-    J_hat: np.ndarray  # (K, n)
+    J_hat: np.ndarray  # (K, m)
     qd_hat: np.ndarray  # (K, n)
-    x: np.ndarray  # (K, n) true task coordinates
-    x_d: np.ndarray  # (K, n)
+    x: np.ndarray  # (K, m) true task coordinates
+    x_d: np.ndarray  # (K, m)
     q_d: np.ndarray  # (K, n)
     phase: np.ndarray  # (K,) the controller's contact phase (palpate.control.phases)
     impulse: np.ndarray  # (K,) contact impulse of the sample [N s] (see the plant's advance)
@@ -80,13 +81,16 @@ class Log(NamedTuple):
     held: np.ndarray  # (K,) int64: 1 when the supervisor replaced the reading by the last valid
 
 
-def allocate_log(n_samples: int, n: int) -> Log:
-    """NaN-filled log arrays, −1 in the integer series (unreached samples stand out)."""
+def allocate_log(n_samples: int, n: int, m: int | None = None) -> Log:
+    """NaN-filled log arrays for ``n`` joints and ``m`` task coordinates (``n`` by default),
+    −1 in the integer series (unreached samples stand out)."""
+    m = n if m is None else m
     vec = lambda: np.full(n_samples, np.nan)  # noqa: E731
     mat = lambda: np.full((n_samples, n), np.nan)  # noqa: E731
+    task = lambda: np.full((n_samples, m), np.nan)  # noqa: E731
     code = lambda: np.full(n_samples, -1, dtype=np.int64)  # noqa: E731
-    return Log(vec(), mat(), mat(), mat(), mat(), vec(), vec(), mat(), vec(), vec(), mat(),
-               mat(), mat(), mat(), mat(), vec(), vec(), code(), code(), code())
+    return Log(vec(), mat(), mat(), mat(), mat(), vec(), vec(), task(), vec(), vec(), task(),
+               mat(), task(), task(), mat(), vec(), vec(), code(), code(), code())
 
 
 def truncate(log: Log, k: int) -> Log:
@@ -113,12 +117,13 @@ def record(log, k, t, truth, y, B, SB, u, n):
         log.qd[k, i] = truth.qd[i]
         log.y[k, i] = y[i]
         log.tau[k, i] = u.tau[i]
+        log.qd_hat[k, i] = B.xhat[1, i]
+        log.q_d[k, i] = B.q_d[i]
+    for i in range(truth.x.shape[0]):
         log.normal[k, i] = truth.normal[i]
         log.J_hat[k, i] = B.J_hat[i]
-        log.qd_hat[k, i] = B.xhat[1, i]
         log.x[k, i] = truth.x[i]
         log.x_d[k, i] = B.x_d[i]
-        log.q_d[k, i] = B.q_d[i]
 
 
 @fused
@@ -211,7 +216,7 @@ def simulate(built, plant: str, runner=None) -> tuple[Status, Log]:
     model, data = sim.plant_module(plant).make(built)
     if runner is None:
         runner = run_samples if sim.is_compiled(plant) else run_samples.py_func
-    log = allocate_log(built.n_samples, built.robot.n)
+    log = allocate_log(built.n_samples, built.robot.n, built.robot.m)
     status, done = runner(*loop_arguments(built, model, data, log))
     return Status(status), truncate(log, done)
 
@@ -224,9 +229,9 @@ def loop_arguments(built, model, data, log: Log) -> tuple:
     supervisor with its buffers."""
     n = built.robot.n
     state = built.controller_state
-    return (loop_params(built), model, data, allocate_truth(n), built.sensor,
+    return (loop_params(built), model, data, allocate_truth(n, built.robot.m), built.sensor,
             built.sensor_state.held.copy(), built.noise, built.controller,
-            controller_work(n, state.xhat.shape[0] - 2), controller_buffers(state),
+            work_for(built.controller, n, state.xhat.shape[0] - 2), controller_buffers(state),
             np.empty(n), log, allocate_input(n), built.faults,
             fault_state(built.faults, built.sensor_state.held), built.supervisor,
             supervisor_buffers(built.supervisor, state))

@@ -20,6 +20,7 @@ import numpy as np
 
 import palpate
 from palpate.control import phases
+from palpate.robots import chain
 from palpate.status import Status
 
 LOSS_MIN_S = 0.010
@@ -168,6 +169,21 @@ def _impact_metrics(log, plant: str) -> tuple[float | None, float | None]:
     return (float(log.impulse[k]) if plant == "rigid" else None), peak
 
 
+def tool_axes(built, q: np.ndarray) -> np.ndarray:
+    """World tool axes ``R(q) a_tool`` (K, 3) of a spatial arm at the true joint positions
+    ``q`` (K, n) (``spatial.tool_axis`` in the tool frame)."""
+    axis = np.asarray(built.scenario.spatial.tool_axis, dtype=float)
+    axis = axis / np.linalg.norm(axis)
+    return np.array([chain.tip_rotation(built.robot.params, qk) @ axis for qk in q])
+
+
+def tool_axis_angle_deg(built, log) -> np.ndarray:
+    """``tool_axis_angle_error_deg`` per sample: the angle between a spatial arm's tool
+    axis and the inward true normal ``−n`` (where the tool points when normal to the
+    surface)."""
+    return angle_between_deg(tool_axes(built, log.q), -log.normal)
+
+
 def compute_metrics(result, *, wall_time_s: float, plant: str) -> dict:
     """All metrics of a :class:`palpate.run.RunResult`."""
     built = result.built
@@ -220,8 +236,13 @@ def compute_metrics(result, *, wall_time_s: float, plant: str) -> dict:
         "seed": sc.seed,
         "palpate_version": palpate.__version__,
     }
-    Q = built.controller.phases
+    Q = built.core.phases
     metrics.update(phase_metrics(log, sc.controller.T, Q.detect, bool(Q.enabled)))
+    if built.robot.spatial and len(log.t):
+        tool = tool_axis_angle_deg(built, log)
+        metrics["tool_axis_angle_error_deg"] = float(tool[-1])
+        metrics["max_tool_axis_angle_error_deg"] = (float(tool[after].max()) if after.any()
+                                                    else float("nan"))
     if plant == "mujoco":
         mj = sc.plant.mujoco
         metrics["friction_coefficient"] = mj.friction

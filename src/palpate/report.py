@@ -89,7 +89,6 @@ def _position_rows(result):
 def plot_path(result, out: Path) -> Path:
     """Fig. 3 / 9: path in the plane of the first two position coordinates."""
     plt = _pyplot()
-    plt = _pyplot()
     log = result.log
     names = result.built.robot.task_names
     i, j = _position_rows(result)[:2]
@@ -102,6 +101,54 @@ def plot_path(result, out: Path) -> Path:
     ax.legend()
     ax.set_title("Position tracking in the plane")
     return _save(fig, out / "path.png")
+
+
+def plot_path_3d(result, out: Path, count: int = 8) -> Path:
+    """A spatial arm's path on the surface in 3-D: real and desired tool point, the true and
+    estimated normals and the tool axis at ``count`` times."""
+    from palpate.animate import surface_patch
+    from palpate.metrics import tool_axes
+
+    plt = _pyplot()
+    log = result.log
+    fig = plt.figure(figsize=(6, 5))
+    ax = fig.add_subplot(projection="3d")
+    size = float(np.ptp(log.x, axis=0).max()) or 0.05
+    centre = np.nanmean(log.x, axis=0)
+    normal = np.nanmean(log.normal, axis=0)
+    if np.linalg.norm(normal) > 0:
+        P = surface_patch(result.built.surface, centre, normal, 0.6 * size)
+        ax.plot_surface(P[..., 0], P[..., 1], P[..., 2], color="#81c784", alpha=0.3,
+                        linewidth=0)
+    ax.plot(*log.x.T, "-", label="real")
+    ax.plot(*log.x_d.T, "--", label="desired")
+    picks = np.linspace(0, len(log.t) - 1, count).astype(int)
+    axes = tool_axes(result.built, log.q[picks])
+    arrow = 0.25 * size
+    for label, vectors, color in (("true normal", log.normal[picks], "#1565c0"),
+                                  ("estimated normal", log.J_hat[picks], "#ef6c00"),
+                                  ("tool axis (reversed)", -axes, "#6a1b9a")):
+        ax.quiver(*log.x[picks].T, *(arrow * vectors).T, color=color, label=label)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.legend(fontsize=7)
+    ax.set_title("Tool path on the surface")
+    return _save(fig, out / "path.png")
+
+
+def plot_tool_axis(result, out: Path) -> Path:
+    """A spatial arm's ``tool_axis_angle_error_deg`` over time."""
+    from palpate.metrics import tool_axis_angle_deg
+
+    plt = _pyplot()
+    log = result.log
+    fig, ax = plt.subplots(figsize=(7, 3))
+    ax.plot(log.t, tool_axis_angle_deg(result.built, log))
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("angle [deg]")
+    ax.set_title("Angle between the tool axis and the true normal")
+    return _save(fig, out / "tool_axis.png")
 
 
 def plot_tracking(result, out: Path) -> tuple[Path, Path]:
@@ -207,7 +254,10 @@ def plot_all(result, out: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     if len(result.log.t) < 2:
         return []
-    paths = [plot_path(result, out)]
+    spatial = result.built.robot.spatial
+    paths = [plot_path_3d(result, out) if spatial else plot_path(result, out)]
+    if spatial:
+        paths.append(plot_tool_axis(result, out))
     paths += plot_tracking(result, out)
     paths.append(plot_force(result, out))
     paths += plot_normal(result, out)

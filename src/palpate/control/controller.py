@@ -34,7 +34,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from palpate._jit import inplace
+from palpate._jit import fused, inplace
 from palpate.control import estimators, law, observer, phases, planner
 from palpate.control.phases import PhaseBuffers, PhaseParams
 from palpate.control.planner import PlannerParams
@@ -59,6 +59,16 @@ class ControllerParams(NamedTuple):
     free_motion: bool
     planner: PlannerParams
     phases: PhaseParams  # contact phases (disabled: the paper's start-up)
+    gravity_comp: bool  # add the model's ĝ(q1) (W.g, a spatial arm's step fills it)
+
+
+class PoseBuffers(NamedTuple):
+    """A spatial arm's tool pose reference, carried from one sample to the next (in place;
+    see :mod:`palpate.control.spatial`)."""
+
+    R_d: np.ndarray  # (3, 3) desired tool rotation
+    axis: np.ndarray  # (3,) its tool axis in the world frame
+    w_d: np.ndarray  # (3,) its angular velocity [rad/s]
 
 
 class ControllerState(NamedTuple):
@@ -73,6 +83,7 @@ class ControllerState(NamedTuple):
     q_d: np.ndarray  # (n,) last joint reference
     qd_d: np.ndarray  # (n,) its rate (with q_d, the IK's starting guess)
     phase: PhaseBuffers  # the contact phase machine
+    pose: PoseBuffers  # a spatial arm's tool pose reference (unused with m = n)
 
 
 class Estimates(NamedTuple):
@@ -91,19 +102,20 @@ class ControllerWork(NamedTuple):
     chain: ChainWork  # frames at the reading, then at the IK iterates
     H: np.ndarray  # (n, n) H(q1) at the reading
     N: np.ndarray  # (n,) N(q1, q̂2)
-    J: np.ndarray  # (n, n) J(q1)
+    J: np.ndarray  # (m, n) the task Jacobian J(q1) (m = n, or 3 for a spatial arm)
     d: np.ndarray  # (p + 2, n) observer right-hand side
     M: np.ndarray  # (n, n) elimination scratch
     v: np.ndarray  # (n,) solve scratch
-    f_hat: np.ndarray  # (n,) task force vector f̂
-    rate: np.ndarray  # (n,) d/dt Ĵ_φx
-    xa_rate: np.ndarray  # (n,) rate of filter (27)
+    f_hat: np.ndarray  # (m,) task force vector f̂
+    rate: np.ndarray  # (m,) d/dt Ĵ_φx
+    xa_rate: np.ndarray  # (m,) rate of filter (27)
     e1: np.ndarray  # (n,) joint error q1 − q_d
     J_phi: np.ndarray  # (n,) Ĵ_φᵀ of (30)
-    err: np.ndarray  # (n,) IK task error
+    err: np.ndarray  # (m,) IK task error
     dq: np.ndarray  # (n,) IK Newton step
-    x_ref: np.ndarray  # (n,) the last reference, where a phase switch restarts the path
+    x_ref: np.ndarray  # (m,) the last reference, where a phase switch restarts the path
     tau_before: np.ndarray  # (n,) the last command, at a switch into contact
+    g: np.ndarray  # (n,) the model's gravity torque ĝ(q1) at the reading (gravity_comp)
 
 
 class ControllerBuffers(NamedTuple):
@@ -125,31 +137,36 @@ class ControllerBuffers(NamedTuple):
     lam_d: np.ndarray  # (1,) λ_d
     ik_residual: np.ndarray  # (1,) of the reference's inverse kinematics
     phase: PhaseBuffers  # the contact phase machine
+    pose: PoseBuffers  # a spatial arm's tool pose reference (unused with m = n)
 
 
-def controller_work(n: int, p: int) -> ControllerWork:
-    """A zeroed :class:`ControllerWork` for ``n`` joints and observer order ``p``."""
-    vec = lambda: np.zeros(n)  # noqa: E731
-    return ControllerWork(chain.chain_work(n), np.zeros((n, n)), vec(), np.zeros((n, n)),
-                          np.zeros((p + 2, n)), np.zeros((n, n)), vec(), vec(), vec(), vec(),
-                          vec(), vec(), vec(), vec(), vec(), vec())
+def controller_work(n: int, p: int, m: int | None = None) -> ControllerWork:
+    """A zeroed :class:`ControllerWork` for ``n`` joints, observer order ``p`` and ``m``
+    task coordinates (``n`` by default)."""
+    m = n if m is None else m
+    joints = lambda: np.zeros(n)  # noqa: E731
+    task = lambda: np.zeros(m)  # noqa: E731
+    return ControllerWork(chain.chain_work(n), np.zeros((n, n)), joints(), np.zeros((m, n)),
+                          np.zeros((p + 2, n)), np.zeros((n, n)), joints(), task(), task(),
+                          task(), joints(), joints(), task(), joints(), task(), joints(),
+                          joints())
 
 
 def controller_buffers(state: ControllerState) -> ControllerBuffers:
     """Fresh :class:`ControllerBuffers` holding a copy of ``state`` (estimates zero)."""
-    n = state.tau.shape[0]
+    m = state.J_hat.shape[0]
     return ControllerBuffers(state.xhat.copy(), state.J_hat.copy(), state.x_a.copy(),
                              state.int_e1.copy(), state.tau.copy(), state.q_d.copy(),
-                             np.zeros(n), np.zeros(n), np.zeros(n), state.qd_d.copy(),
+                             np.zeros(m), np.zeros(m), np.zeros(m), state.qd_d.copy(),
                              np.array([state.dF]), np.zeros(1), np.zeros(1), np.zeros(1),
-                             phases.copy_buffers(state.phase))
+                             phases.copy_buffers(state.phase), copy_pose(state.pose))
 
 
 def state_of(B: ControllerBuffers) -> ControllerState:
     """A copy of the :class:`ControllerState` held in ``B``."""
     return ControllerState(B.xhat.copy(), B.J_hat.copy(), B.x_a.copy(), B.int_e1.copy(),
                            float(B.dF[0]), B.tau.copy(), B.q_d.copy(), B.qd_d.copy(),
-                           phases.copy_buffers(B.phase))
+                           phases.copy_buffers(B.phase), copy_pose(B.pose))
 
 
 def estimates_of(B: ControllerBuffers) -> Estimates:
@@ -169,25 +186,46 @@ def controller_step_into(P, W, B, t, y):
     With the contact phases enabled (:mod:`palpate.control.phases`) the phase machine
     runs on the estimates first; outside ``CONTACT`` the law is the free-motion PID on a
     line or on the lifted tangent plane, and the normal estimate, filter (27) and ΔF̄ of
-    (34) are held.
+    (34) are held. The spatial arms' step (:func:`palpate.control.spatial.spatial_step_into`)
+    is made of the same stages.
     """
     robot = P.robot
     C = W.chain
     n = len(robot.joint_ids)
-    T = P.T
-    Q, S = P.phases, B.phase
     # everything at the reading q1 = y from one evaluation of the frames
     chain.position_into(robot, y, C, W.H)
     chain.newton_euler_into(robot, C, B.xhat[1], C.zero, True, W.N)
     chain.task_jacobian_from(robot, C, W.J)
     chain.task_coordinates_from(robot, C, y, B.x)
-    # observer (16)-(21), with the torque held over the last sample
+    observe_into(P, W, B, y, n)
+    estimators.force_vector_into(W.H, W.J, B.xhat[2], W.M, W.f_hat, n)
+    phase, event, lam_hat, lam_planned, t_task = estimate_into(P, W, B, t, n, n)
+    task_reference_into(P, W, B, phase, event, t_task, n)
+    ik_res = planner.joint_reference_into(robot, C, B.x_d, B.xd_d, B.q_d, B.qd_d, W.M, W.err,
+                                          W.dq)
+    command_into(P, W, B, y, phase, event, lam_hat, lam_planned, ik_res, n, n)
+
+
+@fused
+def observe_into(P, W, B, y, n):
+    """The observer (16)-(21) one sample on, with the torque held over the last sample
+    (``W.H``, ``W.N`` at the reading)."""
     observer.observer_derivative_into(P.obs_gains, B.xhat, y, B.tau, W.H, W.N, W.M, W.v, W.d,
                                       n)
-    observer.observer_step_into(T, B.xhat, W.d, n)
-    # force (23) and normal (24)-(26) estimates; both read the previous Ĵ_φx
-    estimators.force_vector_into(W.H, W.J, B.xhat[2], W.M, W.f_hat, n)
-    lam_hat = estimators.force_estimate(W.f_hat, B.J_hat, P.signed_force, n)
+    observer.observer_step_into(P.T, B.xhat, W.d, n)
+
+
+@fused
+def estimate_into(P, W, B, t, m, n):
+    """The force estimate (23) of ``W.f_hat``, the contact phase machine and the normal
+    estimator (24)-(26) (``m`` task coordinates, ``W.J`` the (m, n) task Jacobian at the
+    reading); both estimates read the previous ``Ĵ_φx``.
+
+    Returns ``(phase, event, λ̂, planned λ_d, task time)``.
+    """
+    T = P.T
+    Q, S = P.phases, B.phase
+    lam_hat = estimators.force_estimate(W.f_hat, B.J_hat, P.signed_force, m)
     t_task = S.task_k[0] * T if Q.enabled else t
     lam_planned, _ = planner.profile_value(P.planner.profiles, P.planner.n_segments,
                                            P.planner.force_profile, t_task)
@@ -195,56 +233,74 @@ def controller_step_into(P, W, B, t, y):
     event = 0
     if Q.enabled:
         lam_signed = lam_hat if P.signed_force else estimators.force_estimate(
-            W.f_hat, B.J_hat, True, n)
+            W.f_hat, B.J_hat, True, m)
         event = phases.next_phase(Q, S, T, B.J_hat, B.x_d, W.f_hat, lam_signed, lam_planned,
-                                  n)
+                                  m)
         phase = S.phase[0]
         if event == phases.ENTERED_CONTACT:  # (27) restarts here; (34) below
-            for i in range(n):
+            for i in range(m):
                 B.x_a[i] = B.x[i]
             B.dF[0] = 0.0
         elif event == phases.LEFT_CONTACT and phase == phases.RETREAT:
             # bumpless: (34)'s push goes to ∫e1 (after a lift-off it is wound up: dropped)
-            law.bumpless_position_integral_into(W.J, B.J_hat, P.Ki, B.int_e1, B.lam_d[0],
-                                                P.kFi, B.dF[0], n)
+            law.constraint_row_into(W.J, B.J_hat, W.J_phi, m, n)
+            law.bumpless_position_integral_into(W.J_phi, P.Ki, B.int_e1, B.lam_d[0], P.kFi,
+                                                B.dF[0], n)
         elif event == phases.ENTERED_FREE:  # the tangent plane lifted to the retreat's end
-            for i in range(n):
+            for i in range(m):
                 B.x_a[i] = S.line0[i] + Q.retreat_distance * S.line_dir[i]
     if phase == phases.CONTACT and (not Q.enabled or lam_hat >= Q.release):
         estimators.normal_rate_into(W.f_hat, lam_hat, B.J_hat, P.gamma, P.eps,
-                                    P.estimator_variant, W.rate, n)
-        estimators.normal_step_into(B.J_hat, W.rate, T, B.J_hat, n)
+                                    P.estimator_variant, W.rate, m)
+        estimators.normal_step_into(B.J_hat, W.rate, T, B.J_hat, m)
     else:  # (24) gated: its gain γ/(λ̂ + ε) would turn Ĵ_φx toward noise
-        for i in range(n):
+        for i in range(m):
             W.rate[i] = 0.0
-    # reference: filter (27), tangent plane (28), IK started from the previous reference
-    # advanced by one sample (q_d + T q̇_d), which leaves Newton one step from convergence
+    return phase, event, lam_hat, lam_planned, t_task
+
+
+@fused
+def task_reference_into(P, W, B, phase, event, t_task, m):
+    """The task reference ``x_d``, ``ẋ_d``: filter (27) and the tangent plane (28) in
+    ``CONTACT`` and ``FREE``, the phase's line otherwise. Also advances the joint
+    reference ``q_d`` by one sample (``q_d + T q̇_d``), the inverse kinematics' start,
+    which leaves Newton one step from convergence."""
+    T = P.T
+    Q, S = P.phases, B.phase
     q_d, qd_d = B.q_d, B.qd_d
-    for i in range(n):
+    for i in range(q_d.shape[0]):
         q_d[i] = q_d[i] + T * qd_d[i]
     x_a, xa_rate = B.x_a, W.xa_rate
     if phase == phases.CONTACT or phase == phases.FREE:
         planner.filter_rate_into(P.planner.eta if phase == phases.CONTACT else 0.0, B.x, x_a,
-                                 xa_rate, n)
-        for i in range(n):  # a switch goes on from the last reference: no jump in q_d
+                                 xa_rate, m)
+        for i in range(m):  # a switch goes on from the last reference: no jump in q_d
             W.x_ref[i] = B.x_d[i]
         planner.task_reference_into(P.planner, t_task, x_a, xa_rate, B.J_hat, W.rate, S.offset,
                                     event in (phases.ENTERED_CONTACT, phases.ENTERED_FREE),
-                                    W.x_ref, B.x_d, B.xd_d, n)
+                                    W.x_ref, B.x_d, B.xd_d, m)
     else:
         length = Q.retreat_distance if phase == phases.RETREAT else Q.max_distance
         phases.line_reference_into(S, 0.0 if phase == phases.WARMUP else Q.speed, length,
-                                   B.x_d, B.xd_d, n)
-        for i in range(n):
+                                   B.x_d, B.xd_d, m)
+        for i in range(m):
             xa_rate[i] = 0.0
-    ik_res = planner.joint_reference_into(robot, C, B.x_d, B.xd_d, q_d, qd_d, W.M, W.err, W.dq)
+
+
+@fused
+def command_into(P, W, B, y, phase, event, lam_hat, lam_planned, ik_res, m, n):
+    """The law (29)-(34) into ``B.tau`` with ``Ĵ_φ = Jᵀ Ĵ_φxᵀ`` (30) from the (m, n) task
+    Jacobian ``W.J`` at the reading, the bumpless switch into contact, and the integrators
+    (27), ``∫e1`` and (34) one sample on."""
+    T = P.T
+    Q, S = P.phases, B.phase
     lam_d_ref = lam_planned
     if Q.enabled:
         lam_d_ref = phases.ramped_force(S, Q.ramp_time, lam_planned) \
             if phase == phases.CONTACT else 0.0
     e1 = W.e1
     for i in range(n):
-        e1[i] = y[i] - q_d[i]
+        e1[i] = y[i] - B.q_d[i]
     lam_d = lam_d_ref
     kFi = P.kFi
     free_motion = P.free_motion or phase != phases.CONTACT
@@ -256,15 +312,23 @@ def controller_step_into(P, W, B, t, y):
     if event == phases.ENTERED_CONTACT:
         for i in range(n):
             W.tau_before[i] = B.tau[i]  # the last command, of the free-motion law
-    law.hybrid_torque_into(W.J, B.J_hat, e1, B.xhat[1], B.qd_d, int_e1, lam_d, dF, P.Kp,
-                           P.Kv, P.Ki, kFi, free_motion, W.J_phi, B.tau, n)
+    if not free_motion:
+        law.constraint_row_into(W.J, B.J_hat, W.J_phi, m, n)
+    law.hybrid_torque_into(W.J_phi, e1, B.xhat[1], B.qd_d, int_e1, lam_d, dF, P.Kp, P.Kv,
+                           P.Ki, kFi, free_motion, B.tau, n)
+    if P.gravity_comp:
+        for i in range(n):
+            B.tau[i] += W.g[i]
     if event == phases.ENTERED_CONTACT:
-        # bumpless: (34) starts at the ΔF̄ that keeps the push along Ĵ_φᵀ as it was
-        dF = law.bumpless_force_integral_into(W.J_phi, W.tau_before, kFi, B.tau, n)
+        # bumpless: (34) starts at the ΔF̄ that keeps the contact force of the command
+        dF = law.bumpless_force_integral_into(W.J_phi, W.H, W.M, W.v, W.tau_before, kFi,
+                                              Q.bumpless_dynamic, B.tau, n)
         B.dF[0] = dF
     # the integrators advance after the law, which reads their previous values
-    for i in range(n):
+    x_a, xa_rate = B.x_a, W.xa_rate
+    for i in range(m):
         x_a[i] = x_a[i] + T * xa_rate[i]
+    for i in range(n):
         int_e1[i] = int_e1[i] + T * e1[i]
     # (34) integrates in contact; with the phases not while held after an impact
     if phase == phases.CONTACT and (not Q.enabled or S.since[0] >= S.hold[0]):
@@ -280,12 +344,15 @@ def controller_step_into(P, W, B, t, y):
 
 def initial_state(P: ControllerParams, q0: np.ndarray, J_hat0: np.ndarray,
                   phase: int = phases.CONTACT,
-                  direction: np.ndarray | None = None) -> ControllerState:
+                  direction: np.ndarray | None = None,
+                  pose: PoseBuffers | None = None) -> ControllerState:
     """Cold start at rest at the reading ``q0`` with the initial normal guess ``J_hat0``, in
-    the contact ``phase`` (an approach along the unit ``direction``)."""
+    the contact ``phase`` (an approach along the unit ``direction``); a spatial arm's
+    ``pose`` reference (none for m = n)."""
     p = P.obs_gains.shape[0] - 2
     n = q0.shape[0]
     x0 = chain.forward_kinematics(P.robot, q0)
+    m = x0.shape[0]
     return ControllerState(
         xhat=observer.initial_observer_state(q0, p),
         J_hat=np.asarray(J_hat0, dtype=float) / np.linalg.norm(J_hat0),
@@ -295,6 +362,17 @@ def initial_state(P: ControllerParams, q0: np.ndarray, J_hat0: np.ndarray,
         tau=np.zeros(n),
         q_d=q0.copy(),
         qd_d=np.zeros(n),
-        phase=phases.initial_buffers(phase, x0, np.zeros(n) if direction is None
+        phase=phases.initial_buffers(phase, x0, np.zeros(m) if direction is None
                                      else direction),
+        pose=no_pose() if pose is None else copy_pose(pose),
     )
+
+
+def no_pose() -> PoseBuffers:
+    """The pose buffers of a controller without one (m = n): zeros, never read."""
+    return PoseBuffers(np.zeros((3, 3)), np.zeros(3), np.zeros(3))
+
+
+def copy_pose(O: PoseBuffers) -> PoseBuffers:
+    """An independent copy of ``O``."""
+    return PoseBuffers(*(a.copy() for a in O))

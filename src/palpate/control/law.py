@@ -17,24 +17,31 @@ from __future__ import annotations
 import numpy as np
 
 from palpate._jit import fused, inplace
-from palpate.small import dot
+from palpate.small import copy_vector, dot, ldl_factor_into, ldl_solve_inplace
 
 
 @fused
-def hybrid_torque_into(J, J_hat, e1, qd_hat, qd_d, int_e1, lam_d, dF, Kp, Kv, Ki, kFi,
-                       free_motion, J_phi, tau, n):
-    """:func:`hybrid_torque` into ``tau``; ``J_phi`` (n,) receives ``Ĵ_φᵀ`` of (30)."""
+def constraint_row_into(J, J_hat, J_phi, m, n):
+    """``Ĵ_φᵀ = J(q)ᵀ Ĵ_φxᵀ`` of (30) into ``J_phi`` (n,), from the (m, n) task Jacobian
+    (the tool point's ``J_v`` for a spatial arm, ``docs/spatial.md``)."""
+    for j in range(n):
+        s = 0.0
+        for i in range(m):
+            s += J[i, j] * J_hat[i]
+        J_phi[j] = s
+
+
+@fused
+def hybrid_torque_into(J_phi, e1, qd_hat, qd_d, int_e1, lam_d, dF, Kp, Kv, Ki, kFi,
+                       free_motion, tau, n):
+    """:func:`hybrid_torque` into ``tau`` from ``Ĵ_φᵀ`` of (30) in ``J_phi`` (not read in
+    free motion)."""
     for i in range(n):
         tau[i] = -Kp[i] * e1[i] - Kv[i] * (qd_hat[i] - qd_d[i])
     if free_motion:
         for i in range(n):
             tau[i] = tau[i] - Ki[i] * int_e1[i]
         return
-    for j in range(n):  # (30), as a vector (the row Ĵ_φ transposed)
-        s = 0.0
-        for i in range(n):
-            s += J[i, j] * J_hat[i]
-        J_phi[j] = s
     norm2 = dot(J_phi, J_phi, n)
     along = 0.0  # Ĵ_φ K_i ∫e1
     for i in range(n):
@@ -46,39 +53,52 @@ def hybrid_torque_into(J, J_hat, e1, qd_hat, qd_d, int_e1, lam_d, dF, Kp, Kv, Ki
 
 
 def hybrid_torque(J, J_hat, e1, qd_hat, qd_d, int_e1, lam_d, dF, Kp, Kv, Ki, kFi, free_motion):
-    """Torque of eq. (29) from the estimate-based terms; ``J`` is ``J(q1)`` at the reading."""
-    n = e1.shape[0]
+    """Torque of eq. (29) from the estimate-based terms; ``J`` is the (m, n) task Jacobian
+    ``J(q1)`` at the reading."""
+    m, n = J.shape
     tau = np.empty(n)
-    hybrid_torque_into(J, J_hat, e1, qd_hat, qd_d, int_e1, lam_d, dF, Kp, Kv, Ki, kFi,
-                       free_motion, np.empty(n), tau, n)
+    J_phi = np.zeros(n)
+    constraint_row_into(J, J_hat, J_phi, m, n)
+    hybrid_torque_into(J_phi, e1, qd_hat, qd_d, int_e1, lam_d, dF, Kp, Kv, Ki, kFi,
+                       free_motion, tau, n)
     return tau
 
 
 @inplace
-def bumpless_force_integral_into(J_phi, tau_before, kFi, tau, n):
+def bumpless_force_integral_into(J_phi, H, L, u, tau_before, kFi, dynamic, tau, n):
     """The ``ΔF̄`` of (34) at a switch from the free-motion law to (29) that keeps the
-    command's component along ``Ĵ_φᵀ`` (the push on the surface) as it was; ``tau``, the
-    command of (29) with ``ΔF̄ = 0``, receives the term ``Ĵ_φ⁺ k_Fi ΔF̄``.
+    push of the command on the surface as it was; ``tau``, the command of (29) with
+    ``ΔF̄ = 0``, receives the term ``Ĵ_φ⁺ k_Fi ΔF̄``. ``H`` is ``H(q1)``; ``L`` (n, n) and
+    ``u`` (n,) are scratch.
 
-    The term adds ``k_Fi ΔF̄`` to ``Ĵ_φ τ``, so ``ΔF̄ = Ĵ_φ (τ_before − τ) / k_Fi``: the
-    switch drops the PD push of a reference an approach has pushed past the touch and the
-    share of ``∫e1`` that (32)'s ``Q̂`` removes, and ``ΔF̄`` takes both over (0 without a
-    force integral).
+    The push is measured as ``u · τ``: with ``dynamic`` ``u = H⁻¹ Ĵ_φᵀ``, through which the
+    command sets the rigid contact's force by (63), else ``u = Ĵ_φᵀ``, the command's
+    component along the constraint row. The term adds ``c k_Fi ΔF̄ / ‖Ĵ_φ‖²`` to it
+    (``c = u · Ĵ_φᵀ``), so ``ΔF̄ = ‖Ĵ_φ‖² u · (τ_before − τ) / (c k_Fi)``: the switch drops
+    the PD push of a reference an approach has pushed past the touch and the share of
+    ``∫e1`` that (32)'s ``Q̂`` removes, and ``ΔF̄`` takes both over (0 without a force
+    integral). ``docs/contact.md`` gives what each choice measured.
     """
     if kFi <= 0.0:
         return 0.0
+    copy_vector(J_phi, u, n)
+    if dynamic:
+        ldl_factor_into(H, L, n)
+        ldl_solve_inplace(L, u, n)
     norm2 = 0.0
+    c = 0.0
     jump = 0.0
     for i in range(n):
         norm2 += J_phi[i] * J_phi[i]
-        jump += J_phi[i] * (tau_before[i] - tau[i])
+        c += u[i] * J_phi[i]
+        jump += u[i] * (tau_before[i] - tau[i])
     for i in range(n):
-        tau[i] += J_phi[i] / norm2 * jump
-    return jump / kFi
+        tau[i] += J_phi[i] * jump / c
+    return norm2 * jump / (c * kFi)
 
 
 @inplace
-def bumpless_position_integral_into(J, J_hat, Ki, int_e1, lam_d, kFi, dF, n):
+def bumpless_position_integral_into(J_phi, Ki, int_e1, lam_d, kFi, dF, n):
     """Move the force loop's push into ``∫e1`` at a switch from (29) to the free-motion
     law, so that the torque stays continuous (the inverse of
     :func:`bumpless_force_integral`).
@@ -90,14 +110,8 @@ def bumpless_position_integral_into(J, J_hat, Ki, int_e1, lam_d, kFi, dF, n):
     norm2 = 0.0
     along = 0.0
     for j in range(n):
-        s = 0.0
-        for i in range(n):
-            s += J[i, j] * J_hat[i]
-        norm2 += s * s
-        along += s * (Ki[j] * int_e1[j])
+        norm2 += J_phi[j] * J_phi[j]
+        along += J_phi[j] * (Ki[j] * int_e1[j])
     c = (norm2 * lam_d - kFi * dF - along) / norm2
     for j in range(n):
-        s = 0.0
-        for i in range(n):
-            s += J[i, j] * J_hat[i]
-        int_e1[j] += c * s / Ki[j]
+        int_e1[j] += c * J_phi[j] / Ki[j]

@@ -84,6 +84,10 @@ class ContactSpec(BaseModel):
     # ΔF̄ held after a touch (an approach's impact); None: over the whole ramp
     impact_hold_s: Annotated[float, Field(ge=0)] | None = None
     normal_guess: Literal["task", "force"] = "task"
+    # the push that the switch into contact keeps: "dynamic" J_φ H⁻¹ τ (the rigid contact's
+    # force), "row" J_φ τ; None: "dynamic" for a spatial arm, "row" otherwise (measured:
+    # docs/contact.md)
+    bumpless: Literal["dynamic", "row"] | None = None
 
 
 class PhaseParams(NamedTuple):
@@ -103,6 +107,7 @@ class PhaseParams(NamedTuple):
     normal_from_force: bool
     impact_hold: float  # [s] after a touch during which ΔF̄ of (34) is held
     bias_rate: float  # [1/s] of the low-pass that follows f̂'s bias on a line
+    bumpless_dynamic: bool  # the switch into contact keeps J_φ H⁻¹ τ (else J_φ τ)
 
 
 class PhaseBuffers(NamedTuple):
@@ -126,7 +131,7 @@ def disabled(n: int) -> PhaseParams:
     """The paper's start-up: no phases."""
     rows = np.zeros(n)
     return PhaseParams(False, rows, rows, 1.0, 1.0, 1.0, 1.0, 0.0, 1.0, 0.0, 0.0, False, 0.0,
-                       0.0)
+                       0.0, False)
 
 
 def initial_buffers(phase: int, x0: np.ndarray, direction: np.ndarray) -> PhaseBuffers:

@@ -22,10 +22,10 @@ from palpate.control.controller import (
     ControllerState,
     Estimates,
     controller_buffers,
-    controller_work,
     estimates_of,
     state_of,
 )
+from palpate.control.registry import work_for
 from palpate.control.supervisor import (
     SupervisorBuffers,
     SupervisorParams,
@@ -126,7 +126,7 @@ class Controller:
         self._buffers: ControllerBuffers = controller_buffers(state)
         self._sup_buffers: SupervisorBuffers = supervisor_buffers(supervisor, state)
         self._input: PlantInput = allocate_input(n)
-        work = controller_work(n, state.xhat.shape[0] - 2)
+        work = work_for(params, n, state.xhat.shape[0] - 2)
         self._handle = _new_handle(params, work, self._buffers, supervisor, self._sup_buffers,
                                    self._input)
         self._stepped = False
@@ -144,8 +144,9 @@ class Controller:
         for name in ("xhat", "J_hat", "x_a", "int_e1", "tau", "q_d", "qd_d"):
             getattr(B, name)[...] = getattr(state, name)
         B.dF[0] = state.dF
-        for target, source in zip(B.phase, state.phase, strict=True):
-            target[...] = source
+        for part in ("phase", "pose"):
+            for target, source in zip(getattr(B, part), getattr(state, part), strict=True):
+                target[...] = source
         # the reading checks restart at the new state; a safe stop stays latched
         reset_buffers(self._sup_buffers, self.supervisor, state)
 

@@ -2,7 +2,7 @@
 
 ::
 
-    y_k ──> accept ──y_used──> controller_step_into ──B.tau──> checks ──> u.tau, u.brake
+    y_k ──> accept ──y_used──> controller step ──B.tau──> checks ──> u.tau, u.brake
             (finite,                                           (torque, force, joint
              jump gate)                                         limits, velocity, watchdog,
                                                                 stuck encoder)
@@ -21,7 +21,7 @@ buffers), never the plant's ground truth.
    by the last valid reading, whole: the observer never sees a NaN, and a single bad sample
    is survived. The gate reads the sensor's readings only, not the observer's estimate: a
    diverging observer must not turn good readings into a sensor fault.
-2. :func:`palpate.control.controller.controller_step_into` on the accepted reading,
+2. the controller's step (:func:`palpate.control.registry.step_into`) on the accepted reading,
    unchanged.
 3. **Checks**, in this order of precedence (the first that holds is the reason):
    ``SAFE_STOP_SENSOR`` (invalid readings for longer than ``watchdog_s``),
@@ -99,8 +99,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from palpate._jit import fused, inplace
-from palpate.control import phases
-from palpate.control.controller import ControllerState, controller_step_into
+from palpate.control import phases, registry
+from palpate.control.controller import ControllerState
 from palpate.status import Status
 
 __all__ = ["SupervisorBuffers", "SupervisorParams", "SupervisorSpec", "reset_buffers",
@@ -372,10 +372,10 @@ def supervised_step_into(P, W, B, S, SB, t, y, u):
     counting: fused into the real-time handle, which counts references, they took 0.7 µs
     more per ``Controller.step``.
     """
-    n = len(P.robot.joint_ids)
+    n = len(registry.core(P).robot.joint_ids)
     valid = _accept_into(S, SB, y, n)
-    controller_step_into(P, W, B, t, SB.y_valid)
-    return _command_into(S, SB, B, W.N, valid, u, n)
+    registry.step_into(P, W, B, t, SB.y_valid)
+    return _command_into(S, SB, B, registry.core(W).N, valid, u, n)
 
 
 @fused

@@ -13,8 +13,9 @@ releases. Nothing is downloaded.
   closed hand is a rigid part of link 7. Tool point ``panda_hand`` (on the flange,
   0.107 m beyond joint 7's frame, turned −45° about ``z``).
 
-Both have no task coordinates (``task_names == ()``): dynamics, tool kinematics, the 6×n
-geometric Jacobian and its ``J̇q̇``. Gravity is Pinocchio's ``(0, 0, −9.81)``; damping,
+Both have the spatial task ``(x, y, z)``, the tool point (:data:`palpate.robots.model.
+SPATIAL_TASK`): the spatial planner sets the tool's orientation (``docs/spatial.md``).
+Gravity is Pinocchio's ``(0, 0, −9.81)``; damping,
 limits and inertias are the URDFs'; armature 0 (URDF stores none).
 """
 
@@ -26,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from palpate.errors import InputError
-from palpate.robots.model import RobotModel
+from palpate.robots.model import SPATIAL_TASK, RobotModel
 
 DISTRIBUTION = "example-robot-data"
 DATA_SUBDIR = "cmeel.prefix/share/example-robot-data/robots"
@@ -109,7 +110,7 @@ def ur5() -> RobotModel:
 
     path = urdf_path(UR5_URDF)
     return from_pinocchio(
-        _read_urdf(path), tip_frame=UR5_TIP, task=None, source=_source(UR5_URDF),
+        _read_urdf(path), tip_frame=UR5_TIP, task=SPATIAL_TASK, source=_source(UR5_URDF),
         name="ur5", home=np.array(UR5_HOME),
         provenance={
             "limits": "URDF: ±2π (elbow ±π) rad, 3.15/3.2 rad/s, 150/28 N m",
@@ -132,7 +133,7 @@ def panda() -> RobotModel:
         raise InputError(f"{PANDA_URDF}: finger joints {PANDA_LOCKED} not found")
     reduced = pin.buildReducedModel(full, locked, pin.neutral(full))
     return from_pinocchio(
-        reduced, tip_frame=PANDA_TIP, task=None, source=_source(PANDA_URDF),
+        reduced, tip_frame=PANDA_TIP, task=SPATIAL_TASK, source=_source(PANDA_URDF),
         name="panda", home=np.array(PANDA_HOME),
         provenance={
             "fingers": f"{', '.join(PANDA_LOCKED)} locked at 0 m (closed hand, rigid)",

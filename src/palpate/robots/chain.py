@@ -515,7 +515,7 @@ def task_coordinates_from(P, W, q, x):
     """Task coordinates ``x(q)`` (eq. (3)) into ``x`` from the frames in ``W``."""
     rows, offset, sign, tip = P.task_rows, P.angle_offset, P.angle_sign, W.tip
     n = len(P.joint_ids)
-    for r in range(n):
+    for r in range(rows.shape[0]):
         code = rows[r]
         if code < 3:
             x[r] = tip[code]
@@ -530,7 +530,7 @@ def forward_kinematics(P, q):
     """Task coordinates ``x(q)`` (eq. (3)): tip position rows and planar angle rows."""
     W = chain_work(q.shape[0])
     frames_into(P, q, W)
-    x = np.empty(q.shape[0])
+    x = np.empty(P.task_rows.shape[0])
     task_coordinates_from(P, W, q, x)
     return x
 
@@ -547,19 +547,20 @@ def task_jacobian_from(P, W, J):
     """Analytic Jacobian ``J(q)`` of eq. (4) into ``J`` from ``W.Jv`` (the tip Jacobian)."""
     rows, sign, Jv = P.task_rows, P.angle_sign, W.Jv
     n = len(P.joint_ids)
-    for r in range(n):
+    for r in range(rows.shape[0]):
         code = rows[r]
         for j in range(n):
             J[r, j] = Jv[code, j] if code < 3 else sign[r, j]
 
 
 def jacobian(P, q):
-    """Analytic Jacobian ``J(q) = ∂x/∂q`` of eq. (4) (n, n)."""
+    """Analytic Jacobian ``J(q) = ∂x/∂q`` of eq. (4) (m, n): square for a task of one
+    coordinate per joint, the tool point's ``J_v`` (3, n) for a spatial arm's task."""
     n = q.shape[0]
     W = chain_work(n)
     frames_into(P, q, W)
     tip_jacobian_into(P, W)
-    J = np.empty((n, n))
+    J = np.empty((P.task_rows.shape[0], n))
     task_jacobian_from(P, W, J)
     return J
 
@@ -643,8 +644,8 @@ def jacobian_dot_qd(P, q, qd):
     tip_jacobian_into(P, W)
     v0, v1, v2 = tip_velocity(P, W, qd)
     acc = tip_acceleration_bias(P, W, v0, v1, v2, qd)
-    out = np.zeros(n)
-    for r in range(n):
+    out = np.zeros(P.task_rows.shape[0])
+    for r in range(out.shape[0]):
         code = P.task_rows[r]
         if code < 3:
             out[r] = acc[code]
@@ -652,8 +653,13 @@ def jacobian_dot_qd(P, q, qd):
 
 
 def manipulability(P, q):
-    """Yoshikawa manipulability ``|det J(q)|`` of the square analytic Jacobian."""
-    return abs(np.linalg.det(jacobian(P, q)))
+    """Yoshikawa manipulability: ``|det J(q)|`` of a square analytic Jacobian, else
+    ``√det(J Jᵀ)`` of the 6×n :func:`geometric_jacobian` (``√det(Jᵀ J)`` for ``n < 6``)."""
+    if P.task_rows.shape[0] == q.shape[0]:
+        return abs(np.linalg.det(jacobian(P, q)))
+    J = geometric_jacobian(P, q)
+    G = J @ J.T if J.shape[1] >= 6 else J.T @ J
+    return float(np.sqrt(max(np.linalg.det(G), 0.0)))
 
 
 @inplace

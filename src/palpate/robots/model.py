@@ -12,6 +12,8 @@ from palpate.robots import chain
 from palpate.robots.chain import ChainParams
 
 TASK_CODES = {"x": 0, "y": 1, "z": 2, "rx": 3, "ry": 4, "rz": 5}
+# the task of a spatial arm (n >= 6): the tool position; the planner sets the orientation
+SPATIAL_TASK = ("x", "y", "z")
 
 # Closed-form inverse kinematics: (params, x, q_hint) -> q
 ClosedFormIK = Callable[[ChainParams, np.ndarray, np.ndarray], np.ndarray]
@@ -110,7 +112,8 @@ class RobotModel:
 
     @property
     def has_task(self) -> bool:
-        """Whether the model has task coordinates (one per joint)."""
+        """Whether the model has task coordinates (one per joint, or a spatial arm's tool
+        position)."""
         return len(self.task_names) > 0
 
     def _need_task(self, what: str) -> None:
@@ -191,11 +194,25 @@ class RobotModel:
         """Gravitational potential energy."""
         return float(chain.potential_energy(self.params, self._q(q)))
 
-    def inverse_kinematics(self, x, q_hint=None, *, tol: float = 1e-12) -> np.ndarray:
+    @property
+    def m(self) -> int:
+        """Number of task coordinates: ``n``, or 3 for a spatial arm (the tool point)."""
+        return len(self.task_names)
+
+    @property
+    def spatial(self) -> bool:
+        """Whether the task is the tool position of an arm of more joints (``m < n``): the
+        spatial planner then also sets the tool's orientation (``docs/spatial.md``)."""
+        return 0 < self.m < self.n
+
+    def inverse_kinematics(self, x, q_hint=None, *, tol: float = 1e-12,
+                           rotation=None) -> np.ndarray:
         """Joint position reaching the task coordinates ``x``.
 
         Closed form where the robot has one, with the branch (elbow up/down) chosen to be
-        nearest the hint; a Newton polish to ``tol`` otherwise, started from the hint.
+        nearest the hint; a Newton polish to ``tol`` otherwise, started from the hint. For
+        a spatial arm, the pose ``(x, rotation)`` (the hint's tool rotation by default) by
+        the inverse kinematics of :mod:`palpate.robots.pose`.
 
         Raises
         ------
@@ -203,8 +220,10 @@ class RobotModel:
             When ``x`` is out of reach or the solution is singular.
         """
         self._need_task("inverse_kinematics")
-        x = _vector("x", x, self.n)
+        x = _vector("x", x, self.m)
         hint = self.home if q_hint is None else self._q(q_hint)
+        if self.spatial:
+            return self._pose_inverse_kinematics(x, hint, tol, rotation)
         if self.closed_form_ik is not None:
             q = self.closed_form_ik(self.params, x, hint)
         else:
@@ -219,6 +238,21 @@ class RobotModel:
                 f"inverse kinematics: target {np.round(x, 6).tolist()} is singular "
                 f"(manipulability {self.manipulability(q):.2e} < 1e-6)"
             )
+        return q
+
+    def _pose_inverse_kinematics(self, x, hint, tol, rotation) -> np.ndarray:
+        from palpate.robots.pose import pose_ik
+
+        R = self.tip_rotation(hint) if rotation is None else np.asarray(rotation, float)
+        q, res, w = pose_ik(self.params, x, R, hint, tol)
+        if not res < 1e-9:
+            raise InputError(
+                f"inverse kinematics: tool pose at {np.round(x, 6).tolist()} not reached "
+                f"(residual {res:.2e}); it must lie inside the workspace of {self.name}"
+            )
+        if w < 1e-6:
+            raise InputError(f"inverse kinematics: tool pose at {np.round(x, 6).tolist()} is "
+                             f"singular (manipulability {w:.2e} < 1e-6)")
         return q
 
     def check_limits(self, q) -> list[str]:

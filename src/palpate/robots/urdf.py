@@ -34,11 +34,10 @@ import pinocchio as pin
 from palpate.errors import InputError
 from palpate.robots.chain import (
     ChainParams,
-    geometric_jacobian,
     joint_ids_of,
     manipulability,
 )
-from palpate.robots.model import TASK_CODES, RobotModel
+from palpate.robots.model import SPATIAL_TASK, TASK_CODES, RobotModel
 
 REVOLUTE_TYPES = ("JointModelRX", "JointModelRY", "JointModelRZ",
                   "JointModelRevoluteUnaligned")
@@ -97,8 +96,13 @@ def _task_codes(task: Sequence[str] | None, n: int) -> np.ndarray:
     if isinstance(task, str):
         raise InputError(f"task must be a sequence of {n} names, got the string {task!r}")
     names = list(task)
+    if names == list(SPATIAL_TASK) and n >= 6:
+        return np.array([TASK_CODES[t] for t in names], dtype=np.int64)
     if len(names) != n:
-        raise InputError(f"task must have {n} entries (one per joint), got {len(names)}")
+        raise InputError(f"task must have {n} entries (one per joint), or be "
+                         f"{list(SPATIAL_TASK)} for an arm of 6 or more joints (the tool "
+                         f"position; the spatial planner sets the orientation), got "
+                         f"{len(names)}")
     unknown = [t for t in names if t not in TASK_CODES]
     if unknown:
         raise InputError(f"task names {unknown} unknown; allowed: {', '.join(TASK_CODES)}")
@@ -165,9 +169,9 @@ def _angle_rows(task_rows: np.ndarray, axes: np.ndarray, tool_rot: np.ndarray,
     The angle is that of the tool frame's x axis in the plane normal to the base axis
     (its y axis minus π/2 when x is normal to the plane); each joint adds ``±q_j``.
     """
-    n = task_rows.shape[0]
-    offset = np.zeros(n)
-    sign = np.zeros((n, n))
+    m = task_rows.shape[0]
+    offset = np.zeros(m)
+    sign = np.zeros((m, axes.shape[0]))
     for r, code in enumerate(task_rows):
         if code < 3:
             continue
@@ -225,14 +229,6 @@ def _chain_params(pmodel: pin.Model, tip_id: int, task_rows: np.ndarray,
     )
 
 
-def _spatial_manipulability(params: ChainParams, q: np.ndarray) -> float:
-    """Yoshikawa's ``√det(J Jᵀ)`` of the 6×n geometric Jacobian (``√det(Jᵀ J)`` for
-    ``n < 6``)."""
-    J = geometric_jacobian(params, q)
-    G = J @ J.T if J.shape[1] >= 6 else J.T @ J
-    return float(np.sqrt(max(np.linalg.det(G), 0.0)))
-
-
 def _home(params: ChainParams, limits: np.ndarray) -> np.ndarray:
     """A regular configuration: the most manipulable of the limit midpoint and samples."""
     lo = np.where(np.isfinite(limits[:, 0]), limits[:, 0], -UNBOUNDED_RANGE)
@@ -240,8 +236,7 @@ def _home(params: ChainParams, limits: np.ndarray) -> np.ndarray:
     rng = np.random.default_rng(HOME_SEED)
     samples = lo + (hi - lo) * rng.random((HOME_CANDIDATES, lo.shape[0]))
     candidates = np.vstack([0.5 * (lo + hi), samples])
-    score = manipulability if params.task_rows.shape[0] else _spatial_manipulability
-    scores = [score(params, q) for q in candidates]
+    scores = [manipulability(params, q) for q in candidates]
     return candidates[int(np.argmax(scores))].copy()
 
 

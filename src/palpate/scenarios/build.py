@@ -5,14 +5,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from palpate import surfaces
-from palpate.control import estimators, phases, planner
+from palpate.control import estimators, phases, planner, spatial
 from palpate.control.controller import ControllerParams, ControllerState, initial_state
 from palpate.control.observer import gains_from_poles
 from palpate.control.supervisor import FORCE_LIMIT_FACTOR, SupervisorParams
 from palpate.errors import InputError
-from palpate.robots import RobotModel, chain, from_urdf, load
+from palpate.robots import RobotModel, chain, from_urdf, load, pose
 from palpate.robots.chain import ChainParams
 from palpate.scenarios.schema import Scenario
 from palpate.sim import plant_module, rigid, sensor
@@ -35,7 +36,7 @@ class Built:
     surface: surfaces.Surface
     plant: rigid.Model  # the rigid plant's model (other plants derive theirs from it)
     sensor: sensor.SensorParams
-    controller: ControllerParams
+    controller: ControllerParams | spatial.SpatialParams  # a registered controller's params
     supervisor: SupervisorParams
     sensor_state: sensor.SensorState
     controller_state: ControllerState
@@ -47,12 +48,25 @@ class Built:
     faults: FaultParams  # the injected faults, as frozen arrays (sim.faults)
     x_surface: np.ndarray  # the on-surface start (task.start, projected): x0 at distance 0
 
+    @property
+    def core(self) -> ControllerParams:
+        """The paper's controller parameters (a spatial arm's ``controller.core``)."""
+        return getattr(self.controller, "core", self.controller)
+
 
 def _per_joint(name: str, value, n: int) -> np.ndarray:
     arr = np.broadcast_to(np.asarray(value, dtype=float), (n,)).copy() if np.ndim(value) == 0 \
         else np.asarray(value, dtype=float)
     if arr.shape != (n,):
         raise InputError(f"{name} must hold {n} values (one per joint), got {arr.size}")
+    return arr
+
+
+def _per_task(name: str, value, robot: RobotModel) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (robot.m,):
+        raise InputError(f"{name} must hold {robot.m} values (one per task coordinate: "
+                         f"{', '.join(robot.task_names)}), got {arr.size}")
     return arr
 
 
@@ -67,7 +81,8 @@ def load_robot(spec) -> RobotModel:
         raise InputError(f"robot.{'urdf' if spec.urdf else 'name'}: {err}") from None
     if not robot.has_task:
         raise InputError(f"robot.name: {robot.name!r} has no task coordinates (n = {robot.n}); "
-                         f"the closed loop needs one per joint")
+                         f"the closed loop needs one per joint, or the tool position "
+                         f"(x, y, z) of an arm of 6 or more joints")
     return robot
 
 
@@ -177,8 +192,8 @@ def _start(sc: Scenario, robot: RobotModel, surface):
     positions, the true normal at the on-surface start (task coordinates), the solved
     row, and the on-surface start pose.
     """
-    if len(sc.task.start) != robot.n:
-        raise InputError(f"task.start must hold {robot.n} task coordinates "
+    if len(sc.task.start) != robot.m:
+        raise InputError(f"task.start must hold {robot.m} task coordinates "
                          f"({', '.join(robot.task_names)}), got {len(sc.task.start)}")
     hint = robot.home if sc.task.start_hint is None else _per_joint(
         "task.start_hint", sc.task.start_hint, robot.n)
@@ -215,7 +230,7 @@ def _start(sc: Scenario, robot: RobotModel, surface):
 def _initial_normal(sc: Scenario, robot: RobotModel, normal: np.ndarray) -> np.ndarray:
     t = sc.task
     if t.initial_normal is not None:
-        v = _per_joint("task.initial_normal", t.initial_normal, robot.n)
+        v = _per_task("task.initial_normal", t.initial_normal, robot)
         if not np.linalg.norm(v) > 0:
             raise InputError("task.initial_normal must be a non-zero vector")
         return v / np.linalg.norm(v)
@@ -245,7 +260,7 @@ def _plane_rows(robot: RobotModel, row: int) -> np.ndarray:
 
 def planner_params(sc: Scenario, robot: RobotModel, x0, J_hat0, solve_row) -> planner.PlannerParams:
     """The planner arrays: row kinds and piecewise-quintic profiles (profile 0 is λ_d)."""
-    n = robot.n
+    n = robot.m
     for name in sc.task.rows:
         _row_index(robot, name, "task.rows")
     kinds = np.zeros(n, dtype=np.int64)
@@ -307,7 +322,8 @@ def perturbed_model(params: ChainParams, scale: float, rng: np.random.Generator)
 
 
 def _plan_manipulability(robot, P, x0, q0, J_hat0, times):
-    """Manipulability along the planned path on the initial tangent-plane guess.
+    """Manipulability along the planned path on the initial tangent-plane guess (a spatial
+    arm's tool rotation held at the start's).
 
     Returns ``(manipulability (len(times),), IK residual (len(times),))``, IK continued from
     one sample to the next so the branch of the start is kept.
@@ -316,11 +332,15 @@ def _plan_manipulability(robot, P, x0, q0, J_hat0, times):
     m = np.empty(times.shape[0])
     res = np.empty(times.shape[0])
     q = q0.copy()
+    spatial = x0.shape[0] < q0.shape[0]
+    R0 = chain.tip_rotation(robot, q0)
     for i in range(times.shape[0]):
         x_d, xd_d = planner.offline_rows(P, times[i], J_hat0, zero)
-        planner.solve_tangent_plane(P, x_d, xd_d, x0, zero, J_hat0, zero,
-                                             len(robot.joint_ids))
-        q, res[i], _ = chain.inverse_kinematics_newton(robot, x_d, q, 1e-12, 50)
+        planner.solve_tangent_plane(P, x_d, xd_d, x0, zero, J_hat0, zero, x0.shape[0])
+        if spatial:
+            q, res[i], _ = pose.pose_ik(robot, x_d, R0, q, 1e-12, 50)
+        else:
+            q, res[i], _ = chain.inverse_kinematics_newton(robot, x_d, q, 1e-12, 50)
         m[i] = chain.manipulability(robot, q)
     return m, res
 
@@ -342,8 +362,9 @@ def _check_plan(robot: RobotModel, P: planner.PlannerParams, x0, q0, J_hat0, dur
                          f"(manipulability {m[low[0]]:.2e} < {SINGULAR_RATIO:g} x start {m0:.2e})")
 
 
-def controller_params(sc: Scenario, model: ChainParams, plan: planner.PlannerParams, n: int):
-    """The frozen controller parameters."""
+def controller_params(sc: Scenario, model: ChainParams, plan: planner.PlannerParams, n: int,
+                      m: int):
+    """The frozen controller parameters (``n`` joints, ``m`` task coordinates)."""
     c = sc.controller
     gains = {k: _per_joint(f"controller.{k}", getattr(c, k), n) for k in ("Kp", "Kv", "Ki")}
     variant = estimators.PROJECTED if c.estimator == "projected" else estimators.LOWPASS
@@ -351,7 +372,16 @@ def controller_params(sc: Scenario, model: ChainParams, plan: planner.PlannerPar
         robot=model, T=c.T, obs_gains=gains_from_poles(sc.observer.poles, sc.observer.p),
         Kp=gains["Kp"], Kv=gains["Kv"], Ki=gains["Ki"], kFi=c.kFi, gamma=c.gamma, eps=c.eps,
         estimator_variant=variant, signed_force=c.signed, free_motion=c.free_motion,
-        planner=plan, phases=phases.disabled(n))
+        planner=plan, phases=phases.disabled(m), gravity_comp=_gravity_comp(sc, n, m))
+
+
+def _gravity_comp(sc: Scenario, n: int, m: int) -> bool:
+    spatial_arm = m < n
+    wanted = sc.controller.gravity_compensation
+    if wanted and not spatial_arm:
+        raise InputError("controller.gravity_compensation = true is for spatial arms (a task "
+                         "of the tool position, n >= 6); allowed here: false")
+    return spatial_arm if wanted is None else wanted
 
 
 def phase_params(sc: Scenario, robot: RobotModel, J_hat0: np.ndarray) -> phases.PhaseParams:
@@ -361,8 +391,8 @@ def phase_params(sc: Scenario, robot: RobotModel, J_hat0: np.ndarray) -> phases.
     if k.approach_direction is None:
         direction = -J_hat0 * rows
     else:
-        direction = _per_joint("contact.approach_direction", k.approach_direction,
-                               robot.n) * rows
+        direction = _per_task("contact.approach_direction", k.approach_direction,
+                              robot) * rows
     if not np.linalg.norm(direction) > 0:
         raise InputError(f"contact.approach_direction = {direction.tolist()} has no component "
                          f"on the position coordinates ({', '.join(robot.task_names)}); "
@@ -379,7 +409,8 @@ def phase_params(sc: Scenario, robot: RobotModel, J_hat0: np.ndarray) -> phases.
         ramp_time=k.ramp_time_s, retreat_distance=k.retreat_distance, warmup=k.warmup_s,
         normal_from_force=k.normal_guess == "force",
         impact_hold=k.ramp_time_s if k.impact_hold_s is None else k.impact_hold_s,
-        bias_rate=1.0 / k.bias_time_s)
+        bias_rate=1.0 / k.bias_time_s,
+        bumpless_dynamic=robot.spatial if k.bumpless is None else k.bumpless == "dynamic")
 
 
 def _start_phase(sc: Scenario, robot: RobotModel, surface, q0) -> int:
@@ -403,7 +434,11 @@ def _samples(seconds: float, T: float) -> int:
 
 def _weight_at_tool(robot: RobotModel, q: np.ndarray) -> float:
     """``‖J⁻ᵀ(q) g(q)‖``: the task force of the robot's own weight at ``q`` [N] (what an arm
-    resting on the surface pushes with)."""
+    resting on the surface pushes with); for a spatial arm the force part of the wrench
+    ``(J Jᵀ)⁻¹ J g`` with the geometric Jacobian."""
+    if robot.spatial:
+        J = robot.geometric_jacobian(q)
+        return float(np.linalg.norm(np.linalg.solve(J @ J.T, J @ robot.gravity(q))[:3]))
     return float(np.linalg.norm(np.linalg.solve(robot.jacobian(q).T, robot.gravity(q))))
 
 
@@ -461,6 +496,46 @@ def _check_start_limits(S: SupervisorParams, robot: RobotModel, y0: np.ndarray) 
                 "inside them, or supervisor.joint_limits = false")
 
 
+def _tool_axis(sc: Scenario) -> np.ndarray:
+    axis = np.asarray(sc.spatial.tool_axis, dtype=float)
+    return axis / np.linalg.norm(axis)
+
+
+def _aligned_start(sc: Scenario, robot: RobotModel, x0: np.ndarray, q0: np.ndarray,
+                   J_hat0: np.ndarray) -> np.ndarray:
+    """A spatial arm's start with ``spatial.orientation = "normal"``: the tool turned about
+    its tool point (φ unchanged) by the smallest rotation that aligns its axis with the
+    initial guess ``−Ĵ_φx(t₀)``, where the controller believes the normal is."""
+    if sc.spatial.orientation != "normal":
+        return q0
+    R = robot.tip_rotation(q0)
+    axis = R @ _tool_axis(sc)
+    target = -J_hat0 / np.linalg.norm(J_hat0)
+    turn, _ = Rotation.align_vectors([target], [axis])  # the smallest rotation
+    return _start_ik_pose(robot, x0, turn.as_matrix() @ R, q0)
+
+
+def _start_ik_pose(robot: RobotModel, x: np.ndarray, R: np.ndarray, hint: np.ndarray):
+    try:
+        return robot.inverse_kinematics(x, hint, rotation=R)
+    except InputError as err:
+        raise InputError(f"spatial.orientation = 'normal': the start pose with the tool "
+                         f"axis along the initial normal guess: {err}") from None
+
+
+def _spatial_controller(sc: Scenario, robot: RobotModel, ctrl: ControllerParams,
+                        q0: np.ndarray):
+    """The spatial arm's controller parameters and its pose reference at ``t₀``."""
+    spec = sc.spatial
+    params = spatial.PoseParams(
+        orientation=spatial.ORIENTATIONS[spec.orientation], tool_axis=_tool_axis(sc),
+        turn_rate=1.0 / spec.turn_time_s, posture=q0.copy(),
+        posture_gain=spec.posture_gain if robot.n > 6 else 0.0,
+        ik_damping=spec.ik_damping, ik_manipulability=spec.ik_manipulability)
+    start = spatial.initial_pose(chain.tip_rotation(ctrl.robot, q0), params.tool_axis)
+    return spatial.SpatialParams(core=ctrl, pose=params), start
+
+
 def build(sc: Scenario) -> Built:
     """Validate the scenario against its robot and surface and derive every parameter."""
     plant_module(sc.plant.type)  # a registered plant (InputError naming the allowed ones)
@@ -481,10 +556,14 @@ def build(sc: Scenario) -> Built:
     seeds = np.random.SeedSequence(sc.seed).spawn(2)
     model, factors = perturbed_model(robot.params, sc.model_error.scale,
                                      np.random.default_rng(seeds[0]))
-    ctrl = controller_params(sc, model, plan, n)
+    ctrl = controller_params(sc, model, plan, n, robot.m)
     if sc.controller.startup == "robust":
         ctrl = ctrl._replace(phases=phase_params(sc, robot, J_hat0))
     start_phase = _start_phase(sc, robot, surface, q0)
+    controller, start_pose = ctrl, None
+    if robot.spatial:
+        q0 = _aligned_start(sc, robot, x0, q0, J_hat0)
+        controller, start_pose = _spatial_controller(sc, robot, ctrl, q0)
 
     n_samples = sc.n_samples  # a whole number within the schema's cap
     noise_std = _per_joint("sensor.noise_std", sc.sensor.noise_std, n)
@@ -509,8 +588,9 @@ def build(sc: Scenario) -> Built:
     supervisor = supervisor_params(sc, robot, sens, ctrl, q0)
     _check_start_limits(supervisor, robot, y0)
     return Built(
-        scenario=sc, robot=robot, surface=surface, plant=plant, sensor=sens, controller=ctrl,
-        supervisor=supervisor, sensor_state=sensor_state,
-        controller_state=initial_state(ctrl, y0, J_hat0, start_phase, ctrl.phases.direction),
+        scenario=sc, robot=robot, surface=surface, plant=plant, sensor=sens,
+        controller=controller, supervisor=supervisor, sensor_state=sensor_state,
+        controller_state=initial_state(ctrl, y0, J_hat0, start_phase, ctrl.phases.direction,
+                                       start_pose),
         noise=noise, n_samples=n_samples, x0=x0, q0=q0, model_factors=factors,
         faults=fault_params(sc.faults, sc.controller.T, n_samples, n), x_surface=x_surface)

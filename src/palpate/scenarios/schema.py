@@ -141,6 +141,33 @@ class TaskSpec(Strict):
         return segs
 
 
+class SpatialSpec(Strict):
+    """A spatial arm's tool pose (used when the robot's task is its tool position, n ≥ 6;
+    see :mod:`palpate.control.spatial` and ``docs/spatial.md``).
+
+    ``orientation``: ``"normal"`` aligns the tool axis with ``−Ĵ_φx`` (turned with time
+    constant ``turn_time_s``; the start pose is aligned with the initial guess),
+    ``"hold"`` keeps the start's tool rotation. ``tool_axis`` is the axis in the tool frame.
+    ``posture_gain`` [1/s] pulls a 7-joint arm toward its start posture in the null space.
+    ``ik_damping`` (μ₀) and ``ik_manipulability`` (w₀) set the damped least squares: no
+    damping above ``√det(J Jᵀ) = w₀``.
+    """
+
+    orientation: Literal["normal", "hold"] = "normal"
+    turn_time_s: PositiveFloat = 0.1
+    tool_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    posture_gain: NonNegativeFloat = 1.0
+    ik_damping: NonNegativeFloat = 0.05
+    ik_manipulability: NonNegativeFloat = 1e-3
+
+    @field_validator("tool_axis")
+    @classmethod
+    def _unit_axis(cls, axis):
+        if not sum(a * a for a in axis) > 0:
+            raise ValueError("must be a non-zero vector")
+        return axis
+
+
 class ObserverSpec(Strict):
     """GPI observer (16)-(21): Taylor order and poles (one value = all equal)."""
 
@@ -163,6 +190,8 @@ class ControllerSpec(Strict):
     # None: the signed estimate with the robust start-up, (23) with the paper's
     signed_force: bool | None = None
     free_motion: bool = False
+    # add the model's gravity torque ĝ(q1) to (29); None: on for a spatial arm (only there)
+    gravity_compensation: bool | None = None
     # "paper": contact at t0, cold observer, one phase; "robust": palpate's contact phases
     startup: Literal["paper", "robust"] = "robust"
 
@@ -240,6 +269,7 @@ class Scenario(Strict):
     supervisor: SupervisorSpec = Field(default_factory=SupervisorSpec)
     model_error: ModelErrorSpec = Field(default_factory=ModelErrorSpec)
     contact: ContactSpec = Field(default_factory=ContactSpec)
+    spatial: SpatialSpec = Field(default_factory=SpatialSpec)
     faults: tuple[FaultSpec, ...] = ()
 
     @property

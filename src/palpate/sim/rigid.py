@@ -382,6 +382,7 @@ def truth_into(P, D, truth):
     for i in range(n):
         truth.q[i] = D.q[i]
         truth.qd[i] = D.qd[i]
+    for i in range(R.task_rows.shape[0]):
         code = R.task_rows[i]
         truth.normal[i] = D.normal[code] if code < 3 else 0.0
     truth.phi[0] = D.phi[0]

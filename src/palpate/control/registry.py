@@ -1,0 +1,71 @@
+"""The controllers: one step kernel each, one registry entry each, one dispatch.
+
+A controller is a parameter type (a NamedTuple), its in-place step
+``step_into(P, W, B, t, y)`` in the form of :func:`palpate.control.controller.
+controller_step_into`, and a work allocator ``work(n, p)``. Its buffers are
+:class:`~palpate.control.controller.ControllerBuffers`, which the supervisor, the loop's
+log and the real-time class read. :func:`step_into` dispatches on the parameters' type
+from Python and from compiled code alike (like :func:`palpate.sim.advance` for the plants),
+so the supervisor, the closed loop and :class:`palpate.control.realtime.Controller` run
+every controller; each is compiled only when used.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+from numba.core.extending import overload
+
+from palpate.control.controller import ControllerParams, controller_step_into, controller_work
+from palpate.control.spatial import SpatialParams, spatial_step_into, spatial_work
+
+
+class Entry(NamedTuple):
+    """A registered controller."""
+
+    step: Callable  # the compiled in-place step
+    work: Callable[[int, int], tuple]  # (n joints, observer order p) -> its work
+
+
+CONTROLLERS: dict[type, Entry] = {
+    ControllerParams: Entry(controller_step_into, controller_work),
+    SpatialParams: Entry(spatial_step_into, spatial_work),
+}
+
+
+def step_into(P, W, B, t, y):
+    """One sample of the controller that ``P`` belongs to (see the module docstring)."""
+    CONTROLLERS[type(P)].step(P, W, B, t, y)
+
+
+def work_for(P, n: int, p: int):
+    """A fresh work of the controller that ``P`` belongs to, ``n`` joints, observer order
+    ``p``."""
+    return CONTROLLERS[type(P)].work(n, p)
+
+
+@overload(step_into)
+def _step_into_compiled(P, W, B, t, y):
+    entry = CONTROLLERS.get(getattr(P, "instance_class", None))
+    if entry is None:
+        return None
+    kernel = entry.step
+
+    def impl(P, W, B, t, y):
+        kernel(P, W, B, t, y)
+
+    return impl
+
+
+def core(X):
+    """The paper's controller parameters or work inside ``X`` (``X.core`` for a controller
+    built around them, such as the spatial one), or ``X`` itself."""
+    return getattr(X, "core", X)
+
+
+@overload(core)
+def _core_compiled(X):
+    if "core" in getattr(X, "fields", ()):
+        return lambda X: X.core
+    return lambda X: X
