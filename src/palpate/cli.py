@@ -6,13 +6,16 @@ code 2, without a traceback; ``PALPATE_DEBUG=1`` re-raises them. Any other excep
 bug and shows its traceback. A run that stops early (divergence, lost contact) still
 writes what it computed and exits with code 3; a run that ends in a safe stop of the
 supervisor (``palpate.control.supervisor``: brakes engaged, ``stop_reason`` in the metrics)
-writes it as well and exits with code 4.
+writes it as well and exits with code 4. ``--report`` (``run``, ``sweep``) and
+``palpate report DIR`` write the folder's self-contained ``report.html``
+(:mod:`palpate.html_report`).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import shlex
 import sys
 from pathlib import Path
 
@@ -78,9 +81,26 @@ def cmd_run(args) -> int:
         table.add_row(key, f"{value:.4g}" if isinstance(value, float) else str(value))
     Console().print(table)
     print(f"wrote {out}/metrics.json, timeseries.nc and {len(figures)} figures")
+    if args.report:
+        from palpate.html_report import write_report
+
+        print(f"wrote {write_report(out, command=command_line(args))}")
     if result.ok:
         return 0
     return EXIT_SAFE_STOP if result.status.is_safe_stop else EXIT_STOPPED
+
+
+def command_line(args) -> str:
+    """The command as typed (for the report's header), ``palpate`` and its arguments."""
+    return shlex.join(["palpate", *getattr(args, "argv", [])])
+
+
+def cmd_report(args) -> int:
+    """Write ``report.html`` for an existing run or sweep folder."""
+    from palpate.html_report import write_report
+
+    print(f"wrote {write_report(args.folder, command=command_line(args))}")
+    return 0
 
 
 def cmd_scenarios(args) -> int:
@@ -143,6 +163,8 @@ def parser() -> argparse.ArgumentParser:
                      "rigid, mujoco)")
     run.add_argument("--no-figures", action="store_true", help="skip the figures")
     run.add_argument("--animate", action="store_true", help="also write an animation")
+    run.add_argument("--report", action="store_true",
+                     help="also write report.html (self-contained HTML report)")
     run.set_defaults(func=cmd_run)
     sc = sub.add_parser("scenarios", help="list the built-in scenarios")
     sc.set_defaults(func=cmd_scenarios)
@@ -161,17 +183,23 @@ def parser() -> argparse.ArgumentParser:
     sw.add_argument("--address", help="Ray cluster address (default: a local cluster)")
     sw.add_argument("--timeseries", action="store_true", help="also write NetCDF per run")
     sw.add_argument("--no-figures", action="store_true", help="skip the summary figures")
+    sw.add_argument("--report", action="store_true",
+                    help="also write report.html (self-contained HTML report)")
     sw.set_defaults(func=lambda a: __import__("palpate.sweep").sweep.cmd_sweep(a))
     bn = sub.add_parser("bench", help="benchmark the kernels, the controller and start-up")
     bn.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     bn.add_argument("--quick", action="store_true", help="short horizons (CI)")
     bn.set_defaults(func=lambda a: __import__("palpate.bench").bench.cmd_bench(a))
+    rp = sub.add_parser("report", help="write report.html for a run or sweep output folder")
+    rp.add_argument("folder", help="an output folder of palpate run or palpate sweep")
+    rp.set_defaults(func=cmd_report)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``palpate`` console script."""
     args = parser().parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     try:
         return args.func(args)
     except InputError as err:  # a user mistake; anything else is a bug (traceback)

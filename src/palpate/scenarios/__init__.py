@@ -13,7 +13,8 @@ from palpate.errors import InputError
 from palpate.scenarios.schema import UNION_TAGS, Scenario
 from palpate.surfaces.registry import SPEC_MODELS
 
-__all__ = ["Scenario", "apply_overrides", "builtin_names", "load_scenario", "parse_override"]
+__all__ = ["Scenario", "apply_overrides", "builtin_names", "load_scenario", "parse_override",
+           "to_toml"]
 
 
 def _builtin_dir():
@@ -108,3 +109,33 @@ def load_scenario(name_or_path: str, overrides: list[str] | None = None) -> Scen
     """A built-in scenario by name or a TOML file, with ``--set`` overrides applied."""
     raw, origin = _raw(name_or_path)
     return validate(apply_overrides(raw, overrides or []), origin)
+
+
+def to_toml(scenario: Scenario | dict[str, Any]) -> str:
+    """The TOML text of a resolved scenario, which :func:`load_scenario` reads back to it.
+
+    Parameters
+    ----------
+    scenario : Scenario or dict
+        A validated scenario, or its JSON form (``Scenario.model_dump(mode="json")``, as
+        the NetCDF attribute ``scenario_json`` of a run holds it).
+
+    Returns
+    -------
+    str
+        Every field, defaults included. TOML has no null: a field that is None (unset,
+        e.g. ``task.start_hint``) is left out, which reads back as None.
+    """
+    import tomli_w
+
+    raw = scenario.model_dump(mode="json") if isinstance(scenario, Scenario) else scenario
+    return tomli_w.dumps(_without_none(raw))
+
+
+def _without_none(value: Any) -> Any:
+    """``value`` with the None entries of its tables dropped, recursively."""
+    if isinstance(value, dict):
+        return {k: _without_none(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list):
+        return [_without_none(v) for v in value]
+    return value

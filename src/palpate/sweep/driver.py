@@ -168,8 +168,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     Parameters
     ----------
     args : argparse.Namespace
-        ``sweep_file``, ``out``, ``workers``, ``backend``, ``address``, ``timeseries`` and
-        ``no_figures`` (see :func:`palpate.cli.parser`).
+        ``sweep_file``, ``out``, ``workers``, ``backend``, ``address``, ``timeseries``,
+        ``no_figures`` and ``report`` (see :func:`palpate.cli.parser`).
 
     Returns
     -------
@@ -190,4 +190,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         return 130
     for line in summary.lines():
         print(line)
+    if getattr(args, "report", False):
+        from palpate.cli import command_line
+        from palpate.html_report import write_report
+
+        print(f"wrote {write_report(summary.out, command=command_line(args))}")
     return 0

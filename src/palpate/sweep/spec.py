@@ -37,6 +37,7 @@ __all__ = [
     "Uniform",
     "check_sweep",
     "load_sweep",
+    "resolved_base",
 ]
 
 
@@ -362,8 +363,6 @@ def check_sweep(spec: SweepSpec, base: str, origin: str = "sweep") -> None:
         A key that names no scenario field, a value that cannot be a scenario value, or a
         base scenario that does not load with the fixed overrides.
     """
-    from palpate.scenarios import load_scenario
-
     for key in spec.overrides:
         try:
             _scenario_field_type(key)
@@ -376,9 +375,35 @@ def check_sweep(spec: SweepSpec, base: str, origin: str = "sweep") -> None:
             raise InputError(f"{origin}: parameters[{i}].key: {err}") from None
     _check_values(spec, origin)
     try:
-        load_scenario(base, _override_strings(spec.overrides))
+        resolved_base(spec, base)
     except InputError as err:
         raise InputError(f"{origin}: base {spec.base!r} with the [overrides]: {err}") from None
+
+
+def resolved_base(spec: SweepSpec, base: str) -> Scenario:
+    """The base scenario with the sweep's fixed ``[overrides]``, validated (what every run
+    starts from before its own parameters and seed).
+
+    Parameters
+    ----------
+    spec : SweepSpec
+        The sweep.
+    base : str
+        The resolved base scenario (second value of :func:`load_sweep`).
+
+    Returns
+    -------
+    Scenario
+        The validated scenario.
+
+    Raises
+    ------
+    InputError
+        ``base`` does not load, or a fixed override does not validate.
+    """
+    from palpate.scenarios import load_scenario
+
+    return load_scenario(base, _override_strings(spec.overrides))
 
 
 @dataclass(frozen=True, eq=False)
