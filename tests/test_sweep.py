@@ -232,7 +232,7 @@ def test_invalid_runs_are_recorded_by_the_driver_and_never_dispatched(tmp_path, 
     (the InputError naming the field) without reaching it."""
     dispatched: list = []
 
-    def fake_run_tasks(backend, tasks, workers, *, address, on_outcome, on_ready):
+    def fake_run_tasks(backend, tasks, workers, *, address, on_outcome, on_ready, pool=None):
         on_ready()
         for task in tasks:
             dispatched.append(task)

@@ -162,6 +162,24 @@ def parser() -> argparse.ArgumentParser:
     sw.add_argument("--timeseries", action="store_true", help="also write NetCDF per run")
     sw.add_argument("--no-figures", action="store_true", help="skip the summary figures")
     sw.set_defaults(func=lambda a: __import__("palpate.sweep").sweep.cmd_sweep(a))
+    tn = sub.add_parser("tune", help="tune a scenario's gains with Optuna (simulation only; "
+                        "docs/tuning.md)")
+    tn.add_argument("scenario", help="built-in scenario name or TOML file")
+    tn.add_argument("--trials", type=int, default=50, help="trials in total (default 50)")
+    tn.add_argument("--duration", type=float, default=10.0,
+                    help="task.duration of every tuning run [s] (default 10)")
+    tn.add_argument("--samples", type=int, default=4,
+                    help="runs (model-error seeds) per trial (default 4)")
+    tn.add_argument("--seed", type=int, default=0, help="seed of the sampler and the runs")
+    tn.add_argument("--set", action="append", metavar="KEY=VALUE",
+                    help="override a scenario value before tuning (kept in tuned.toml)")
+    tn.add_argument("--out", help="output directory (default palpate-out/tune-NAME/); "
+                    "rerunning into it resumes")
+    tn.add_argument("--workers", type=int, help="parallel runs (default: every core)")
+    tn.add_argument("--holdout", type=int, default=0, metavar="N",
+                    help="compare with the scenario's gains on N held-out seeds")
+    tn.add_argument("--no-figures", action="store_true", help="skip the best trial's figures")
+    tn.set_defaults(func=lambda a: __import__("palpate.tune").tune.cmd_tune(a))
     bn = sub.add_parser("bench", help="benchmark the kernels, the controller and start-up")
     bn.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     bn.add_argument("--quick", action="store_true", help="short horizons (CI)")

@@ -35,6 +35,7 @@ __all__ = [
     "BACKENDS",
     "IN_FLIGHT_PER_WORKER",
     "LOOPBACK_SWITCH",
+    "LocalPool",
     "RunOutcome",
     "default_workers",
     "execute",
@@ -184,7 +185,7 @@ def default_workers() -> int:
 
 def run_tasks(backend: str, tasks: Iterable[RunTask], workers: int | None, *,
               address: str | None, on_outcome: Callable[[RunOutcome], None],
-              on_ready: Callable[[], None]) -> None:
+              on_ready: Callable[[], None], pool: LocalPool | None = None) -> None:
     """Execute ``tasks`` on ``backend``, calling ``on_outcome`` in the driver for each.
 
     Parameters
@@ -201,14 +202,20 @@ def run_tasks(backend: str, tasks: Iterable[RunTask], workers: int | None, *,
         Called with every :class:`RunOutcome`, in the driver process.
     on_ready : callable
         Called once the workers are started and warmed up, before the first submission.
+    pool : LocalPool, optional
+        A warmed pool to run on and leave running (``local`` only); default: a pool of
+        this call's own.
 
     Raises
     ------
     InputError
-        Unknown backend, or Ray asked for but not installed.
+        Unknown backend, Ray asked for but not installed, or a ``pool`` with Ray.
     """
+    if pool is not None and backend != "local":
+        raise InputError(f"--backend {backend!r}: a kept local pool runs only the local backend")
     if backend == "local":
-        _run_local(tasks, workers or default_workers(), on_outcome, on_ready=on_ready)
+        _run_local(tasks, workers or default_workers(), on_outcome, on_ready=on_ready,
+                   shared=pool)
     elif backend == "ray":
         _run_ray(tasks, workers, address, on_outcome, on_ready)
     else:
@@ -251,17 +258,64 @@ def _mp_context() -> BaseContext:
     return mp.get_context("spawn")
 
 
+class LocalPool:
+    """A local process pool kept across sweeps: started and warmed up once, then reused by
+    every :func:`~palpate.sweep.run_sweep` given it.
+
+    ``palpate tune`` runs one small sweep per trial; a pool per sweep would load the
+    compiled kernels again in every worker every time (3-4 s of CPU per worker, more than
+    a trial's own runs). A pool that breaks (a worker died) is replaced by a fresh one.
+
+    Parameters
+    ----------
+    workers : int
+        Worker processes.
+    warm : Scenario, optional
+        A very short run each worker executes when the pool starts, loading the kernels
+        the sweeps will need (default: only the imports).
+    """
+
+    def __init__(self, workers: int, warm: Scenario | None = None) -> None:
+        self.workers = workers
+        self._warm = warm
+        self._executor: Any = None
+
+    def executor(self) -> Any:
+        """The running ``ProcessPoolExecutor`` (started and warmed up on first use)."""
+        if self._executor is None:
+            from concurrent.futures import ProcessPoolExecutor, wait
+
+            executor = ProcessPoolExecutor(max_workers=self.workers, mp_context=_mp_context())
+            wait([executor.submit(warm_up, self._warm) for _ in range(self.workers)])
+            self._executor = executor
+        return self._executor
+
+    def close(self) -> None:
+        """Shut the pool down (the next :meth:`executor` starts a new one)."""
+        if self._executor is not None:
+            self._executor.shutdown(wait=True, cancel_futures=True)
+            self._executor = None
+
+    def __enter__(self) -> LocalPool:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 def _run_local(tasks: Iterable[RunTask], workers: int,
                on_outcome: Callable[[RunOutcome], None],
                fn: Callable[[RunTask], RunOutcome] = execute,
-               on_ready: Callable[[], None] | None = None) -> None:
+               on_ready: Callable[[], None] | None = None,
+               shared: LocalPool | None = None) -> None:
     """Run ``fn`` over ``tasks`` on a process pool, calling ``on_outcome`` in the parent.
 
     At most ``IN_FLIGHT_PER_WORKER * workers`` tasks are queued at a time. When a worker
     dies (segfault, out of memory, killed), the pool breaks and every run in flight is lost:
     those runs are then executed again one at a time in a fresh process, so that only the
     run that kills its worker is recorded as failed, and the pool is restarted. No pool is
-    started when ``tasks`` is empty.
+    started when ``tasks`` is empty. With ``shared``, its pool is used (already warmed up)
+    and left running, unless it broke.
     """
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
@@ -269,7 +323,7 @@ def _run_local(tasks: Iterable[RunTask], workers: int,
     ctx = _mp_context()
     queue = _Pending(tasks)
     suspects: deque[RunTask] = deque()
-    warm_scenario = warm_up_scenario() if on_ready is not None else None
+    warm_scenario = warm_up_scenario() if on_ready is not None and shared is None else None
     while suspects or queue:
         if suspects:
             # rerun each run that was in flight when a worker died, alone: only the culprit
@@ -283,8 +337,10 @@ def _run_local(tasks: Iterable[RunTask], workers: int,
                                                    "(crash, out of memory or killed)")
             on_outcome(outcome)
             continue
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+        pool = (shared.executor() if shared is not None
+                else ProcessPoolExecutor(max_workers=workers, mp_context=ctx))
         inflight: dict[Any, RunTask] = {}
+        broken = False
 
         def submit(task: RunTask, pool: ProcessPoolExecutor = pool,
                    inflight: dict[Any, RunTask] = inflight) -> bool:
@@ -296,14 +352,16 @@ def _run_local(tasks: Iterable[RunTask], workers: int,
             return True
 
         try:
-            if on_ready is not None:
+            if on_ready is not None and shared is None:
                 warm = [pool.submit(warm_up, warm_scenario) for _ in range(workers)]
                 wait(warm)
                 on_ready()
                 on_ready = None
                 if any(f.exception() is not None for f in warm):
                     continue  # the pool broke while starting: the next one is not warmed
-            broken = False
+            elif on_ready is not None:  # a shared pool was warmed up when it started
+                on_ready()
+                on_ready = None
             while not broken and len(inflight) < IN_FLIGHT_PER_WORKER * workers and queue:
                 broken = not submit(queue.pop())
             while inflight:
@@ -323,7 +381,10 @@ def _run_local(tasks: Iterable[RunTask], workers: int,
                     suspects.extend(inflight.values())
                     inflight.clear()
         finally:
-            pool.shutdown(wait=True, cancel_futures=True)
+            if shared is None:
+                pool.shutdown(wait=True, cancel_futures=True)
+            elif broken:
+                shared.close()  # the next executor() is a fresh pool
 
 
 @contextlib.contextmanager

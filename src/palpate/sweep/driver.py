@@ -33,7 +33,7 @@ def run_sweep(sweep: str | os.PathLike | dict[str, Any] | SweepSpec,
               out: str | os.PathLike | None = None, *, base: str | None = None,
               workers: int | None = None, backend: str = "local", address: str | None = None,
               timeseries: bool = False, progress: bool = True,
-              figures: bool = True) -> SweepSummary:
+              figures: bool = True, pool: backends.LocalPool | None = None) -> SweepSummary:
     """Run (or resume) a sweep and write its records, table and figures.
 
     Parameters
@@ -59,6 +59,9 @@ def run_sweep(sweep: str | os.PathLike | dict[str, Any] | SweepSpec,
         Show a progress bar with ETA (on stderr).
     figures : bool
         Write the summary figures.
+    pool : LocalPool, optional
+        A warmed local process pool to run on and leave running (``local`` backend; its
+        worker count replaces ``workers``): for many small sweeps in a row.
 
     Returns
     -------
@@ -85,7 +88,8 @@ def run_sweep(sweep: str | os.PathLike | dict[str, Any] | SweepSpec,
     store = RunStore(out if out is not None else Path("palpate-out") / f"sweep-{spec.name}")
     store.create()
     left = resume(store, spec, base)
-    n_workers = workers or (default_workers() if address is None else 0)
+    n_workers = pool.workers if pool is not None else (
+        workers or (default_workers() if address is None else 0))
 
     executed = 0
     counts = dict.fromkeys(STATUSES, 0)
@@ -121,7 +125,7 @@ def run_sweep(sweep: str | os.PathLike | dict[str, Any] | SweepSpec,
         if left.pending:
             slots = min(n_workers, len(left.pending)) if backend == "local" else workers
             backends.run_tasks(backend, valid_tasks(), slots, address=address,
-                               on_outcome=on_outcome, on_ready=on_ready)
+                               on_outcome=on_outcome, on_ready=on_ready, pool=pool)
 
     records = store.records(spec.n_runs)
     table = store.write_table(records, spec)
