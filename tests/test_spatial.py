@@ -1,0 +1,99 @@
+"""Spatial arms (``docs/spatial.md``): pose kernels against SciPy, the exact left-inverse
+wrench, the DLS reference rate, and the closed loop of ur5-polish and panda-sphere."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from palpate.control import spatial
+from palpate.robots import chain, load, pose
+from palpate.run import run_scenario
+from palpate.scenarios import load_scenario
+
+
+
+@pytest.fixture(scope="module", params=["ur5", "panda"])
+def arm(request):
+    return load(request.param)
+
+
+def _random_q(arm, rng):
+    return arm.home + rng.uniform(-0.3, 0.3, arm.n)
+
+
+def test_rotation_error_is_the_log_map() -> None:
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        R = Rotation.random(random_state=rng)
+        turn = Rotation.from_rotvec(rng.uniform(-1.2, 1.2, 3))
+        e = np.array(pose.rotation_error((turn * R).as_matrix(), R.as_matrix()))
+        np.testing.assert_allclose(e, turn.as_rotvec(), atol=1e-12)
+
+
+def test_rotate_by_is_the_exponential_map() -> None:
+    rng = np.random.default_rng(1)
+    R = Rotation.random(random_state=rng).as_matrix()
+    v = rng.normal(size=3)
+    out = R.copy()
+    pose.rotate_by(*v, out)
+    np.testing.assert_allclose(out, Rotation.from_rotvec(v).as_matrix() @ R, atol=1e-14)
+
+
+def test_wrench_force_is_exact(arm) -> None:
+    """``(J Jᵀ)⁻¹ J H ẑ1`` returns the force of a contact torque ``J_pᵀ f`` exactly."""
+    rng = np.random.default_rng(2)
+    n = arm.n
+    for _ in range(5):
+        q = _random_q(arm, rng)
+        f = rng.normal(size=3) * 10.0
+        H = arm.mass_matrix(q)
+        z1 = np.linalg.solve(H, arm.jacobian(q).T @ f)
+        out = np.empty(3)
+        spatial.wrench_force_into(H, arm.geometric_jacobian(q), z1, np.empty((6, 6)),
+                                  np.empty((6, 6)), np.empty(6), out, n)
+        np.testing.assert_allclose(out, f, rtol=1e-10, atol=1e-10)
+
+
+def test_dls_rate_tracks_the_twist_and_moves_in_the_null_space(arm) -> None:
+    rng = np.random.default_rng(3)
+    q = _random_q(arm, rng)
+    J = arm.geometric_jacobian(q)
+    G, L = np.empty((6, 6)), np.empty((6, 6))
+    pose.damped_gram_into(J, 0.05, 1e-3, G, L, arm.n)
+    twist = rng.normal(size=6)
+    posture = rng.normal(size=arm.n)
+    qd = np.empty(arm.n)
+    pose.dls_rate_into(J, L, twist.copy(), np.empty(6), posture, qd, arm.n)
+    np.testing.assert_allclose(J @ qd, twist, atol=1e-10)
+    minimum_norm = np.linalg.pinv(J) @ twist
+    null = qd - minimum_norm
+    np.testing.assert_allclose(J @ null, 0.0, atol=1e-10)
+    assert (np.linalg.norm(null) > 1e-3) == (arm.n > 6)
+
+
+def test_pose_ik_converges_from_a_nearby_hint(arm) -> None:
+    rng = np.random.default_rng(4)
+    q_true = _random_q(arm, rng)
+    p = chain.tip_position(arm.params, q_true)
+    R = chain.tip_rotation(arm.params, q_true)
+    q, res, w = pose.pose_ik(arm.params, p, R, q_true + rng.uniform(-0.05, 0.05, arm.n))
+    assert res < 1e-12 and w > 1e-3
+    np.testing.assert_allclose(arm.tip_position(q), p, atol=1e-12)
+    np.testing.assert_allclose(arm.tip_rotation(q), R, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["ur5-polish", "ur5-tilted-plane", "panda-sphere"])
+def test_spatial_scenario_keeps_contact_force_and_tool_normal(name) -> None:
+    """The issue's rigid-plant targets, after settling: force ≤ 2 % of λ_d, final normal
+    ≤ 1°, final tool axis ≤ 2°, position ≤ 1 mm, no contact loss (whole runs: 0.3-0.7 s
+    each once compiled)."""
+    sc = load_scenario(name)
+    m = run_scenario(sc).metrics
+    assert m["status"] == "ok", m["message"]
+    assert m["acquisitions"] == 1 and m["contact_losses"] == 0
+    assert m["rms_force_error_N"] <= 0.02 * m["mean_desired_force_N"]
+    assert m["final_normal_angle_error_deg"] <= 1.0
+    assert m["tool_axis_angle_error_deg"] <= 2.0
+    assert m["rms_position_error_m"] <= 1e-3
