@@ -13,7 +13,6 @@ from palpate.run import run_scenario
 from palpate.scenarios import load_scenario
 
 
-
 @pytest.fixture(scope="module", params=["ur5", "panda"])
 def arm(request):
     return load(request.param)
