@@ -255,8 +255,8 @@ def test_no_contact_for_50_ms_is_lost_contact(monkeypatch: pytest.MonkeyPatch) -
 
     real_step = loop.supervised_step_into
 
-    def lifting(P, W, B, S, SB, t, y, u):
-        code = real_step(P, W, B, S, SB, t, y, u)
+    def lifting(P, W, B, S, SB, t, y, u, r):
+        code = real_step(P, W, B, S, SB, t, y, u, r)
         # the command sent (u.tau), and the one the observer reads as sent (B.tau)
         u.tau[:] = B.tau[:] = robot.gravity(y) + robot.jacobian(y).T @ np.array([0.0, 0.0, 0.3])
         return code
@@ -510,8 +510,8 @@ def _press(monkeypatch: pytest.MonkeyPatch, built, push_N: float) -> None:
     robot = built.robot
     real_step = loop.supervised_step_into
 
-    def pressing(P, W, B, S, SB, t, y, u):
-        code = real_step(P, W, B, S, SB, t, y, u)
+    def pressing(P, W, B, S, SB, t, y, u, r):
+        code = real_step(P, W, B, S, SB, t, y, u, r)
         u.tau[:] = robot.gravity(y) + robot.jacobian(y).T @ np.array([0.0, 0.0, -push_N])
         return code
 

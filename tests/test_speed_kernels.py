@@ -28,6 +28,7 @@ from palpate.robots.chain import ChainParams
 from palpate.scenarios import load_scenario
 from palpate.scenarios.build import build
 from palpate.sim import contact, rigid, sensor
+from palpate.sim.ftsensor import allocate_readings
 from palpate.sim.inputs import allocate_input
 from palpate.sim.truth import Truth, allocate_truth
 from palpate.small import (
@@ -607,6 +608,7 @@ def _plain_loop(built):
     S = built.supervisor
     SB = supervisor.supervisor_buffers(S, built.controller_state)
     u = allocate_input(n)
+    r = allocate_readings(n, built.robot.m)  # a baseline's extra sensors: not read here
     supervised_step = functional.pure(supervisor.supervised_step_into)
     advance = functional.pure(rigid.advance)
     for k in range(K):
@@ -618,7 +620,7 @@ def _plain_loop(built):
                       np.array([normal3[c] if c < 3 else 0.0 for c in R.task_rows]),
                       chain.forward_kinematics(R, data.q), np.zeros(1))
         ss, y = sensor.sense(built.sensor, ss, truth.q, built.noise[k])
-        code, (W, B, _, SB, _, _, u) = supervised_step(P, W, B, S, SB, t, y, u)
+        code, (W, B, _, SB, _, _, u, _) = supervised_step(P, W, B, S, SB, t, y, u, r)
         status, (data, _, truth) = advance(model, data, u, truth)
         assert status == code == Status.OK
         loop.record(log, k, t, truth, y, B, SB, u, n)

@@ -130,7 +130,7 @@ def test_paper_runs_send_the_controllers_command_bit_for_bit(name):
 
 def test_the_supervisor_sees_what_the_controller_sees():
     assert list(inspect.signature(supervised_step_into.py_func).parameters) == [
-        "P", "W", "B", "S", "SB", "t", "y", "u"]
+        "P", "W", "B", "S", "SB", "t", "y", "u", "r"]
     for kind in (SupervisorParams, SupervisorBuffers):
         assert not set(kind._fields) & {"qd", "lam", "normal", "contact", "truth"}
 

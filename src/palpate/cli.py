@@ -96,7 +96,8 @@ def command_line(args) -> str:
 
 
 def cmd_report(args) -> int:
-    """Write ``report.html`` for an existing run or sweep folder."""
+    """Write ``report.html`` for an existing run, sweep or compare folder."""
+    import palpate.compare  # noqa: F401 (registers the compare folder kind)
     from palpate.html_report import write_report
 
     print(f"wrote {write_report(args.folder, command=command_line(args))}")
@@ -208,8 +209,21 @@ def parser() -> argparse.ArgumentParser:
     bn.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     bn.add_argument("--quick", action="store_true", help="short horizons (CI)")
     bn.set_defaults(func=lambda a: __import__("palpate.bench").bench.cmd_bench(a))
-    rp = sub.add_parser("report", help="write report.html for a run or sweep output folder")
-    rp.add_argument("folder", help="an output folder of palpate run or palpate sweep")
+    cp = sub.add_parser("compare", help="the paper's controller and its baselines on one "
+                        "scenario, same seeds (docs/baselines.md)")
+    cp.add_argument("scenario", help="built-in scenario name or TOML file")
+    cp.add_argument("--with", dest="names", metavar="NAMES",
+                    help="comma-separated controllers (default all: paper, "
+                    "paper-no-adaptation, paper-lowpass, oracle, momentum, admittance)")
+    cp.add_argument("--seeds", type=int, default=3, help="seeds 0..K-1 (default 3)")
+    cp.add_argument("--duration", type=float, help="task.duration of every run [s]")
+    cp.add_argument("--out", help="output directory (default palpate-out/compare-NAME/)")
+    cp.add_argument("--plant", help="override plant.type (rigid, mujoco)")
+    cp.add_argument("--workers", type=int, help="parallel runs (default: every core)")
+    cp.add_argument("--no-figures", action="store_true", help="skip the overlay figures")
+    cp.set_defaults(func=lambda a: __import__("palpate.compare").compare.cmd_compare(a))
+    rp = sub.add_parser("report", help="write report.html for a run, sweep or compare folder")
+    rp.add_argument("folder", help="an output folder of palpate run, sweep or compare")
     rp.set_defaults(func=cmd_report)
     return p
 

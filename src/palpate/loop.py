@@ -24,7 +24,12 @@ all go through it.
 The controller's step receives the time and the reading ``y`` only, through the safety
 supervisor (:func:`palpate.control.supervisor.supervised_step_into`), which writes the
 plant's input ``u`` (:class:`~palpate.sim.inputs.PlantInput`); the plant's
-:class:`~palpate.sim.truth.Truth` goes to :func:`record` and the health check alone.
+:class:`~palpate.sim.truth.Truth` goes to :func:`record` and the health check alone. A
+baseline controller (:mod:`palpate.control.baselines`) also reads the extra sensors'
+:class:`~palpate.sim.ftsensor.Readings` (a wrist F/T sensor, a measured velocity, the
+oracle's known normal), which :func:`palpate.sim.ftsensor.measure_into` makes from the
+truth before the supervised step, for those runs only (``aux`` an ``AuxParams``; for the
+others it compiles to nothing).
 """
 
 from __future__ import annotations
@@ -39,6 +44,7 @@ from palpate.control.controller import controller_buffers
 from palpate.control.registry import work_for
 from palpate.control.supervisor import stop_status, supervised_step_into, supervisor_buffers
 from palpate.sim.faults import fault_state, pull_into, reading_faults_into
+from palpate.sim.ftsensor import allocate_readings, aux_state, measure_into
 from palpate.sim.inputs import allocate_input
 from palpate.sim.sensor import sense_into
 from palpate.sim.truth import allocate_truth
@@ -160,21 +166,24 @@ def health(L, tau, qd, ik_residual, saturated_for, n):
 
 @inplace
 def run_samples(L, plant, plant_data, truth, sensor, held, noise, ctrl, ctrl_work, B, y, log,
-                u, faults, fault_state, sup, SB):
+                u, faults, fault_state, sup, SB, aux, aux_state, aux_noise, r):
     """The closed loop for ``len(log.t)`` samples; returns ``(status, samples_done)``.
 
     Per sample: the plant's truth at ``t_k``, the reading ``y_k`` (sensor, then the reading
     faults), the supervised controller's plant input ``u_k`` (``u.tau``, ``u.brake``; then
     ``u.f_ext`` from the external-pull faults), the health check, the plant's advance to
-    ``t_{k+1}`` with ``u_k`` held, the log row. The first status other than OK ends the run
-    (its sample is logged), and so does the sample where the supervisor's safe stop engaged
-    the brakes. Once a safe stop began, the run ends with its reason (:func:`stop_status`).
+    ``t_{k+1}`` with ``u_k`` held, the log row. For a baseline controller with extra
+    sensors (``aux`` an ``AuxParams``) their readings ``r`` are made from the truth at
+    ``t_k`` after the joint reading (:mod:`palpate.sim.ftsensor`, noise ``aux_noise[k]``).
+    The first status other than OK ends the run (its sample is logged), and so does the
+    sample where the supervisor's safe stop engaged the brakes. Once a safe stop began, the
+    run ends with its reason (:func:`stop_status`).
 
-    The plant input, the faults and the supervisor come last in the arguments: every
-    argument is passed on the stack, and inserted before the others they shift the offsets
-    of all of them, which was measured to cost up to 1 µs/step (stack-layout effects on the
-    argument copies of the plant's and the controller's calls), with the same machine code
-    otherwise.
+    The plant input, the faults, the supervisor and the extra sensors come last in the
+    arguments: every argument is passed on the stack, and inserted before the others they
+    shift the offsets of all of them, which was measured to cost up to 1 µs/step
+    (stack-layout effects on the argument copies of the plant's and the controller's
+    calls), with the same machine code otherwise.
     """
     n = y.shape[0]
     faulty = faults.kind.shape[0] > 0  # (interpreted, for MuJoCo: no kernel calls without)
@@ -183,9 +192,10 @@ def run_samples(L, plant, plant_data, truth, sensor, held, noise, ctrl, ctrl_wor
         t = k * L.T
         sim.truth_into(plant, plant_data, truth)
         sense_into(sensor, held, truth.q, noise[k], y, n)
+        measure_into(aux, aux_state, sensor, truth, noise[k], aux_noise, k, r, n)
         if faulty:
             reading_faults_into(faults, fault_state, k, truth, y, n)
-        braked = supervised_step_into(ctrl, ctrl_work, B, sup, SB, t, y, u)
+        braked = supervised_step_into(ctrl, ctrl_work, B, sup, SB, t, y, u, r)
         if faulty:
             pull_into(faults, k, u.f_ext)
         status, saturated_for = health(L, u.tau, truth.qd, B.ik_residual[0], saturated_for, n)
@@ -225,8 +235,9 @@ def loop_arguments(built, model, data, log: Log) -> tuple:
     """The arguments of :func:`run_samples` for a built scenario on a plant's ``(model,
     data)``, every buffer fresh: the loop parameters, the plant, a truth, the sensor and
     its held reading, the noise, the controller, the reading and log buffers, then a zero
-    plant input (brakes released, no external force), the faults and their state, and the
-    supervisor with its buffers."""
+    plant input (brakes released, no external force), the faults and their state, the
+    supervisor with its buffers, and the extra sensors with their state, noise and
+    readings."""
     n = built.robot.n
     state = built.controller_state
     return (loop_params(built), model, data, allocate_truth(n, built.robot.m), built.sensor,
@@ -234,4 +245,5 @@ def loop_arguments(built, model, data, log: Log) -> tuple:
             work_for(built.controller, n, state.xhat.shape[0] - 2), controller_buffers(state),
             np.empty(n), log, allocate_input(n), built.faults,
             fault_state(built.faults, built.sensor_state.held), built.supervisor,
-            supervisor_buffers(built.supervisor, state))
+            supervisor_buffers(built.supervisor, state), built.aux, aux_state(n),
+            built.aux_noise, allocate_readings(n, built.robot.m))

@@ -25,7 +25,7 @@ from palpate.control.controller import (
     estimates_of,
     state_of,
 )
-from palpate.control.registry import work_for
+from palpate.control.registry import reads_sensors, work_for
 from palpate.control.supervisor import (
     SupervisorBuffers,
     SupervisorParams,
@@ -36,6 +36,7 @@ from palpate.control.supervisor import (
 from palpate.errors import InputError
 from palpate.scenarios import Scenario, load_scenario
 from palpate.scenarios.build import build
+from palpate.sim.ftsensor import Readings, allocate_readings
 from palpate.sim.inputs import PlantInput, allocate_input
 from palpate.small import copy_vector
 from palpate.status import Status
@@ -56,12 +57,13 @@ class _Handle(structref.StructRefProxy):
 
 
 structref.define_proxy(_Handle, _HandleType,
-                       ["params", "work", "buffers", "supervisor", "sup_buffers", "input"])
+                       ["params", "work", "buffers", "supervisor", "sup_buffers", "input",
+                        "readings"])
 
 
 @allocating
-def _new_handle(params, work, buffers, supervisor, sup_buffers, plant_input):
-    return _Handle(params, work, buffers, supervisor, sup_buffers, plant_input)
+def _new_handle(params, work, buffers, supervisor, sup_buffers, plant_input, readings):
+    return _Handle(params, work, buffers, supervisor, sup_buffers, plant_input, readings)
 
 
 @allocating
@@ -70,8 +72,8 @@ def _handle_step(handle, t, y, tau_out):
     (the call path of :meth:`Controller.step`); returns the supervised step's status code."""
     P, u = handle.params, handle.input
     code = supervised_step_into(P, handle.work, handle.buffers, handle.supervisor,
-                                handle.sup_buffers, t, y, u)
-    copy_vector(u.tau, tau_out, len(P.robot.joint_ids))
+                                handle.sup_buffers, t, y, u, handle.readings)
+    copy_vector(u.tau, tau_out, tau_out.shape[0])
     return code
 
 
@@ -96,6 +98,12 @@ class Controller:
     reading that did not arrive is passed as ``None`` (or with NaN entries): a single one is
     bridged with the last valid reading, a run of them longer than
     ``supervisor.watchdog_s`` stops.
+
+    A baseline that reads extra sensors (``controller.kind`` ``"oracle"`` or
+    ``"admittance"``, :mod:`palpate.control.baselines`) needs their
+    :class:`~palpate.sim.ftsensor.Readings` at every step (``readings=``: the F/T force in
+    task coordinates, the measured joint velocity, and the known normal for the oracle);
+    every other controller ignores them.
 
     Parameters
     ----------
@@ -126,9 +134,11 @@ class Controller:
         self._buffers: ControllerBuffers = controller_buffers(state)
         self._sup_buffers: SupervisorBuffers = supervisor_buffers(supervisor, state)
         self._input: PlantInput = allocate_input(n)
+        self._readings: Readings = allocate_readings(n, state.J_hat.shape[0])
+        self._needs_readings = reads_sensors(params)
         work = work_for(params, n, state.xhat.shape[0] - 2)
         self._handle = _new_handle(params, work, self._buffers, supervisor, self._sup_buffers,
-                                   self._input)
+                                   self._input, self._readings)
         self._stepped = False
         self._missing = np.full(n, np.nan)
         self.tau = np.zeros(n)
@@ -175,9 +185,17 @@ class Controller:
             return None
         return estimates_of(self._buffers)
 
-    def step(self, t: float, q_measured: np.ndarray | None) -> np.ndarray:
+    def step(self, t: float, q_measured: np.ndarray | None,
+             readings: Readings | None = None) -> np.ndarray:
         """Advance one sample with the joint positions read at ``t`` (None: no reading
-        arrived); returns ``τ`` (see the class docstring for :attr:`brake`)."""
+        arrived) and, for a baseline that reads them, the extra sensors' ``readings``;
+        returns ``τ`` (see the class docstring for :attr:`brake`)."""
+        if readings is not None:
+            self._set_readings(readings)
+        elif self._needs_readings:
+            raise InputError("readings: this controller (a baseline with extra sensors) "
+                             "needs the F/T force, the measured velocity and the normal at "
+                             "every step; allowed: a palpate.sim.ftsensor.Readings")
         if q_measured is None:
             q = self._missing
         else:
@@ -188,3 +206,12 @@ class Controller:
         _handle_step(self._handle, float(t), q, self.tau)
         self._stepped = True
         return self.tau
+
+    def _set_readings(self, readings: Readings) -> None:
+        """Copy ``readings`` into the handle's buffers, checking their shapes."""
+        for name, target in zip(Readings._fields, self._readings, strict=True):
+            value = np.asarray(getattr(readings, name), dtype=np.float64)
+            if value.shape != target.shape:
+                raise InputError(f"readings.{name} must have shape {target.shape}, got "
+                                 f"{value.shape}")
+            target[...] = value

@@ -2,12 +2,15 @@
 
 A controller is a parameter type (a NamedTuple), its in-place step
 ``step_into(P, W, B, t, y)`` in the form of :func:`palpate.control.controller.
-controller_step_into`, and a work allocator ``work(n, p)``. Its buffers are
+controller_step_into` (or ``step_into(P, W, B, t, y, r)`` for one that also reads the
+extra sensors' :class:`~palpate.sim.ftsensor.Readings` ``r``, the baselines of
+:mod:`palpate.control.baselines`), and a work allocator ``work(n, p)``. Its buffers are
 :class:`~palpate.control.controller.ControllerBuffers`, which the supervisor, the loop's
 log and the real-time class read. :func:`step_into` dispatches on the parameters' type
 from Python and from compiled code alike (like :func:`palpate.sim.advance` for the plants),
 so the supervisor, the closed loop and :class:`palpate.control.realtime.Controller` run
-every controller; each is compiled only when used.
+every controller; each is compiled only when used. The dispatch passes ``r`` on only to a
+controller that reads it: the paper's step keeps its signature ``(P, W, B, t, y)``.
 """
 
 from __future__ import annotations
@@ -17,6 +20,15 @@ from typing import NamedTuple
 
 from numba.core.extending import overload
 
+from palpate.control.baselines import (
+    AdmittanceParams,
+    MomentumParams,
+    OracleParams,
+    admittance_step_into,
+    admittance_work,
+    momentum_step_into,
+    oracle_step_into,
+)
 from palpate.control.controller import ControllerParams, controller_step_into, controller_work
 from palpate.control.spatial import SpatialParams, spatial_step_into, spatial_work
 
@@ -26,17 +38,31 @@ class Entry(NamedTuple):
 
     step: Callable  # the compiled in-place step
     work: Callable[[int, int], tuple]  # (n joints, observer order p) -> its work
+    readings: bool = False  # the step takes the extra sensors' readings r (a baseline)
 
 
 CONTROLLERS: dict[type, Entry] = {
     ControllerParams: Entry(controller_step_into, controller_work),
     SpatialParams: Entry(spatial_step_into, spatial_work),
+    OracleParams: Entry(oracle_step_into, controller_work, readings=True),
+    MomentumParams: Entry(momentum_step_into, controller_work),
+    AdmittanceParams: Entry(admittance_step_into, admittance_work, readings=True),
 }
 
 
-def step_into(P, W, B, t, y):
-    """One sample of the controller that ``P`` belongs to (see the module docstring)."""
-    CONTROLLERS[type(P)].step(P, W, B, t, y)
+def step_into(P, W, B, t, y, r):
+    """One sample of the controller that ``P`` belongs to, from the reading ``y`` and the
+    extra sensors' readings ``r`` (read by the baselines only; see the module docstring)."""
+    entry = CONTROLLERS[type(P)]
+    if entry.readings:
+        entry.step(P, W, B, t, y, r)
+    else:
+        entry.step(P, W, B, t, y)
+
+
+def reads_sensors(P) -> bool:
+    """True when the controller that ``P`` belongs to reads the extra sensors' readings."""
+    return CONTROLLERS[type(P)].readings
 
 
 def work_for(P, n: int, p: int):
@@ -46,14 +72,17 @@ def work_for(P, n: int, p: int):
 
 
 @overload(step_into)
-def _step_into_compiled(P, W, B, t, y):
+def _step_into_compiled(P, W, B, t, y, r):
     entry = CONTROLLERS.get(getattr(P, "instance_class", None))
     if entry is None:
         return None
     kernel = entry.step
-
-    def impl(P, W, B, t, y):
-        kernel(P, W, B, t, y)
+    if entry.readings:
+        def impl(P, W, B, t, y, r):
+            kernel(P, W, B, t, y, r)
+    else:
+        def impl(P, W, B, t, y, r):
+            kernel(P, W, B, t, y)
 
     return impl
 

@@ -12,7 +12,9 @@ and a violation ends in a defined stop with its reason, never in silence. The su
 sees what the controller sees (the sampled, quantized readings and the controller's own
 buffers), never the plant's ground truth.
 
-:func:`supervised_step_into` ``(P, W, B, S, SB, t, y, u)``, one sample:
+:func:`supervised_step_into` ``(P, W, B, S, SB, t, y, u, r)``, one sample (``r``: the
+extra sensors' readings, :class:`palpate.sim.ftsensor.Readings`, passed on to a baseline
+controller that reads them; not read here):
 
 1. **Accept the reading.** A reading with a NaN/inf entry (a missing reading is passed as
    NaN), or one that jumped from the last valid reading by more than the velocity limit and
@@ -358,10 +360,11 @@ def _command_into(S, SB, B, N, valid, u, n):
 
 
 @fused
-def supervised_step_into(P, W, B, S, SB, t, y, u):
+def supervised_step_into(P, W, B, S, SB, t, y, u, r):
     """One supervised control sample at time ``t`` from the reading ``y`` (NaN entries for a
-    missing reading), in place: the controller's step on the accepted reading, the checks,
-    and the command into ``u.tau`` and ``u.brake`` (see the module docstring).
+    missing reading), in place: the controller's step on the accepted reading (and, for a
+    baseline, the extra sensors' readings ``r``), the checks, and the command into
+    ``u.tau`` and ``u.brake`` (see the module docstring).
 
     Returns 0 (``Status.OK``), or the ``SAFE_STOP_*`` code once the brakes are engaged.
 
@@ -374,7 +377,7 @@ def supervised_step_into(P, W, B, S, SB, t, y, u):
     """
     n = len(registry.core(P).robot.joint_ids)
     valid = _accept_into(S, SB, y, n)
-    registry.step_into(P, W, B, t, SB.y_valid)
+    registry.step_into(P, W, B, t, SB.y_valid, r)
     return _command_into(S, SB, B, registry.core(W).N, valid, u, n)
 
 

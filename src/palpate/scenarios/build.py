@@ -8,15 +8,16 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from palpate import surfaces
-from palpate.control import estimators, phases, planner, spatial
+from palpate.control import baselines, estimators, phases, planner, spatial
 from palpate.control.controller import ControllerParams, ControllerState, initial_state
 from palpate.control.observer import gains_from_poles
+from palpate.control.registry import reads_sensors
 from palpate.control.supervisor import FORCE_LIMIT_FACTOR, SupervisorParams
 from palpate.errors import InputError
 from palpate.robots import RobotModel, chain, from_urdf, load, pose
 from palpate.robots.chain import ChainParams
 from palpate.scenarios.schema import Scenario
-from palpate.sim import plant_module, rigid, sensor
+from palpate.sim import ftsensor, plant_module, rigid, sensor
 from palpate.sim.contact import surface_terms
 from palpate.sim.faults import FaultParams, fault_params
 
@@ -36,7 +37,8 @@ class Built:
     surface: surfaces.Surface
     plant: rigid.Model  # the rigid plant's model (other plants derive theirs from it)
     sensor: sensor.SensorParams
-    controller: ControllerParams | spatial.SpatialParams  # a registered controller's params
+    controller: (ControllerParams | spatial.SpatialParams | baselines.OracleParams
+                 | baselines.MomentumParams | baselines.AdmittanceParams)  # registered params
     supervisor: SupervisorParams
     sensor_state: sensor.SensorState
     controller_state: ControllerState
@@ -47,6 +49,8 @@ class Built:
     model_factors: np.ndarray  # controller model scale factor per parameter group
     faults: FaultParams  # the injected faults, as frozen arrays (sim.faults)
     x_surface: np.ndarray  # the on-surface start (task.start, projected): x0 at distance 0
+    aux: ftsensor.AuxParams | ftsensor.NoAux  # a baseline's extra sensors (none: NoAux)
+    aux_noise: np.ndarray  # (K, m) the F/T sensor's noise samples ((0, m) when disabled)
 
     @property
     def core(self) -> ControllerParams:
@@ -536,6 +540,53 @@ def _spatial_controller(sc: Scenario, robot: RobotModel, ctrl: ControllerParams,
     return spatial.SpatialParams(core=ctrl, pose=params), start
 
 
+def _ft_noise_std(sc: Scenario, robot: RobotModel) -> float:
+    std = sc.baseline.ft_noise_std_N
+    return ftsensor.FORCE_STD_N.get(robot.name, ftsensor.DEFAULT_FORCE_STD_N) if std is None \
+        else std
+
+
+def _baseline_controller(sc: Scenario, robot: RobotModel, controller, y0: np.ndarray,
+                         J_hat0: np.ndarray):
+    """The controller of ``controller.kind``: the paper's ``controller`` itself, or a
+    baseline around its parameters (:mod:`palpate.control.baselines`)."""
+    kind = sc.controller.kind
+    if kind == "paper":
+        return controller
+    if robot.spatial:
+        raise InputError(f"controller.kind = {kind!r}: the baselines run on arms with one task "
+                         f"coordinate per joint; {robot.name} has {robot.m} for {robot.n} "
+                         "joints; allowed here: 'paper'")
+    ctrl, spec = controller, sc.baseline
+    if kind == "oracle":
+        return baselines.OracleParams(ctrl._replace(gamma=0.0, signed_force=True))
+    if kind == "momentum":
+        gain = spec.momentum_gain
+        if gain is None:
+            gain = float(np.min(np.abs(np.real(np.atleast_1d(sc.observer.poles)))))
+        return baselines.MomentumParams(ctrl, np.full(robot.n, float(gain)))
+    if sc.controller.startup != "paper":
+        raise InputError("controller.kind = 'admittance' runs with controller.startup = "
+                         "'paper' (its force loop starts in contact at t0); allowed: 'paper'")
+    stiffness = baselines.position_stiffness(chain.jacobian(ctrl.robot, y0), ctrl.Kp, J_hat0)
+    min_force = spec.admittance_min_force_N
+    if min_force is None:
+        min_force = 0.25 * max(max(s[2], s[3]) for s in sc.task.force)
+    return baselines.AdmittanceParams(ctrl, spec.admittance_bandwidth / stiffness,
+                                      spec.admittance_bandwidth, float(min_force))
+
+
+def _aux_sensors(sc: Scenario, robot: RobotModel, controller, n_samples: int):
+    """The extra sensors of a baseline that reads them, with their noise (drawn from the
+    seed's third stream: the paper's two are unchanged), or none."""
+    position_rows = np.array([1.0 if c < 3 else 0.0 for c in robot.params.task_rows])
+    if not reads_sensors(controller):
+        return ftsensor.disabled(sc.controller.T), np.zeros((0, robot.m))
+    rng = np.random.default_rng(np.random.SeedSequence(sc.seed, spawn_key=(2,)))
+    noise = ftsensor.force_noise(rng, n_samples, _ft_noise_std(sc, robot), position_rows)
+    return ftsensor.aux_params(sc.controller.T, sc.baseline.ft_cutoff_hz), noise
+
+
 def build(sc: Scenario) -> Built:
     """Validate the scenario against its robot and surface and derive every parameter."""
     plant_module(sc.plant.type)  # a registered plant (InputError naming the allowed ones)
@@ -587,10 +638,13 @@ def build(sc: Scenario) -> Built:
     sensor_state = sensor.SensorState(y0.copy())
     supervisor = supervisor_params(sc, robot, sens, ctrl, q0)
     _check_start_limits(supervisor, robot, y0)
+    controller = _baseline_controller(sc, robot, controller, y0, J_hat0)
+    aux, aux_noise = _aux_sensors(sc, robot, controller, n_samples)
     return Built(
         scenario=sc, robot=robot, surface=surface, plant=plant, sensor=sens,
         controller=controller, supervisor=supervisor, sensor_state=sensor_state,
         controller_state=initial_state(ctrl, y0, J_hat0, start_phase, ctrl.phases.direction,
                                        start_pose),
         noise=noise, n_samples=n_samples, x0=x0, q0=q0, model_factors=factors,
-        faults=fault_params(sc.faults, sc.controller.T, n_samples, n), x_surface=x_surface)
+        faults=fault_params(sc.faults, sc.controller.T, n_samples, n), x_surface=x_surface,
+        aux=aux, aux_noise=aux_noise)

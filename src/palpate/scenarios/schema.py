@@ -194,11 +194,34 @@ class ControllerSpec(Strict):
     gravity_compensation: bool | None = None
     # "paper": contact at t0, cold observer, one phase; "robust": palpate's contact phases
     startup: Literal["paper", "robust"] = "robust"
+    # the paper's controller, or a baseline of palpate.control.baselines ([baseline] table)
+    kind: Literal["paper", "oracle", "momentum", "admittance"] = "paper"
 
     @property
     def signed(self) -> bool:
         """Whether the force loop reads the signed estimate ``Ĵ_φx f̂`` instead of (23)."""
         return self.startup == "robust" if self.signed_force is None else self.signed_force
+
+
+class BaselineSpec(Strict):
+    """Settings of the baseline controllers (``controller.kind``, see
+    :mod:`palpate.control.baselines` and ``docs/baselines.md``) and their extra sensors
+    (:mod:`palpate.sim.ftsensor`); not read with ``controller.kind = "paper"``.
+
+    ``ft_noise_std_N``: the wrist F/T sensor's noise per axis [N] (None: 0.05 N on the
+    Geomagic Touch, 0.2 N on any other robot); ``ft_cutoff_hz``: its first-order filter.
+    ``momentum_gain``: ``K_O`` of the momentum observer [1/s] (None: the magnitude of the
+    slowest observer pole, the GPI observer's bandwidth). ``admittance_bandwidth``: ``ω_a``
+    [rad/s], the force loop's bandwidth on a rigid surface; ``admittance_min_force_N``: the
+    measured force below which its direction is held (None: 25 % of the largest desired
+    force).
+    """
+
+    ft_noise_std_N: NonNegativeFloat | None = None
+    ft_cutoff_hz: PositiveFloat = 100.0
+    momentum_gain: PositiveFloat | None = None
+    admittance_bandwidth: PositiveFloat = 10.0
+    admittance_min_force_N: NonNegativeFloat | None = None
 
 
 class MujocoSpec(Strict):
@@ -251,7 +274,8 @@ class Scenario(Strict):
     ``[[faults]]`` of injected sensor and world faults (:class:`palpate.sim.faults.FaultSpec`);
     ``supervisor`` is the safety supervisor's table
     (:class:`palpate.control.supervisor.SupervisorSpec`); ``contact`` the robust start-up's
-    contact phases (:class:`palpate.control.phases.ContactSpec`).
+    contact phases (:class:`palpate.control.phases.ContactSpec`); ``baseline`` the baseline
+    controllers' settings (:class:`BaselineSpec`).
     """
 
     name: str = "custom"
@@ -270,6 +294,7 @@ class Scenario(Strict):
     model_error: ModelErrorSpec = Field(default_factory=ModelErrorSpec)
     contact: ContactSpec = Field(default_factory=ContactSpec)
     spatial: SpatialSpec = Field(default_factory=SpatialSpec)
+    baseline: BaselineSpec = Field(default_factory=BaselineSpec)
     faults: tuple[FaultSpec, ...] = ()
 
     @property
