@@ -96,3 +96,19 @@ def test_spatial_scenario_keeps_contact_force_and_tool_normal(name) -> None:
     assert m["final_normal_angle_error_deg"] <= 1.0
     assert m["tool_axis_angle_error_deg"] <= 2.0
     assert m["rms_position_error_m"] <= 1e-3
+
+
+def test_realtime_controller_replays_the_closed_loop() -> None:
+    """``palpate.Controller`` on a spatial arm, fed the loop's readings, commands what the
+    closed loop sent (the same registered step, through the supervisor)."""
+    import palpate
+    from palpate import loop
+    from palpate.scenarios.build import build
+
+    sc = load_scenario("ur5-polish", ["task.duration=1.5", "settle_time_s=1.0"])
+    _, log = loop.simulate(build(sc), "rigid")
+    ctrl = palpate.Controller(sc)
+    for k in range(len(log.t)):
+        tau = ctrl.step(log.t[k], log.y[k])
+        np.testing.assert_allclose(tau, log.tau[k], rtol=1e-12, atol=1e-12)
+    assert ctrl.estimates.phase == log.phase[-1]

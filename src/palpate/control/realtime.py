@@ -25,6 +25,7 @@ from palpate.control.controller import (
     estimates_of,
     state_of,
 )
+from palpate.control import registry
 from palpate.control.registry import work_for
 from palpate.control.supervisor import (
     SupervisorBuffers,
@@ -71,7 +72,7 @@ def _handle_step(handle, t, y, tau_out):
     P, u = handle.params, handle.input
     code = supervised_step_into(P, handle.work, handle.buffers, handle.supervisor,
                                 handle.sup_buffers, t, y, u)
-    copy_vector(u.tau, tau_out, len(P.robot.joint_ids))
+    copy_vector(u.tau, tau_out, len(registry.core(P).robot.joint_ids))
     return code
 
 
