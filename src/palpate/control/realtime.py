@@ -16,6 +16,7 @@ from numba import types
 from numba.experimental import structref
 
 from palpate._jit import allocating
+from palpate.control import registry
 from palpate.control.controller import (
     ControllerBuffers,
     ControllerParams,
@@ -25,7 +26,6 @@ from palpate.control.controller import (
     estimates_of,
     state_of,
 )
-from palpate.control import registry
 from palpate.control.registry import work_for
 from palpate.control.supervisor import (
     SupervisorBuffers,
