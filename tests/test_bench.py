@@ -24,7 +24,13 @@ def test_bench_quick_writes_every_key(tmp_path):
     assert proc.returncode == 0, proc.stderr
     report = json.loads(out.read_text())
     results = report["results"]
-    assert set(results) == set(bench.UNITS)
+    # the Panda's closed loop waits for its scenario (bench.PANDA_SCENARIO), with a note
+    assert set(results) | set(report["skipped"]) == set(bench.UNITS)
+    assert set(report["skipped"]) <= {"panda.rollout_us_per_step",
+                                      "rollout_over_mujoco.panda_contact",
+                                      "panda.mujoco_contact_us_per_step"}
+    if report["skipped"]:
+        assert report["notes"]["panda_rollout"].startswith("skipped: ")
     for key, value in results.items():
         assert isinstance(value, float | int), key
         assert math.isfinite(value) and value > 0, (key, value)

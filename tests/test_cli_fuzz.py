@@ -90,7 +90,8 @@ EXTRA_KEYS = [tuple(k.split(".")) for k in (
     "task.rows.x.radius",
     "task.rows.rz.segments", "task.rows.z.type", "controller.estimator",
     "controller.signed_force", "controller.free_motion", "plant.baumgarte", "plant.project",
-    "plant.on_separation", "plant.saturate", "plant.max_saturation_s", "plant.mujoco",
+    "plant.on_separation", "plant.saturate", "plant.max_saturation_s", "plant.drive",
+    "plant.mujoco",
     "plant.mujoco.friction", "plant.mujoco.stiffness", "plant.mujoco.damping_ratio",
     "plant.mujoco.joint_coulomb", "plant.mujoco.joint_viscous", "plant.mujoco.timestep",
     "sensor.resolution", "sensor.noise_std", "sensor.delay", "sensor.adapter",
@@ -101,7 +102,8 @@ KNOWN_KEYS = sorted(set(_paths(BASE)) | set(EXTRA_KEYS))
 LEAF_KEYS = [p for p in sorted(_paths(BASE)) if not isinstance(_get(BASE, p), dict)]
 
 # every Literal of the schema but "mujoco" (see the module docstring), names, row names
-WORDS = ["rigid", "stop", "free", "projected", "lowpass", "identity", "openhaptics", "hold",
+WORDS = ["rigid", "stop", "free", "projected", "lowpass", "identity", "openhaptics", "direct",
+         "franka", "hold",
          "dropout", "nan", "stuck", "spike", "jitter", "external_pull", "quintic", "solved",
          "normal", "circle_cos", "circle_sin", "plane", "circle",
          "cylinder", "sphere", "sine_wave", "expression", "outside", "inside", "xy", "yz",

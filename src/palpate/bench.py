@@ -10,6 +10,10 @@ the same process one after the other), so that the machine's speed cancels out:
 * the same closed loop per simulated second against MuJoCo ``mj_step`` on the exported
   MJCF of the same arm, in free motion and pressed against the paper's circle (gravity held,
   10 N along the normal, joint springs keeping the pose);
+* the Panda (issue 12): ``mj_step`` of its exported MJCF (RK4, 1 ms) with the hand pressed
+  on a box at μ = 0.2, per 1 ms step, and the compiled closed loop of
+  :data:`PANDA_SCENARIO` against it (skipped, with a note, while that scenario does not
+  exist);
 * the real-time controller step ``palpate.Controller(...).step(t, q)`` called from Python
   (median and 99th percentile, and the 99th percentile as a fraction of the period);
 * the real-time factor of ``paper-simulation`` (simulated s per wall s, build and metrics
@@ -44,6 +48,10 @@ SCENARIO = "paper-simulation"
 ROBOT = "crs-a465-planar"
 PUSH_FORCE_N = 10.0
 HOLD_STIFFNESS = 50.0  # N m/rad, joint springs holding the pressed pose in MuJoCo
+PANDA_ROBOT = "panda"
+PANDA_SCENARIO = "panda-sphere"  # the Panda's closed loop in the benchmark (issue 12)
+PANDA_FRICTION = 0.2  # Coulomb coefficient of the hand on the box (the arms' MuJoCo default)
+PANDA_BOX_HALF_M = 0.1  # half-size of the box under the hand [m]
 
 
 @dataclass(frozen=True)
@@ -70,6 +78,8 @@ class BenchConfig:
         Timed repeats of the in-process measurements.
     cold_repeats : int
         Timed repeats of each cold start.
+    panda_s : float or None
+        ``task.duration`` of the Panda's closed loop (None: the scenario's own).
     """
 
     rollout_s: float
@@ -80,12 +90,15 @@ class BenchConfig:
     cold_duration_s: float | None
     repeats: int
     cold_repeats: int
+    panda_s: float | None
 
 
 FULL = BenchConfig(rollout_s=25.0, reference_s=0.1, mujoco_s=5.0, controller_calls=5000,
-                   rtf_duration_s=None, cold_duration_s=None, repeats=5, cold_repeats=3)
+                   rtf_duration_s=None, cold_duration_s=None, repeats=5, cold_repeats=3,
+                   panda_s=None)
 QUICK = BenchConfig(rollout_s=0.2, reference_s=0.02, mujoco_s=0.5, controller_calls=500,
-                    rtf_duration_s=1.0, cold_duration_s=0.2, repeats=3, cold_repeats=1)
+                    rtf_duration_s=1.0, cold_duration_s=0.2, repeats=3, cold_repeats=1,
+                    panda_s=0.2)
 
 
 def _short(duration: float) -> list[str]:
@@ -165,8 +178,8 @@ def bench_rollout(cfg: BenchConfig, results: dict, notes: dict) -> None:
 
 
 # --- MuJoCo ------------------------------------------------------------------------------
-def _contact_xml(xml: str, center: tuple[float, float], radius: float) -> tuple[str, float]:
-    """The exported MJCF with the paper's circle as a cylinder and the tip sphere colliding."""
+def _colliding_tip(xml: str) -> tuple[ElementTree.Element, ElementTree.Element, float]:
+    """The exported MJCF's tree with the tip sphere colliding: ``(root, worldbody, radius)``."""
     root = ElementTree.fromstring(xml)
     tip_radius = 0.0
     for geom in root.iter("geom"):
@@ -177,6 +190,12 @@ def _contact_xml(xml: str, center: tuple[float, float], radius: float) -> tuple[
     world = root.find("worldbody")
     if world is None or tip_radius == 0.0:
         raise RuntimeError("exported MJCF has no worldbody or no tip_geom")
+    return root, world, tip_radius
+
+
+def _contact_xml(xml: str, center: tuple[float, float], radius: float) -> tuple[str, float]:
+    """The exported MJCF with the paper's circle as a cylinder and the tip sphere colliding."""
+    root, world, tip_radius = _colliding_tip(xml)
     # the sphere's centre is the tool point: shrink the cylinder so that they just touch
     ElementTree.SubElement(world, "geom", {
         "name": "surface", "type": "cylinder", "pos": f"{center[0]} {center[1]} 0",
@@ -184,10 +203,75 @@ def _contact_xml(xml: str, center: tuple[float, float], radius: float) -> tuple[
     return ElementTree.tostring(root, encoding="unicode"), tip_radius
 
 
-def bench_mujoco(cfg: BenchConfig, results: dict, notes: dict) -> None:
-    """``mj_step`` per simulated second, free and pressed on the circle, vs the rollout."""
+def _box_xml(xml: str, tip: np.ndarray, friction: float) -> str:
+    """The exported MJCF with a box whose top face touches the tip sphere from below
+    (Coulomb ``friction`` on both geoms, MuJoCo's default contact otherwise)."""
+    root, world, tip_radius = _colliding_tip(xml)
+    slide = f"{friction} 0.005 0.0001"
+    for geom in root.iter("geom"):
+        if geom.get("name") == "tip_geom":
+            geom.set("friction", slide)
+    half = np.array([PANDA_BOX_HALF_M, PANDA_BOX_HALF_M, PANDA_BOX_HALF_M])
+    centre = tip - np.array([0.0, 0.0, tip_radius + half[2]])
+    ElementTree.SubElement(world, "geom", {
+        "name": "surface", "type": "box", "pos": " ".join(f"{v:.17g}" for v in centre),
+        "size": " ".join(f"{v:.17g}" for v in half), "friction": slide,
+        "contype": "1", "conaffinity": "1"})
+    return ElementTree.tostring(root, encoding="unicode")
+
+
+def _pressed(text: str, q0: np.ndarray, outward: Callable[[np.ndarray], np.ndarray] | None):
+    """MuJoCo model and data at rest at ``q0``; with ``outward`` (the surface normal at the
+    tool point), gravity held and the tool pushed along ``−outward`` with PUSH_FORCE_N, a
+    passive joint spring at ``q0`` keeping the pose (the contact leaves the tool angle and
+    a redundant arm's null space free) so that the tip stays on the surface for the whole
+    measurement."""
     import mujoco
 
+    m = mujoco.MjModel.from_xml_string(text)
+    d = mujoco.MjData(m)
+    d.qpos[:] = q0
+    mujoco.mj_forward(m, d)
+    if outward is not None:
+        site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tip")
+        jacp = np.zeros((3, m.nv))
+        mujoco.mj_jacSite(m, d, jacp, None, site)
+        d.qfrc_applied[:] = d.qfrc_bias + jacp.T @ (-PUSH_FORCE_N * outward(d.site_xpos[site]))
+        m.jnt_stiffness[:] = HOLD_STIFFNESS
+        m.qpos_spring[:] = q0
+    return m, d
+
+
+def _time_mj_step(m, d, seconds: float, repeats: int) -> tuple[float, str]:
+    """Median wall seconds per simulated second of ``mj_step`` from the state of ``d`` (its
+    applied forces held), and a note on the integrator and the final contact."""
+    import mujoco
+
+    steps = max(1, round(seconds / m.opt.timestep))
+    qpos0 = d.qpos.copy()
+    qfrc = d.qfrc_applied.copy()
+    contacts = []
+
+    def run():
+        mujoco.mj_resetData(m, d)
+        d.qpos[:] = qpos0
+        d.qfrc_applied[:] = qfrc
+        mujoco.mj_step(m, d, nstep=steps)
+        force = np.zeros(6)
+        if d.ncon:
+            mujoco.mj_contactForce(m, d, 0, force)
+        contacts.append((d.ncon, force[0]))
+
+    wall = float(np.median(measure(run, warmup=1, repeats=repeats)))
+    integrator = {0: "Euler", 1: "RK4", 2: "implicit", 3: "implicitfast"}.get(
+        int(m.opt.integrator), str(m.opt.integrator))
+    note = (f"{integrator}, timestep {m.opt.timestep:g} s, {steps} steps per repeat; at the "
+            f"end {contacts[-1][0]} contacts, normal force {contacts[-1][1]:.3g} N")
+    return wall / (steps * m.opt.timestep), note
+
+
+def bench_mujoco(cfg: BenchConfig, results: dict, notes: dict) -> None:
+    """``mj_step`` per simulated second, free and pressed on the circle, vs the rollout."""
     from palpate.robots import load
     from palpate.scenarios import load_scenario
     from palpate.scenarios.build import build
@@ -196,53 +280,17 @@ def bench_mujoco(cfg: BenchConfig, results: dict, notes: dict) -> None:
     xml = robot.to_mjcf()
     built = build(load_scenario(SCENARIO, _short(0.01)))
     surface = built.scenario.surface
-    center = (float(surface.center[0]), float(surface.center[1]))
-    contact_xml, _ = _contact_xml(xml, center, float(surface.radius))
+    center = np.array([float(surface.center[0]), float(surface.center[1])])
+    contact_xml, _ = _contact_xml(xml, (center[0], center[1]), float(surface.radius))
 
-    def setup(text: str, press: bool):
-        m = mujoco.MjModel.from_xml_string(text)
-        d = mujoco.MjData(m)
-        d.qpos[:] = built.q0
-        mujoco.mj_forward(m, d)
-        if press:
-            site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tip")
-            jacp = np.zeros((3, m.nv))
-            mujoco.mj_jacSite(m, d, jacp, None, site)
-            n = d.site_xpos[site][:2] - np.asarray(center)
-            n = np.append(n / np.linalg.norm(n), 0.0)
-            # hold gravity and push the tip into the surface with PUSH_FORCE_N; a passive
-            # joint spring at the start pose keeps the tool angle (the contact leaves it
-            # free) so that the tip stays on the circle for the whole measurement
-            d.qfrc_applied[:] = d.qfrc_bias + jacp.T @ (-PUSH_FORCE_N * n)
-            m.jnt_stiffness[:] = HOLD_STIFFNESS
-            m.qpos_spring[:] = built.q0
-        return m, d
+    def radial(tip: np.ndarray) -> np.ndarray:
+        n = tip[:2] - center
+        return np.append(n / np.linalg.norm(n), 0.0)
 
-    steps = max(1, round(cfg.mujoco_s / 1e-3))
     out = {}
-    for name, text, press in (("free", xml, False), ("contact", contact_xml, True)):
-        m, d = setup(text, press)
-        qpos0 = d.qpos.copy()
-        qfrc = d.qfrc_applied.copy()
-        contacts = []
-
-        def run(m=m, d=d, qpos0=qpos0, qfrc=qfrc, contacts=contacts):
-            mujoco.mj_resetData(m, d)
-            d.qpos[:] = qpos0
-            d.qfrc_applied[:] = qfrc
-            mujoco.mj_step(m, d, nstep=steps)
-            force = np.zeros(6)
-            if d.ncon:
-                mujoco.mj_contactForce(m, d, 0, force)
-            contacts.append((d.ncon, force[0]))
-
-        wall = float(np.median(measure(run, warmup=1, repeats=cfg.repeats)))
-        out[name] = wall / (steps * m.opt.timestep)
-        integrator = {0: "Euler", 1: "RK4", 2: "implicit", 3: "implicitfast"}.get(
-            int(m.opt.integrator), str(m.opt.integrator))
-        notes[f"mujoco_{name}"] = (f"{integrator}, timestep {m.opt.timestep:g} s, "
-                                   f"{steps} steps per repeat; at the end {contacts[-1][0]} "
-                                   f"contacts, normal force {contacts[-1][1]:.3g} N")
+    for name, text, outward in (("free", xml, None), ("contact", contact_xml, radial)):
+        m, d = _pressed(text, built.q0, outward)
+        out[name], notes[f"mujoco_{name}"] = _time_mj_step(m, d, cfg.mujoco_s, cfg.repeats)
     results["mujoco.free_wall_s_per_sim_s"] = out["free"]
     results["mujoco.contact_wall_s_per_sim_s"] = out["contact"]
     rollout = results.get("rollout.compiled_wall_s_per_sim_s")
@@ -252,6 +300,53 @@ def bench_mujoco(cfg: BenchConfig, results: dict, notes: dict) -> None:
         notes["rollout_over_mujoco"] = ("wall time of the palpate closed loop (controller, "
                                         "rigid plant, log) per simulated second over MuJoCo's "
                                         "plant alone (mj_step, constant torque)")
+
+
+# --- the Panda (issue 12) ----------------------------------------------------------------
+def bench_panda(cfg: BenchConfig, results: dict, notes: dict) -> None:
+    """The Panda: ``mj_step`` of its exported MJCF (RK4, 1 ms) with the hand pressed on a
+    box (μ = PANDA_FRICTION), and the closed loop of :data:`PANDA_SCENARIO` on the rigid
+    plant per step, when that scenario exists (its rows are skipped, with the reason in
+    ``notes["panda_rollout"]``, otherwise; all of them without example-robot-data)."""
+    from palpate.errors import InputError
+    from palpate.robots import load
+
+    try:
+        robot = load(PANDA_ROBOT)
+    except InputError as err:  # the optional example-robot-data (palpate[robots])
+        notes["panda_mujoco"] = notes["panda_rollout"] = f"skipped: {err}"
+        return
+    q0 = robot.home
+    xml = _box_xml(robot.to_mjcf(), robot.tip_position(q0), PANDA_FRICTION)
+    m, d = _pressed(xml, q0, lambda tip: np.array([0.0, 0.0, 1.0]))
+    mujoco_s, note = _time_mj_step(m, d, cfg.mujoco_s, cfg.repeats)
+    results["panda.mujoco_contact_us_per_step"] = mujoco_s * 1e-3 * 1e6  # per 1 ms step
+    notes["panda_mujoco"] = (f"exported panda MJCF at its home pose, the hand pushed "
+                             f"{PUSH_FORCE_N:g} N down on a box, μ = {PANDA_FRICTION:g}: {note}")
+    rollout = _panda_rollout(cfg, notes)
+    if rollout is not None:
+        results["panda.rollout_us_per_step"] = rollout * 1e-3 * 1e6
+        results["rollout_over_mujoco.panda_contact"] = rollout / mujoco_s
+
+
+def _panda_rollout(cfg: BenchConfig, notes: dict) -> float | None:
+    """Wall seconds per simulated second of :data:`PANDA_SCENARIO`'s compiled closed loop
+    (None, with the reason in the notes, while the scenario does not exist)."""
+    from palpate import loop
+    from palpate.scenarios import builtin_names, load_scenario
+    from palpate.scenarios.build import build
+
+    if PANDA_SCENARIO not in builtin_names():
+        notes["panda_rollout"] = f"skipped: no built-in scenario {PANDA_SCENARIO!r} yet"
+        return None
+    sc = load_scenario(PANDA_SCENARIO)
+    horizon = sc.task.duration if cfg.panda_s is None else min(cfg.panda_s, sc.task.duration)
+    built = build(load_scenario(PANDA_SCENARIO, _short(horizon)))
+    per_step = _per_step(loop.run_samples, built, cfg.repeats)
+    T = built.controller.T
+    notes["panda_rollout"] = (f"{PANDA_SCENARIO} on the rigid plant, task.duration "
+                              f"{horizon:g} s, controller.T {T:g} s, median of {cfg.repeats}")
+    return per_step / T
 
 
 # --- controller, real-time factor --------------------------------------------------------
@@ -349,6 +444,9 @@ UNITS = {
     "mujoco.contact_wall_s_per_sim_s": "s/s",
     "rollout_over_mujoco.free": "×",
     "rollout_over_mujoco.contact": "×",
+    "panda.mujoco_contact_us_per_step": "µs",
+    "panda.rollout_us_per_step": "µs",
+    "rollout_over_mujoco.panda_contact": "×",
     "controller.step_median_us": "µs",
     "controller.step_p99_us": "µs",
     "controller.p99_fraction_of_period": "1",
@@ -358,8 +456,8 @@ UNITS = {
     "cold_start.without_cache_s": "s",
     "cold_start.without_over_with": "×",
 }
-SECTIONS = (bench_rollout, bench_mujoco, bench_controller, bench_real_time_factor,
-            bench_cold_start)
+SECTIONS = (bench_rollout, bench_mujoco, bench_panda, bench_controller,
+            bench_real_time_factor, bench_cold_start)
 
 
 def run_bench(quick: bool = False, *, status: Callable[[str], None] | None = None
@@ -376,8 +474,9 @@ def run_bench(quick: bool = False, *, status: Callable[[str], None] | None = Non
     Returns
     -------
     dict
-        ``{"results": {name: number}, "units": {...}, "notes": {...}, "meta": {...}}``; every
-        result is a positive finite number.
+        ``{"results": {name: number}, "units": {...}, "notes": {...}, "skipped": [...],
+        "meta": {...}}``; every result is a positive finite number, and ``skipped`` names
+        the measurements of :data:`UNITS` not made (their reason is in the notes).
     """
     import numba
 
@@ -408,7 +507,7 @@ def run_bench(quick: bool = False, *, status: Callable[[str], None] | None = Non
         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
     return {"results": results, "units": {k: UNITS.get(k, "") for k in results},
-            "notes": notes, "meta": meta}
+            "notes": notes, "skipped": [k for k in UNITS if k not in results], "meta": meta}
 
 
 def cmd_bench(args) -> int:

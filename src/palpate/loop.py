@@ -37,6 +37,7 @@ from palpate import sim
 from palpate._jit import fused, inplace
 from palpate.control.controller import controller_buffers, controller_work
 from palpate.control.supervisor import stop_status, supervised_step_into, supervisor_buffers
+from palpate.sim.drive import drive_into, drive_work
 from palpate.sim.faults import fault_state, pull_into, reading_faults_into
 from palpate.sim.inputs import allocate_input
 from palpate.sim.sensor import sense_into
@@ -155,19 +156,21 @@ def health(L, tau, qd, ik_residual, saturated_for, n):
 
 @inplace
 def run_samples(L, plant, plant_data, truth, sensor, held, noise, ctrl, ctrl_work, B, y, log,
-                u, faults, fault_state, sup, SB):
+                u, faults, fault_state, sup, SB, drive, drive_work):
     """The closed loop for ``len(log.t)`` samples; returns ``(status, samples_done)``.
 
     Per sample: the plant's truth at ``t_k``, the reading ``y_k`` (sensor, then the reading
     faults), the supervised controller's plant input ``u_k`` (``u.tau``, ``u.brake``; then
-    ``u.f_ext`` from the external-pull faults), the health check, the plant's advance to
-    ``t_{k+1}`` with ``u_k`` held, the log row. The first status other than OK ends the run
-    (its sample is logged), and so does the sample where the supervisor's safe stop engaged
-    the brakes. Once a safe stop began, the run ends with its reason (:func:`stop_status`).
+    ``u.f_ext`` from the external-pull faults; then ``u.tau`` through the robot's torque
+    interface, :func:`palpate.sim.drive.drive_into`, at the reading the controller used),
+    the health check, the plant's advance to ``t_{k+1}`` with ``u_k`` held, the log row.
+    The first status other than OK ends the run (its sample is logged), and so does the
+    sample where the supervisor's safe stop engaged the brakes. Once a safe stop began, the
+    run ends with its reason (:func:`stop_status`).
 
-    The plant input, the faults and the supervisor come last in the arguments: every
-    argument is passed on the stack, and inserted before the others they shift the offsets
-    of all of them, which was measured to cost up to 1 µs/step (stack-layout effects on the
+    The plant input, the faults, the supervisor and the drive come last in the arguments:
+    every argument is passed on the stack, and inserted before the others they shift the
+    offsets of all of them, which was measured to cost up to 1 µs/step (stack-layout effects on the
     argument copies of the plant's and the controller's calls), with the same machine code
     otherwise.
     """
@@ -183,6 +186,7 @@ def run_samples(L, plant, plant_data, truth, sensor, held, noise, ctrl, ctrl_wor
         braked = supervised_step_into(ctrl, ctrl_work, B, sup, SB, t, y, u)
         if faulty:
             pull_into(faults, k, u.f_ext)
+        drive_into(drive, drive_work, SB.y_valid, truth.q, u, n)  # nothing for a direct drive
         status, saturated_for = health(L, u.tau, truth.qd, B.ik_residual[0], saturated_for, n)
         if status == Status.OK:
             status = sim.advance(plant, plant_data, u, truth)
@@ -220,8 +224,8 @@ def loop_arguments(built, model, data, log: Log) -> tuple:
     """The arguments of :func:`run_samples` for a built scenario on a plant's ``(model,
     data)``, every buffer fresh: the loop parameters, the plant, a truth, the sensor and
     its held reading, the noise, the controller, the reading and log buffers, then a zero
-    plant input (brakes released, no external force), the faults and their state, and the
-    supervisor with its buffers."""
+    plant input (brakes released, no external force), the faults and their state, the
+    supervisor with its buffers, and the drive with its scratch."""
     n = built.robot.n
     state = built.controller_state
     return (loop_params(built), model, data, allocate_truth(n), built.sensor,
@@ -229,4 +233,4 @@ def loop_arguments(built, model, data, log: Log) -> tuple:
             controller_work(n, state.xhat.shape[0] - 2), controller_buffers(state),
             np.empty(n), log, allocate_input(n), built.faults,
             fault_state(built.faults, built.sensor_state.held), built.supervisor,
-            supervisor_buffers(built.supervisor, state))
+            supervisor_buffers(built.supervisor, state), built.drive, drive_work(n))

@@ -17,6 +17,7 @@ from palpate.robots.chain import ChainParams
 from palpate.scenarios.schema import Scenario
 from palpate.sim import plant_module, rigid, sensor
 from palpate.sim.contact import surface_terms
+from palpate.sim.drive import DriveParams, drive_params
 from palpate.sim.faults import FaultParams, fault_params
 
 START_TOLERANCE_M = 1e-6
@@ -45,6 +46,7 @@ class Built:
     q0: np.ndarray  # start joint positions, the inverse kinematics of x0
     model_factors: np.ndarray  # controller model scale factor per parameter group
     faults: FaultParams  # the injected faults, as frozen arrays (sim.faults)
+    drive: DriveParams  # the robot's torque interface (sim.drive)
     x_surface: np.ndarray  # the on-surface start (task.start, projected): x0 at distance 0
 
 
@@ -513,4 +515,5 @@ def build(sc: Scenario) -> Built:
         supervisor=supervisor, sensor_state=sensor_state,
         controller_state=initial_state(ctrl, y0, J_hat0, start_phase, ctrl.phases.direction),
         noise=noise, n_samples=n_samples, x0=x0, q0=q0, model_factors=factors,
-        faults=fault_params(sc.faults, sc.controller.T, n_samples, n), x_surface=x_surface)
+        faults=fault_params(sc.faults, sc.controller.T, n_samples, n), x_surface=x_surface,
+        drive=drive_params(sc.plant.drive, ctrl.robot, robot.params))

@@ -178,8 +178,9 @@ class MujocoSpec(Strict):
     friction: Annotated[float, Field(ge=0)] = 0.2
     stiffness: PositiveFloat = 3.0e4
     damping_ratio: PositiveFloat = 1.0
-    joint_coulomb: tuple[NonNegativeFloat, ...] = (0.0, 0.0, 0.0)
-    joint_viscous: tuple[NonNegativeFloat, ...] = (0.0, 0.0, 0.0)
+    # [N m], [N m s/rad]: one value per joint, or one for all (any joint count)
+    joint_coulomb: _number_or_list(NonNegativeFloat) = 0.0
+    joint_viscous: _number_or_list(NonNegativeFloat) = 0.0
     timestep: PositiveFloat = 2.5e-4
 
 
@@ -196,6 +197,8 @@ class PlantSpec(Strict):
     on_separation: Literal["stop", "free"] = "free"
     saturate: bool = True
     max_saturation_s: PositiveFloat = 0.5
+    # the robot's torque interface (palpate.sim.drive): "franka" compensates gravity itself
+    drive: Literal["direct", "franka"] = "direct"
     mujoco: MujocoSpec = Field(default_factory=MujocoSpec)
 
 

@@ -432,11 +432,39 @@ def make(built: Built) -> tuple[MujocoPlant, Data]:
     return plant, Data(jacp=np.zeros((3, plant.model.nv)))
 
 
+def task_dim(robot: ChainParams) -> int:
+    """The number ``m`` of task coordinates of a chain: one per entry of ``task_rows``
+    (``m = n`` on the 3-DoF built-ins, 3, the tool position, on a spatial arm)."""
+    return int(robot.task_rows.shape[0])
+
+
+def task_coordinates_into(robot: ChainParams, q: np.ndarray, x: np.ndarray) -> None:
+    """The task coordinates ``x(q)`` of eq. (3) into ``x``, for any number ``m`` of them.
+
+    ``m = task_dim(robot)`` need not be the joint count ``n``: a spatial arm's task is the
+    tool position (``m = 3`` rows x, y, z of ``n = 6`` or 7 joints). Position rows are read
+    from the tool point of :func:`palpate.robots.chain.frames_into`, angle rows are
+    ``angle_offset[r] + Σ_j angle_sign[r, j] q_j`` summed in joint order: the arithmetic of
+    :func:`palpate.robots.chain.task_coordinates_from`, so that a 3-DoF arm's logged ``x``
+    is the same to the bit.
+    """
+    tip = chain.tip_position(robot, q)
+    for r in range(task_dim(robot)):
+        code = int(robot.task_rows[r])
+        if code < 3:
+            x[r] = tip[code]
+            continue
+        s = 0.0
+        for j in range(q.shape[0]):
+            s += robot.angle_sign[r, j] * q[j]
+        x[r] = robot.angle_offset[r] + s
+
+
 def truth_into(plant: MujocoPlant, data: Data, truth) -> None:
     """The ground truth at the current state (from the last forward pass) into ``truth``:
     ``q``, ``q̇``, the surface's own φ and normal at the ``tip`` site, the task coordinates
-    and, provisionally, the contact force of the last step (:func:`advance` replaces it by
-    the force of the sample's first step)."""
+    (``m`` of them, :func:`task_coordinates_into`) and, provisionally, the contact force of
+    the last step (:func:`advance` replaces it by the force of the sample's first step)."""
     n = plant.n
     mujoco.mj_kinematics(plant.model, plant.data)  # the tip site at q_k, not at the last step
     truth.q[:] = plant.data.qpos[:n]
@@ -445,7 +473,7 @@ def truth_into(plant: MujocoPlant, data: Data, truth) -> None:
     truth.phi[0] = phi
     rows = plant.robot.task_rows
     truth.normal[:] = [normal3[c] if c < 3 else 0.0 for c in rows]
-    truth.x[:] = chain.forward_kinematics(plant.robot, truth.q)
+    task_coordinates_into(plant.robot, truth.q, truth.x)
     truth.lam[0] = plant.normal_force()[0]
     truth.impulse[0] = 0.0  # nothing applied yet at t_k: advance writes the sample's
 

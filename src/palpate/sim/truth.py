@@ -24,11 +24,13 @@ class Truth(NamedTuple):
     qd: np.ndarray  # (n,) joint velocities
     lam: np.ndarray  # (1,) contact force of the sample (each plant's advance says which)
     phi: np.ndarray  # (1,) constraint value at the tool point
-    normal: np.ndarray  # (n,) true J_φx in task coordinates (0 on angle rows)
-    x: np.ndarray  # (n,) true task coordinates
+    normal: np.ndarray  # (m,) true J_φx in task coordinates (0 on angle rows)
+    x: np.ndarray  # (m,) true task coordinates
     impulse: np.ndarray  # (1,) contact impulse the plant applied during the sample [N s]
 
 
-def allocate_truth(n: int) -> Truth:
-    """A NaN-filled :class:`Truth` for ``n`` joints."""
-    return Truth(*(np.full(size, np.nan) for size in (n, n, 1, 1, n, n, 1)))
+def allocate_truth(n: int, m: int | None = None) -> Truth:
+    """A NaN-filled :class:`Truth` for ``n`` joints and ``m`` task coordinates (``n`` by
+    default)."""
+    m = n if m is None else m
+    return Truth(*(np.full(size, np.nan) for size in (n, n, 1, 1, m, m, 1)))
