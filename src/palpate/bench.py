@@ -343,7 +343,7 @@ def _panda_rollout(cfg: BenchConfig, notes: dict) -> float | None:
     horizon = sc.task.duration if cfg.panda_s is None else min(cfg.panda_s, sc.task.duration)
     built = build(load_scenario(PANDA_SCENARIO, _short(horizon)))
     per_step = _per_step(loop.run_samples, built, cfg.repeats)
-    T = built.controller.T
+    T = built.scenario.controller.T
     notes["panda_rollout"] = (f"{PANDA_SCENARIO} on the rigid plant, task.duration "
                               f"{horizon:g} s, controller.T {T:g} s, median of {cfg.repeats}")
     return per_step / T

@@ -67,7 +67,9 @@ Logged ground truth of sample ``k`` (:func:`truth_into`, :func:`advance`)
     ``λ_k``: MuJoCo's normal force between tool and surface (``mj_contactForce``, summed over
     the tool–surface contacts) from the forward pass at ``(q_k, q̇_k, τ_k)``, i.e. of the
     first step of the sample; ``φ_k``: the surface's own φ at the ``tip`` site;
-    the true normal: the surface normal there; ``q̇_k = data.qvel``; the impulse of the
+    the true normal: the surface normal there, and the task coordinates, both with one
+    entry per task row (``m`` of them, 3 for a spatial arm of 6 or 7 joints whose task is
+    the tool position, :func:`task_coordinates_into`); ``q̇_k = data.qvel``; the impulse of the
     sample: ``∫ λ dt`` over its steps (each step's force times the time step; a soft
     contact has no impulsive force, so an impact shows as a force peak instead).
 
