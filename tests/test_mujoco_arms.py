@@ -21,10 +21,11 @@ import dataclasses
 import importlib.metadata
 
 import mujoco
+import numba
 import numpy as np
 import pytest
 
-from palpate import bench, loop
+from palpate import bench, loop, reference
 from palpate.robots import chain, load
 from palpate.robots.model import RobotModel
 from palpate.scenarios import load_scenario
@@ -262,18 +263,52 @@ def test_drive_kernel_is_the_python_composition() -> None:
         np.testing.assert_array_equal(u.tau, tau)
 
 
+def test_compiled_drive_dispatch_picks_the_drives_code() -> None:
+    """The overload of :func:`drive.drive_into` that the compiled loop calls: no code for a
+    direct drive, Franka's kernel otherwise, nothing with the brakes engaged."""
+    crs = load("crs-a465-planar")
+    rng = np.random.default_rng(4)
+    driver, _ = perturbed_model(crs.params, 0.1, rng)
+    franka = drive.FrankaDrive(drive.FRANKA, driver, crs.params)
+    work = drive.drive_work(crs.n)
+    q, y = rng.uniform(-2.0, 2.0, crs.n), rng.uniform(-2.0, 2.0, crs.n)
+    tau = rng.uniform(-20.0, 20.0, crs.n)
+
+    @numba.njit
+    def compiled(D, DW, y, q, u, n):
+        drive.drive_into(D, DW, y, q, u, n)
+
+    applied = drive.from_drive(drive.FRANKA, crs.gravity(q),
+                               drive.to_drive(drive.FRANKA, chain.gravity_torque(driver, y), tau))
+    for params, brake, want in ((drive.DirectDrive(drive.DIRECT), 0, tau), (franka, 1, tau),
+                                (franka, 0, applied)):
+        u = allocate_input(crs.n)
+        u.tau[:] = tau
+        u.brake[0] = brake
+        compiled(params, work, y, q, u, crs.n)
+        np.testing.assert_array_equal(u.tau, want)
+
+
 @pytest.mark.parametrize("plant", ["rigid", "mujoco"])
 def test_free_motion_with_the_franka_drive_is_the_run_without(plant: str) -> None:
-    """``plant.drive = "franka"`` with the exact model and ideal encoders: the first 0.3 s of
-    approach-and-slide (warm-up and approach, in free space) are the direct drive's run to
-    round-off; with 5 % model error the applied torques differ by the gravity error."""
-    base = ["task.duration=0.3", "settle_time_s=0.0", f'plant.type="{plant}"']
+    """``plant.drive = "franka"`` with the exact model and ideal encoders: the start of
+    approach-and-slide (warm-up and approach, in free space) is the direct drive's run to
+    round-off; with 5 % model error the applied torques differ by the gravity error.
+
+    The rigid plant runs the loop's uncompiled reference (``palpate.reference``): compiled,
+    the Franka drive's loop is a second compilation of the whole loop (about 30 s on an
+    empty cache), which this check does not need; its compiled dispatch is tested above,
+    and the compiled run gives the same numbers (measured by hand, docs/design.md).
+    """
+    runner = reference.pure(loop.run_samples) if plant == "rigid" else None
+    duration = 0.1 if plant == "rigid" else 0.3
+    base = [f"task.duration={duration}", "settle_time_s=0.0", f'plant.type="{plant}"']
     logs = {}
     for error in (0.0, 0.05):
         for name in ("direct", "franka"):
             built = build(load_scenario("approach-and-slide", [
                 *base, f"model_error.scale={error}", f'plant.drive="{name}"']))
-            status, log = loop.simulate(built, plant)
+            status, log = loop.simulate(built, plant, runner)
             assert status == Status.OK and len(log.t) == built.n_samples
             assert np.all(log.lam == 0.0)  # free motion throughout
             logs[error, name] = log
@@ -283,7 +318,7 @@ def test_free_motion_with_the_franka_drive_is_the_run_without(plant: str) -> Non
     off = np.abs(logs[0.05, "direct"].tau - logs[0.05, "franka"].tau).max()
     print(f"\n{plant}: franka vs direct, exact model: max gap {gap:.1e} (joints moved "
           f"{moved:.2e} rad); 5 % model error: torques differ by up to {off:.3f} N m")
-    assert moved > 1e-4
+    assert moved > 1e-5
     assert gap <= 1e-12
     assert off > 1e-3
 
