@@ -211,6 +211,10 @@ class MujocoSpec(Strict):
     joint_coulomb: _number_or_list(NonNegativeFloat) = 0.0
     joint_viscous: _number_or_list(NonNegativeFloat) = 0.0
     timestep: PositiveFloat = 2.5e-4
+    # solreffriction time constant [s]: the friction's damping lifts a sliding tool by
+    # ≈ μ b_f v_t d m̂ / ((1 − d) λ) of its penetration (sim.mujoco_plant); heavy, fast arms
+    # need a longer one than the Touch's 0.2 s (docs/spatial.md)
+    friction_timeconst_s: Annotated[float, Field(gt=0, le=10.0)] = 0.2
 
 
 class PlantSpec(Strict):

@@ -31,7 +31,8 @@ Contact (knobs ``plant.mujoco``)
     effective mass ``1/(J_φ H⁻¹ J_φᵀ)`` at the contact, which only changes the transient,
     not the static stiffness).
 
-    Friction dimensions get their own reference ``solreffriction = (0.2 s, 1)`` and
+    Friction dimensions get their own reference ``solreffriction = (friction_timeconst_s,
+    1)`` (0.2 s by default) and
     ``impratio = 10``. MuJoCo's convex soft contact lifts a sliding tool off the surface
     at a rate that grows with the friction damping ``b_f`` (the lift ``≈ μ b_f v_t/k_ref``,
     relative to the static penetration ``μ b_f v_t d m̂ / ((1 − d) λ)``); with the default
@@ -39,7 +40,10 @@ Contact (knobs ``plant.mujoco``)
     hopped off for single steps (chatter) whenever ``k ≳ 5e3 N/m`` on the Touch at
     μ = 0.2. The long friction time constant (``b_f ≈ 10.5 s⁻¹``) keeps the lift at ≈ 20 %
     of the penetration; the larger ``impratio`` keeps the friction's creep (soft stick
-    below ≈ 0.5 mm/s) small.
+    below ≈ 0.5 mm/s) small. The lift grows with ``m̂ v_t / λ``: a UR5 (m̂ = 6.5 kg,
+    against the Touch's 0.26 kg) sliding at 0.17 m/s hopped off 203 times in 13 s at 0.2 s
+    (force error 13 % of 15 N), 14 times at 1 s (4 %); the spatial scenarios set 1 s, with
+    the same tilt of the estimated normal while sliding (4°), i.e. the same friction.
 
 Joints
     Unmodelled Coulomb friction ``frictionloss = joint_coulomb`` and viscous friction
@@ -103,7 +107,6 @@ if TYPE_CHECKING:
 
 TIP_RADIUS_M = 0.002  # tool sphere radius [m]
 IMPEDANCE = 0.95  # constant solimp impedance d (0 < d < 1)
-FRICTION_TIMECONST_S = 0.2  # solreffriction time constant [s] (see the module docstring)
 IMPRATIO = 10.0  # friction-to-normal impedance ratio (R_friction = R_normal / impratio)
 SOLIMP_WIDTH = 0.001  # solimp width [m] (irrelevant with d0 = dmax)
 LOST_CONTACT_S = 0.05  # longest time without tool–surface contact [s]
@@ -398,7 +401,7 @@ def make_plant(robot: RobotModel, surface: Surface, knobs: MujocoSpec, T: float,
             f"{setting.timeconst:.3g} s < 2 x timestep; lower the stiffness or the timestep")
     model.pair_solref[0] = setting.solref
     model.pair_solimp[0] = setting.solimp
-    model.pair_solreffriction[0] = [FRICTION_TIMECONST_S, 1.0]
+    model.pair_solreffriction[0] = [knobs.friction_timeconst_s, 1.0]
     model.pair_friction[0] = [knobs.friction, knobs.friction, 0.0, 0.0, 0.0]
     mujoco.mj_resetData(model, data)
     data.qpos[:n] = q0
