@@ -215,7 +215,7 @@ def observe_into(P, W, B, y, n):
     observer.observer_step_into(P.T, B.xhat, W.d, n)
 
 
-@fused
+@inplace
 def estimate_into(P, W, B, t, m, n):
     """The force estimate (23) of ``W.f_hat``, the contact phase machine and the normal
     estimator (24)-(26) (``m`` task coordinates, ``W.J`` the (m, n) task Jacobian at the
@@ -259,7 +259,7 @@ def estimate_into(P, W, B, t, m, n):
     return phase, event, lam_hat, lam_planned, t_task
 
 
-@fused
+@inplace
 def task_reference_into(P, W, B, phase, event, t_task, m):
     """The task reference ``x_d``, ``ẋ_d``: filter (27) and the tangent plane (28) in
     ``CONTACT`` and ``FREE``, the phase's line otherwise. Also advances the joint
@@ -287,7 +287,7 @@ def task_reference_into(P, W, B, phase, event, t_task, m):
             xa_rate[i] = 0.0
 
 
-@fused
+@inplace
 def command_into(P, W, B, y, phase, event, lam_hat, lam_planned, ik_res, m, n):
     """The law (29)-(34) into ``B.tau`` with ``Ĵ_φ = Jᵀ Ĵ_φxᵀ`` (30) from the (m, n) task
     Jacobian ``W.J`` at the reading, the bumpless switch into contact, and the integrators

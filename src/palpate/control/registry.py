@@ -45,7 +45,7 @@ def work_for(P, n: int, p: int):
     return CONTROLLERS[type(P)].work(n, p)
 
 
-@overload(step_into)
+@overload(step_into, inline="always")
 def _step_into_compiled(P, W, B, t, y):
     entry = CONTROLLERS.get(getattr(P, "instance_class", None))
     if entry is None:
