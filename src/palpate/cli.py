@@ -130,6 +130,32 @@ def cmd_robot(args) -> int:
     return 0
 
 
+def cmd_identify(args) -> int:
+    """Identify the controller's model of a scenario: print the errors, write the model
+    file and the report."""
+    from rich.console import Console
+
+    from palpate.identify import identify, summary_table, write_results
+    from palpate.scenarios import load_scenario
+
+    sc = load_scenario(args.scenario, list(args.set or []))
+    out = _free_dir(Path(args.out) if args.out else Path("palpate-out") / f"identify-{sc.name}")
+    with Console(stderr=True).status(f"identifying {sc.name} on the {sc.plant.type} plant"):
+        options = {key: getattr(args, key) for key in ("duration", "amplitude",
+                                                       "start_distance")}
+        ident = identify(sc, **{k: v for k, v in options.items() if v is not None})
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise InputError(f"--out {str(out)!r}: cannot create the directory "
+                         f"({err.strerror or err})") from None
+    model, report = write_results(ident, out)
+    Console().print(summary_table(ident))
+    print(f"wrote {report} and {model}; use it with "
+          f"--set controller.model_file='{model}'")
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     """The argument parser of the ``palpate`` command."""
     p = argparse.ArgumentParser(prog="palpate", description=__doc__.splitlines()[0])
@@ -162,6 +188,18 @@ def parser() -> argparse.ArgumentParser:
     sw.add_argument("--timeseries", action="store_true", help="also write NetCDF per run")
     sw.add_argument("--no-figures", action="store_true", help="skip the summary figures")
     sw.set_defaults(func=lambda a: __import__("palpate.sweep").sweep.cmd_sweep(a))
+    ident = sub.add_parser("identify", help="identify the controller's model from a "
+                           "free-motion excitation (joint readings and torques only)")
+    ident.add_argument("scenario", help="built-in name or TOML file")
+    ident.add_argument("--out", help="output directory (default palpate-out/identify-NAME/)")
+    ident.add_argument("--duration", type=float, help="excitation length [s] (default 20)")
+    ident.add_argument("--amplitude", type=float,
+                       help="largest joint excursion of the excitation [rad] (default 0.25)")
+    ident.add_argument("--start-distance", type=float,
+                       help="distance of the excitation from the surface [m] (default 0.06)")
+    ident.add_argument("--set", action="append", metavar="KEY=VALUE",
+                       help="override a scenario value, e.g. seed=3")
+    ident.set_defaults(func=cmd_identify)
     bn = sub.add_parser("bench", help="benchmark the kernels, the controller and start-up")
     bn.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     bn.add_argument("--quick", action="store_true", help="short horizons (CI)")

@@ -8,7 +8,10 @@ coordinate row is one of
   planned by a quintic in its angle, as in the paper's experiment),
 * ``SOLVED``: the row fixed online by (28), ``Ĵ_φx (x_d − x_a) = 0``,
 * ``NORMAL``: a planar orientation row turned with the estimated normal (the tool keeps
-  its initial angle to ``−Ĵ_φx``).
+  its initial angle to ``−Ĵ_φx``),
+* ``SINES``: ``center + Σ_k A_k sin(ω_k t + φ_k)``, the terms in ``sines[row]`` (the
+  persistently exciting free motion of :mod:`palpate.identify`; a planner without a
+  ``SOLVED`` row leaves (28) out).
 
 Filter (27) ``ẋ_a = η (x − x_a)`` is integrated by explicit Euler, so with ``η = 1/T``
 ``x_a`` is the previous sample's tip position (Remark 3.4, item 5). The desired velocity
@@ -31,6 +34,10 @@ COS = 1
 SIN = 2
 SOLVED = 3
 NORMAL = 4
+SINES = 5
+
+NO_SINES = np.zeros((0, 0, 3))
+"""The ``sines`` of a planner without ``SINES`` rows."""
 
 IK_TOL = 1e-12
 IK_MAX_ITER = 20
@@ -51,6 +58,7 @@ class PlannerParams(NamedTuple):
     profiles: np.ndarray  # (m, max_seg, 4) segments [t0, t1, v0, v1]
     n_segments: np.ndarray  # (m,) int
     force_profile: int  # index of λ_d's profile
+    sines: np.ndarray = NO_SINES  # (n, m, 3) terms [A, ω, φ] of the SINES rows (zero-padded)
 
 
 class Reference(NamedTuple):
@@ -105,6 +113,18 @@ def _planar_angle(J_hat, J_rate, rows):
 
 
 @fused
+def _sines(sines, r, t):
+    """``Σ_k A_k sin(ω_k t + φ_k)`` of row ``r`` and its rate."""
+    value = 0.0
+    rate = 0.0
+    for k in range(sines.shape[1]):
+        amplitude, omega, phase = sines[r, k, 0], sines[r, k, 1], sines[r, k, 2]
+        value += amplitude * np.sin(omega * t + phase)
+        rate += amplitude * omega * np.cos(omega * t + phase)
+    return value, rate
+
+
+@fused
 def offline_rows_into(P, t, J_hat, J_rate, offset, x_d, xd_d):
     """:func:`offline_rows` into ``x_d``, ``xd_d`` (the solved row is set to 0), each
     profile row translated by ``offset`` (zero but after a contact phase switch, see
@@ -124,6 +144,10 @@ def offline_rows_into(P, t, J_hat, J_rate, offset, x_d, xd_d):
             turn -= 2.0 * np.pi * np.round(turn / (2.0 * np.pi))
             x_d[r] = P.orientation0 + turn
             xd_d[r] = rate
+            continue
+        if kind == SINES:
+            x_d[r], xd_d[r] = _sines(P.sines, r, t)
+            x_d[r] += center[r] + offset[r]
             continue
         s, sd = profile_value(profiles, n_segments, row_profile[r], t)
         if kind == COS:
@@ -148,8 +172,11 @@ def offline_rows(P, t, J_hat, J_rate):
 
 @fused
 def solve_tangent_plane(P, x_d, xd_d, x_a, xa_rate, J_hat, J_rate, n):
-    """Fill the solved row from (28) and its analytic time derivative."""
+    """Fill the solved row from (28) and its analytic time derivative (nothing without a
+    ``SOLVED`` row)."""
     c = P.solve_row
+    if P.row_kind[c] != SOLVED:
+        return
     s = 0.0
     sd = 0.0
     for i in range(n):

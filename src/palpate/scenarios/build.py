@@ -14,6 +14,7 @@ from palpate.control.supervisor import FORCE_LIMIT_FACTOR, SupervisorParams
 from palpate.errors import InputError
 from palpate.robots import RobotModel, chain, from_urdf, load
 from palpate.robots.chain import ChainParams
+from palpate.robots.modelfile import read_model_file
 from palpate.scenarios.schema import Scenario
 from palpate.sim import plant_module, rigid, sensor
 from palpate.sim.contact import surface_terms
@@ -481,6 +482,8 @@ def build(sc: Scenario) -> Built:
     seeds = np.random.SeedSequence(sc.seed).spawn(2)
     model, factors = perturbed_model(robot.params, sc.model_error.scale,
                                      np.random.default_rng(seeds[0]))
+    if sc.controller.model_file is not None:  # model_factors still records the draw
+        model, _ = read_model_file(sc.controller.model_file, robot, "controller.model_file")
     ctrl = controller_params(sc, model, plan, n)
     if sc.controller.startup == "robust":
         ctrl = ctrl._replace(phases=phase_params(sc, robot, J_hat0))

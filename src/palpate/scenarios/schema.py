@@ -165,6 +165,9 @@ class ControllerSpec(Strict):
     free_motion: bool = False
     # "paper": contact at t0, cold observer, one phase; "robust": palpate's contact phases
     startup: Literal["paper", "robust"] = "robust"
+    # a model file (palpate identify's model.json): the controller's model instead of the
+    # robot's nominal one perturbed by model_error
+    model_file: str | None = None
 
     @property
     def signed(self) -> bool:
