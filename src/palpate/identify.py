@@ -11,7 +11,8 @@ controller use. The steps:
    normal closed loop on its own plant, the controller in its free-motion mode (the joint
    PID of Remark 3.4, step 2) tracking a persistently exciting reference: a Fourier series
    per joint, ``Δq_i(t) = Σ_l a_il sin(lωt) + b_il cos(lωt)``, constrained to start at rest
-   (``Δq = q̇ = q̈ = 0`` at ``t = 0``), scaled to ``amplitude`` and mapped to the task rows
+   (``Δq = q̇ = q̈ = 0`` at ``t = 0``), scaled to ``amplitude`` (less where the tool would
+   come near the surface or a joint near its limit) and mapped to the task rows
    through ``J(q0)`` (planner rows ``SINES``; the inverse kinematics turns them back into
    joint references). Of :data:`CANDIDATES` seeded designs the one whose base regressor
    along the reference is best conditioned and that stays inside the supervised joint
@@ -75,6 +76,8 @@ PERIOD_S = 5.0  # base period of the Fourier excitation
 HARMONICS = 5  # harmonics l = 1 .. HARMONICS of 1 / PERIOD_S
 CANDIDATES = 12  # seeded designs compared by their condition number
 EXCITATION_SEED = 13
+SHRINK = 0.8  # a design that comes too close is scaled by this, again and again
+SHRINK_STEPS = 11  # down to SHRINK**10 = 0.11 of the amplitude
 LIMIT_SHARE = 0.8  # of the room between the start and a supervised joint limit
 CLEARANCE_M = 0.015  # tool-to-surface distance the planned excitation keeps
 PLAN_POINTS_PER_S = 50  # plan checks along the reference
@@ -239,6 +242,11 @@ class Excitation:
         return (s @ self.a.T + c @ self.b.T, (c * w) @ self.a.T - (s * w) @ self.b.T,
                 -(s * w**2) @ self.a.T - (c * w**2) @ self.b.T)
 
+    def peaks(self) -> np.ndarray:
+        """The largest ``|Δq_i|`` of the reference over one period, per joint [rad]."""
+        grid = np.linspace(0.0, 2.0 * np.pi / self.omega, 400, endpoint=False)
+        return np.abs(self.joint_offsets(grid)[0]).max(axis=0)
+
     def task_sines(self, J0: np.ndarray) -> np.ndarray:
         """The planner's ``sines`` (n, L, 3) of ``x0 + J(q0) Δq(t)``: per task row and
         harmonic ``[A, lω, φ]`` with ``A sin(lωt + φ) = c sin(lωt) + d cos(lωt)``."""
@@ -264,11 +272,11 @@ def _fourier_coefficients(rng: np.random.Generator, n: int, harmonics: int
 
 def _joint_room(built: Built, q0: np.ndarray, amplitude: float) -> np.ndarray:
     """Per-joint amplitude: ``amplitude``, at most :data:`LIMIT_SHARE` of the room between
-    ``q0`` and the supervised joint limits."""
+    ``q0`` and the supervised joint limits (when the scenario supervises them)."""
     S = built.supervisor
-    lo, hi = (S.position_low, S.position_high) if S.joint_limits else (
-        built.robot.position_limits[:, 0], built.robot.position_limits[:, 1])
-    room = LIMIT_SHARE * np.minimum(q0 - lo, hi - q0)
+    if not S.joint_limits:
+        return np.full(q0.shape[0], amplitude)
+    room = LIMIT_SHARE * np.minimum(q0 - S.position_low, S.position_high - q0)
     if not np.all(room > 0.0):
         raise InputError(f"identify: the excitation's start {np.round(q0, 4).tolist()} rad "
                          "has no room inside the supervised joint limits; allowed: another "
@@ -315,35 +323,37 @@ def _reference_condition(model: pin.Model, base: BaseMap, exc: Excitation, coulo
 def design_excitation(built: Built, model: pin.Model, base: BaseMap, coulomb: bool,
                       amplitude: float, duration: float) -> Excitation:
     """The best conditioned of :data:`CANDIDATES` seeded Fourier designs around the start
-    of ``built`` whose plan is feasible (:func:`_plan_ok`).
+    of ``built`` whose plan is feasible (:func:`_plan_ok`), at the largest amplitude that
+    makes one feasible (``amplitude`` times a power of :data:`SHRINK`).
 
     Raises
     ------
     InputError
-        When no design is feasible (naming ``--amplitude`` and ``--start-distance``).
+        When no design is feasible (naming ``--start-distance``).
     """
     q0, x0 = built.q0, built.x0
     room = _joint_room(built, q0, amplitude)
     J0 = built.robot.jacobian(q0)
     rng = np.random.default_rng(EXCITATION_SEED)
     omega = 2.0 * np.pi / PERIOD_S
-    grid = np.linspace(0.0, PERIOD_S, 400, endpoint=False)
     designs = []
     for _ in range(CANDIDATES):
         a, b = _fourier_coefficients(rng, built.robot.n, HARMONICS)
         exc = Excitation(q0, x0, omega, a, b, np.inf)
-        peak = np.abs(exc.joint_offsets(grid)[0]).max(axis=0)
-        scale = (room / peak)[:, None]
+        scale = (room / exc.peaks())[:, None]
         exc = dataclasses.replace(exc, a=a * scale, b=b * scale)
         designs.append(dataclasses.replace(
             exc, condition=_reference_condition(model, base, exc, coulomb)))
-    for exc in sorted(designs, key=lambda e: e.condition):
-        if _plan_ok(built, exc, J0, duration):
-            return exc
-    raise InputError(f"identify: no excitation of amplitude {amplitude:g} rad stays inside "
-                     f"the supervised joint limits, away from singularities and "
-                     f"{CLEARANCE_M * 1e3:g} mm off the surface; allowed: a smaller "
-                     "--amplitude or a larger --start-distance")
+    for shrink in SHRINK ** np.arange(SHRINK_STEPS):
+        for exc in sorted(designs, key=lambda e: e.condition):
+            smaller = dataclasses.replace(exc, a=shrink * exc.a, b=shrink * exc.b)
+            if _plan_ok(built, smaller, J0, duration):
+                return smaller
+    raise InputError(f"identify: no excitation of amplitude {amplitude:g} rad down to "
+                     f"{amplitude * SHRINK ** (SHRINK_STEPS - 1):.3g} rad stays inside the "
+                     f"supervised joint limits, away from singularities and "
+                     f"{CLEARANCE_M * 1e3:g} mm off the surface; allowed: a larger "
+                     "--start-distance")
 
 
 def excitation_scenario(sc: Scenario, duration: float, start_distance: float) -> Scenario:
@@ -738,18 +748,23 @@ def identification_report(ident: Identification, with_coulomb: bool, duration: f
     truth, truth_coulomb = plant_truth(built)
     nominal = built.controller.robot
     beta_true = base.K @ parameter_vector(truth, truth_coulomb if with_coulomb else None)
-    beta_nominal = base.K @ parameter_vector(nominal,
-                                             np.zeros(robot.n) if with_coulomb else None)
+    coulomb0 = np.zeros(robot.n) if with_coulomb else None
+    beta_nominal = base.K @ parameter_vector(nominal, coulomb0)
     beta = base.K @ result.pi
     states = report_states(robot, np.random.default_rng(1))
     y = ident.log.y
-    m, n, _ = ident.samples.W.shape
-    residual = ident.samples.tau - (ident.samples.W.reshape(m * n, -1) @ result.pi).reshape(m, n)
+    samples = ident.samples
+    rms_tau = np.sqrt(np.mean(samples.tau**2, axis=0))
+    residual = {key: _relative(np.sqrt(np.mean((samples.tau - samples.W @ pi) ** 2, axis=0)),
+                               rms_tau).tolist()
+                for key, pi in (("nominal", parameter_vector(nominal, coulomb0)),
+                                ("identified", result.pi))}
     return {
         "scenario": ident.scenario.name, "seed": ident.scenario.seed,
         "plant": built.scenario.plant.type, "palpate_version": palpate.__version__,
         "excitation": {
             "duration_s": duration, "amplitude_rad": amplitude,
+            "reference_amplitude_rad": ident.excitation.peaks().tolist(),
             "start_distance_m": built.scenario.task.start_distance,
             "period_s": PERIOD_S, "harmonics": HARMONICS,
             "condition_number": ident.excitation.condition,
@@ -757,10 +772,7 @@ def identification_report(ident: Identification, with_coulomb: bool, duration: f
             "samples_used": int(ident.samples.t.shape[0]),
             "samples_dropped_near_torque_limit": ident.samples.dropped_saturated,
             "cutoff_Hz": CUTOFF_HZ},
-        "fit": {"residual_rms_Nm": np.sqrt(np.mean(residual**2, axis=0)).tolist(),
-                "residual_rel": _relative(np.sqrt(np.mean(residual**2, axis=0)),
-                                          np.sqrt(np.mean(ident.samples.tau**2, axis=0))
-                                          ).tolist(),
+        "fit": {"torque_residual_rel": residual,
                 "consistency_constraints_active": result.constrained},
         "coulomb_identified": with_coulomb,
         "base_parameters": [
@@ -868,17 +880,15 @@ def summary_table(ident: Identification):
     table.add_column("nominal", justify="right")
     table.add_column("identified", justify="right")
     joints = ident.built.robot.joint_names
-    for key, label in (("gravity_torque_error_rel", "gravity torque"),
-                       ("damping_error_rel", "damping")):
+    for key, label, form in (("gravity_torque_error_rel", "gravity torque (max |Δg|)", ".3g"),
+                             ("damping_error_rel", "damping", "+.3g")):
         for j, name in enumerate(joints):
-            table.add_row(f"{label}, {name}", f"{100 * r['nominal'][key][j]:+.3g} %",
-                          f"{100 * r['identified'][key][j]:+.3g} %")
+            table.add_row(f"{label}, {name}", f"{100 * r['nominal'][key][j]:{form}} %",
+                          f"{100 * r['identified'][key][j]:{form}} %")
     table.add_row("mass matrix (max ‖ΔH‖/‖H‖)",
                   f"{100 * r['nominal']['mass_matrix_error_rel']:.3g} %",
                   f"{100 * r['identified']['mass_matrix_error_rel']:.3g} %")
-    worst = {kind: max(abs(b[kind] - b["true"]) / max(abs(b["true"]), 1e-300)
-                       for b in r["base_parameters"] if abs(b["true"]) > 0.0)
-             for kind in ("nominal", "identified")}
-    table.add_row("base parameters (max relative, nonzero ones)",
-                  f"{100 * worst['nominal']:.3g} %", f"{100 * worst['identified']:.3g} %")
+    table.add_row("torque residual on the excitation (RMS, worst joint)",
+                  f"{100 * max(r['fit']['torque_residual_rel']['nominal']):.3g} %",
+                  f"{100 * max(r['fit']['torque_residual_rel']['identified']):.3g} %")
     return table
