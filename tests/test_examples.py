@@ -33,3 +33,17 @@ def test_contact_robustness_study_reduced(tmp_path):
     assert summary["crs-robust"]["kept_contact"] == 1
     assert summary["crs-paper"]["kept_contact"] == 0 and summary["crs-paper"]["stopped"] == 1
     assert (tmp_path / "contact_robustness.png").stat().st_size > 10_000
+
+
+def test_identification_study_reduced(tmp_path):
+    """CI's reduced form of docs/identification.md's seed study: one seed, a 3 s
+    excitation, 1 s runs; identification already lowers both force errors."""
+    proc = subprocess.run([sys.executable, str(EXAMPLES / "identification_study.py"),
+                           "--seeds", "1", "--duration", "3", "--task-duration", "1",
+                           "--out", str(tmp_path)], capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    row = json.loads((tmp_path / "summary.json").read_text())["rows"][0]
+    for key in ("rms_force_error_N", "rms_force_estimation_error_N"):
+        assert row[f"{key}_identified"] < 0.6 * row[f"{key}_nominal"]
+    assert (tmp_path / "seed-0" / "model.json").is_file()

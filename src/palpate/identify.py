@@ -81,6 +81,7 @@ SHRINK_STEPS = 11  # down to SHRINK**10 = 0.11 of the amplitude
 LIMIT_SHARE = 0.8  # of the room between the start and a supervised joint limit
 CLEARANCE_M = 0.015  # tool-to-surface distance the planned excitation keeps
 PLAN_POINTS_PER_S = 50  # plan checks along the reference
+COULOMB_MIN_SPEED = 0.1  # rad/s: slower joint equations are left out with Coulomb friction
 CUTOFF_HZ = 4.0  # zero-phase low-pass of the regressor and the torque
 FILTER_ORDER = 4
 SKIP_S = 0.5  # dropped at both ends: observer warm-up and the filter's edges
@@ -444,6 +445,7 @@ class Samples:
     W: np.ndarray  # (m, n, p) full regressor per kept sample
     tau: np.ndarray  # (m, n) torque per kept sample [N m]
     t: np.ndarray  # (m,) sample times [s]
+    use: np.ndarray  # (m, n) bool: the joint's equation of the sample enters the fit
     dropped_saturated: int  # samples left out near a torque limit
 
 
@@ -461,7 +463,8 @@ def regression_samples(model: pin.Model, log: loop.Log, qd_hat: np.ndarray,
     low-pass (:data:`CUTOFF_HZ`), :data:`SKIP_S` are dropped at both ends, and the rest
     is decimated to four samples per cutoff period; intervals within one cutoff period of
     a command at a torque limit (where the applied torque is not the command) are left
-    out.
+    out, and with Coulomb friction a joint's equation where its filtered speed is below
+    :data:`COULOMB_MIN_SPEED` (where it may stick).
     """
     data = model.createData()
     y = log.y
@@ -482,7 +485,10 @@ def regression_samples(model: pin.Model, log: loop.Log, qd_hat: np.ndarray,
     near = np.convolve(saturated, np.ones(2 * reach + 1), mode="same") > 0
     step = max(1, round(1.0 / (4.0 * CUTOFF_HZ * T)))
     chosen = np.flatnonzero(keep & ~near)[::step]
-    return Samples(W=W[chosen], tau=tau_f[chosen], t=log.t[1:-1][chosen] + 0.5 * T,
+    use = np.ones((chosen.shape[0], tau.shape[1]), dtype=bool)
+    if coulomb:  # a slow joint may stick, which sign(q̇) does not model
+        use = np.abs(signal.sosfiltfilt(sos, v_mid, axis=0)[chosen]) >= COULOMB_MIN_SPEED
+    return Samples(W=W[chosen], tau=tau_f[chosen], t=log.t[1:-1][chosen] + 0.5 * T, use=use,
                    dropped_saturated=int(np.sum(keep & near)))
 
 
@@ -526,14 +532,15 @@ def fit(samples: Samples, base: BaseMap, pi0: np.ndarray, n: int) -> Fit:
     apart, and leaves what the data see alone), subject to physical consistency
     (:func:`constrained_minimum`).
     """
-    m = samples.W.shape[0]
-    W = samples.W.reshape(m * n, -1)
+    used = samples.use.reshape(-1)
+    W = samples.W.reshape(used.shape[0], -1)[used]
     Wb = W[:, base.columns]
-    tau = samples.tau.reshape(m * n)
+    tau = samples.tau.reshape(-1)[used]
+    joint = np.tile(np.arange(n), samples.W.shape[0])[used]
     first, *_ = np.linalg.lstsq(Wb, tau, rcond=None)
-    sigma = np.sqrt(np.mean((samples.tau - samples.W[:, :, base.columns] @ first) ** 2,
-                            axis=0))
-    weights = np.tile(1.0 / np.maximum(sigma, 1e-12 * sigma.max()), m)
+    sigma = np.sqrt(np.bincount(joint, (tau - Wb @ first) ** 2, n)
+                    / np.maximum(np.bincount(joint, minlength=n), 1))
+    weights = 1.0 / np.maximum(sigma, 1e-12 * sigma.max())[joint]
     A = Wb * weights[:, None]
     beta_ls, *_ = np.linalg.lstsq(A, tau * weights, rcond=None)
     s2 = float(np.sum((A @ beta_ls - tau * weights) ** 2) / max(A.shape[0] - A.shape[1], 1))
@@ -754,9 +761,10 @@ def identification_report(ident: Identification, with_coulomb: bool, duration: f
     states = report_states(robot, np.random.default_rng(1))
     y = ident.log.y
     samples = ident.samples
-    rms_tau = np.sqrt(np.mean(samples.tau**2, axis=0))
-    residual = {key: _relative(np.sqrt(np.mean((samples.tau - samples.W @ pi) ** 2, axis=0)),
-                               rms_tau).tolist()
+    count = np.maximum(samples.use.sum(axis=0), 1)
+    rms_tau = np.sqrt(np.sum(samples.use * samples.tau**2, axis=0) / count)
+    residual = {key: _relative(np.sqrt(np.sum(samples.use * (samples.tau - samples.W @ pi) ** 2,
+                                              axis=0) / count), rms_tau).tolist()
                 for key, pi in (("nominal", parameter_vector(nominal, coulomb0)),
                                 ("identified", result.pi))}
     return {
@@ -770,6 +778,7 @@ def identification_report(ident: Identification, with_coulomb: bool, duration: f
             "condition_number": ident.excitation.condition,
             "joint_range_rad": (y.max(axis=0) - y.min(axis=0)).tolist(),
             "samples_used": int(ident.samples.t.shape[0]),
+            "equations_used": int(ident.samples.use.sum()),
             "samples_dropped_near_torque_limit": ident.samples.dropped_saturated,
             "cutoff_Hz": CUTOFF_HZ},
         "fit": {"torque_residual_rel": residual,
