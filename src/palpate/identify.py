@@ -17,32 +17,37 @@ controller use. The steps:
    joint references). Of :data:`CANDIDATES` seeded designs the one whose base regressor
    along the reference is best conditioned and that stays inside the supervised joint
    limits, away from singularities and :data:`CLEARANCE_M` off the surface is run.
-2. **Estimates** (:func:`observer_replay`): the GPI observer (16)-(21), the same kernel
+2. **Estimates** (:func:`observer_replay`): the GPI observer (16)-(21), the same kernels
    with the controller's own model, run again on the logged readings and torques: its
    velocity ``q̂2`` and its acceleration ``q̈̂ = Ĥ⁻¹(τ − N̂(y, q̂2)) + ẑ1`` (the model's
-   acceleration plus ``ẑ1``, which absorbs the model error). Offline identification may
-   look ahead: every regressor column and the torque are filtered by the same zero-phase
-   Butterworth low-pass (``scipy.signal.sosfiltfilt``, :data:`CUTOFF_HZ`) and decimated
-   (Gautier's parallel filtering: the model is linear in the parameters, so
-   ``filter(τ) = filter(W) π`` holds exactly). The filter also removes what ``ẑ1`` cannot
-   follow: above the observer's bandwidth ``q̈̂`` is ``Ĥ⁻¹τ`` of the nominal model, which
-   would pull the inertias back towards it.
+   acceleration plus ``ẑ1``, which absorbs the model error), each taken at the time it
+   estimates (the observer is a predictor, :func:`regression_samples`). Offline
+   identification may look ahead: every regressor column and the torque are filtered by
+   the same zero-phase Butterworth low-pass (``scipy.signal.sosfiltfilt``,
+   :data:`CUTOFF_HZ`) and decimated (Gautier's parallel filtering: the model is linear in
+   the parameters, so ``filter(τ) = filter(W) π`` holds exactly). The filter also removes
+   what ``ẑ1`` cannot follow: above the observer's bandwidth ``q̈̂`` is ``Ĥ⁻¹τ`` of the
+   nominal model, which would pull the inertias back towards it.
 3. **Regressor** (:func:`regressor`): Pinocchio's ``computeJointTorqueRegressor`` (10
    inertial parameters per link, about the link frame's origin) on a Pinocchio model of
    the controller's chain (its URDF export, whose RNEA is checked against
    :func:`palpate.robots.chain.inverse_dynamics`), plus armature (``q̈_i``), viscous
    (``q̇_i``) and, when the plant has Coulomb friction, Coulomb (``sign q̇_i``) columns.
 4. **Base parameters** (:func:`base_map`): QR with column pivoting of the regressor at
-   random states gives the rank ``r`` and ``β = K π`` (``K = [I  R1⁻¹R2] Pᵀ``);
-   :func:`fit` solves weighted least squares (rows weighted by each joint's residual
-   spread) with a small ridge towards the nominal ``K π0``.
-5. **Back to a model** (:func:`consistent_parameters`): ``π = π0 + S²Kᵀ(K S²Kᵀ)⁻¹(β̂ − Kπ0)``,
-   the parameter set nearest the nominal (each parameter measured relative to its own
-   size ``S``) with the identified base parameters; its links must be physically
-   consistent (positive mass, positive definite inertia about the centre of mass).
-6. **Report** (:func:`parameter_errors`): against the plant's truth (ground truth: the
-   report only), the base parameters, the gravity-torque error and the mass-matrix
+   random states gives the rank ``r`` and ``β = K π`` (``K = [I  R1⁻¹R2] Pᵀ``).
+5. **Least squares** (:func:`fit`): weighted least squares (rows weighted by each joint's
+   residual spread) of the full parameters with a small ridge towards the nominal ``π0``
+   (which picks, among the parameter sets with the same base parameters, the one nearest
+   the nominal), constrained to be physically consistent (every link's pseudo-inertia
+   positive semi-definite, the armature and friction non-negative:
+   :func:`constrained_minimum`). A least-change mapping of unconstrained base parameters
+   back to the full set, ``π = π0 + K⁺(β̂ − Kπ0)``, left the Touch's slender links
+   inconsistent on every seed tried.
+6. **Report** (:func:`identification_report`): against the plant's truth (ground truth:
+   the report only), the base parameters, the gravity-torque error and the mass-matrix
    relative error over random states within the joint limits, nominal and identified.
+
+docs/identification.md has the measurements behind these choices.
 """
 
 from __future__ import annotations
@@ -87,7 +92,7 @@ FILTER_ORDER = 4
 SKIP_S = 0.5  # dropped at both ends: observer warm-up and the filter's edges
 RANK_TOL = 1e-9  # |R_ii| / |R_00| below which a regressor column is dependent
 STRUCTURE_STATES = 64  # random states of the base-parameter structure
-RIDGE = 1e-4  # ridge weight towards the nominal, relative to each column's norm
+RIDGE = 1e-4  # ridge towards the nominal, relative to the regressor's largest singular value
 SCALE_FLOOR = 0.1  # parameter size floor, as a share of the mean size of its kind
 CONSISTENCY_TOL = 1e-9  # relative eigenvalue below zero taken as round-off
 THICKEN = 1e-3  # share of a link's largest pseudo-inertia eigenvalue added for the start
@@ -349,7 +354,8 @@ def design_excitation(built: Built, model: pin.Model, base: BaseMap, coulomb: bo
         for exc in sorted(designs, key=lambda e: e.condition):
             smaller = dataclasses.replace(exc, a=shrink * exc.a, b=shrink * exc.b)
             if _plan_ok(built, smaller, J0, duration):
-                return smaller
+                return dataclasses.replace(
+                    smaller, condition=_reference_condition(model, base, smaller, coulomb))
     raise InputError(f"identify: no excitation of amplitude {amplitude:g} rad down to "
                      f"{amplitude * SHRINK ** (SHRINK_STEPS - 1):.3g} rad stays inside the "
                      f"supervised joint limits, away from singularities and "
@@ -415,16 +421,25 @@ def observer_replay(P: controller.ControllerParams, y: np.ndarray, tau: np.ndarr
     qd_hat : ndarray (K, n)
         ``q̂2`` after sample ``k`` (the controller's logged velocity estimate).
     qdd_hat : ndarray (K, n)
-        ``q̈̂_k = Ĥ⁻¹(y_k)(τ_{k−1} − N̂(y_k, q̂2)) + ẑ1``: the observer's own model of the
-        acceleration over the sample before ``t_k``.
+        ``q̈̂_k = Ĥ⁻¹(y_k)(τ_{k−1} − N̂(y_k, q̂2)) + ẑ1`` (before the update): the
+        observer's own model of the acceleration, the rate at which step ``k`` moves
+        ``q̂2``.
+
+    Notes
+    -----
+    The forward-Euler observer with the newest reading in its innovation is a predictor:
+    ``q̂1`` after step ``k`` estimates ``q(t_{k+1})``, ``q̂2`` (the rate of ``q̂1``)
+    ``q̇(t_{k+3/2})`` and ``q̈̂_k`` (the rate of ``q̂2``) ``q̈(t_{k+1})``. Measured on
+    paper-experiment against MuJoCo's state: leads of 1.56-1.57 and 0.94-1.27 samples
+    (docs/identification.md).
     """
     K, n = y.shape
     gains, T = P.obs_gains, P.T
     p = gains.shape[0] - 2
     xhat = observer.initial_observer_state(y[0], p)
     work = chain.chain_work(n)
-    H, M, N, v, d = np.empty((n, n)), np.empty((n, n)), np.empty(n), np.empty(n), np.empty_like(
-        xhat)
+    H, M, N, v = np.empty((n, n)), np.empty((n, n)), np.empty(n), np.empty(n)
+    d = np.empty_like(xhat)
     qd_hat, qdd_hat = np.empty((K, n)), np.empty((K, n))
     tau_prev = np.zeros(n)
     for k in range(K):
