@@ -204,3 +204,13 @@ def test_cli_identify_reduced(tmp_path):
     assert bad.returncode == 2
     assert bad.stderr.strip().splitlines() == [
         "palpate: error: --duration = 0.5 s; allowed: > 1.25 s"]
+
+
+def test_model_file_rejects_an_inertia_that_is_not_positive_semi_definite(tmp_path):
+    robot = load("crs-a465-planar")
+    inertia = robot.params.inertia.copy()
+    inertia[1] = np.diag([-1e-3, 1e-2, 1e-2])
+    path = _write(tmp_path / "m.json", robot, inertia=inertia)
+    with pytest.raises(InputError, match=r"inertia of link 2 \(joint3_elbow\) must be "
+                       r"symmetric positive semi-definite"):
+        read_model_file(path, robot, "controller.model_file")

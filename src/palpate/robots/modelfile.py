@@ -38,6 +38,7 @@ FORMAT = "palpate-model/1"
 SHAPES = {"mass": (), "com": (3,), "inertia": (3, 3), "armature": (), "damping": (),
           "coulomb": ()}
 """Per-joint shape of every array of a model file."""
+ROUND_OFF = 1e-12  # relative asymmetry and negative eigenvalue of an inertia taken as round-off
 
 
 def write_model_file(path: Path, robot: RobotModel, params: ChainParams,
@@ -91,7 +92,7 @@ def read_model_file(path: str | PathLike[str], robot: RobotModel, field: str
     InputError
         For a missing or unreadable file, another format or robot, a wrong joint count,
         non-finite values, a non-positive mass, an inertia that is not symmetric positive
-        definite, or a negative armature, damping or Coulomb friction.
+        semi-definite, or a negative armature, damping or Coulomb friction.
     """
     file = Path(path)
     where = f"{field} = {str(file)!r}"
@@ -131,16 +132,17 @@ def _array(data: dict, key: str, shape: tuple[int, ...], n: int, where: str) -> 
 
 
 def _check_physical(values: dict[str, np.ndarray], robot: RobotModel, where: str) -> None:
-    """Positive masses, symmetric positive definite inertias, non-negative friction."""
+    """Positive masses, symmetric positive semi-definite inertias, non-negative friction."""
     for i, name in enumerate(robot.joint_names):
         if not values["mass"][i] > 0.0:
             raise InputError(f"{where}: mass of link {i + 1} ({name}) is "
                              f"{values['mass'][i]:g} kg; allowed: > 0")
         inertia = values["inertia"][i]
-        if not (np.allclose(inertia, inertia.T, rtol=0.0, atol=1e-12 * np.abs(inertia).max())
-                and np.linalg.eigvalsh(inertia).min() > 0.0):
+        size = np.abs(inertia).max()
+        if not (np.allclose(inertia, inertia.T, rtol=0.0, atol=ROUND_OFF * size)
+                and np.linalg.eigvalsh(inertia).min() >= -ROUND_OFF * size):
             raise InputError(f"{where}: inertia of link {i + 1} ({name}) must be symmetric "
-                             "positive definite")
+                             "positive semi-definite")
     for key in ("armature", "damping", "coulomb"):
         if np.any(values[key] < 0.0):
             raise InputError(f"{where}: {key!r} = {values[key].tolist()}; allowed: >= 0")
