@@ -214,3 +214,9 @@ def test_model_file_rejects_an_inertia_that_is_not_positive_semi_definite(tmp_pa
     with pytest.raises(InputError, match=r"inertia of link 2 \(joint3_elbow\) must be "
                        r"symmetric positive semi-definite"):
         read_model_file(path, robot, "controller.model_file")
+
+
+def test_spatial_arms_are_not_identified_yet():
+    with pytest.raises(InputError, match=r"identify: ur5 is a spatial arm \(3 task coordinates, "
+                       r"6 joints\); allowed: a robot with one task coordinate per joint"):
+        identify(load_scenario("ur5-polish"), duration=2.0)

@@ -69,7 +69,7 @@ from palpate.robots.chain import ChainParams
 from palpate.robots.modelfile import write_model_file
 from palpate.run import write_json_atomic
 from palpate.scenarios import validate
-from palpate.scenarios.build import SINGULAR_RATIO, Built, build
+from palpate.scenarios.build import SINGULAR_RATIO, Built, build, load_robot
 from palpate.scenarios.schema import Scenario
 from palpate.sim.contact import surface_terms
 from palpate.status import Status
@@ -835,8 +835,12 @@ def identify(sc: Scenario, *, duration: float = DEFAULT_DURATION_S,
         the surface, or an identified model that is not physically consistent.
     """
     _check_options(sc, duration, amplitude, start_distance)
+    robot = load_robot(sc.robot)
+    if robot.spatial:
+        raise InputError(f"identify: {robot.name} is a spatial arm ({robot.m} task "
+                         f"coordinates, {robot.n} joints); allowed: a robot with one task "
+                         "coordinate per joint (its excitation is planned in task space)")
     base_built = build(excitation_scenario(sc, duration, start_distance))
-    robot = base_built.robot
     with_coulomb = bool(np.any(plant_truth(base_built)[1] > 0.0))  # a modelling choice
     model = pinocchio_model(robot, base_built.controller.robot)
     base = base_map(model, robot, with_coulomb, np.random.default_rng(0))
