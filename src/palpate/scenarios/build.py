@@ -15,6 +15,7 @@ from palpate.control.supervisor import FORCE_LIMIT_FACTOR, SupervisorParams
 from palpate.errors import InputError
 from palpate.robots import RobotModel, chain, from_urdf, load, pose
 from palpate.robots.chain import ChainParams
+from palpate.robots.modelfile import read_model_file
 from palpate.scenarios.schema import Scenario
 from palpate.sim import plant_module, rigid, sensor
 from palpate.sim.contact import surface_terms
@@ -558,6 +559,8 @@ def build(sc: Scenario) -> Built:
     seeds = np.random.SeedSequence(sc.seed).spawn(2)
     model, factors = perturbed_model(robot.params, sc.model_error.scale,
                                      np.random.default_rng(seeds[0]))
+    if sc.controller.model_file is not None:  # model_factors still records the draw
+        model, _ = read_model_file(sc.controller.model_file, robot, "controller.model_file")
     ctrl = controller_params(sc, model, plan, n, robot.m)
     if sc.controller.startup == "robust":
         ctrl = ctrl._replace(phases=phase_params(sc, robot, J_hat0))
