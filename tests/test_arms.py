@@ -8,32 +8,17 @@ per state; the test asserts the maximum over the states is ≤ 1e-10.
 
 from __future__ import annotations
 
-import importlib.metadata
-
-import mujoco
 import numpy as np
 import pinocchio as pin
 import pytest
 
+from helpers import needs_arms
 from palpate import cli
 from palpate.errors import InputError
 from palpate.robots import arms, from_urdf, load
 from palpate.robots.model import RobotModel
 
-
-def _installed(dist: str) -> bool:
-    try:
-        importlib.metadata.distribution(dist)
-    except importlib.metadata.PackageNotFoundError:
-        return False
-    return True
-
-
-# example-robot-data >= 5 ships data only (no importable module), so pytest.importorskip
-# cannot see it: ask the installed distributions instead
-pytestmark = pytest.mark.skipif(
-    not _installed("example-robot-data"),
-    reason="example-robot-data is not installed (pip install palpate[robots])")
+pytestmark = needs_arms
 
 ARMS = {"ur5": (arms.UR5_URDF, arms.UR5_TIP, ()),
         "panda": (arms.PANDA_URDF, arms.PANDA_TIP, arms.PANDA_LOCKED)}
@@ -193,22 +178,6 @@ def test_cli_robot_info(name: str, capsys: pytest.CaptureFixture[str]) -> None:
     n = {"ur5": 6, "panda": 7}[name]
     assert out.startswith(f"{name}: n = {n}, task = x, y, z")
     assert "example-robot-data" in out
-
-
-def test_exported_mjcf_agrees_with_mujoco(arm: RobotModel) -> None:
-    """``to_mjcf`` of a spatial arm: MuJoCo's ``M`` and ``qfrc_bias`` are ``H`` and
-    ``C q̇ + g`` (relative, ≤ 1e-10); the plants themselves are not run here."""
-    mj = mujoco.MjModel.from_xml_string(arm.to_mjcf())
-    data = mujoco.MjData(mj)
-    M = np.zeros((arm.n, arm.n))
-    worst = 0.0
-    for q, qd in states(arm, seed=5)[:10]:
-        data.qpos[:], data.qvel[:] = q, qd
-        mujoco.mj_forward(mj, data)
-        mujoco.mj_fullM(mj, data, M)
-        worst = max(worst, rel(M, arm.mass_matrix(q)),
-                    rel(data.qfrc_bias, arm.nonlinear_effects(q, qd) - arm.damping * qd))
-    assert worst <= TOL
 
 
 def test_paper_scenario_on_an_arm_is_a_clear_input_error(capsys: pytest.CaptureFixture[str],

@@ -18,13 +18,13 @@ About 6 s on a warm numba cache.
 from __future__ import annotations
 
 import dataclasses
-import importlib.metadata
 
 import mujoco
 import numba
 import numpy as np
 import pytest
 
+from helpers import installed, needs_arms
 from palpate import bench, loop, reference
 from palpate.robots import chain, load
 from palpate.robots.model import RobotModel
@@ -37,19 +37,6 @@ from palpate.sim.inputs import allocate_input
 from palpate.sim.truth import allocate_truth
 from palpate.status import Status
 from palpate.surfaces import Plane, Sphere, surface_eval
-
-
-def _installed(dist: str) -> bool:
-    try:
-        importlib.metadata.distribution(dist)
-    except importlib.metadata.PackageNotFoundError:
-        return False
-    return True
-
-
-needs_arms = pytest.mark.skipif(
-    not _installed("example-robot-data"),
-    reason="example-robot-data is not installed (pip install palpate[robots])")
 
 ARMS = ("ur5", "panda")
 N_STATES = 20
@@ -78,7 +65,7 @@ def normal_at(surface, point: np.ndarray) -> np.ndarray:
 def arm(request: pytest.FixtureRequest) -> RobotModel:
     """Each spatial arm with general armature and damping (the URDFs have none or equal
     ones), so that the export of every parameter is checked."""
-    if not _installed("example-robot-data"):
+    if not installed("example-robot-data"):
         pytest.skip("example-robot-data is not installed (pip install palpate[robots])")
     robot = load(request.param)
     rng = np.random.default_rng(3)
@@ -90,7 +77,7 @@ def arm(request: pytest.FixtureRequest) -> RobotModel:
 @pytest.fixture(scope="module")
 def panda_xyz() -> RobotModel:
     """The Panda with the task (x, y, z) of the hand."""
-    if not _installed("example-robot-data"):
+    if not installed("example-robot-data"):
         pytest.skip("example-robot-data is not installed (pip install palpate[robots])")
     return with_position_task(load("panda"))
 

@@ -154,6 +154,16 @@ def spd_solve(A, b):
 
 
 @inplace
+def transpose_matvec_into(A, x, out, m, n):
+    """``out[:n] = A[:m, :n]ᵀ x[:m]`` (each entry summed in row order)."""
+    for j in range(n):
+        s = 0.0
+        for i in range(m):
+            s += A[i, j] * x[i]
+        out[j] = s
+
+
+@inplace
 def copy_vector(src, dst, n):
     """``dst[:n] = src[:n]`` as a plain loop (slice assignment carries a shape check that
     can raise, which keeps numba from pruning reference counts in the caller)."""

@@ -17,18 +17,20 @@ from __future__ import annotations
 import numpy as np
 
 from palpate._jit import fused, inplace
-from palpate.small import copy_vector, dot, ldl_factor_into, ldl_solve_inplace
+from palpate.small import (
+    copy_vector,
+    dot,
+    ldl_factor_into,
+    ldl_solve_inplace,
+    transpose_matvec_into,
+)
 
 
 @fused
 def constraint_row_into(J, J_hat, J_phi, m, n):
     """``Ĵ_φᵀ = J(q)ᵀ Ĵ_φxᵀ`` of (30) into ``J_phi`` (n,), from the (m, n) task Jacobian
     (the tool point's ``J_v`` for a spatial arm, ``docs/spatial.md``)."""
-    for j in range(n):
-        s = 0.0
-        for i in range(m):
-            s += J[i, j] * J_hat[i]
-        J_phi[j] = s
+    transpose_matvec_into(J, J_hat, J_phi, m, n)
 
 
 @fused

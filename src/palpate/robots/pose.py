@@ -23,7 +23,7 @@ import numpy as np
 
 from palpate._jit import inplace
 from palpate.robots import chain
-from palpate.small import ldl_factor_into, ldl_solve_inplace
+from palpate.small import ldl_factor_into, ldl_solve_inplace, transpose_matvec_into
 
 POSE = 6  # rows of the geometric Jacobian
 
@@ -145,11 +145,7 @@ def dls_solve_into(J, L, v, out, n):
     """``out = Jᵀ G⁻¹ v`` with the factor ``L`` of :func:`damped_gram_into` (``v`` (6,) is
     overwritten with ``G⁻¹ v``)."""
     ldl_solve_inplace(L, v, POSE)
-    for j in range(n):
-        s = 0.0
-        for i in range(POSE):
-            s += J[i, j] * v[i]
-        out[j] = s
+    transpose_matvec_into(J, v, out, POSE, n)
 
 
 @inplace
