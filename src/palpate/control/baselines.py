@@ -118,12 +118,12 @@ def position_stiffness(J: np.ndarray, Kp: np.ndarray, direction: np.ndarray) -> 
 
 
 # --- the paper's stages, compiled once for every baseline ------------------------------
-# Called, not fused: the core parameters, work and buffers of every baseline are of the
-# same types, so these kernels are typed and compiled once and shared by the baseline
-# steps. Measured on the shared 2-core machine (interpreted loop, cold kernels): with the
-# stages fused into each step, the oracle, momentum and admittance steps took 33, 36 and
-# 19 s of compilation; shared, 28 s for the first (which compiles them), then 11 and 13 s.
-# The paper's own step keeps its fused stages (its speed is the one that matters).
+# The paper's stages (estimate_into, task_reference_into, command_into, the planner's
+# joint_reference_into) are called kernels, and the core parameters, work and buffers of
+# every baseline are of the paper's types: the baseline steps call the paper's compiled
+# stages. frames_into is the paper's fused evaluation of the frames, compiled once for the
+# three of them. (With every stage fused into each step, the oracle, momentum and
+# admittance steps took 33, 36 and 19 s of compilation on the shared 2-core machine.)
 @inplace
 def frames_into(K, W, B, y):
     """Everything at the reading from one evaluation of the frames: ``H``, ``N(y,
@@ -136,24 +136,16 @@ def frames_into(K, W, B, y):
     chain.task_coordinates_from(robot, C, y, B.x)
 
 
-@inplace
-def paper_law_into(K, W, B, t, y):
+@fused
+def paper_law_into(K, W, B, t, y, n):
     """The paper's blocks after the force vector ``W.f_hat``: the estimate (23), the
     contact phases and the normal estimator (24)-(26), the planner (27)-(28) and its
     inverse kinematics, the law (29)-(34) (the paper's step from ``estimate_into`` on)."""
-    n = len(K.robot.joint_ids)
     phase, event, lam_hat, lam_planned, t_task = estimate_into(K, W, B, t, n, n)
     task_reference_into(K, W, B, phase, event, t_task, n)
     ik_res = planner.joint_reference_into(K.robot, W.chain, B.x_d, B.xd_d, B.q_d, B.qd_d,
                                           W.M, W.err, W.dq)
     command_into(K, W, B, y, phase, event, lam_hat, lam_planned, ik_res, n, n)
-
-
-@inplace
-def _admittance_reference_into(K, W, B, t):
-    """Filter (27) and the tangent plane (28) on the measured force direction ``B.J_hat``
-    (its rate in ``W.rate``), as the paper's ``CONTACT`` phase."""
-    task_reference_into(K, W, B, phases.CONTACT, 0, t, len(K.robot.joint_ids))
 
 
 # --- the stages the baselines add ------------------------------------------------------
@@ -230,7 +222,7 @@ def oracle_step_into(P, W, B, t, y, r):
     for i in range(n):
         W.f_hat[i] = r.force[i]
         B.J_hat[i] = r.normal[i]
-    paper_law_into(K, W, B, t, y)
+    paper_law_into(K, W, B, t, y, n)
 
 
 @inplace
@@ -244,7 +236,7 @@ def momentum_step_into(P, W, B, t, y):
     tau_ext = W.d[0]
     momentum_residual_into(P.gain, K.T, B.xhat, B.tau, W.H, W.N, W.v, tau_ext, n)
     task_force_into(W.J, tau_ext, W.M, W.f_hat, n)
-    paper_law_into(K, W, B, t, y)
+    paper_law_into(K, W, B, t, y, n)
 
 
 @inplace
@@ -260,7 +252,7 @@ def admittance_step_into(P, W, B, t, y, r):
                                n)
     lam_d, _ = planner.profile_value(K.planner.profiles, K.planner.n_segments,
                                      K.planner.force_profile, t)
-    _admittance_reference_into(K, Wc, B, t)
+    task_reference_into(K, Wc, B, phases.CONTACT, 0, t, n)  # (27)-(28) on Ĵ, its rate
     delta = -P.compliance * B.dF[0]
     delta_rate = P.compliance * (lam_d - lam)
     for i in range(n):

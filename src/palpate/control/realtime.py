@@ -16,6 +16,7 @@ from numba import types
 from numba.experimental import structref
 
 from palpate._jit import allocating
+from palpate.control import registry
 from palpate.control.controller import (
     ControllerBuffers,
     ControllerParams,
@@ -73,7 +74,7 @@ def _handle_step(handle, t, y, tau_out):
     P, u = handle.params, handle.input
     code = supervised_step_into(P, handle.work, handle.buffers, handle.supervisor,
                                 handle.sup_buffers, t, y, u, handle.readings)
-    copy_vector(u.tau, tau_out, tau_out.shape[0])
+    copy_vector(u.tau, tau_out, len(registry.core(P).robot.joint_ids))
     return code
 
 

@@ -16,9 +16,11 @@ from palpate.control.supervisor import FORCE_LIMIT_FACTOR, SupervisorParams
 from palpate.errors import InputError
 from palpate.robots import RobotModel, chain, from_urdf, load, pose
 from palpate.robots.chain import ChainParams
+from palpate.robots.modelfile import read_model_file
 from palpate.scenarios.schema import Scenario
 from palpate.sim import ftsensor, plant_module, rigid, sensor
 from palpate.sim.contact import surface_terms
+from palpate.sim.drive import DriveParams, drive_params
 from palpate.sim.faults import FaultParams, fault_params
 
 START_TOLERANCE_M = 1e-6
@@ -48,6 +50,7 @@ class Built:
     q0: np.ndarray  # start joint positions, the inverse kinematics of x0
     model_factors: np.ndarray  # controller model scale factor per parameter group
     faults: FaultParams  # the injected faults, as frozen arrays (sim.faults)
+    drive: DriveParams  # the robot's torque interface (sim.drive)
     x_surface: np.ndarray  # the on-surface start (task.start, projected): x0 at distance 0
     aux: ftsensor.AuxParams | ftsensor.NoAux  # a baseline's extra sensors (none: NoAux)
     aux_noise: np.ndarray  # (K, m) the F/T sensor's noise samples ((0, m) when disabled)
@@ -607,6 +610,8 @@ def build(sc: Scenario) -> Built:
     seeds = np.random.SeedSequence(sc.seed).spawn(2)
     model, factors = perturbed_model(robot.params, sc.model_error.scale,
                                      np.random.default_rng(seeds[0]))
+    if sc.controller.model_file is not None:  # model_factors still records the draw
+        model, _ = read_model_file(sc.controller.model_file, robot, "controller.model_file")
     ctrl = controller_params(sc, model, plan, n, robot.m)
     if sc.controller.startup == "robust":
         ctrl = ctrl._replace(phases=phase_params(sc, robot, J_hat0))
@@ -647,4 +652,5 @@ def build(sc: Scenario) -> Built:
                                        start_pose),
         noise=noise, n_samples=n_samples, x0=x0, q0=q0, model_factors=factors,
         faults=fault_params(sc.faults, sc.controller.T, n_samples, n), x_surface=x_surface,
-        aux=aux, aux_noise=aux_noise)
+        drive=drive_params(sc.plant.drive, ctrl.robot, robot.params), aux=aux,
+        aux_noise=aux_noise)

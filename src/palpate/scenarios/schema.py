@@ -194,6 +194,9 @@ class ControllerSpec(Strict):
     gravity_compensation: bool | None = None
     # "paper": contact at t0, cold observer, one phase; "robust": palpate's contact phases
     startup: Literal["paper", "robust"] = "robust"
+    # a model file (palpate identify's model.json): the controller's model instead of the
+    # robot's nominal one perturbed by model_error
+    model_file: str | None = None
     # the paper's controller, or a baseline of palpate.control.baselines ([baseline] table)
     kind: Literal["paper", "oracle", "momentum", "admittance"] = "paper"
 
@@ -230,9 +233,14 @@ class MujocoSpec(Strict):
     friction: Annotated[float, Field(ge=0)] = 0.2
     stiffness: PositiveFloat = 3.0e4
     damping_ratio: PositiveFloat = 1.0
-    joint_coulomb: tuple[NonNegativeFloat, ...] = (0.0, 0.0, 0.0)
-    joint_viscous: tuple[NonNegativeFloat, ...] = (0.0, 0.0, 0.0)
+    # [N m], [N m s/rad]: one value per joint, or one for all (any joint count)
+    joint_coulomb: _number_or_list(NonNegativeFloat) = 0.0
+    joint_viscous: _number_or_list(NonNegativeFloat) = 0.0
     timestep: PositiveFloat = 2.5e-4
+    # solreffriction time constant [s]: the friction's damping lifts a sliding tool by
+    # ≈ μ b_f v_t d m̂ / ((1 − d) λ) of its penetration (sim.mujoco_plant); heavy, fast arms
+    # need a longer one than the Touch's 0.2 s (docs/spatial.md)
+    friction_timeconst_s: Annotated[float, Field(gt=0, le=10.0)] = 0.2
 
 
 class PlantSpec(Strict):
@@ -248,6 +256,8 @@ class PlantSpec(Strict):
     on_separation: Literal["stop", "free"] = "free"
     saturate: bool = True
     max_saturation_s: PositiveFloat = 0.5
+    # the robot's torque interface (palpate.sim.drive): "franka" compensates gravity itself
+    drive: Literal["direct", "franka"] = "direct"
     mujoco: MujocoSpec = Field(default_factory=MujocoSpec)
 
 
