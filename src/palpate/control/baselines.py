@@ -252,7 +252,9 @@ def admittance_step_into(P, W, B, t, y, r):
                                n)
     lam_d, _ = planner.profile_value(K.planner.profiles, K.planner.n_segments,
                                      K.planner.force_profile, t)
-    task_reference_into(K, Wc, B, phases.CONTACT, 0, t, n)  # (27)-(28) on Ĵ, its rate
+    # (27)-(28) on Ĵ and its rate, as in CONTACT; int64 arguments, not literals, so that
+    # the paper's compiled stage is the one called (literals compiled a copy, 3 s)
+    task_reference_into(K, Wc, B, np.int64(phases.CONTACT), np.int64(0), t, n)
     delta = -P.compliance * B.dF[0]
     delta_rate = P.compliance * (lam_d - lam)
     for i in range(n):
