@@ -79,6 +79,7 @@ class Log(NamedTuple):
     stop: np.ndarray  # (K,) int64: the supervisor's safe-stop reason (a Status code), 0: none
     brake: np.ndarray  # (K,) int64: 1 when the brakes were engaged over the sample
     held: np.ndarray  # (K,) int64: 1 when the supervisor replaced the reading by the last valid
+    mu_hat: np.ndarray  # (K,) μ̂ of the friction-aware observer (NaN without it)
 
 
 def allocate_log(n_samples: int, n: int, m: int | None = None) -> Log:
@@ -90,7 +91,7 @@ def allocate_log(n_samples: int, n: int, m: int | None = None) -> Log:
     task = lambda: np.full((n_samples, m), np.nan)  # noqa: E731
     code = lambda: np.full(n_samples, -1, dtype=np.int64)  # noqa: E731
     return Log(vec(), mat(), mat(), mat(), mat(), vec(), vec(), task(), vec(), vec(), task(),
-               mat(), task(), task(), mat(), vec(), vec(), code(), code(), code())
+               mat(), task(), task(), mat(), vec(), vec(), code(), code(), code(), vec())
 
 
 def truncate(log: Log, k: int) -> Log:
@@ -112,6 +113,7 @@ def record(log, k, t, truth, y, B, SB, u, n):
     log.lam_hat[k] = B.lam_hat[0]
     log.lam_d[k] = B.lam_d[0]
     log.phase[k] = B.phase.phase[0]
+    log.mu_hat[k] = B.friction.mu[0]
     for i in range(n):
         log.q[k, i] = truth.q[i]
         log.qd[k, i] = truth.qd[i]

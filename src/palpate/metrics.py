@@ -243,6 +243,8 @@ def compute_metrics(result, *, wall_time_s: float, plant: str) -> dict:
         metrics["tool_axis_angle_error_deg"] = float(tool[-1])
         metrics["max_tool_axis_angle_error_deg"] = (float(tool[after].max()) if after.any()
                                                     else float("nan"))
+    if sc.observer.friction and len(log.t):  # the friction-aware observer's μ̂ at the end
+        metrics["final_friction_estimate"] = float(log.mu_hat[-1])
     if plant == "mujoco":
         mj = sc.plant.mujoco
         metrics["friction_coefficient"] = mj.friction

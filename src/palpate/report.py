@@ -60,6 +60,9 @@ def to_dataset(result):
                                     "valid one (1)"}),
     }
     sc = result.built.scenario
+    if sc.observer.friction:
+        data["mu_hat"] = ("time", log.mu_hat, {"units": "1", "long_name": "estimated contact "
+                                              "friction coefficient (observer.friction)"})
     attrs = {
         "scenario_json": sc.model_dump_json(),
         "palpate_version": palpate.__version__,

@@ -71,6 +71,20 @@ class PoseBuffers(NamedTuple):
     w_d: np.ndarray  # (3,) its angular velocity [rad/s]
 
 
+class FrictionBuffers(NamedTuple):
+    """The friction-aware observer's state (``observer.friction``, see
+    :mod:`palpate.control.friction`), carried from one sample to the next (in place;
+    unused, ``mu`` NaN, by the paper's controller)."""
+
+    v: np.ndarray  # (m,) low-passed tool velocity ẋ̂ on the position rows [m/s]
+    t_hat: np.ndarray  # (m,) unit sliding direction (the last one while sliding)
+    mu: np.ndarray  # (1,) μ̂, the contact friction coefficient estimate
+    num: np.ndarray  # (1,) its least squares' exponentially weighted sum of −f̂·v̄ ‖f̂‖ ‖v̄‖
+    den: np.ndarray  # (1,) ... and of (‖f̂‖ ‖v̄‖)²
+    seen: np.ndarray  # (1,) the sliding time in its memory [s] (exponentially weighted)
+    hold: np.ndarray  # (1,) weight of the friction term: 1 while sliding, decaying at rest
+
+
 class ControllerState(NamedTuple):
     """Everything the controller carries from one sample to the next."""
 
@@ -84,6 +98,7 @@ class ControllerState(NamedTuple):
     qd_d: np.ndarray  # (n,) its rate (with q_d, the IK's starting guess)
     phase: PhaseBuffers  # the contact phase machine
     pose: PoseBuffers  # a spatial arm's tool pose reference (unused with m = n)
+    friction: FrictionBuffers  # the friction-aware observer's state (unused without it)
 
 
 class Estimates(NamedTuple):
@@ -94,6 +109,7 @@ class Estimates(NamedTuple):
     x: np.ndarray
     reference: planner.Reference
     phase: int  # the contact phase (palpate.control.phases)
+    mu_hat: float = float("nan")  # μ̂ of the friction-aware observer (NaN without it)
 
 
 class ControllerWork(NamedTuple):
@@ -138,6 +154,7 @@ class ControllerBuffers(NamedTuple):
     ik_residual: np.ndarray  # (1,) of the reference's inverse kinematics
     phase: PhaseBuffers  # the contact phase machine
     pose: PoseBuffers  # a spatial arm's tool pose reference (unused with m = n)
+    friction: FrictionBuffers  # the friction-aware observer's state (unused without it)
 
 
 def controller_work(n: int, p: int, m: int | None = None) -> ControllerWork:
@@ -159,14 +176,16 @@ def controller_buffers(state: ControllerState) -> ControllerBuffers:
                              state.int_e1.copy(), state.tau.copy(), state.q_d.copy(),
                              np.zeros(m), np.zeros(m), np.zeros(m), state.qd_d.copy(),
                              np.array([state.dF]), np.zeros(1), np.zeros(1), np.zeros(1),
-                             phases.copy_buffers(state.phase), copy_pose(state.pose))
+                             phases.copy_buffers(state.phase), copy_pose(state.pose),
+                             copy_friction(state.friction))
 
 
 def state_of(B: ControllerBuffers) -> ControllerState:
     """A copy of the :class:`ControllerState` held in ``B``."""
     return ControllerState(B.xhat.copy(), B.J_hat.copy(), B.x_a.copy(), B.int_e1.copy(),
                            float(B.dF[0]), B.tau.copy(), B.q_d.copy(), B.qd_d.copy(),
-                           phases.copy_buffers(B.phase), copy_pose(B.pose))
+                           phases.copy_buffers(B.phase), copy_pose(B.pose),
+                           copy_friction(B.friction))
 
 
 def estimates_of(B: ControllerBuffers) -> Estimates:
@@ -174,7 +193,7 @@ def estimates_of(B: ControllerBuffers) -> Estimates:
     ref = planner.Reference(B.x_d.copy(), B.xd_d.copy(), B.q_d.copy(), B.qd_d.copy(),
                             float(B.lam_d[0]), float(B.ik_residual[0]))
     return Estimates(float(B.lam_hat[0]), B.J_hat.copy(), B.x.copy(), ref,
-                     int(B.phase.phase[0]))
+                     int(B.phase.phase[0]), float(B.friction.mu[0]))
 
 
 @inplace
@@ -345,10 +364,12 @@ def command_into(P, W, B, y, phase, event, lam_hat, lam_planned, ik_res, m, n):
 def initial_state(P: ControllerParams, q0: np.ndarray, J_hat0: np.ndarray,
                   phase: int = phases.CONTACT,
                   direction: np.ndarray | None = None,
-                  pose: PoseBuffers | None = None) -> ControllerState:
+                  pose: PoseBuffers | None = None,
+                  mu0: float = float("nan")) -> ControllerState:
     """Cold start at rest at the reading ``q0`` with the initial normal guess ``J_hat0``, in
     the contact ``phase`` (an approach along the unit ``direction``); a spatial arm's
-    ``pose`` reference (none for m = n)."""
+    ``pose`` reference (none for m = n); the friction-aware observer's initial ``μ̂``
+    (NaN: no friction-aware observer)."""
     p = P.obs_gains.shape[0] - 2
     n = q0.shape[0]
     x0 = chain.forward_kinematics(P.robot, q0)
@@ -365,6 +386,7 @@ def initial_state(P: ControllerParams, q0: np.ndarray, J_hat0: np.ndarray,
         phase=phases.initial_buffers(phase, x0, np.zeros(m) if direction is None
                                      else direction),
         pose=no_pose() if pose is None else copy_pose(pose),
+        friction=initial_friction(m, mu0),
     )
 
 
@@ -376,3 +398,15 @@ def no_pose() -> PoseBuffers:
 def copy_pose(O: PoseBuffers) -> PoseBuffers:
     """An independent copy of ``O``."""
     return PoseBuffers(*(a.copy() for a in O))
+
+
+def initial_friction(m: int, mu0: float) -> FrictionBuffers:
+    """The friction-aware observer's state at rest for ``m`` task coordinates: no sliding
+    direction yet, ``μ̂ = mu0`` (NaN when there is no such observer), no data."""
+    return FrictionBuffers(np.zeros(m), np.zeros(m), np.array([mu0]), np.zeros(1),
+                           np.zeros(1), np.zeros(1), np.zeros(1))
+
+
+def copy_friction(F: FrictionBuffers) -> FrictionBuffers:
+    """An independent copy of ``F``."""
+    return FrictionBuffers(*(a.copy() for a in F))

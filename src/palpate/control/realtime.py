@@ -25,7 +25,7 @@ from palpate.control.controller import (
     estimates_of,
     state_of,
 )
-from palpate.control.registry import work_for
+from palpate.control.registry import core, work_for
 from palpate.control.supervisor import (
     SupervisorBuffers,
     SupervisorParams,
@@ -71,7 +71,7 @@ def _handle_step(handle, t, y, tau_out):
     P, u = handle.params, handle.input
     code = supervised_step_into(P, handle.work, handle.buffers, handle.supervisor,
                                 handle.sup_buffers, t, y, u)
-    copy_vector(u.tau, tau_out, len(P.robot.joint_ids))
+    copy_vector(u.tau, tau_out, len(core(P).robot.joint_ids))
     return code
 
 
@@ -144,7 +144,7 @@ class Controller:
         for name in ("xhat", "J_hat", "x_a", "int_e1", "tau", "q_d", "qd_d"):
             getattr(B, name)[...] = getattr(state, name)
         B.dF[0] = state.dF
-        for part in ("phase", "pose"):
+        for part in ("phase", "pose", "friction"):
             for target, source in zip(getattr(B, part), getattr(state, part), strict=True):
                 target[...] = source
         # the reading checks restart at the new state; a safe stop stays latched

@@ -18,6 +18,7 @@ from typing import NamedTuple
 from numba.core.extending import overload
 
 from palpate.control.controller import ControllerParams, controller_step_into, controller_work
+from palpate.control.friction import FrictionParams, friction_step_into, friction_work
 from palpate.control.spatial import SpatialParams, spatial_step_into, spatial_work
 
 
@@ -31,6 +32,7 @@ class Entry(NamedTuple):
 CONTROLLERS: dict[type, Entry] = {
     ControllerParams: Entry(controller_step_into, controller_work),
     SpatialParams: Entry(spatial_step_into, spatial_work),
+    FrictionParams: Entry(friction_step_into, friction_work),
 }
 
 

@@ -8,7 +8,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from palpate import surfaces
-from palpate.control import estimators, phases, planner, spatial
+from palpate.control import estimators, friction, phases, planner, spatial
 from palpate.control.controller import ControllerParams, ControllerState, initial_state
 from palpate.control.observer import gains_from_poles
 from palpate.control.supervisor import FORCE_LIMIT_FACTOR, SupervisorParams
@@ -384,6 +384,35 @@ def _gravity_comp(sc: Scenario, n: int, m: int) -> bool:
     return spatial_arm if wanted is None else wanted
 
 
+def friction_model(sc: Scenario, robot: RobotModel) -> friction.FrictionModel:
+    """The friction-aware observer's parameters (``observer.friction = true``)."""
+    o, T = sc.observer, sc.controller.T
+    if robot.spatial:
+        raise InputError("observer.friction = true is for arms with one task coordinate per "
+                         f"joint (m = n); {robot.name!r} is a spatial arm (m = 3 < n = "
+                         f"{robot.n}); allowed here: false")
+    for key in ("friction_filter_s", "friction_memory_s", "friction_rest_s"):
+        if not getattr(o, key) >= T:
+            raise InputError(f"observer.{key} = {getattr(o, key):g} s; allowed: >= "
+                             f"controller.T = {T:g} s")
+    coulomb = _per_joint("observer.joint_coulomb",
+                         0.0 if o.joint_coulomb is None else o.joint_coulomb, robot.n)
+    rows = np.array([1.0 if c < 3 else 0.0 for c in robot.params.task_rows])
+    return friction.FrictionModel(
+        position_rows=rows, speed=o.friction_speed, velocity_rate=1.0 / o.friction_filter_s,
+        memory_rate=1.0 / o.friction_memory_s,
+        sine_max=o.friction_mu_max / np.sqrt(1.0 + o.friction_mu_max**2),
+        rest_rate=1.0 / o.friction_rest_s, learn_after=o.friction_after_s,
+        joint_coulomb=coulomb,
+        coulomb_speed=o.joint_coulomb_speed)
+
+
+def _with_viscous(sc: Scenario, model: ChainParams, robot: RobotModel) -> ChainParams:
+    """The controller's model with ``observer.joint_viscous`` added to its damping ``D``."""
+    extra = _per_joint("observer.joint_viscous", sc.observer.joint_viscous, robot.n)
+    return model._replace(damping=model.damping + extra)
+
+
 def phase_params(sc: Scenario, robot: RobotModel, J_hat0: np.ndarray) -> phases.PhaseParams:
     """The contact phases of the robust start-up (``[contact]``)."""
     k = sc.contact
@@ -564,6 +593,9 @@ def build(sc: Scenario) -> Built:
     if robot.spatial:
         q0 = _aligned_start(sc, robot, x0, q0, J_hat0)
         controller, start_pose = _spatial_controller(sc, robot, ctrl, q0)
+    if sc.observer.friction:
+        ctrl = ctrl._replace(robot=_with_viscous(sc, ctrl.robot, robot))
+        controller = friction.FrictionParams(core=ctrl, friction=friction_model(sc, robot))
 
     n_samples = sc.n_samples  # a whole number within the schema's cap
     noise_std = _per_joint("sensor.noise_std", sc.sensor.noise_std, n)
@@ -591,6 +623,6 @@ def build(sc: Scenario) -> Built:
         scenario=sc, robot=robot, surface=surface, plant=plant, sensor=sens,
         controller=controller, supervisor=supervisor, sensor_state=sensor_state,
         controller_state=initial_state(ctrl, y0, J_hat0, start_phase, ctrl.phases.direction,
-                                       start_pose),
+                                       start_pose, 0.0 if sc.observer.friction else np.nan),
         noise=noise, n_samples=n_samples, x0=x0, q0=q0, model_factors=factors,
         faults=fault_params(sc.faults, sc.controller.T, n_samples, n), x_surface=x_surface)

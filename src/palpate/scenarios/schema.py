@@ -169,10 +169,40 @@ class SpatialSpec(Strict):
 
 
 class ObserverSpec(Strict):
-    """GPI observer (16)-(21): Taylor order and poles (one value = all equal)."""
+    """GPI observer (16)-(21): Taylor order and poles (one value = all equal).
+
+    ``friction = true`` turns on the friction-aware observer
+    (:mod:`palpate.control.friction`, ``docs/friction.md``); the ``friction_*`` and
+    ``joint_*`` keys are its settings and need it: the sliding speed [m/s], the time
+    constants [s] of the tool velocity's low-pass, of μ̂'s least squares and of the decay
+    at rest, μ̂'s bound, the joints' Coulomb [N m] and extra viscous [N m s/rad] friction
+    (one value per joint, or one for all) and the speed [rad/s] that smooths sign(q̂2).
+    """
 
     p: Annotated[int, Field(ge=1, le=MAX_OBSERVER_ORDER)] = 2
     poles: _number_or_list(float) = -50.0
+    friction: bool = False
+    friction_speed: PositiveFloat = 1e-3
+    friction_filter_s: PositiveFloat = 0.02
+    friction_memory_s: PositiveFloat = 10.0
+    friction_rest_s: PositiveFloat = 5.0
+    friction_after_s: NonNegativeFloat = 0.5
+    friction_mu_max: Annotated[float, Field(gt=0, le=2)] = 1.0
+    # None: none (the Coulomb friction of controller.model_file once that is available)
+    joint_coulomb: _number_or_list(NonNegativeFloat) | None = None
+    joint_viscous: _number_or_list(NonNegativeFloat) = 0.0
+    joint_coulomb_speed: PositiveFloat = 0.01
+
+    @model_validator(mode="after")
+    def _friction_keys_need_it(self):
+        if not self.friction:
+            fields = type(self).model_fields
+            changed = sorted(k for k in fields if k.startswith(("friction_", "joint_"))
+                             and getattr(self, k) != fields[k].default)
+            if changed:
+                raise ValueError(f"{', '.join(changed)} set with friction = false; allowed: "
+                                 "these keys only with observer.friction = true")
+        return self
 
 
 class ControllerSpec(Strict):
