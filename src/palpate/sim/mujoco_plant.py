@@ -31,7 +31,8 @@ Contact (knobs ``plant.mujoco``)
     effective mass ``1/(J_φ H⁻¹ J_φᵀ)`` at the contact, which only changes the transient,
     not the static stiffness).
 
-    Friction dimensions get their own reference ``solreffriction = (0.2 s, 1)`` and
+    Friction dimensions get their own reference ``solreffriction = (friction_timeconst_s,
+    1)`` (0.2 s by default) and
     ``impratio = 10``. MuJoCo's convex soft contact lifts a sliding tool off the surface
     at a rate that grows with the friction damping ``b_f`` (the lift ``≈ μ b_f v_t/k_ref``,
     relative to the static penetration ``μ b_f v_t d m̂ / ((1 − d) λ)``); with the default
@@ -39,7 +40,10 @@ Contact (knobs ``plant.mujoco``)
     hopped off for single steps (chatter) whenever ``k ≳ 5e3 N/m`` on the Touch at
     μ = 0.2. The long friction time constant (``b_f ≈ 10.5 s⁻¹``) keeps the lift at ≈ 20 %
     of the penetration; the larger ``impratio`` keeps the friction's creep (soft stick
-    below ≈ 0.5 mm/s) small.
+    below ≈ 0.5 mm/s) small. The lift grows with ``m̂ v_t / λ``: a UR5 (m̂ = 6.5 kg,
+    against the Touch's 0.26 kg) sliding at 0.17 m/s hopped off 203 times in 13 s at 0.2 s
+    (force error 13 % of 15 N), 14 times at 1 s (4 %); the spatial scenarios set 1 s, with
+    the same tilt of the estimated normal while sliding (4°), i.e. the same friction.
 
 Joints
     Unmodelled Coulomb friction ``frictionloss = joint_coulomb`` and viscous friction
@@ -67,7 +71,9 @@ Logged ground truth of sample ``k`` (:func:`truth_into`, :func:`advance`)
     ``λ_k``: MuJoCo's normal force between tool and surface (``mj_contactForce``, summed over
     the tool–surface contacts) from the forward pass at ``(q_k, q̇_k, τ_k)``, i.e. of the
     first step of the sample; ``φ_k``: the surface's own φ at the ``tip`` site;
-    the true normal: the surface normal there; ``q̇_k = data.qvel``; the impulse of the
+    the true normal: the surface normal there, and the task coordinates, both with one
+    entry per task row (``m`` of them, 3 for a spatial arm of 6 or 7 joints whose task is
+    the tool position, :func:`task_coordinates_into`); ``q̇_k = data.qvel``; the impulse of the
     sample: ``∫ λ dt`` over its steps (each step's force times the time step; a soft
     contact has no impulsive force, so an impact shows as a force peak instead).
 
@@ -101,7 +107,6 @@ if TYPE_CHECKING:
 
 TIP_RADIUS_M = 0.002  # tool sphere radius [m]
 IMPEDANCE = 0.95  # constant solimp impedance d (0 < d < 1)
-FRICTION_TIMECONST_S = 0.2  # solreffriction time constant [s] (see the module docstring)
 IMPRATIO = 10.0  # friction-to-normal impedance ratio (R_friction = R_normal / impratio)
 SOLIMP_WIDTH = 0.001  # solimp width [m] (irrelevant with d0 = dmax)
 LOST_CONTACT_S = 0.05  # longest time without tool–surface contact [s]
@@ -396,7 +401,7 @@ def make_plant(robot: RobotModel, surface: Surface, knobs: MujocoSpec, T: float,
             f"{setting.timeconst:.3g} s < 2 x timestep; lower the stiffness or the timestep")
     model.pair_solref[0] = setting.solref
     model.pair_solimp[0] = setting.solimp
-    model.pair_solreffriction[0] = [FRICTION_TIMECONST_S, 1.0]
+    model.pair_solreffriction[0] = [knobs.friction_timeconst_s, 1.0]
     model.pair_friction[0] = [knobs.friction, knobs.friction, 0.0, 0.0, 0.0]
     mujoco.mj_resetData(model, data)
     data.qpos[:n] = q0
@@ -432,11 +437,39 @@ def make(built: Built) -> tuple[MujocoPlant, Data]:
     return plant, Data(jacp=np.zeros((3, plant.model.nv)))
 
 
+def task_dim(robot: ChainParams) -> int:
+    """The number ``m`` of task coordinates of a chain: one per entry of ``task_rows``
+    (``m = n`` on the 3-DoF built-ins, 3, the tool position, on a spatial arm)."""
+    return int(robot.task_rows.shape[0])
+
+
+def task_coordinates_into(robot: ChainParams, q: np.ndarray, x: np.ndarray) -> None:
+    """The task coordinates ``x(q)`` of eq. (3) into ``x``, for any number ``m`` of them.
+
+    ``m = task_dim(robot)`` need not be the joint count ``n``: a spatial arm's task is the
+    tool position (``m = 3`` rows x, y, z of ``n = 6`` or 7 joints). Position rows are read
+    from the tool point of :func:`palpate.robots.chain.frames_into`, angle rows are
+    ``angle_offset[r] + Σ_j angle_sign[r, j] q_j`` summed in joint order: the arithmetic of
+    :func:`palpate.robots.chain.task_coordinates_from`, so that a 3-DoF arm's logged ``x``
+    is the same to the bit.
+    """
+    tip = chain.tip_position(robot, q)
+    for r in range(task_dim(robot)):
+        code = int(robot.task_rows[r])
+        if code < 3:
+            x[r] = tip[code]
+            continue
+        s = 0.0
+        for j in range(q.shape[0]):
+            s += robot.angle_sign[r, j] * q[j]
+        x[r] = robot.angle_offset[r] + s
+
+
 def truth_into(plant: MujocoPlant, data: Data, truth) -> None:
     """The ground truth at the current state (from the last forward pass) into ``truth``:
     ``q``, ``q̇``, the surface's own φ and normal at the ``tip`` site, the task coordinates
-    and, provisionally, the contact force of the last step (:func:`advance` replaces it by
-    the force of the sample's first step)."""
+    (``m`` of them, :func:`task_coordinates_into`) and, provisionally, the contact force of
+    the last step (:func:`advance` replaces it by the force of the sample's first step)."""
     n = plant.n
     mujoco.mj_kinematics(plant.model, plant.data)  # the tip site at q_k, not at the last step
     truth.q[:] = plant.data.qpos[:n]
@@ -445,7 +478,7 @@ def truth_into(plant: MujocoPlant, data: Data, truth) -> None:
     truth.phi[0] = phi
     rows = plant.robot.task_rows
     truth.normal[:] = [normal3[c] if c < 3 else 0.0 for c in rows]
-    truth.x[:] = chain.forward_kinematics(plant.robot, truth.q)
+    task_coordinates_into(plant.robot, truth.q, truth.x)
     truth.lam[0] = plant.normal_force()[0]
     truth.impulse[0] = 0.0  # nothing applied yet at t_k: advance writes the sample's
 
