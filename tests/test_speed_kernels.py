@@ -521,7 +521,7 @@ def _reference_controller_step(P, state, t, y):
     # the paper's start-up: one contact phase, whose state does not change
     new = ctl.ControllerState(xhat, J_hat, state.x_a + P.T * xa_rate, state.int_e1 + P.T * e1,
                               state.dF + P.T * (lam_hat - lam_d), tau, ref.q_d, ref.qd_d,
-                              state.phase)
+                              state.phase, state.pose, state.friction)
     return new, tau, ctl.Estimates(lam_hat, J_hat, x, ref, phases.CONTACT)
 
 

@@ -57,7 +57,14 @@ from palpate.control.controller import (
     task_reference_into,
 )
 from palpate.control.estimators import force_vector_into
-from palpate.robots import chain
+from palpate.control.spatial import (
+    PoseParams,
+    SpatialParams,
+    orientation_reference_into,
+    pose_reference_into,
+    wrench_force_into,
+)
+from palpate.robots import chain, pose
 from palpate.small import dot
 
 RAMP = 1.0
@@ -92,6 +99,15 @@ class FrictionParams(NamedTuple):
     friction: FrictionModel
 
 
+class SpatialFrictionParams(NamedTuple):
+    """A spatial arm's controller (:mod:`palpate.control.spatial`) with the friction-aware
+    observer."""
+
+    core: ControllerParams  # task coordinates: the tool point (m = 3)
+    pose: PoseParams
+    friction: FrictionModel
+
+
 class FrictionWork(NamedTuple):
     """Scratch of one step (allocate once with :func:`friction_work`)."""
 
@@ -104,32 +120,75 @@ def friction_work(n: int, p: int) -> FrictionWork:
     return FrictionWork(controller_work(n, p))
 
 
+def with_friction(P: ControllerParams | SpatialParams, F: FrictionModel
+                  ) -> FrictionParams | SpatialFrictionParams:
+    """The controller ``P`` (the paper's or a spatial arm's) with the friction-aware
+    observer ``F``."""
+    if isinstance(P, SpatialParams):
+        return SpatialFrictionParams(core=P.core, pose=P.pose, friction=F)
+    return FrictionParams(core=P, friction=F)
+
+
 @inplace
 def friction_step_into(P, W, B, t, y):
     """One control sample at time ``t`` from the reading ``y``, in place (as
     :func:`palpate.control.controller.controller_step_into`), with joint friction in the
     observer's ``N`` and the contact friction taken out of ``f̂`` before (23)-(26)."""
-    K, Wc, F = P.core, W.core, P.friction
+    K, Wc = P.core, W.core
     robot = K.robot
     C = Wc.chain
     n = len(robot.joint_ids)
     chain.position_into(robot, y, C, Wc.H)
     chain.newton_euler_into(robot, C, B.xhat[1], C.zero, True, Wc.N)
-    joint_friction_into(F, B.xhat[1], Wc.N, n)
+    joint_friction_into(P.friction, B.xhat[1], Wc.N, n)
     chain.task_jacobian_from(robot, C, Wc.J)
     chain.task_coordinates_from(robot, C, y, B.x)
     observe_into(K, Wc, B, y, n)
     force_vector_into(Wc.H, Wc.J, B.xhat[2], Wc.M, Wc.f_hat, n)
-    # μ̂ learns in contact, after the observer's cold-start transient (ẑ1 is not yet the
-    # contact force then, while the start's jolt slides the tool fast: a heavy LS weight)
-    learning = t >= F.learn_after and (not K.phases.enabled
-                                       or B.phase.phase[0] == phases.CONTACT)
-    contact_friction_into(F, B.friction, Wc.J, B.xhat[1], K.T, learning, Wc.f_hat, n, n)
+    friction_stage_into(P, Wc, B, t, n, n)
     phase, event, lam_hat, lam_planned, t_task = estimate_into(K, Wc, B, t, n, n)
     task_reference_into(K, Wc, B, phase, event, t_task, n)
     ik_res = planner.joint_reference_into(robot, C, B.x_d, B.xd_d, B.q_d, B.qd_d, Wc.M,
                                           Wc.err, Wc.dq)
     command_into(K, Wc, B, y, phase, event, lam_hat, lam_planned, ik_res, n, n)
+
+
+@inplace
+def spatial_friction_step_into(P, W, B, t, y):
+    """:func:`palpate.control.spatial.spatial_step_into` with the friction-aware observer:
+    joint friction in ``N``, the contact friction taken out of the wrench's force ``f̂``."""
+    K, Wc = P.core, W.core
+    robot = K.robot
+    C = Wc.chain
+    n = len(robot.joint_ids)
+    chain.position_into(robot, y, C, Wc.H)
+    chain.newton_euler_into(robot, C, B.xhat[1], C.zero, True, Wc.N)
+    joint_friction_into(P.friction, B.xhat[1], Wc.N, n)
+    if K.gravity_comp:
+        chain.newton_euler_into(robot, C, C.zero, C.zero, False, Wc.g)
+    chain.task_jacobian_from(robot, C, Wc.J)  # J_p (3, n) of (30)
+    chain.task_coordinates_from(robot, C, y, B.x)
+    pose.geometric_jacobian_from(robot, C, W.J6)
+    observe_into(K, Wc, B, y, n)
+    wrench_force_into(Wc.H, W.J6, B.xhat[2], W.G, W.L, W.e6, Wc.f_hat, n)
+    friction_stage_into(P, Wc, B, t, 3, n)
+    phase, event, lam_hat, lam_planned, t_task = estimate_into(K, Wc, B, t, 3, n)
+    task_reference_into(K, Wc, B, phase, event, t_task, 3)
+    orientation_reference_into(P.pose, B.pose, B.J_hat, K.T)
+    ik_res = pose_reference_into(P.pose, robot, W, B, n)
+    command_into(K, Wc, B, y, phase, event, lam_hat, lam_planned, ik_res, 3, n)
+
+
+@fused
+def friction_stage_into(P, Wc, B, t, m, n):
+    """The contact friction out of ``Wc.f_hat`` (:func:`contact_friction_into`); ``μ̂``
+    learns in contact, after the observer's cold-start transient (``ẑ1`` is not the
+    contact force yet then, while the start's jolt slides the tool fast: a heavy weight in
+    the least squares)."""
+    K, F = P.core, P.friction
+    learning = t >= F.learn_after and (not K.phases.enabled
+                                       or B.phase.phase[0] == phases.CONTACT)
+    contact_friction_into(F, B.friction, Wc.J, B.xhat[1], K.T, learning, Wc.f_hat, m, n)
 
 
 @fused

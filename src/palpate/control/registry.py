@@ -18,7 +18,13 @@ from typing import NamedTuple
 from numba.core.extending import overload
 
 from palpate.control.controller import ControllerParams, controller_step_into, controller_work
-from palpate.control.friction import FrictionParams, friction_step_into, friction_work
+from palpate.control.friction import (
+    FrictionParams,
+    SpatialFrictionParams,
+    friction_step_into,
+    friction_work,
+    spatial_friction_step_into,
+)
 from palpate.control.spatial import SpatialParams, spatial_step_into, spatial_work
 
 
@@ -33,6 +39,7 @@ CONTROLLERS: dict[type, Entry] = {
     ControllerParams: Entry(controller_step_into, controller_work),
     SpatialParams: Entry(spatial_step_into, spatial_work),
     FrictionParams: Entry(friction_step_into, friction_work),
+    SpatialFrictionParams: Entry(spatial_friction_step_into, spatial_work),
 }
 
 

@@ -389,10 +389,6 @@ def _gravity_comp(sc: Scenario, n: int, m: int) -> bool:
 def friction_model(sc: Scenario, robot: RobotModel) -> friction.FrictionModel:
     """The friction-aware observer's parameters (``observer.friction = true``)."""
     o, T = sc.observer, sc.controller.T
-    if robot.spatial:
-        raise InputError("observer.friction = true is for arms with one task coordinate per "
-                         f"joint (m = n); {robot.name!r} is a spatial arm (m = 3 < n = "
-                         f"{robot.n}); allowed here: false")
     for key in ("friction_filter_s", "friction_memory_s", "friction_rest_s"):
         if not getattr(o, key) >= T:
             raise InputError(f"observer.{key} = {getattr(o, key):g} s; allowed: >= "
@@ -590,14 +586,15 @@ def build(sc: Scenario) -> Built:
     ctrl = controller_params(sc, model, plan, n, robot.m)
     if sc.controller.startup == "robust":
         ctrl = ctrl._replace(phases=phase_params(sc, robot, J_hat0))
+    if sc.observer.friction:
+        ctrl = ctrl._replace(robot=_with_viscous(sc, ctrl.robot, robot))
     start_phase = _start_phase(sc, robot, surface, q0)
     controller, start_pose = ctrl, None
     if robot.spatial:
         q0 = _aligned_start(sc, robot, x0, q0, J_hat0)
         controller, start_pose = _spatial_controller(sc, robot, ctrl, q0)
     if sc.observer.friction:
-        ctrl = ctrl._replace(robot=_with_viscous(sc, ctrl.robot, robot))
-        controller = friction.FrictionParams(core=ctrl, friction=friction_model(sc, robot))
+        controller = friction.with_friction(controller, friction_model(sc, robot))
 
     n_samples = sc.n_samples  # a whole number within the schema's cap
     noise_std = _per_joint("sensor.noise_std", sc.sensor.noise_std, n)
