@@ -183,7 +183,7 @@ class ObserverSpec(Strict):
     poles: _number_or_list(float) = -50.0
     friction: bool = False
     friction_speed: PositiveFloat = 1e-3
-    friction_filter_s: PositiveFloat = 0.02
+    friction_filter_s: PositiveFloat = 0.03
     friction_memory_s: PositiveFloat = 10.0
     friction_rest_s: PositiveFloat = 5.0
     friction_after_s: NonNegativeFloat = 0.5
