@@ -22,6 +22,7 @@ from palpate.control.friction import (
     unfrictioned_into,
 )
 from palpate.errors import InputError
+from palpate.robots.modelfile import write_model_file
 from palpate.run import run_scenario
 from palpate.scenarios import load_scenario
 from palpate.scenarios.build import build
@@ -164,6 +165,18 @@ def test_the_option_picks_the_controller_and_the_real_time_class_runs_it():
     state.friction.mu[0] = 0.3
     ctrl.state = state
     assert ctrl.estimates.mu_hat == 0.3
+
+
+def test_joint_coulomb_comes_from_the_model_file_unless_given(tmp_path):
+    sc = load_scenario("paper-experiment")
+    robot = build(sc).robot
+    path = tmp_path / "model.json"
+    write_model_file(path, robot, robot.params, np.array([0.004, 0.005, 0.006]), {})
+    file = [f"controller.model_file='{path}'", "observer.friction=true"]
+    F = build(load_scenario("paper-experiment", file)).controller.friction
+    np.testing.assert_array_equal(F.joint_coulomb, [0.004, 0.005, 0.006])
+    given = build(load_scenario("paper-experiment", [*file, "observer.joint_coulomb=0.0"]))
+    np.testing.assert_array_equal(given.controller.friction.joint_coulomb, np.zeros(3))
 
 
 @pytest.mark.parametrize(("override", "text"), [

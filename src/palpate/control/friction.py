@@ -134,18 +134,28 @@ def friction_step_into(P, W, B, t, y):
     """One control sample at time ``t`` from the reading ``y``, in place (as
     :func:`palpate.control.controller.controller_step_into`), with joint friction in the
     observer's ``N`` and the contact friction taken out of ``f̂`` before (23)-(26)."""
-    K, Wc = P.core, W.core
+    # the paper's arguments first, in the paper step's order, the friction model last: the
+    # same body on P.core and W.core taken apart here ran 1.0-1.2 µs/step slower on
+    # paper-simulation, this 0.5 µs (the stack offsets of the calls' arguments, see
+    # docs/design.md)
+    _friction_step_into(P.core, W.core, B, t, y, P.friction)
+
+
+@inplace
+def _friction_step_into(K, Wc, B, t, y, F):
+    """:func:`friction_step_into` on the paper's parameters ``K``, the friction model ``F``
+    and the paper's work ``Wc``."""
     robot = K.robot
     C = Wc.chain
     n = len(robot.joint_ids)
     chain.position_into(robot, y, C, Wc.H)
     chain.newton_euler_into(robot, C, B.xhat[1], C.zero, True, Wc.N)
-    joint_friction_into(P.friction, B.xhat[1], Wc.N, n)
+    joint_friction_into(F, B.xhat[1], Wc.N, n)
     chain.task_jacobian_from(robot, C, Wc.J)
     chain.task_coordinates_from(robot, C, y, B.x)
     observe_into(K, Wc, B, y, n)
     force_vector_into(Wc.H, Wc.J, B.xhat[2], Wc.M, Wc.f_hat, n)
-    friction_stage_into(P, Wc, B, t, n, n)
+    friction_stage_into(K, F, Wc, B, t, n, n)
     phase, event, lam_hat, lam_planned, t_task = estimate_into(K, Wc, B, t, n, n)
     task_reference_into(K, Wc, B, phase, event, t_task, n)
     ik_res = planner.joint_reference_into(robot, C, B.x_d, B.xd_d, B.q_d, B.qd_d, Wc.M,
@@ -171,7 +181,7 @@ def spatial_friction_step_into(P, W, B, t, y):
     pose.geometric_jacobian_from(robot, C, W.J6)
     observe_into(K, Wc, B, y, n)
     wrench_force_into(Wc.H, W.J6, B.xhat[2], W.G, W.L, W.e6, Wc.f_hat, n)
-    friction_stage_into(P, Wc, B, t, 3, n)
+    friction_stage_into(K, P.friction, Wc, B, t, 3, n)
     phase, event, lam_hat, lam_planned, t_task = estimate_into(K, Wc, B, t, 3, n)
     task_reference_into(K, Wc, B, phase, event, t_task, 3)
     orientation_reference_into(P.pose, B.pose, B.J_hat, K.T)
@@ -180,12 +190,11 @@ def spatial_friction_step_into(P, W, B, t, y):
 
 
 @fused
-def friction_stage_into(P, Wc, B, t, m, n):
+def friction_stage_into(K, F, Wc, B, t, m, n):
     """The contact friction out of ``Wc.f_hat`` (:func:`contact_friction_into`); ``μ̂``
     learns in contact, after the observer's cold-start transient (``ẑ1`` is not the
     contact force yet then, while the start's jolt slides the tool fast: a heavy weight in
     the least squares)."""
-    K, F = P.core, P.friction
     learning = t >= F.learn_after and (not K.phases.enabled
                                        or B.phase.phase[0] == phases.CONTACT)
     contact_friction_into(F, B.friction, Wc.J, B.xhat[1], K.T, learning, Wc.f_hat, m, n)

@@ -16,7 +16,8 @@ and gravity come from that robot):
 ``mass`` [kg], ``com`` [m] (centre of mass in the link frame), ``inertia`` [kg m²] (about
 the centre of mass, link frame), ``armature`` [kg m²], ``damping`` (viscous) [N m s/rad]
 and ``coulomb`` [N m] per joint. The chain kernels have no Coulomb term: ``coulomb`` is
-recorded (what identification found) but not used by the controller. ``source`` is free
+what identification found, used by the friction-aware observer (``observer.friction``,
+:mod:`palpate.control.friction`) and not by the paper's controller. ``source`` is free
 provenance (what produced the file).
 """
 
@@ -55,7 +56,7 @@ def write_model_file(path: Path, robot: RobotModel, params: ChainParams,
         The model; its ``mass``, ``com``, ``inertia``, ``armature`` and ``damping`` are
         written.
     coulomb : ndarray (n,)
-        Coulomb friction per joint [N m] (recorded, unused by the controller).
+        Coulomb friction per joint [N m] (used by the friction-aware observer only).
     source : dict
         Provenance, written as it is (JSON values).
     """

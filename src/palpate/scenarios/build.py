@@ -387,15 +387,18 @@ def _gravity_comp(sc: Scenario, n: int, m: int) -> bool:
     return spatial_arm if wanted is None else wanted
 
 
-def friction_model(sc: Scenario, robot: RobotModel) -> friction.FrictionModel:
-    """The friction-aware observer's parameters (``observer.friction = true``)."""
+def friction_model(sc: Scenario, robot: RobotModel, file_coulomb: np.ndarray
+                   ) -> friction.FrictionModel:
+    """The friction-aware observer's parameters (``observer.friction = true``); the joints'
+    Coulomb friction is ``observer.joint_coulomb``, else ``file_coulomb`` (that of
+    ``controller.model_file``, zero without one)."""
     o, T = sc.observer, sc.controller.T
     for key in ("friction_filter_s", "friction_memory_s", "friction_rest_s"):
         if not getattr(o, key) >= T:
             raise InputError(f"observer.{key} = {getattr(o, key):g} s; allowed: >= "
                              f"controller.T = {T:g} s")
-    coulomb = _per_joint("observer.joint_coulomb",
-                         0.0 if o.joint_coulomb is None else o.joint_coulomb, robot.n)
+    coulomb = file_coulomb if o.joint_coulomb is None else _per_joint(
+        "observer.joint_coulomb", o.joint_coulomb, robot.n)
     rows = np.array([1.0 if c < 3 else 0.0 for c in robot.params.task_rows])
     return friction.FrictionModel(
         position_rows=rows, speed=o.friction_speed, velocity_rate=1.0 / o.friction_filter_s,
@@ -584,8 +587,10 @@ def build(sc: Scenario) -> Built:
     seeds = np.random.SeedSequence(sc.seed).spawn(2)
     model, factors = perturbed_model(robot.params, sc.model_error.scale,
                                      np.random.default_rng(seeds[0]))
+    file_coulomb = np.zeros(n)
     if sc.controller.model_file is not None:  # model_factors still records the draw
-        model, _ = read_model_file(sc.controller.model_file, robot, "controller.model_file")
+        model, file_coulomb = read_model_file(sc.controller.model_file, robot,
+                                              "controller.model_file")
     ctrl = controller_params(sc, model, plan, n, robot.m)
     if sc.controller.startup == "robust":
         ctrl = ctrl._replace(phases=phase_params(sc, robot, J_hat0))
@@ -597,7 +602,8 @@ def build(sc: Scenario) -> Built:
         q0 = _aligned_start(sc, robot, x0, q0, J_hat0)
         controller, start_pose = _spatial_controller(sc, robot, ctrl, q0)
     if sc.observer.friction:
-        controller = friction.with_friction(controller, friction_model(sc, robot))
+        controller = friction.with_friction(controller,
+                                            friction_model(sc, robot, file_coulomb))
 
     n_samples = sc.n_samples  # a whole number within the schema's cap
     noise_std = _per_joint("sensor.noise_std", sc.sensor.noise_std, n)

@@ -188,7 +188,7 @@ class ObserverSpec(Strict):
     friction_rest_s: PositiveFloat = 5.0
     friction_after_s: NonNegativeFloat = 0.5
     friction_mu_max: Annotated[float, Field(gt=0, le=2)] = 1.0
-    # None: none (the Coulomb friction of controller.model_file once that is available)
+    # None: the Coulomb friction of controller.model_file (palpate identify), else none
     joint_coulomb: _number_or_list(NonNegativeFloat) | None = None
     joint_viscous: _number_or_list(NonNegativeFloat) = 0.0
     joint_coulomb_speed: PositiveFloat = 0.01
