@@ -13,23 +13,25 @@ so (23) reads ``‖f̂‖ = λ √(1 + μ²)`` and (24), which turns ``Ĵ_φx`` 
 
 * **Contact friction, in the estimates.** The sliding direction is the observer's tool
   velocity ``ẋ̂ = J(q1) q̂2`` on the position rows, low-passed (``friction_filter_s``):
-  ``t̂ = v̄/‖v̄‖`` above the sliding speed ``v_s`` (``friction_speed``). Because the true
-  velocity is tangent to the true surface, ``n ⊥ t`` and the component of ``f̂`` along
-  ``t̂`` is friction alone: ``f̂·t̂ = −μλ`` and ``‖f̂ − (f̂·t̂) t̂‖ = λ``, whatever the normal
-  estimate. ``μ̂`` is their exponentially weighted least-squares ratio over the sliding
-  samples in contact (memory ``friction_memory_s``, bounded to ``[0, μ_max]``), and (23),
-  (24), the contact phases and the supervisor read the friction-free part
+  ``t̂ = v̄/‖v̄‖`` while faster than the sliding speed ``v_s`` (``friction_speed``). The
+  true velocity is tangent to the true surface, and ``f``, ``n`` and ``t`` lie in one plane
+  in which ``f`` is ``n`` turned by ``atan μ`` away from the motion. So, with ``ê_t`` the
+  unit part of ``t̂`` perpendicular to ``f̂``, (23), (24), the contact phases and the
+  supervisor read the friction-free part
 
-      f̂_n = f̂ + σ μ̂ λ̂_n t̂,        λ̂_n = ‖f̂ − (f̂·t̂) t̂‖,
+      f̂_n = (f̂ + μ̂_σ ‖f̂‖ ê_t) / (1 + μ̂_σ²) = λ n,        μ̂_σ = σ μ̂,
 
-  with ``σ`` the sliding weight (0 below ``v_s``, 1 above ``2 v_s``), held at the last
-  sliding value when the tool stops and decaying with ``friction_rest_s``: at rest the
-  static friction can be any force inside the cone, and is not observable. Taking the
-  friction term out after the observer is the same as putting ``Jᵀ(−μ̂ λ̂ t̂)`` into its
-  model (16)-(21): the observer is linear in a known input, so ``ẑ1`` would shift by the
-  same term seen through the observer's own error dynamics (poles at −120 s⁻¹ here,
-  against the estimator's 1/γ = 50 s), without the algebraic loop of ``λ̂`` feeding its own
-  model.
+  which needs no normal estimate, and which an error of ``t̂`` along the normal does not
+  change (it leaves ``ê_t`` as it is). ``μ̂`` is the exponentially weighted least-squares
+  fit of ``−f̂·v̄ = sin(atan μ) ‖f̂‖ ‖v̄‖`` over the sliding samples in contact (memory
+  ``friction_memory_s``, bounded by ``μ_max``). ``σ`` is the sliding weight (0 below
+  ``v_s``, 1 above ``2 v_s``), held at its last sliding value when the tool stops and then
+  decaying with ``friction_rest_s``: at rest the static friction can be any force inside
+  the cone, and is not observable. Taking the friction out after the observer is the same
+  as putting it into its model (16)-(21) as a known input: the observer is linear in one,
+  so ``ẑ1`` would shift by the same term seen through the observer's own error dynamics
+  (poles at −120 s⁻¹ on paper-experiment, against the estimator's 1/γ = 50 s), without the
+  algebraic loop of ``λ̂`` feeding its own model.
 * **Joint friction, in the observer's model.** ``N(q1, q̂2)`` of (17) gains the joints'
   Coulomb friction ``F_c tanh(q̂2 / v_c)`` (``observer.joint_coulomb``, smoothed over
   ``joint_coulomb_speed``); viscous friction ``observer.joint_viscous`` is added to the

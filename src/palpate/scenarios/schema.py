@@ -175,8 +175,9 @@ class ObserverSpec(Strict):
     (:mod:`palpate.control.friction`, ``docs/friction.md``); the ``friction_*`` and
     ``joint_*`` keys are its settings and need it: the sliding speed [m/s], the time
     constants [s] of the tool velocity's low-pass, of μ̂'s least squares and of the decay
-    at rest, μ̂'s bound, the joints' Coulomb [N m] and extra viscous [N m s/rad] friction
-    (one value per joint, or one for all) and the speed [rad/s] that smooths sign(q̂2).
+    at rest, the time [s] from which μ̂ learns, μ̂'s bound, the joints' Coulomb [N m] and
+    extra viscous [N m s/rad] friction (one value per joint, or one for all) and the speed
+    [rad/s] that smooths sign(q̂2).
     """
 
     p: Annotated[int, Field(ge=1, le=MAX_OBSERVER_ORDER)] = 2
