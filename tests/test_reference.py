@@ -46,4 +46,5 @@ def test_short_rollout_agrees_with_noise_passed_in():
         assert status == Status.OK and len(log.t) == 40
         logs.append(log)
     for a, b in zip(*logs, strict=True):
-        assert _rel(a, b) <= 1e-12
+        np.testing.assert_array_equal(np.isnan(a), np.isnan(b))  # μ̂ is NaN without friction
+        assert _rel(np.nan_to_num(a), np.nan_to_num(b)) <= 1e-12

@@ -103,6 +103,7 @@ _UNITS = {
     "rms_velocity_estimation_error": "rad/s",  # |q̇̂ − q̇| over the (revolute) joints
     "max_torque_fraction_of_limit": "1",
     "friction_coefficient": "1",
+    "final_friction_estimate": "1",  # μ̂ of the friction-aware observer
     "model_error": "1",
     "steps": "samples",
     "held_readings": "samples",
