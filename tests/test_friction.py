@@ -198,6 +198,8 @@ def test_schema_refuses_friction_settings(override, text):
     ("observer.friction_rest_s=0.001", r"observer\.friction_rest_s = 0\.001 s; allowed: >= "
                                        r"controller\.T = 0\.002 s"),
     ("observer.joint_coulomb=[0.1, 0.1]", r"observer\.joint_coulomb must hold 3 values"),
+    ('controller.kind="momentum"', r"observer\.friction = true with controller\.kind = "
+                                   r"'momentum'.*allowed: controller\.kind = 'paper'"),
 ])
 def test_build_refuses_friction_settings(override, text):
     with pytest.raises(InputError, match=text):

@@ -397,6 +397,10 @@ def friction_model(sc: Scenario, robot: RobotModel, file_coulomb: np.ndarray
     Coulomb friction is ``observer.joint_coulomb``, else ``file_coulomb`` (that of
     ``controller.model_file``, zero without one)."""
     o, T = sc.observer, sc.controller.T
+    if sc.controller.kind != "paper":
+        raise InputError(f"observer.friction = true with controller.kind = "
+                         f"{sc.controller.kind!r}: the friction-aware observer is the paper's "
+                         "controller's; allowed: controller.kind = 'paper'")
     for key in ("friction_filter_s", "friction_memory_s", "friction_rest_s"):
         if not getattr(o, key) >= T:
             raise InputError(f"observer.{key} = {getattr(o, key):g} s; allowed: >= "
