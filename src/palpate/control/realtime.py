@@ -155,7 +155,7 @@ class Controller:
         for name in ("xhat", "J_hat", "x_a", "int_e1", "tau", "q_d", "qd_d"):
             getattr(B, name)[...] = getattr(state, name)
         B.dF[0] = state.dF
-        for part in ("phase", "pose"):
+        for part in ("phase", "pose", "friction"):
             for target, source in zip(getattr(B, part), getattr(state, part), strict=True):
                 target[...] = source
         # the reading checks restart at the new state; a safe stop stays latched

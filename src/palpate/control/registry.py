@@ -30,6 +30,13 @@ from palpate.control.baselines import (
     oracle_step_into,
 )
 from palpate.control.controller import ControllerParams, controller_step_into, controller_work
+from palpate.control.friction import (
+    FrictionParams,
+    SpatialFrictionParams,
+    friction_step_into,
+    friction_work,
+    spatial_friction_step_into,
+)
 from palpate.control.spatial import SpatialParams, spatial_step_into, spatial_work
 
 
@@ -44,6 +51,8 @@ class Entry(NamedTuple):
 CONTROLLERS: dict[type, Entry] = {
     ControllerParams: Entry(controller_step_into, controller_work),
     SpatialParams: Entry(spatial_step_into, spatial_work),
+    FrictionParams: Entry(friction_step_into, friction_work),
+    SpatialFrictionParams: Entry(spatial_friction_step_into, spatial_work),
     OracleParams: Entry(oracle_step_into, controller_work, readings=True),
     MomentumParams: Entry(momentum_step_into, controller_work),
     AdmittanceParams: Entry(admittance_step_into, admittance_work, readings=True),
@@ -71,7 +80,7 @@ def work_for(P, n: int, p: int):
     return CONTROLLERS[type(P)].work(n, p)
 
 
-@overload(step_into, inline="always")
+@overload(step_into)
 def _step_into_compiled(P, W, B, t, y, r):
     entry = CONTROLLERS.get(getattr(P, "instance_class", None))
     if entry is None:
