@@ -199,6 +199,8 @@ def test_cli_identify_reduced(tmp_path):
     assert "mass matrix" in proc.stdout and "controller.model_file=" in proc.stdout
     report = json.loads((out / "identification.json").read_text())
     assert max(report["identified"]["gravity_torque_error_rel"]) < 0.01
+    page = (out / "report.html").read_text()
+    assert "palpate identify: paper-simulation" in page and "gravity_torque_error_rel" in page
     bad = subprocess.run([sys.executable, "-m", "palpate.cli", "identify", "paper-simulation",
                           "--duration", "0.5"], capture_output=True, text=True, timeout=600)
     assert bad.returncode == 2

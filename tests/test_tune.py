@@ -227,8 +227,11 @@ def test_reduced_tune_of_paper_experiment(tmp_path, capsys):
     assert "held-out (1 seeds not used in tuning)" in printed.out
     assert len([line for line in printed.err.splitlines() if line.startswith("trial ")]) == 4
     for name in ("tune.json", "study.log", "trials.csv", "tuned.toml", "summary.json",
-                 "holdout.json", "best/metrics.json", "best/force.png", "best/path.png"):
+                 "holdout.json", "best/metrics.json", "best/force.png", "best/path.png",
+                 "report.html"):
         assert (out / name).is_file(), name
+    page = (out / "report.html").read_text()
+    assert "palpate tune: paper-experiment" in page and page.count("<img") >= 2
     table = _read_csv(out / "trials.csv")
     assert [r["stage"] for r in table] == ["observer", "pid", "kFi", "gamma"]
     objectives = [float(r["objective"]) for r in table]

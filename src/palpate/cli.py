@@ -97,7 +97,9 @@ def command_line(args) -> str:
 
 def cmd_report(args) -> int:
     """Write ``report.html`` for an existing run, sweep or compare folder."""
-    import palpate.compare  # noqa: F401 (registers the compare folder kind)
+    import palpate.compare
+    import palpate.identify
+    import palpate.tune  # noqa: F401
     from palpate.html_report import write_report
 
     print(f"wrote {write_report(args.folder, command=command_line(args))}")
@@ -172,7 +174,10 @@ def cmd_identify(args) -> int:
                          f"({err.strerror or err})") from None
     model, report = write_results(ident, out)
     Console().print(summary_table(ident))
-    print(f"wrote {report} and {model}; use it with "
+    from palpate.html_report import write_report
+
+    page = write_report(out, command=command_line(args))
+    print(f"wrote {report}, {page} and {model}; use it with "
           f"--set controller.model_file='{model}'")
     return 0
 

@@ -920,3 +920,54 @@ def summary_table(ident: Identification):
                   f"{100 * max(r['fit']['torque_residual_rel']['nominal']):.3g} %",
                   f"{100 * max(r['fit']['torque_residual_rel']['identified']):.3g} %")
     return table
+
+
+# --- the HTML report ------------------------------------------------------------------------
+IDENTIFY_MARKER = "identification.json"
+
+
+def _scalar_rows(tree, prefix=""):
+    """``(dotted key, value)`` of every number, string or boolean in a JSON tree (lists of
+    numbers joined), depth first."""
+    if isinstance(tree, dict):
+        for key, value in tree.items():
+            yield from _scalar_rows(value, f"{prefix}{key}.")
+    elif isinstance(tree, list) and all(isinstance(v, (int, float)) for v in tree):
+        yield prefix[:-1], ", ".join(f"{v:.4g}" for v in tree)
+    elif not isinstance(tree, list):
+        yield prefix[:-1], tree
+
+
+def identify_report(folder: str | Path, *, command: str | None = None):
+    """The :class:`palpate.html_report.Report` of a ``palpate identify`` output folder:
+    every entry of ``identification.json`` (the errors against the plant's truth, the
+    excitation), and the model file."""
+    import json
+
+    from palpate.html_report import Report
+
+    folder = Path(folder)
+    try:
+        report_json = json.loads((folder / IDENTIFY_MARKER).read_text())
+    except (OSError, ValueError) as err:
+        raise InputError(f"{folder}: not the output of palpate identify "
+                         f"({' '.join(str(err).split())})") from None
+    report = Report(f"palpate identify: {report_json.get('scenario', folder.name)}",
+                    version=palpate.__version__, seed=report_json.get("seed"),
+                    command=command)
+    report.add_meta("plant", report_json.get("plant"))
+    report.section("Identification").add_table(["entry", "value"],
+                                               list(_scalar_rows(report_json)))
+    model = folder / "model.json"
+    if model.is_file():
+        report.section("Model file").add_code(model.read_text())
+    return report
+
+
+def _register_report() -> None:
+    from palpate.html_report import register_folder_kind
+
+    register_folder_kind(IDENTIFY_MARKER, identify_report)
+
+
+_register_report()
