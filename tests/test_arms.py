@@ -15,7 +15,7 @@ import pytest
 from helpers import needs_arms
 from palpate import cli
 from palpate.errors import InputError
-from palpate.robots import arms, from_urdf, load
+from palpate.robots import arms, chain, from_urdf, load
 from palpate.robots.model import RobotModel
 
 pytestmark = needs_arms
@@ -70,7 +70,8 @@ def test_arm_agrees_with_pinocchio(arm: RobotModel) -> None:
     pmodel, tip = reference(arm.name)
     data = pmodel.createData()
     zero = np.zeros(arm.n)
-    keys = ("H", "Cqd", "bias", "g", "J", "Jdqd", "tip", "R")
+    keys = ("H", "Cqd", "bias", "g", "g_drive", "J", "Jdqd", "tip", "R")
+    work, g_drive = chain.chain_work(arm.n), np.empty(arm.n)
     errors = dict.fromkeys(keys, 0.0)
     for q, qd in states(arm, seed=12):
         M = pin.crba(pmodel, data, q)
@@ -81,11 +82,13 @@ def test_arm_agrees_with_pinocchio(arm: RobotModel) -> None:
         pin.forwardKinematics(pmodel, data, q, qd, zero)
         pin.updateFramePlacements(pmodel, data)
         acc = pin.getFrameClassicalAcceleration(pmodel, data, tip, pin.LOCAL_WORLD_ALIGNED)
+        chain.gravity_into(arm.params, q, work, g_drive)
         found = {
             "H": (arm.mass_matrix(q), M),
             "Cqd": (arm.coriolis_matrix(q, qd) @ qd, bias - g),
             "bias": (arm.nonlinear_effects(q, qd) - arm.damping * qd, bias),
             "g": (arm.gravity(q), g),
+            "g_drive": (g_drive.copy(), g),  # the drives' O(n) form
             "J": (arm.geometric_jacobian(q), J6),
             "Jdqd": (arm.geometric_jacobian_dot_qd(q, qd), acc.vector),
             "tip": (arm.tip_position(q), data.oMf[tip].translation),

@@ -226,7 +226,8 @@ def test_franka_round_trip_is_the_torque() -> None:
 
 def test_drive_kernel_is_the_python_composition() -> None:
     """:func:`drive.franka_into` (the compiled loop's Franka code) is
-    ``from_drive(g(q), to_drive(ĝ(y), τ))`` bit for bit, the driver's model at the reading,
+    ``from_drive(g(q), to_drive(ĝ(y), τ))`` to round-off (its O(n) gravity against
+    Newton-Euler's), the driver's model at the reading,
     the robot's own at its ``q``; :func:`drive.drive_into` leaves the torque alone for a
     direct drive and with the brakes engaged."""
     crs = load("crs-a465-planar")
@@ -242,7 +243,7 @@ def test_drive_kernel_is_the_python_composition() -> None:
     drive.franka_into(franka, work, y, q, u, crs.n)
     want = drive.from_drive(drive.FRANKA, crs.gravity(q),
                             drive.to_drive(drive.FRANKA, chain.gravity_torque(driver, y), tau))
-    np.testing.assert_array_equal(u.tau, want)
+    np.testing.assert_allclose(u.tau, want, rtol=1e-13, atol=1e-12)
     for params, brake in ((drive.DirectDrive(drive.DIRECT), 0), (franka, 1)):
         u.tau[:] = tau
         u.brake[0] = brake
@@ -273,7 +274,7 @@ def test_compiled_drive_dispatch_picks_the_drives_code() -> None:
         u.tau[:] = tau
         u.brake[0] = brake
         compiled(params, work, y, q, u, crs.n)
-        np.testing.assert_array_equal(u.tau, want)
+        np.testing.assert_allclose(u.tau, want, rtol=1e-13, atol=1e-12)
 
 
 @pytest.mark.parametrize("plant", ["rigid", "mujoco"])

@@ -26,8 +26,15 @@ from __future__ import annotations
 
 from numba import njit
 
-from palpate._jit_cache import cached
+from palpate._jit_cache import cached, inline_after_linking
 
-inplace = cached(njit(error_model="numpy", _nrt=False))
-fused = cached(njit(error_model="numpy", _nrt=False, inline="always"))
-allocating = cached(njit(error_model="numpy", _nrt=True))
+inplace = cached(njit(error_model="numpy", _nrt=False, no_cfunc_wrapper=True))
+fused = cached(njit(error_model="numpy", _nrt=False, inline="always", no_cfunc_wrapper=True))
+allocating = cached(njit(error_model="numpy", _nrt=True, no_cfunc_wrapper=True))
+
+
+def linked(func):
+    """An :data:`inplace` kernel that LLVM inlines into its callers after linking
+    (:func:`palpate._jit_cache.inline_after_linking`): typed once, like ``inplace``, and
+    called at no argument cost, like ``fused``."""
+    return inline_after_linking(inplace(func))

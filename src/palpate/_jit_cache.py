@@ -478,3 +478,32 @@ def cached(decorator: Callable[[Callable[..., object]], _F]) -> Callable[
         return enable_caching(decorator(func))
 
     return jit
+
+
+def inline_after_linking(dispatcher: _F) -> _F:
+    """Mark every compiled version of ``dispatcher`` ``alwaysinline`` for LLVM, in place.
+
+    numba links a callee's LLVM module into each caller's and optimizes the result; the
+    attribute makes LLVM inline it there, after typing, instead of calling it with every
+    field of its arguments spelled out (a NamedTuple of arrays is passed as seven words
+    per array). The attribute is set on the module a caller links (and that the disk cache
+    stores), so a cached kernel keeps it.
+    """
+    if not isinstance(dispatcher, Dispatcher):
+        return dispatcher
+    add_overload = dispatcher.add_overload
+
+    def add_marked_overload(cres):
+        library = cres.library
+        name = cres.fndesc.llvm_func_name
+        for module in (library._final_module, library._shared_module):
+            if module is None:
+                continue
+            try:
+                module.get_function(name).add_function_attribute("alwaysinline")
+            except NameError:  # a cached library keeps only its shared module
+                pass
+        add_overload(cres)
+
+    dispatcher.add_overload = add_marked_overload
+    return dispatcher

@@ -57,7 +57,7 @@ def cmd_run(args) -> int:
     out = _free_dir(Path(args.out) if args.out else Path("palpate-out") / sc.name)
     console = Console(stderr=True)
     with console.status(f"running {sc.name} on the {sc.plant.type} plant"):
-        result = run_scenario(sc)
+        result = run_scenario(sc, parallel_compile=True)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:

@@ -221,20 +221,49 @@ def loop_params(built) -> LoopParams:
                       max_saturation_s=float(built.scenario.plant.max_saturation_s))
 
 
-def simulate(built, plant: str, runner=None) -> tuple[Status, Log]:
+def simulate(built, plant: str, runner=None, parallel_compile: bool = False
+             ) -> tuple[Status, Log]:
     """Run the closed loop of a built scenario on the named plant.
 
     ``runner`` is :func:`run_samples` compiled (default for a compiled plant), its
     ``py_func`` (default otherwise) or its uncompiled reference
-    (``palpate.reference.pure(run_samples)``, for the benchmarks). Returns the status and
-    the log truncated to the samples that were run.
+    (``palpate.reference.pure(run_samples)``, for the benchmarks). With
+    ``parallel_compile`` (``palpate run``), a compiled loop that is not in the cache yet
+    has its plant compiled in a forked process beside its controller
+    (:func:`compile_on_two_cores`). Returns the status and the log truncated to the
+    samples that were run.
     """
-    model, data = sim.plant_module(plant).make(built)
+    module = sim.plant_module(plant)
+    model, data = module.make(built)
     if runner is None:
         runner = run_samples if sim.is_compiled(plant) else run_samples.py_func
     log = allocate_log(built.n_samples, built.robot.n, built.robot.m)
-    status, done = runner(*loop_arguments(built, model, data, log))
+    args = loop_arguments(built, model, data, log)
+    if parallel_compile and runner is run_samples:
+        compile_on_two_cores(module, args)
+    status, done = runner(*args)
     return Status(status), truncate(log, done)
+
+
+def compile_on_two_cores(plant_module, args: tuple) -> bool:
+    """On a cold cache, compile the plant's kernels in a forked child while this process
+    compiles the controller's step (:func:`palpate._compile_split.compile_beside`), so
+    that :func:`run_samples` then finds the plant in the cache. ``args`` are the loop's
+    (:func:`loop_arguments`). Returns False when there was nothing to do or no second
+    core."""
+    from palpate._compile_split import compile_beside, is_compiled_or_cached
+    from palpate.control import registry
+
+    (_, model, data, truth, _, _, _, ctrl, ctrl_work, B, y, _, u, *_rest) = args
+    r = args[-1]
+    if is_compiled_or_cached(run_samples, args):
+        return False
+    entry = registry.CONTROLLERS[type(ctrl)]
+    step_args = (ctrl, ctrl_work, B, 0.0, y, r) if entry.readings else (
+        ctrl, ctrl_work, B, 0.0, y)
+    plant = [(plant_module.truth_into, (model, data, truth)),
+             (plant_module.advance, (model, data, u, truth))]
+    return compile_beside(plant, [(entry.step, step_args)])
 
 
 def loop_arguments(built, model, data, log: Log) -> tuple:

@@ -60,11 +60,14 @@ class RunResult:
         return plot_all(self, Path(out_dir))
 
 
-def simulate(built: Built, plant: str | None = None) -> RunResult:
-    """Run the closed loop of a built scenario on its plant (or the one named)."""
+def simulate(built: Built, plant: str | None = None, parallel_compile: bool = False
+             ) -> RunResult:
+    """Run the closed loop of a built scenario on its plant (or the one named); with
+    ``parallel_compile``, a cold loop compiles on two cores
+    (:func:`palpate.loop.compile_on_two_cores`)."""
     kind = plant or built.scenario.plant.type
     start = time.perf_counter()
-    status, log = loop.simulate(built, kind)
+    status, log = loop.simulate(built, kind, parallel_compile=parallel_compile)
     wall = time.perf_counter() - start
     message = status.message
     if status != Status.OK:
@@ -74,9 +77,10 @@ def simulate(built: Built, plant: str | None = None) -> RunResult:
     return result
 
 
-def run_scenario(sc: Scenario, plant: str | None = None) -> RunResult:
-    """Build and simulate a scenario."""
-    return simulate(build(sc), plant)
+def run_scenario(sc: Scenario, plant: str | None = None, parallel_compile: bool = False
+                 ) -> RunResult:
+    """Build and simulate a scenario (``parallel_compile``: see :func:`simulate`)."""
+    return simulate(build(sc), plant, parallel_compile)
 
 
 def write_json_atomic(path: Path, payload) -> None:

@@ -59,7 +59,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from palpate._jit import fused, inplace
+from palpate._jit import fused, linked
 from palpate.control import estimators, law, phases, planner
 from palpate.control.controller import (
     ControllerParams,
@@ -124,7 +124,7 @@ def position_stiffness(J: np.ndarray, Kp: np.ndarray, direction: np.ndarray) -> 
 # stages. frames_into is the paper's fused evaluation of the frames, compiled once for the
 # three of them. (With every stage fused into each step, the oracle, momentum and
 # admittance steps took 33, 36 and 19 s of compilation on the shared 2-core machine.)
-@inplace
+@linked
 def frames_into(K, W, B, y):
     """Everything at the reading from one evaluation of the frames: ``H``, ``N(y,
     xhat[1])``, ``J``, ``x`` (as the paper's step)."""
@@ -211,7 +211,7 @@ def force_direction_into(f, min_force, omega, T, J_hat, rate, m):
 
 
 # --- the steps ---------------------------------------------------------------------------
-@inplace
+@linked
 def oracle_step_into(P, W, B, t, y, r):
     """One sample of the oracle at time ``t`` from the reading ``y`` and the extra sensors'
     readings ``r`` (module docstring), in place as the paper's step."""
@@ -225,7 +225,7 @@ def oracle_step_into(P, W, B, t, y, r):
     paper_law_into(K, W, B, t, y, n)
 
 
-@inplace
+@linked
 def momentum_step_into(P, W, B, t, y):
     """One sample of the momentum baseline at time ``t`` from the reading ``y`` (joint
     positions only, as the paper's step), in place."""
@@ -239,7 +239,7 @@ def momentum_step_into(P, W, B, t, y):
     paper_law_into(K, W, B, t, y, n)
 
 
-@inplace
+@linked
 def admittance_step_into(P, W, B, t, y, r):
     """One sample of the admittance baseline at time ``t`` from the reading ``y`` and the
     readings ``r`` (module docstring), in place."""

@@ -34,7 +34,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from palpate._jit import fused, inplace
+from palpate._jit import fused, linked
 from palpate.control import estimators, law, observer, phases, planner
 from palpate.control.phases import PhaseBuffers, PhaseParams
 from palpate.control.planner import PlannerParams
@@ -196,7 +196,7 @@ def estimates_of(B: ControllerBuffers) -> Estimates:
                      int(B.phase.phase[0]), float(B.friction.mu[0]))
 
 
-@inplace
+@linked
 def controller_step_into(P, W, B, t, y):
     """One control sample at time ``t`` from the reading ``y``, in place: the state in ``B``
     advances one sample and ``B`` receives the new command ``B.tau`` and the estimates;
@@ -234,7 +234,7 @@ def observe_into(P, W, B, y, n):
     observer.observer_step_into(P.T, B.xhat, W.d, n)
 
 
-@inplace
+@linked
 def estimate_into(P, W, B, t, m, n):
     """The force estimate (23) of ``W.f_hat``, the contact phase machine and the normal
     estimator (24)-(26) (``m`` task coordinates, ``W.J`` the (m, n) task Jacobian at the
@@ -278,7 +278,7 @@ def estimate_into(P, W, B, t, m, n):
     return phase, event, lam_hat, lam_planned, t_task
 
 
-@inplace
+@linked
 def task_reference_into(P, W, B, phase, event, t_task, m):
     """The task reference ``x_d``, ``ẋ_d``: filter (27) and the tangent plane (28) in
     ``CONTACT`` and ``FREE``, the phase's line otherwise. Also advances the joint
@@ -306,7 +306,7 @@ def task_reference_into(P, W, B, phase, event, t_task, m):
             xa_rate[i] = 0.0
 
 
-@inplace
+@linked
 def command_into(P, W, B, y, phase, event, lam_hat, lam_planned, ik_res, m, n):
     """The law (29)-(34) into ``B.tau`` with ``Ĵ_φ = Jᵀ Ĵ_φxᵀ`` (30) from the (m, n) task
     Jacobian ``W.J`` at the reading, the bumpless switch into contact, and the integrators

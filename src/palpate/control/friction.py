@@ -47,7 +47,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from palpate._jit import fused, inplace
+from palpate._jit import fused, linked
 from palpate.control import phases, planner
 from palpate.control.controller import (
     ControllerParams,
@@ -131,7 +131,7 @@ def with_friction(P: ControllerParams | SpatialParams, F: FrictionModel
     return FrictionParams(core=P, friction=F)
 
 
-@inplace
+@linked
 def friction_step_into(P, W, B, t, y):
     """One control sample at time ``t`` from the reading ``y``, in place (as
     :func:`palpate.control.controller.controller_step_into`), with joint friction in the
@@ -143,7 +143,7 @@ def friction_step_into(P, W, B, t, y):
     _friction_step_into(P.core, W.core, B, t, y, P.friction)
 
 
-@inplace
+@linked
 def _friction_step_into(K, Wc, B, t, y, F):
     """:func:`friction_step_into` on the paper's parameters ``K``, the friction model ``F``
     and the paper's work ``Wc``."""
@@ -165,7 +165,7 @@ def _friction_step_into(K, Wc, B, t, y, F):
     command_into(K, Wc, B, y, phase, event, lam_hat, lam_planned, ik_res, n, n)
 
 
-@inplace
+@linked
 def spatial_friction_step_into(P, W, B, t, y):
     """:func:`palpate.control.spatial.spatial_step_into` with the friction-aware observer:
     joint friction in ``N``, the contact friction taken out of the wrench's force ``f̂``."""

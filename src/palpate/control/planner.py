@@ -25,7 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from palpate._jit import fused, inplace
+from palpate._jit import fused, linked
 from palpate.robots import chain
 from palpate.small import copy_vector, solve_inplace
 
@@ -215,7 +215,7 @@ def task_reference_into(P, t, x_a, xa_rate, J_hat, J_rate, offset, rebase, x_ref
     solve_tangent_plane(P, x_d, xd_d, x_a, xa_rate, J_hat, J_rate, n)
 
 
-@inplace
+@linked
 def joint_reference_into(robot, W, x_d, xd_d, q_d, qd_d, M, err, dq):
     """``q_d`` by inverse kinematics of ``x_d`` (from the hint held in ``q_d``) and
     ``q̇_d = J(q_d)⁻¹ ẋ_d``; returns the IK residual.

@@ -80,7 +80,7 @@ def work_for(P, n: int, p: int):
     return CONTROLLERS[type(P)].work(n, p)
 
 
-@overload(step_into)
+@overload(step_into, inline="always")
 def _step_into_compiled(P, W, B, t, y, r):
     entry = CONTROLLERS.get(getattr(P, "instance_class", None))
     if entry is None:
@@ -102,7 +102,7 @@ def core(X):
     return getattr(X, "core", X)
 
 
-@overload(core)
+@overload(core, inline="always")
 def _core_compiled(X):
     if "core" in getattr(X, "fields", ()):
         return lambda X: X.core

@@ -33,7 +33,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from palpate._jit import fused, inplace
+from palpate._jit import fused, linked
 from palpate.control.controller import (
     ControllerParams,
     ControllerWork,
@@ -100,7 +100,7 @@ def initial_pose(R0: np.ndarray, tool_axis: np.ndarray) -> PoseBuffers:
     return PoseBuffers(R0, R0 @ np.asarray(tool_axis, dtype=float), np.zeros(3))
 
 
-@inplace
+@linked
 def spatial_step_into(P, W, B, t, y):
     """One control sample of a spatial arm at time ``t`` from the reading ``y``, in place
     (as :func:`palpate.control.controller.controller_step_into`; the module docstring

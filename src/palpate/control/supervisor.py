@@ -100,7 +100,7 @@ from typing import Annotated, NamedTuple
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from palpate._jit import fused, inplace
+from palpate._jit import fused, linked
 from palpate.control import phases, registry
 from palpate.control.controller import ControllerState
 from palpate.status import Status
@@ -225,7 +225,7 @@ def reset_buffers(SB: SupervisorBuffers, S: SupervisorParams, state: ControllerS
         counter[:] = 0
 
 
-@inplace
+@linked
 def _accept_into(S, SB, y, n):
     """True, and ``y`` copied into ``SB.y_valid``, when every entry of ``y`` is finite and
     within the jump gate of the last valid reading; else False, ``SB.y_valid`` kept. The
@@ -345,7 +345,7 @@ def _safe_stop_into(S, N, B, SB, valid, u, n):
     return SB.reason[0]
 
 
-@inplace
+@linked
 def _command_into(S, SB, B, N, valid, u, n):
     """After the controller's step: the checks, then the command into ``u`` (the
     controller's, or the safe stop's from ``N``, the model's bias torques at the reading)."""

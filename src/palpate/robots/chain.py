@@ -55,7 +55,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from palpate._jit import fused, inplace
+from palpate._jit import fused, inplace, linked
 from palpate.small import copy_vector, dot, matmul, matvec, solve_inplace
 
 POSITION_ROWS = (0, 1, 2)
@@ -142,7 +142,7 @@ def _mul33(a00, a01, a02, a10, a11, a12, a20, a21, a22,
             a20 * b02 + a21 * b12 + a22 * b22)
 
 
-@inplace
+@linked
 def frames_into(P, q, W):
     """World placement of every joint frame and of the tool point at ``q``, into ``W``
     (:func:`_frames`)."""
@@ -270,7 +270,7 @@ def point_jacobian(origins, axes, point, last):
     return Jv
 
 
-@inplace
+@linked
 def tip_jacobian_into(P, W):
     """The tool point's linear Jacobian ``J_v`` into ``W.Jv`` (frames in ``W``)."""
     _tip_jacobian(P, W)
@@ -283,7 +283,7 @@ def _tip_jacobian(P, W):
     _point_jacobian_into(W.origins, W.axes, tip[0], tip[1], tip[2], n - 1, W.Jv, n)
 
 
-@inplace
+@linked
 def position_into(P, q, W, H):
     """The position evaluation shared by the plant and the controller: the frames, bodies
     and tool Jacobian at ``q`` into ``W`` and the inertia matrix ``H(q)`` into ``H``.
@@ -486,6 +486,34 @@ def inverse_dynamics(P, q, qd, qdd):
     return tau
 
 
+@linked
+def gravity_into(P, q, W, out):
+    """Gravity vector ``g(q)`` of eq. (1) into ``out`` in O(n), the frames and COMs at ``q``
+    into ``W`` (for the drives that add it every sample; no inertia matrix).
+
+    ``g_j = ∂V/∂q_j`` with ``V = −Σ_i m_i g·c_i`` and ``∂c_i/∂q_j = z_j × (c_i − o_j)`` for
+    ``i ≥ j``: ``g_j = −z_j · ((S_j − M_j o_j) × g)``, with the suffix sums
+    ``M_j = Σ_{i≥j} m_i`` and ``S_j = Σ_{i≥j} m_i c_i``.
+    """
+    _frames(P, q, W)
+    _bodies(P, W)
+    n = len(P.joint_ids)
+    g0, g1, g2 = P.gravity[0], P.gravity[1], P.gravity[2]
+    M = 0.0
+    s0 = s1 = s2 = 0.0
+    for j in range(n - 1, -1, -1):
+        m = P.mass[j]
+        M += m
+        s0 += m * W.coms[j, 0]
+        s1 += m * W.coms[j, 1]
+        s2 += m * W.coms[j, 2]
+        r0 = s0 - M * W.origins[j, 0]
+        r1 = s1 - M * W.origins[j, 1]
+        r2 = s2 - M * W.origins[j, 2]
+        t0, t1, t2 = _cross3(r0, r1, r2, g0, g1, g2)
+        out[j] = -(W.axes[j, 0] * t0 + W.axes[j, 1] * t1 + W.axes[j, 2] * t2)
+
+
 def gravity_torque(P, q):
     """Gravity vector ``g(q)`` of eq. (1) (the torque that gravity must be balanced by)."""
     zero = np.zeros(q.shape[0])
@@ -510,7 +538,7 @@ def potential_energy(P, q):
     return u
 
 
-@inplace
+@linked
 def task_coordinates_from(P, W, q, x):
     """Task coordinates ``x(q)`` (eq. (3)) into ``x`` from the frames in ``W``."""
     rows, offset, sign, tip = P.task_rows, P.angle_offset, P.angle_sign, W.tip
@@ -542,7 +570,7 @@ def tip_position(P, q):
     return W.tip
 
 
-@inplace
+@linked
 def task_jacobian_from(P, W, J):
     """Analytic Jacobian ``J(q)`` of eq. (4) into ``J`` from ``W.Jv`` (the tip Jacobian)."""
     rows, sign, Jv = P.task_rows, P.angle_sign, W.Jv
@@ -662,7 +690,7 @@ def manipulability(P, q):
     return float(np.sqrt(max(np.linalg.det(G), 0.0)))
 
 
-@inplace
+@linked
 def inverse_kinematics_into(P, W, x, q, tol, max_iter, J, err, dq):
     """:func:`inverse_kinematics_newton` in place: ``q`` holds the start on entry and the
     result on return; ``W`` holds the frames at the returned ``q``. ``J`` (n, n), ``err``

@@ -21,14 +21,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from palpate._jit import inplace
+from palpate._jit import inplace, linked
 from palpate.robots import chain
 from palpate.small import ldl_factor_into, ldl_solve_inplace, transpose_matvec_into
 
 POSE = 6  # rows of the geometric Jacobian
 
 
-@inplace
+@linked
 def tip_rotation_into(P, W, R):
     """The tool frame's world rotation ``R_{n−1} tip_rot`` into ``R`` (3, 3), from the
     frames in ``W``."""
@@ -39,7 +39,7 @@ def tip_rotation_into(P, W, R):
             R[i, j] = last[i, 0] * tip[0, j] + last[i, 1] * tip[1, j] + last[i, 2] * tip[2, j]
 
 
-@inplace
+@linked
 def geometric_jacobian_from(P, W, J):
     """The 6×n geometric Jacobian into ``J``: rows 0-2 ``W.Jv`` (filled by
     :func:`palpate.robots.chain.tip_jacobian_into`), rows 3-5 the world joint axes."""
@@ -148,7 +148,7 @@ def dls_solve_into(J, L, v, out, n):
     transpose_matvec_into(J, v, out, POSE, n)
 
 
-@inplace
+@linked
 def pose_ik_into(P, W, p_d, R_d, q, tol, max_iter, mu0, w0, J, R, G, L, e, dq):
     """Damped least-squares Newton iteration to the pose ``(p_d, R_d)`` from ``q`` (in place;
     the branch of ``q`` is kept). ``W`` is left at the frames of the returned ``q``, and

@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from palpate import surfaces
 from palpate.control import baselines, estimators, friction, phases, planner, spatial
@@ -547,6 +546,8 @@ def _aligned_start(sc: Scenario, robot: RobotModel, x0: np.ndarray, q0: np.ndarr
     initial guess ``−Ĵ_φx(t₀)``, where the controller believes the normal is."""
     if sc.spatial.orientation != "normal":
         return q0
+    from scipy.spatial.transform import Rotation  # 0.2 s to import: spatial arms only
+
     R = robot.tip_rotation(q0)
     axis = R @ _tool_axis(sc)
     target = -J_hat0 / np.linalg.norm(J_hat0)

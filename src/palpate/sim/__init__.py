@@ -72,7 +72,7 @@ def _compiled_plant(model) -> ModuleType | None:
     return _COMPILED.get(getattr(model, "instance_class", None))
 
 
-@overload(advance)
+@overload(advance, inline="always")
 def _advance_compiled(model, data, u, truth):
     module = _compiled_plant(model)
     if module is None:
@@ -85,7 +85,7 @@ def _advance_compiled(model, data, u, truth):
     return impl
 
 
-@overload(truth_into)
+@overload(truth_into, inline="always")
 def _truth_into_compiled(model, data, truth):
     module = _compiled_plant(model)
     if module is None:

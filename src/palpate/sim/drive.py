@@ -36,13 +36,12 @@ from typing import NamedTuple
 import numpy as np
 from numba.core.extending import overload
 
-from palpate._jit import inplace
+from palpate._jit import linked
 from palpate.robots.chain import (
     ChainParams,
     ChainWork,
     chain_work,
-    newton_euler_into,
-    position_into,
+    gravity_into,
 )
 
 DIRECT = 0
@@ -72,13 +71,12 @@ class DriveWork(NamedTuple):
     """Scratch of :func:`drive_into` (allocate once with :func:`drive_work`)."""
 
     chain: ChainWork  # frames and bodies of one gravity evaluation
-    H: np.ndarray  # (n, n) inertia matrix of the position evaluation (not used)
     gravity: np.ndarray  # (n,) one side's gravity torques
 
 
 def drive_work(n: int) -> DriveWork:
     """A zeroed :class:`DriveWork` for ``n`` joints."""
-    return DriveWork(chain_work(n), np.zeros((n, n)), np.zeros(n))
+    return DriveWork(chain_work(n), np.zeros(n))
 
 
 def drive_params(adapter: str, driver: ChainParams, device: ChainParams) -> DriveParams:
@@ -146,15 +144,6 @@ def from_drive(adapter: int, gravity: np.ndarray, command: np.ndarray) -> np.nda
     return command.copy()
 
 
-@inplace
-def gravity_into(P, W, H, q, out):
-    """``g(q)`` of eq. (1) into ``out``: the position evaluation into ``W`` (and ``H``),
-    then Newton-Euler at rest (the same arithmetic as
-    :func:`palpate.robots.chain.gravity_torque`)."""
-    position_into(P, q, W, H)
-    newton_euler_into(P, W, W.zero, W.zero, False, out)
-
-
 def drive_into(D, DW, y, q, u, n):
     """The applied torque for the command ``u.tau``, in place (see the module docstring).
 
@@ -169,19 +158,19 @@ def drive_into(D, DW, y, q, u, n):
     franka_into(D, DW, y, q, u, n)
 
 
-@inplace
+@linked
 def franka_into(D, DW, y, q, u, n):
     """Franka's ``u.tau ← (u.tau − ĝ(y)) + g(q)`` (:func:`drive_into`), in place."""
     g = DW.gravity
-    gravity_into(D.driver, DW.chain, DW.H, y, g)
+    gravity_into(D.driver, y, DW.chain, g)
     for i in range(n):
         u.tau[i] = u.tau[i] - g[i]  # the command sent over the torque interface
-    gravity_into(D.device, DW.chain, DW.H, q, g)
+    gravity_into(D.device, q, DW.chain, g)
     for i in range(n):
         u.tau[i] = u.tau[i] + g[i]  # the robot's own gravity compensation
 
 
-@overload(drive_into)
+@overload(drive_into, inline="always")
 def _drive_into_compiled(D, DW, y, q, u, n):
     if getattr(D, "instance_class", None) is DirectDrive:
         def direct(D, DW, y, q, u, n):

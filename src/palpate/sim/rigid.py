@@ -50,7 +50,7 @@ from typing import NamedTuple
 import numpy as np
 
 from palpate import reference
-from palpate._jit import fused, inplace
+from palpate._jit import fused, inplace, linked
 from palpate.robots import chain
 from palpate.robots.chain import ChainParams, ChainWork
 from palpate.sim.contact import (
@@ -167,7 +167,7 @@ def saturate_into(tau, limit, out, n):
         out[i] = v
 
 
-@inplace
+@linked
 def load_torque(P, D, tau):
     """Hold the saturated ``tau`` in ``D`` (the multiplier follows at the next evaluation)."""
     saturate_into(tau, P.torque_limit, D.tau, len(P.robot.joint_ids))
@@ -273,7 +273,7 @@ def _project(R, S, D):
     impact_from(g, D.inertia[0], D.J_phi, D.qd, D.qd, n)  # J_φ q̇ = 0
 
 
-@inplace
+@linked
 def advance(P, D, u, truth):
     """One control sample: ``P.substeps`` RK4 substeps of the state in ``D`` with the
     input ``u`` held; returns a :class:`palpate.status.Status` code.
@@ -374,7 +374,7 @@ def advance(P, D, u, truth):
     return Status.OK
 
 
-@inplace
+@linked
 def truth_into(P, D, truth):
     """The ground truth at the state of ``D`` (evaluated there) into ``truth``."""
     R = P.robot
