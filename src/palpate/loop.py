@@ -252,18 +252,22 @@ def compile_on_two_cores(plant_module, args: tuple) -> bool:
     (:func:`loop_arguments`). Returns False when there was nothing to do or no second
     core."""
     from palpate._compile_split import compile_beside, is_compiled_or_cached
-    from palpate.control import registry
+    from palpate.control import registry, supervisor
+    from palpate.sim import drive
 
-    (_, model, data, truth, _, _, _, ctrl, ctrl_work, B, y, _, u, *_rest) = args
-    r = args[-1]
+    (_, model, data, truth, _, _, _, ctrl, ctrl_work, B, y, _, u, _, _, sup, SB, drive_params,
+     drive_scratch, *_, r) = args
     if is_compiled_or_cached(run_samples, args):
         return False
     entry = registry.CONTROLLERS[type(ctrl)]
     step_args = (ctrl, ctrl_work, B, 0.0, y, r) if entry.readings else (
         ctrl, ctrl_work, B, 0.0, y)
-    plant = [(plant_module.truth_into, (model, data, truth)),
-             (plant_module.advance, (model, data, u, truth))]
-    return compile_beside(plant, [(entry.step, step_args)])
+    # the child's share: about as long as the controller's step (measured, docs/design.md)
+    beside = [(plant_module.truth_into, (model, data, truth)),
+              (plant_module.advance, (model, data, u, truth)),
+              *drive.kernels(drive_params, drive_scratch, y, truth.q, u),
+              *supervisor.kernels(sup, SB, B, registry.core(ctrl_work).N, y, u)]
+    return compile_beside(beside, [(entry.step, step_args)])
 
 
 def loop_arguments(built, model, data, log: Log) -> tuple:

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from palpate._jit import allocating, inplace
+from palpate._jit import allocating, inplace, linked
 
 
 @inplace
@@ -59,7 +59,7 @@ def matmul(A, B):
     return out
 
 
-@inplace
+@linked
 def _pivot_row(M, c, n):
     """Row at or below ``c`` (of ``n``) with the largest ``|M[r, c]|`` (partial pivoting)."""
     p = c
@@ -71,7 +71,7 @@ def _pivot_row(M, c, n):
     return p
 
 
-@inplace
+@linked
 def solve_inplace(M, x, n):
     """Overwrite ``x`` with ``M⁻¹ x`` by Gaussian elimination with partial pivoting
     (``M`` is ``n`` by ``n``).
@@ -93,7 +93,7 @@ def solve_inplace(M, x, n):
     _back_substitute(M, x, n)
 
 
-@inplace
+@linked
 def _back_substitute(M, x, n):
     """Solve the upper-triangular part of ``M`` against ``x`` in place."""
     for c in range(n - 1, -1, -1):
@@ -103,7 +103,7 @@ def _back_substitute(M, x, n):
         x[c] = s / M[c, c]
 
 
-@inplace
+@linked
 def ldl_factor_into(A, L, n):
     """``A = L D Lᵀ`` of a symmetric positive definite ``A`` (read from its lower triangle)
     into ``L``: unit-lower ``L`` below the diagonal, ``D`` on it; the upper part of ``L``
@@ -126,7 +126,7 @@ def ldl_factor_into(A, L, n):
             L[i, j] = s / d
 
 
-@inplace
+@linked
 def ldl_solve_inplace(L, x, n):
     """Overwrite ``x`` with ``A⁻¹ x`` from the factor of :func:`ldl_factor_into`."""
     for i in range(n):

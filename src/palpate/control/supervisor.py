@@ -345,6 +345,14 @@ def _safe_stop_into(S, N, B, SB, valid, u, n):
     return SB.reason[0]
 
 
+def kernels(S, SB, B, N, y, u) -> list[tuple]:
+    """The supervisor's compiled kernels, each with arguments of the types the closed loop
+    passes it (``N`` the controller's bias torques ``W.N``), for compiling them ahead of
+    the loop (:mod:`palpate._compile_split`)."""
+    n = y.shape[0]
+    return [(_accept_into, (S, SB, y, n)), (_command_into, (S, SB, B, N, True, u, n))]
+
+
 @linked
 def _command_into(S, SB, B, N, valid, u, n):
     """After the controller's step: the checks, then the command into ``u`` (the

@@ -247,7 +247,7 @@ def _com_world(P, origins, rots):
     return c
 
 
-@inplace
+@linked
 def _point_jacobian_into(origins, axes, p0, p1, p2, last, Jv, n):
     """Linear velocity Jacobian of the point ``p`` of link ``last`` into ``Jv`` (3, n):
     column ``j ≤ last`` is ``z_j × (p − o_j)``, the others zero."""
@@ -593,7 +593,7 @@ def jacobian(P, q):
     return J
 
 
-@inplace
+@linked
 def _acceleration_bias(origins, axes, p0, p1, p2, v0, v1, v2, qd, n):
     """World acceleration of the point ``p`` (velocity ``v``) of the last link at ``q̈ = 0``.
 

@@ -170,6 +170,15 @@ def franka_into(D, DW, y, q, u, n):
         u.tau[i] = u.tau[i] + g[i]  # the robot's own gravity compensation
 
 
+def kernels(D, DW, y, q, u) -> list[tuple]:
+    """The drive's compiled kernels with arguments of the types the closed loop passes
+    (none for a direct drive), for compiling them ahead of the loop
+    (:mod:`palpate._compile_split`)."""
+    if isinstance(D, FrankaDrive):
+        return [(franka_into, (D, DW, y, q, u, y.shape[0]))]
+    return []
+
+
 @overload(drive_into, inline="always")
 def _drive_into_compiled(D, DW, y, q, u, n):
     if getattr(D, "instance_class", None) is DirectDrive:

@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, NamedTuple
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, PrivateAttr, model_validator
 
-from palpate._jit import inplace
+from palpate._jit import inplace, linked
 from palpate.errors import InputError
 
 if TYPE_CHECKING:
@@ -122,7 +122,7 @@ def zero_outputs(n: np.ndarray, hess: np.ndarray) -> None:
     hess[:, :] = 0.0
 
 
-@inplace
+@linked
 def radial(w0, w1, w2, r, side, a0, a1, a2, n, hess) -> float:
     """Signed distance ``side·(ρ − r)`` from the radial offset ``w`` (ρ = ‖w‖).
 
