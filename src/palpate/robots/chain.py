@@ -297,9 +297,30 @@ def position_into(P, q, W, H):
     _tip_jacobian(P, W)
 
 
+COMPOSITE_FROM = 6  # joints from which H(q) is built by composite rigid bodies
+
+
 @fused
 def _mass_matrix(P, W, H):
     """Inertia matrix ``H(q)`` of eq. (1) into ``H`` from the frames and bodies in ``W``.
+
+    Chains of ``COMPOSITE_FROM`` joints or more (the spatial arms) use composite rigid
+    bodies, O(n²) (:func:`_mass_matrix_composite`): for the Panda it took the position
+    evaluation from 503 ns to 381 ns. The paper's 3-joint arms keep the O(n³) sum over
+    links (:func:`_mass_matrix_sum`), whose round-off their golden metrics were recorded
+    with (the composite form moved ``max_constraint_violation_m`` of paper-simulation from
+    1.5e-16 m to 1.8e-16 m). Both agree with Pinocchio to round-off.
+    """
+    if len(P.joint_ids) >= COMPOSITE_FROM:
+        _mass_matrix_composite(P, W, H)
+    else:
+        _mass_matrix_sum(P, W, H)
+
+
+@fused
+def _mass_matrix_sum(P, W, H):
+    """Inertia matrix ``H(q)`` of eq. (1) into ``H`` from the frames and bodies in ``W``, as
+    the O(n³) sum over links (the short chains' form, see :func:`_mass_matrix`).
 
     ``H_jk = Σ_{i ≥ j,k} m_i Jv_i[:, j]·Jv_i[:, k] + z_j · (I_i^w z_k)``, armature on the
     diagonal.
@@ -330,6 +351,70 @@ def _mass_matrix(P, W, H):
     for j in range(n):
         for k in range(j + 1, n):
             H[k, j] = H[j, k]
+
+
+@fused
+def _mass_matrix_composite(P, W, H):
+    """Inertia matrix ``H(q)`` of eq. (1) into ``H`` from the frames and bodies in ``W``, by
+    composite rigid bodies in the world frame (O(n²)).
+
+    For ``j ≤ k`` the links ``i ≥ k`` move with both joints, and
+    ``H_jk = Σ_{i≥k} m_i (z_j × (c_i − o_j))·(z_k × (c_i − o_k)) + z_j·I_i^w z_k``
+    ``= z_j · (I^c_k z_k) + z_j · ((o_k − o_j) × (z_k × (S_k − M_k o_k)))``, with, over
+    ``i ≥ k``, ``M_k = Σ m_i``, ``S_k = Σ m_i c_i`` and ``I^c_k = Σ I_i^w + m_i (|c_i − o_k|²
+    1 − (c_i − o_k)(c_i − o_k)ᵀ)`` the subtree's inertia about ``o_k`` (from the suffix sums
+    of ``m_i c_i c_iᵀ``); armature on the diagonal. ``W.forces`` holds ``I^c_k z_k`` and
+    ``W.Jc`` the column ``z_k × (S_k − M_k o_k)`` (scratch that Newton-Euler overwrites).
+    """
+    n = len(P.joint_ids)
+    o, z, c, Iw = W.origins, W.axes, W.coms, W.inertias
+    v, w = W.forces, W.Jc
+    M = s0 = s1 = s2 = 0.0
+    q00 = q01 = q02 = q11 = q12 = q22 = 0.0  # Σ m c cᵀ + Σ I^w: the two share their sums
+    i00 = i01 = i02 = i11 = i12 = i22 = 0.0
+    for k in range(n - 1, -1, -1):
+        m = P.mass[k]
+        c0, c1, c2 = c[k, 0], c[k, 1], c[k, 2]
+        M += m
+        s0 += m * c0
+        s1 += m * c1
+        s2 += m * c2
+        q00 += m * c0 * c0
+        q01 += m * c0 * c1
+        q02 += m * c0 * c2
+        q11 += m * c1 * c1
+        q12 += m * c1 * c2
+        q22 += m * c2 * c2
+        i00 += Iw[k, 0, 0]
+        i01 += Iw[k, 0, 1]
+        i02 += Iw[k, 0, 2]
+        i11 += Iw[k, 1, 1]
+        i12 += Iw[k, 1, 2]
+        i22 += Iw[k, 2, 2]
+        o0, o1, o2 = o[k, 0], o[k, 1], o[k, 2]
+        r0, r1, r2 = s0 - M * o0, s1 - M * o1, s2 - M * o2  # Σ m_i (c_i − o_k)
+        # Σ m_i (c_i − o_k)(c_i − o_k)ᵀ = Σ m c cᵀ − r oᵀ − o rᵀ − M o oᵀ
+        d00 = q00 - 2.0 * r0 * o0 - M * o0 * o0
+        d01 = q01 - r0 * o1 - o0 * r1 - M * o0 * o1
+        d02 = q02 - r0 * o2 - o0 * r2 - M * o0 * o2
+        d11 = q11 - 2.0 * r1 * o1 - M * o1 * o1
+        d12 = q12 - r1 * o2 - o1 * r2 - M * o1 * o2
+        d22 = q22 - 2.0 * r2 * o2 - M * o2 * o2
+        tr = d00 + d11 + d22
+        z0, z1, z2 = z[k, 0], z[k, 1], z[k, 2]
+        v[k, 0] = (i00 + tr - d00) * z0 + (i01 - d01) * z1 + (i02 - d02) * z2
+        v[k, 1] = (i01 - d01) * z0 + (i11 + tr - d11) * z1 + (i12 - d12) * z2
+        v[k, 2] = (i02 - d02) * z0 + (i12 - d12) * z1 + (i22 + tr - d22) * z2
+        w[0, k], w[1, k], w[2, k] = _cross3(z0, z1, z2, r0, r1, r2)
+    for k in range(n):
+        for j in range(k + 1):
+            e0, e1, e2 = o[k, 0] - o[j, 0], o[k, 1] - o[j, 1], o[k, 2] - o[j, 2]
+            t0, t1, t2 = _cross3(e0, e1, e2, w[0, k], w[1, k], w[2, k])
+            h = (z[j, 0] * (v[k, 0] + t0) + z[j, 1] * (v[k, 1] + t1)
+                 + z[j, 2] * (v[k, 2] + t2))
+            H[j, k] = h
+            H[k, j] = h
+        H[k, k] += P.armature[k]
 
 
 def mass_matrix(P, q):
