@@ -42,8 +42,11 @@ def is_compiled_or_cached(kernel: Dispatcher, args: Sequence[object]) -> bool:
     cache = getattr(kernel, "_cache", None)
     if not isinstance(cache, PalpateFunctionCache):
         return False
-    key = cache._index_key(sig, kernel.targetctx.codegen())
-    return key in cache._cache_file._load_index()
+    try:  # numba's private cache index (0.68); without it, assume cold
+        key = cache._index_key(sig, kernel.targetctx.codegen())
+        return key in cache._cache_file._load_index()
+    except AttributeError:
+        return False
 
 
 def _can_fork() -> bool:

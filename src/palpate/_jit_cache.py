@@ -496,7 +496,10 @@ def inline_after_linking(dispatcher: _F) -> _F:
     def add_marked_overload(cres):
         library = cres.library
         name = cres.fndesc.llvm_func_name
-        for module in (library._final_module, library._shared_module):
+        # numba's private library modules (0.68): a release without them leaves the kernel
+        # a plain call, slower and otherwise the same
+        for module in (getattr(library, "_final_module", None),
+                       getattr(library, "_shared_module", None)):
             if module is None:
                 continue
             try:

@@ -246,9 +246,10 @@ def simulate(built, plant: str, runner=None, parallel_compile: bool = False
 
 
 def compile_on_two_cores(plant_module, args: tuple) -> bool:
-    """On a cold cache, compile the plant's kernels in a forked child while this process
-    compiles the controller's step (:func:`palpate._compile_split.compile_beside`), so
-    that :func:`run_samples` then finds the plant in the cache. ``args`` are the loop's
+    """On a cold cache, compile the plant's, the drive's and the supervisor's kernels in a
+    forked child while this process compiles the controller's step
+    (:func:`palpate._compile_split.compile_beside`), so that :func:`run_samples` then
+    finds them in the cache. ``args`` are the loop's
     (:func:`loop_arguments`). Returns False when there was nothing to do or no second
     core."""
     from palpate._compile_split import compile_beside, is_compiled_or_cached
