@@ -136,17 +136,7 @@ def friction_step_into(P, W, B, t, y):
     """One control sample at time ``t`` from the reading ``y``, in place (as
     :func:`palpate.control.controller.controller_step_into`), with joint friction in the
     observer's ``N`` and the contact friction taken out of ``f̂`` before (23)-(26)."""
-    # the paper's arguments first, in the paper step's order, the friction model last: the
-    # same body on P.core and W.core taken apart here ran 1.0-1.2 µs/step slower on
-    # paper-simulation, this 0.5 µs (the stack offsets of the calls' arguments, see
-    # docs/design.md)
-    _friction_step_into(P.core, W.core, B, t, y, P.friction)
-
-
-@linked
-def _friction_step_into(K, Wc, B, t, y, F):
-    """:func:`friction_step_into` on the paper's parameters ``K``, the friction model ``F``
-    and the paper's work ``Wc``."""
+    K, Wc, F = P.core, W.core, P.friction
     robot = K.robot
     C = Wc.chain
     n = len(robot.joint_ids)
