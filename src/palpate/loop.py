@@ -185,10 +185,10 @@ def run_samples(L, plant, plant_data, truth, sensor, held, noise, ctrl, ctrl_wor
     run ends with its reason (:func:`stop_status`).
 
     The plant input, the faults, the supervisor, the drive and the extra sensors come last
-    in the arguments: every argument is passed on the stack, and inserted before the others
-    they shift the offsets of all of them, which was measured to cost up to 1 µs/step
-    (stack-layout effects on the argument copies of the plant's and the controller's
-    calls), with the same machine code otherwise.
+    in the arguments. Inserted before the others they once cost up to 1 µs/step, with the
+    same machine code otherwise: the plant's and the controller's calls copied every
+    argument on the stack. Those calls are now inlined (:data:`palpate._jit.linked`), so
+    the order no longer matters for speed, and it is kept as it is.
     """
     n = y.shape[0]
     faulty = faults.kind.shape[0] > 0  # (interpreted, for MuJoCo: no kernel calls without)
