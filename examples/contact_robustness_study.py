@@ -40,12 +40,15 @@ SWEEP_FILE = HERE / "contact_robustness_sweep.toml"
 RECOVERY_S = 1.0
 
 
-def cells(values: int | None, duration: float | None) -> list[dict]:
+def cells(values: int | None, duration: float | None,
+          overrides: dict[str, object] | None = None) -> list[dict]:
     """The sweep file's cells, each grid cut to its first ``values`` values and the runs
-    to ``duration`` seconds when asked (a reduced study, e.g. for CI)."""
+    to ``duration`` seconds when asked (a reduced study, e.g. for CI), with the scenario
+    ``overrides`` added to every cell (a variant of the study)."""
     out = []
     for cell in tomllib.loads(SWEEP_FILE.read_text())["cells"]:
         cell = dict(cell)
+        cell["overrides"] = {**cell["overrides"], **(overrides or {})}
         if values is not None:
             cell["parameters"] = [{**p, "values": p["values"][:values]}
                                   for p in cell["parameters"]]
@@ -182,10 +185,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=None, help="seconds per run")
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--cells", nargs="*", default=None, help="only these cells")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a scenario override added to every cell (TOML value)")
     args = parser.parse_args(argv)
+    overrides = {}
+    for item in args.set:
+        key, _, value = item.partition("=")
+        overrides[key.strip()] = tomllib.loads(f"v = {value}")["v"]
     args.out.mkdir(parents=True, exist_ok=True)
     tables, factors, summary = {}, {}, {}
-    for cell in cells(args.values, args.duration):
+    for cell in cells(args.values, args.duration, overrides):
         name = cell["name"]
         if args.cells is not None and name not in args.cells:
             continue
@@ -198,7 +207,8 @@ def main(argv: list[str] | None = None) -> int:
         summary[name] = summarize(cell, table)
         print(f"{name}: {json.dumps(summary[name])}")
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
-    print(f"figure: {plot(tables, factors, args.out)}")
+    if any(p in tables for p in ("crs-paper", "touch-paper")):  # the figure pairs start-ups
+        print(f"figure: {plot(tables, factors, args.out)}")
     return 0
 
 

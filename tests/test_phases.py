@@ -97,21 +97,84 @@ def test_the_normal_estimate_is_held_outside_contact():
 
 def test_detection_needs_the_force_for_the_persistence_time():
     n = 3
-    P = phases.PhaseParams(True, np.array([0.0, -1.0, 0.0]), np.array([1.0, 1.0, 0.0]), 0.01,
-                           0.1, 0.5, 0.25, 0.003, 0.5, 0.01, 0.1, False, 0.05, 5.0, False)
+    P = _phase_params(impact_hold=0.05)
     S = phases.initial_buffers(phases.APPROACH, np.zeros(n), P.direction)
     J_hat = np.array([0.0, 1.0, 0.0])
     push = np.array([0.0, 2.0, 0.0])  # the surface pushing back against the motion
+    x = np.zeros(n)
     step = phases.next_phase.py_func
-    assert step(P, S, 1e-3, J_hat, np.zeros(n), push, 2.0, 10.0, n) == 0
-    assert step(P, S, 1e-3, J_hat, np.zeros(n), np.zeros(n), 0.0, 10.0, n) == 0  # a blip
+    assert step(P, S, 1e-3, J_hat, x, x, push, 2.0, 10.0, n) == 0
+    assert step(P, S, 1e-3, J_hat, x, x, np.zeros(n), 0.0, 10.0, n) == 0  # a blip
     assert S.persist[0] == 0.0
     sideways = np.array([2.0, 0.0, 0.0])  # a transient across the motion is no contact
     for _ in range(10):
-        assert step(P, S, 1e-3, J_hat, np.zeros(n), sideways, 0.0, 10.0, n) == 0
-    events = [step(P, S, 1e-3, J_hat, np.zeros(n), push, 2.0, 10.0, n) for _ in range(3)]
+        assert step(P, S, 1e-3, J_hat, x, x, sideways, 0.0, 10.0, n) == 0
+    events = [step(P, S, 1e-3, J_hat, x, x, push, 2.0, 10.0, n) for _ in range(3)]
     assert events == [0, 0, phases.ENTERED_CONTACT]
     assert S.phase[0] == phases.CONTACT and S.lam0[0] == 2.0 and S.acquisitions[0] == 1
+
+
+def _phase_params(**changes):
+    base = phases.PhaseParams(True, np.array([0.0, -1.0, 0.0]), np.array([1.0, 1.0, 0.0]),
+                              0.01, 0.1, 0.5, 0.25, 0.003, 0.003, 0.0005, 0.1, 0.5, 0.01, 0.1,
+                              False, 0.0, 5.0, False, False)
+    return base._replace(**changes)
+
+
+def test_a_lift_off_needs_the_tool_out_or_the_push_gone_for_the_timeout():
+    n, T = 3, 1e-3
+    P = _phase_params()
+    J_hat = np.array([0.0, 1.0, 0.0])
+    step = phases.next_phase.py_func
+
+    def in_contact():
+        S = phases.initial_buffers(phases.CONTACT, np.zeros(n), P.direction)
+        S.since[0] = 1.0  # the ramp is over
+        S.lam_prev[0] = 10.0
+        return S
+
+    # an estimate's undershoot with the tool still on the surface: no lift-off within the
+    # timeout, one once the push has been gone for it
+    S, x = in_contact(), np.zeros(n)
+    events = [step(P, S, T, J_hat, x, x, np.zeros(n), 0.0, 10.0, n) for _ in range(103)]
+    assert phases.LEFT_CONTACT not in events[:99]
+    assert events.index(phases.LEFT_CONTACT) in (99, 100, 101, 102)
+    # the tool moving out 1 mm per sample from where the push went: a lift-off after the
+    # distance (0.5 mm) and the persistence (3 ms)
+    S = in_contact()
+    events = [step(P, S, T, J_hat, np.array([0.0, 1e-3 * k, 0.0]), x, np.zeros(n), 0.0, 10.0,
+                   n) for k in range(5)]
+    assert events.index(phases.LEFT_CONTACT) == 3 and S.phase[0] == phases.REAPPROACH
+    # a push back resets both
+    S = in_contact()
+    for _ in range(50):
+        step(P, S, T, J_hat, x, x, np.zeros(n), 0.0, 10.0, n)
+    step(P, S, T, J_hat, x, x, np.array([0.0, 2.0, 0.0]), 2.0, 10.0, n)
+    assert np.isnan(S.low[0]) and S.low_for[0] == 0.0 and S.phase[0] == phases.CONTACT
+
+
+def test_the_force_guess_reads_the_push_without_the_lines_bias():
+    J_hat = np.array([1.0, 0.0, 0.0])
+    bias = np.array([0.6, 0.0, 0.0])  # a model error's share of f̂ along the line
+    push = np.array([0.0, 1.0, 0.0])
+    phases.set_direction_from.py_func(J_hat, bias + push, bias, np.ones(3), 3)
+    np.testing.assert_allclose(J_hat, [0.0, 1.0, 0.0])
+
+
+def test_a_probing_warm_up_is_not_fooled_by_the_model_errors_bias():
+    # 5 % model error, 3 cm off the plane, λ_d = 2 N: at rest the bias reads 0.57 N, above
+    # the 0.5 N threshold; the default warm-up takes it for contact, the probe does not
+    sets = [*ROBUST, "model_error.scale=0.05", "seed=3373253528132976041",
+            "task.initial_normal_rotation_deg=0",
+            "task.start_distance=0.03", "task.force=[[0.0,1.0,2.0,2.0]]",
+            'surface={type="plane", normal=[0.0,1.0,0.0], point=[0.1934,0.09,0.0]}']
+    _, read_m = _run(0.4, *sets)
+    assert read_m["phase_transitions"][0][1:] == ["warmup", "contact"]
+    probed, probed_m = _run(4.5, *sets, 'contact.warmup_exit="probe"')
+    assert [t[1:] for t in probed_m["phase_transitions"]][:2] == [
+        ["warmup", "approach"], ["approach", "contact"]]
+    assert 0.0 <= probed_m["detection_latency_s"] <= 0.02
+    assert probed.ok and probed_m["contact_losses"] == 0
 
 
 @pytest.mark.parametrize(("sets", "text"), [

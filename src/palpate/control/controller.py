@@ -253,8 +253,8 @@ def estimate_into(P, W, B, t, m, n):
     if Q.enabled:
         lam_signed = lam_hat if P.signed_force else estimators.force_estimate(
             W.f_hat, B.J_hat, True, m)
-        event = phases.next_phase(Q, S, T, B.J_hat, B.x_d, W.f_hat, lam_signed, lam_planned,
-                                  m)
+        event = phases.next_phase(Q, S, T, B.J_hat, B.x, B.x_d, W.f_hat, lam_signed,
+                                  lam_planned, m)
         phase = S.phase[0]
         if event == phases.ENTERED_CONTACT:  # (27) restarts here; (34) below
             for i in range(m):

@@ -10,7 +10,10 @@ estimates only:
     joint PID holds the start pose (free-motion law, Remark 3.4 step 2: ``Q̂x ≡ I``,
     ``λ_d = k_Fi = 0``): a cold observer's transient would read as a contact. After
     ``warmup_s``: ``CONTACT`` if the signed estimate ``Ĵ_φx f̂`` is above the detection
-    threshold, else ``APPROACH`` along ``approach_direction``.
+    threshold, else ``APPROACH`` along ``approach_direction``. With ``warmup_exit =
+    "probe"`` always ``APPROACH``: at rest, the bias a model error puts into ``f̂`` reads
+    as a push (5 % reads 0.57 N 3 cm off the surface), and only a motion into the surface
+    tells the two apart.
 ``APPROACH`` / ``REAPPROACH``
     free motion along a line at ``approach_speed`` (the first one along
     ``approach_direction``, a re-approach after an unplanned lift-off along ``−Ĵ_φx``),
@@ -24,11 +27,12 @@ estimates only:
     the measured tip, ``ΔF̄`` of (34) at 0, the planned path is translated so that it goes on
     from where the tool is, and ``λ_d`` is ramped from the current estimate to the planned
     one by a rest-to-rest quintic over ``ramp_time_s``. With ``normal_guess = "force"`` the
-    first acquisition sets ``Ĵ_φx`` to the direction of ``f̂``. An *unplanned lift-off*, the
-    signed estimate below ``liftoff_threshold_N`` for ``detect_persistence_s`` while the
-    planned force is above the detection threshold and not decreasing (the ramp over),
-    leads to ``REAPPROACH``. A *planned
-    release*, the planned ``λ_d`` falling to 0, leads to ``RETREAT``.
+    first acquisition sets ``Ĵ_φx`` to the direction of the touch's push, ``f̂`` less its
+    bias on the line. An *unplanned lift-off*, the signed estimate below
+    ``liftoff_threshold_N`` while the planned force is above the detection threshold, with
+    the tool moved out along ``Ĵ_φx`` by ``liftoff_distance`` from where the push went,
+    for ``liftoff_persistence_s``, leads to ``REAPPROACH``. A *planned release*, the
+    planned ``λ_d`` falling to 0, leads to ``RETREAT``.
 ``RETREAT``
     free motion ``retreat_distance`` along ``+Ĵ_φx``, then ``FREE``.
 ``FREE``
@@ -77,13 +81,23 @@ class ContactSpec(BaseModel):
     detect_threshold_N: Annotated[float, Field(gt=0)] = 0.5
     liftoff_threshold_N: Annotated[float, Field(gt=0)] | None = None  # None: half the above
     detect_persistence_s: Annotated[float, Field(ge=0)] = 0.003
+    # how long the signed estimate must stay below the lift-off threshold; None: as above
+    liftoff_persistence_s: Annotated[float, Field(ge=0)] | None = None
     ramp_time_s: Annotated[float, Field(gt=0)] = 0.5
     retreat_distance: Annotated[float, Field(ge=0)] = 0.01  # [m]
+    # how far the tool must move out along Ĵ_φx, from where the push vanished, for a lift-off
+    liftoff_distance: Annotated[float, Field(ge=0)] = 0.0005  # [m]
+    # ... or how long the push must be gone wherever the tool is [s]
+    liftoff_timeout_s: Annotated[float, Field(gt=0)] = 0.1
     warmup_s: Annotated[float, Field(ge=0)] = 0.2
     bias_time_s: Annotated[float, Field(gt=0)] = 0.2  # f̂'s free-motion bias, low-passed
     # ΔF̄ held after a touch (an approach's impact); None: over the whole ramp
     impact_hold_s: Annotated[float, Field(ge=0)] | None = None
     normal_guess: Literal["task", "force"] = "task"
+    # how the warm-up ends: "estimate" reads contact off the signed estimate at rest (a
+    # model error's bias in f̂ reads as a push there), "probe" always approaches, so that a
+    # start in contact is found by the push against the motion, like one off the surface
+    warmup_exit: Literal["estimate", "probe"] = "estimate"
     # the push that the switch into contact keeps: "dynamic" J_φ H⁻¹ τ (the rigid contact's
     # force), "row" J_φ τ; None: "dynamic" for a spatial arm, "row" otherwise (measured:
     # docs/contact.md)
@@ -100,7 +114,10 @@ class PhaseParams(NamedTuple):
     max_distance: float  # [m]
     detect: float  # [N]
     release: float  # [N]
-    persistence: float  # [s]
+    persistence: float  # [s] of a detection
+    liftoff_persistence: float  # [s] of a lift-off
+    liftoff_distance: float  # [m] out along Ĵ_φx from where the push vanished
+    liftoff_timeout: float  # [s] with the push gone, a lift-off wherever the tool is
     ramp_time: float  # [s]
     retreat_distance: float  # [m]
     warmup: float  # [s]
@@ -108,6 +125,7 @@ class PhaseParams(NamedTuple):
     impact_hold: float  # [s] after a touch during which ΔF̄ of (34) is held
     bias_rate: float  # [1/s] of the low-pass that follows f̂'s bias on a line
     bumpless_dynamic: bool  # the switch into contact keeps J_φ H⁻¹ τ (else J_φ τ)
+    probe: bool  # the warm-up always ends in an approach (warmup_exit = "probe")
 
 
 class PhaseBuffers(NamedTuple):
@@ -125,13 +143,15 @@ class PhaseBuffers(NamedTuple):
     offset: np.ndarray  # (n,) translation of the planned path
     f0: np.ndarray  # (n,) f̂'s bias in free motion on a line (low-passed)
     hold: np.ndarray  # (1,) time after the switch into CONTACT with ΔF̄ of (34) held [s]
+    low: np.ndarray  # (1,) the tool's height along Ĵ_φx where the push went (NaN: it has not)
+    low_for: np.ndarray  # (1,) how long the push has been gone [s]
 
 
 def disabled(n: int) -> PhaseParams:
     """The paper's start-up: no phases."""
     rows = np.zeros(n)
-    return PhaseParams(False, rows, rows, 1.0, 1.0, 1.0, 1.0, 0.0, 1.0, 0.0, 0.0, False, 0.0,
-                       0.0, False)
+    return PhaseParams(False, rows, rows, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0,
+                       False, 0.0, 0.0, False, False)
 
 
 def initial_buffers(phase: int, x0: np.ndarray, direction: np.ndarray) -> PhaseBuffers:
@@ -141,7 +161,7 @@ def initial_buffers(phase: int, x0: np.ndarray, direction: np.ndarray) -> PhaseB
                         np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1),
                         np.zeros(1, dtype=np.int64), np.array(x0, dtype=float),
                         np.array(direction, dtype=float), np.zeros(n), np.zeros(n),
-                        np.zeros(1))
+                        np.zeros(1), np.full(1, np.nan), np.zeros(1))
 
 
 def copy_buffers(S: PhaseBuffers) -> PhaseBuffers:
@@ -180,6 +200,26 @@ def line_reference_into(S, speed, length, x_d, xd_d, n):
 
 
 @fused
+def moved_out(S, P, T, J_hat, x, pushless, n):
+    """True while the push is gone (``pushless``) and the tool has moved out along
+    ``Ĵ_φx`` by ``liftoff_distance`` from where it went, or it has been gone for
+    ``liftoff_timeout`` (a pull that the estimate read as a push has moved the tool out
+    before); ``S.low`` keeps that height, ``S.low_for`` how long."""
+    height = 0.0
+    for i in range(n):
+        height += J_hat[i] * x[i] * P.position_rows[i]
+    if not pushless:
+        S.low[0] = np.nan
+        S.low_for[0] = 0.0
+        return False
+    if np.isnan(S.low[0]):
+        S.low[0] = height
+    S.low_for[0] += T
+    return (height - S.low[0] >= P.liftoff_distance
+            or S.low_for[0] >= P.liftoff_timeout - 0.5 * T)
+
+
+@fused
 def persisted(S, condition, T, persistence):
     """Accumulate how long ``condition`` has held; True once for ``persistence``."""
     if condition:
@@ -198,16 +238,18 @@ def ramped_force(S, ramp_time, lam_planned):
 
 
 @fused
-def set_direction_from(J_hat, f_hat, rows, n):
-    """``Ĵ_φx`` to the unit direction of ``f̂`` on the position rows (first acquisition with
-    ``normal_guess = "force"``)."""
+def set_direction_from(J_hat, f_hat, f0, rows, n):
+    """``Ĵ_φx`` to the unit direction of the touch's push ``f̂ − f0`` on the position rows
+    (first acquisition with ``normal_guess = "force"``). ``f0`` is ``f̂``'s free-motion bias
+    on the approach line (zero from the warm-up), a model error's share of ``f̂``, which
+    at a touch of a few newtons can turn the direction by tens of degrees."""
     norm2 = 0.0
     for i in range(n):
-        norm2 += (rows[i] * f_hat[i]) ** 2
+        norm2 += (rows[i] * (f_hat[i] - f0[i])) ** 2
     if norm2 > 0.0:
         scale = 1.0 / np.sqrt(norm2)
         for i in range(n):
-            J_hat[i] = rows[i] * f_hat[i] * scale
+            J_hat[i] = rows[i] * (f_hat[i] - f0[i]) * scale
 
 
 ENTERED_CONTACT = 1
@@ -216,22 +258,25 @@ LEFT_CONTACT = 3
 
 
 @inplace
-def next_phase(P, S, T, J_hat, x_ref, f_hat, lam_signed, lam_planned, n):
+def next_phase(P, S, T, J_hat, x, x_ref, f_hat, lam_signed, lam_planned, n):
     """Advance the phase machine by one sample; returns :data:`ENTERED_CONTACT` or
     :data:`ENTERED_FREE` when that phase was just entered (the caller then restarts the
     path there, see the module docstring), :data:`LEFT_CONTACT` when ``CONTACT`` was just
     left (the caller hands the force loop's push to the position loop), else 0.
 
     ``lam_signed = Ĵ_φx f̂`` is the estimate at this sample, ``lam_planned`` the planned
-    ``λ_d`` at the task clock, ``x_ref`` the last reference, where a new line starts. On a
-    line, contact is the surface pushing back against the motion: ``−dir · f̂``.
+    ``λ_d`` at the task clock, ``x`` the tool at the reading, ``x_ref`` the last reference,
+    where a new line starts. On a line, contact is the surface pushing back against the
+    motion: ``−dir · f̂``. In contact, a lift-off is the push gone and the tool moved out:
+    an estimate's undershoot in a force transient, with the tool still on the surface, is
+    none.
     """
     phase = S.phase[0]
     entered = False
     event = 0
     if phase == WARMUP:
         if S.since[0] >= P.warmup - 0.5 * T:
-            if lam_signed >= P.detect:
+            if lam_signed >= P.detect and not P.probe:
                 entered = True
             else:
                 start_line(S, x_ref, P.direction, 1.0, APPROACH, f_hat, n)
@@ -251,9 +296,11 @@ def next_phase(P, S, T, J_hat, x_ref, f_hat, lam_signed, lam_planned, n):
             start_line(S, x_ref, J_hat, 1.0, RETREAT, f_hat, n)
             event = LEFT_CONTACT
         # not during the ramp nor a planned decrease, which the force may lag
-        elif persisted(S, lam_signed < P.release and lam_planned > P.detect
-                       and lam_planned >= S.lam_prev[0] and S.since[0] >= P.ramp_time, T,
-                       P.persistence):
+        elif persisted(S, moved_out(S, P, T, J_hat, x, lam_signed < P.release
+                                    and lam_planned > P.detect
+                                    and lam_planned >= S.lam_prev[0]
+                                    and S.since[0] >= P.ramp_time, n), T,
+                       P.liftoff_persistence):
             start_line(S, x_ref, J_hat, -1.0, REAPPROACH, f_hat, n)
             event = LEFT_CONTACT
     elif phase == RETREAT:
@@ -272,8 +319,10 @@ def next_phase(P, S, T, J_hat, x_ref, f_hat, lam_signed, lam_planned, n):
         S.since[0] = 0.0
         S.persist[0] = 0.0
         S.lam0[0] = max(lam_signed, 0.0)
+        S.low[0] = np.nan
+        S.low_for[0] = 0.0
         if P.normal_from_force and S.acquisitions[0] == 0:
-            set_direction_from(J_hat, f_hat, P.position_rows, n)
+            set_direction_from(J_hat, f_hat, S.f0, P.position_rows, n)
         S.acquisitions[0] += 1
         event = ENTERED_CONTACT
     S.lam_prev[0] = lam_planned

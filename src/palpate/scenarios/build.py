@@ -444,11 +444,15 @@ def phase_params(sc: Scenario, robot: RobotModel, J_hat0: np.ndarray) -> phases.
         enabled=True, direction=direction / np.linalg.norm(direction), position_rows=rows,
         speed=k.approach_speed, max_distance=k.approach_max_distance,
         detect=k.detect_threshold_N, release=release, persistence=k.detect_persistence_s,
+        liftoff_persistence=k.detect_persistence_s if k.liftoff_persistence_s is None
+        else k.liftoff_persistence_s, liftoff_distance=k.liftoff_distance,
+        liftoff_timeout=k.liftoff_timeout_s,
         ramp_time=k.ramp_time_s, retreat_distance=k.retreat_distance, warmup=k.warmup_s,
         normal_from_force=k.normal_guess == "force",
         impact_hold=k.ramp_time_s if k.impact_hold_s is None else k.impact_hold_s,
         bias_rate=1.0 / k.bias_time_s,
-        bumpless_dynamic=robot.spatial if k.bumpless is None else k.bumpless == "dynamic")
+        bumpless_dynamic=robot.spatial if k.bumpless is None else k.bumpless == "dynamic",
+        probe=k.warmup_exit == "probe")
 
 
 def _start_phase(sc: Scenario, robot: RobotModel, surface, q0) -> int:
