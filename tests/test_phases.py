@@ -77,9 +77,10 @@ def test_planned_release_retreats_goes_free_and_reacquires():
     assert 0.005 < log.phi[free].max() < 0.0105
     assert np.all(log.lam[free] == 0.0)
     # the second approach starts when the plan asks for force again: task time 4.0 s,
-    # plus the warm-up and the retreat's 1 s, during which the task clock stands
+    # plus the warm-up and the retreat, during which the task clock stands: 10 mm at
+    # 2 cm/s with 0.3 s speed ramps at either end, 0.8 s
     (k_approach,) = _entries(log, phases.APPROACH)
-    assert log.t[k_approach] == pytest.approx(0.2 + 4.0 + 1.0, abs=2e-3)
+    assert log.t[k_approach] == pytest.approx(0.2 + 4.0 + 0.01 / 0.02 + 0.3, abs=2e-3)
     k_touch = k_approach + np.argmax(log.lam[k_approach:] > 0)
     k_contact = _entries(log, phases.CONTACT)[-1]
     assert 0 <= log.t[k_contact] - log.t[k_touch] <= 0.02  # detected within 20 ms
@@ -116,8 +117,8 @@ def test_detection_needs_the_force_for_the_persistence_time():
 
 def _phase_params(**changes):
     base = phases.PhaseParams(True, np.array([0.0, -1.0, 0.0]), np.array([1.0, 1.0, 0.0]),
-                              0.01, 0.1, 0.5, 0.25, 0.003, 0.003, 0.0005, 0.1, 0.5, 0.01, 0.1,
-                              False, 0.0, 5.0, False, False)
+                              0.01, 0.1, 0.1, 0.5, 0.25, 0.003, 0.003, 0.0005, 0.1, 0.5, 0.01, 0.1,
+                              False, 0.0, 5.0, False, False, np.inf)
     return base._replace(**changes)
 
 
@@ -185,3 +186,44 @@ def test_a_probing_warm_up_is_not_fooled_by_the_model_errors_bias():
 def test_bad_contact_tables_name_the_field(sets, text):
     with pytest.raises(InputError, match=text):
         build(load_scenario("paper-simulation", [*ROBUST, *sets]))
+
+
+@pytest.mark.parametrize(("speed", "accel", "length"), [
+    (0.02, 0.3, 0.1), (0.02, 0.3, 0.005), (0.01, 0.0, 0.01)])
+def test_a_line_runs_rest_to_rest_to_its_length(speed, accel, length):
+    progress = phases.line_progress.py_func
+    t = np.linspace(0.0, length / min(speed, length / accel if accel else speed) + accel + 0.1,
+                    4001)
+    s, v = np.array([progress(speed, accel, tk, length) for tk in t]).T
+    assert s[0] == 0.0 and s[-1] == length and v[-1] == 0.0
+    assert np.all(np.diff(s) >= 0.0) and v.max() <= speed + 1e-15
+    dt = t[1] - t[0]
+    if accel:  # the speed is the distance's rate, from rest to rest, continuous
+        np.testing.assert_allclose(np.gradient(s, dt)[1:-1], v[1:-1], atol=speed * 0.01)
+        assert v[0] == 0.0 and np.abs(np.diff(v)).max() < 2.0 * speed * dt / accel
+    else:  # at speed from the start (a re-approach)
+        assert v[1] == speed and s[1] == pytest.approx(speed * dt)
+
+
+def test_the_force_loop_corrects_a_large_error_at_a_bounded_rate():
+    P = _phase_params(error_clip=1.0)
+    clip = phases.force_error.py_func
+    assert clip(P, 17.0, 2.0) == 2.0 and clip(P, 0.0, 2.0) == -2.0  # ± λ_d
+    assert clip(P, 2.3, 2.0) == pytest.approx(0.3)  # small errors as in (33)
+    assert clip(P, 3.0, 0.1) == 0.5  # ± the detection threshold below it
+    assert clip(_phase_params(error_clip=np.inf), 17.0, 2.0) == 15.0
+
+
+def test_a_push_below_the_arms_weight_is_acquired_kept_and_settled():
+    # λ_d = 2 N on the plane from 1 cm: at the touch the arm's weight (about 14 N at the
+    # tool) lands on the surface; without the clipped integrand of (34), correcting it
+    # drove λ through zero, and λ̂'s undershoots started a re-approach every 0.65 s
+    sets = [*ROBUST, "task.initial_normal_rotation_deg=0", "task.start_distance=0.01",
+            "task.force=[[0.0,1.0,2.0,2.0]]",
+            'surface={type="plane", normal=[0.0,1.0,0.0], point=[0.1934,0.09,0.0]}']
+    result, m = _run(8.0, *sets)
+    assert result.ok and m["acquisitions"] == 1 and m["contact_losses"] == 0
+    assert 0.0 <= m["detection_latency_s"] <= 0.02
+    assert m["rms_force_error_after_settle_N"] <= 0.02 * 2.0
+    _, unclipped = _run(8.0, *sets, "contact.force_error_clip=1e9")
+    assert unclipped["acquisitions"] > 1 or unclipped["contact_losses"] > 0

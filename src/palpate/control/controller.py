@@ -300,8 +300,10 @@ def task_reference_into(P, W, B, phase, event, t_task, m):
                                     W.x_ref, B.x_d, B.xd_d, m)
     else:
         length = Q.retreat_distance if phase == phases.RETREAT else Q.max_distance
-        phases.line_reference_into(S, 0.0 if phase == phases.WARMUP else Q.speed, length,
-                                   B.x_d, B.xd_d, m)
+        # a re-approach chases a tool that has left the surface: at speed from its start
+        accel = 0.0 if phase == phases.REAPPROACH else Q.accel_time
+        phases.line_reference_into(S, 0.0 if phase == phases.WARMUP else Q.speed, accel,
+                                   length, B.x_d, B.xd_d, m)
         for i in range(m):
             xa_rate[i] = 0.0
 
@@ -351,7 +353,7 @@ def command_into(P, W, B, y, phase, event, lam_hat, lam_planned, ik_res, m, n):
         int_e1[i] = int_e1[i] + T * e1[i]
     # (34) integrates in contact; with the phases not while held after an impact
     if phase == phases.CONTACT and (not Q.enabled or S.since[0] >= S.hold[0]):
-        B.dF[0] = dF + T * (lam_hat - lam_d)
+        B.dF[0] = dF + T * phases.force_error(Q, lam_hat, lam_d)
     B.lam_hat[0] = lam_hat
     B.lam_d[0] = lam_d_ref
     B.ik_residual[0] = ik_res

@@ -76,7 +76,9 @@ class ContactSpec(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     approach_direction: tuple[float, ...] | None = None  # task coordinates; None: −Ĵ_φx(t₀)
-    approach_speed: Annotated[float, Field(gt=0, le=1.0)] = 0.01  # [m/s]
+    approach_speed: Annotated[float, Field(gt=0, le=1.0)] = 0.02  # [m/s]
+    # time a line takes to reach its speed, and to stop at its end (smoothsteps) [s]
+    accel_time_s: Annotated[float, Field(gt=0)] = 0.3
     approach_max_distance: Annotated[float, Field(gt=0)] = 0.1  # [m], then the line ends
     detect_threshold_N: Annotated[float, Field(gt=0)] = 0.5
     liftoff_threshold_N: Annotated[float, Field(gt=0)] | None = None  # None: half the above
@@ -98,6 +100,8 @@ class ContactSpec(BaseModel):
     # model error's bias in f̂ reads as a push there), "probe" always approaches, so that a
     # start in contact is found by the push against the motion, like one off the surface
     warmup_exit: Literal["estimate", "probe"] = "estimate"
+    # the integrand λ̂ − λ_d of (34) clipped to ± this times max(λ_d, detect_threshold_N)
+    force_error_clip: Annotated[float, Field(gt=0)] | None = 1.0  # None: not clipped
     # the push that the switch into contact keeps: "dynamic" J_φ H⁻¹ τ (the rigid contact's
     # force), "row" J_φ τ; None: "dynamic" for a spatial arm, "row" otherwise (measured:
     # docs/contact.md)
@@ -111,6 +115,7 @@ class PhaseParams(NamedTuple):
     direction: np.ndarray  # (n,) unit approach direction (0 on angle rows)
     position_rows: np.ndarray  # (n,) 1.0 on position rows, 0.0 on angle rows
     speed: float  # [m/s]
+    accel_time: float  # [s] to reach it on a line
     max_distance: float  # [m]
     detect: float  # [N]
     release: float  # [N]
@@ -126,6 +131,7 @@ class PhaseParams(NamedTuple):
     bias_rate: float  # [1/s] of the low-pass that follows f̂'s bias on a line
     bumpless_dynamic: bool  # the switch into contact keeps J_φ H⁻¹ τ (else J_φ τ)
     probe: bool  # the warm-up always ends in an approach (warmup_exit = "probe")
+    error_clip: float  # the integrand of (34) within ± error_clip · max(λ_d, detect)
 
 
 class PhaseBuffers(NamedTuple):
@@ -150,8 +156,8 @@ class PhaseBuffers(NamedTuple):
 def disabled(n: int) -> PhaseParams:
     """The paper's start-up: no phases."""
     rows = np.zeros(n)
-    return PhaseParams(False, rows, rows, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0,
-                       False, 0.0, 0.0, False, False)
+    return PhaseParams(False, rows, rows, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0,
+                       0.0, 0.0, False, 0.0, 0.0, False, False, np.inf)
 
 
 def initial_buffers(phase: int, x0: np.ndarray, direction: np.ndarray) -> PhaseBuffers:
@@ -186,14 +192,45 @@ def start_line(S, x, direction, sign, phase, f_hat, n):
     S.persist[0] = 0.0
 
 
+@fused
+def _speed_ramp(speed, accel_time, t):
+    """Distance and speed ``t`` into a smoothstep from rest to ``speed`` over
+    ``accel_time``."""
+    u = t / accel_time
+    return (speed * accel_time * u * u * u * (1.0 - 0.5 * u),
+            speed * u * u * (3.0 - 2.0 * u))
+
+
+@fused
+def line_progress(speed, accel_time, t, length):
+    """Distance and speed along a line of ``length`` at time ``t`` from its start, rest to
+    rest: the speed rises to ``speed`` by a smoothstep over ``accel_time``, and falls by
+    its mirror image to stop at ``length`` (a shorter line never reaches ``speed``). A
+    step in the reference's speed would shake ``f̂`` by more than a touch does (1.3 N at
+    2 cm/s on the CRS arm), and the estimate would read a contact. ``accel_time`` 0: at
+    ``speed`` from the start."""
+    if accel_time <= 0.0:  # at speed from the start (a re-approach), a stop at the end
+        s = speed * t
+        return (length, 0.0) if s >= length else (s, speed)
+    v = min(speed, length / accel_time)
+    if v <= 0.0:  # no line (the warm-up holds its start)
+        return 0.0, 0.0
+    total = length / v + accel_time
+    if t >= total:
+        return length, 0.0
+    if t > total - accel_time:
+        s, sd = _speed_ramp(v, accel_time, total - t)
+        return length - s, sd
+    if t < accel_time:
+        return _speed_ramp(v, accel_time, t)
+    return v * (t - 0.5 * accel_time), v
+
+
 @inplace
-def line_reference_into(S, speed, length, x_d, xd_d, n):
-    """The line phases' reference: ``x_d = line0 + dir · min(v t, length)``, ``ẋ_d``."""
-    s = speed * S.since[0]
-    v = speed
-    if s >= length:
-        s = length
-        v = 0.0
+def line_reference_into(S, speed, accel_time, length, x_d, xd_d, n):
+    """The line phases' reference: ``x_d = line0 + dir · s``, ``ẋ_d = dir · ṡ`` with ``s``
+    of :func:`line_progress`."""
+    s, v = line_progress(speed, accel_time, S.since[0], length)
     for i in range(n):
         x_d[i] = S.line0[i] + s * S.line_dir[i]
         xd_d[i] = v * S.line_dir[i]
@@ -217,6 +254,16 @@ def moved_out(S, P, T, J_hat, x, pushless, n):
     S.low_for[0] += T
     return (height - S.low[0] >= P.liftoff_distance
             or S.low_for[0] >= P.liftoff_timeout - 0.5 * T)
+
+
+@fused
+def force_error(P, lam_hat, lam_d):
+    """The integrand ``Δλ̄ = λ̂ − λ_d`` of (34), clipped to ``± error_clip · max(λ_d,
+    detect)``: a force far off the demand (the weight that lands on the surface at a touch,
+    an impact) is corrected at a bounded rate, where the full error would drive the
+    force through zero before the estimate, which lags it, shows the overshoot."""
+    cap = P.error_clip * max(lam_d, P.detect)
+    return min(max(lam_hat - lam_d, -cap), cap)
 
 
 @fused
@@ -304,7 +351,8 @@ def next_phase(P, S, T, J_hat, x, x_ref, f_hat, lam_signed, lam_planned, n):
             start_line(S, x_ref, J_hat, -1.0, REAPPROACH, f_hat, n)
             event = LEFT_CONTACT
     elif phase == RETREAT:
-        if P.speed * S.since[0] >= P.retreat_distance:
+        s, _ = line_progress(P.speed, P.accel_time, S.since[0], P.retreat_distance)
+        if s >= P.retreat_distance:
             S.phase[0] = FREE
             S.since[0] = 0.0
             event = ENTERED_FREE

@@ -442,7 +442,8 @@ def phase_params(sc: Scenario, robot: RobotModel, J_hat0: np.ndarray) -> phases.
                          f"contact.detect_threshold_N = {k.detect_threshold_N}")
     return phases.PhaseParams(
         enabled=True, direction=direction / np.linalg.norm(direction), position_rows=rows,
-        speed=k.approach_speed, max_distance=k.approach_max_distance,
+        speed=k.approach_speed, accel_time=k.accel_time_s,
+        max_distance=k.approach_max_distance,
         detect=k.detect_threshold_N, release=release, persistence=k.detect_persistence_s,
         liftoff_persistence=k.detect_persistence_s if k.liftoff_persistence_s is None
         else k.liftoff_persistence_s, liftoff_distance=k.liftoff_distance,
@@ -452,7 +453,8 @@ def phase_params(sc: Scenario, robot: RobotModel, J_hat0: np.ndarray) -> phases.
         impact_hold=k.ramp_time_s if k.impact_hold_s is None else k.impact_hold_s,
         bias_rate=1.0 / k.bias_time_s,
         bumpless_dynamic=robot.spatial if k.bumpless is None else k.bumpless == "dynamic",
-        probe=k.warmup_exit == "probe")
+        probe=k.warmup_exit == "probe",
+        error_clip=np.inf if k.force_error_clip is None else k.force_error_clip)
 
 
 def _start_phase(sc: Scenario, robot: RobotModel, surface, q0) -> int:
@@ -635,14 +637,21 @@ def build(sc: Scenario) -> Built:
     n = robot.n
     x0, q0, normal, c, x_surface = _start(sc, robot, surface)
     J_hat0 = _initial_normal(sc, robot, normal)
-    if not abs(J_hat0[c]) >= MIN_SOLVED_COMPONENT:
+    # the robust start-up re-bases the path where it first touches, and with the force
+    # guess reads the normal there: the guess's tangent plane through the start is then no
+    # path the controller follows (a path out of reach stops the run: Status.IK_FAILED)
+    rebased = sc.controller.startup == "robust" and (
+        sc.task.start_distance > 0 or sc.contact.normal_guess == "force")
+    force_guess = sc.controller.startup == "robust" and sc.contact.normal_guess == "force"
+    if not abs(J_hat0[c]) >= MIN_SOLVED_COMPONENT and not force_guess:
         field = ("task.initial_normal" if sc.task.initial_normal is not None
                  else "task.initial_normal_rotation_deg")
         raise InputError(f"{field}: the initial normal estimate {np.round(J_hat0, 6).tolist()} "
                          f"has no component on the solved row {robot.task_names[c]} (allowed: "
                          f"|component| >= {MIN_SOLVED_COMPONENT:g} of the unit vector)")
     plan = planner_params(sc, robot, x0, J_hat0, c)
-    _check_plan(robot, plan, x0, q0, J_hat0, sc.task.duration)
+    if not rebased:
+        _check_plan(robot, plan, x0, q0, J_hat0, sc.task.duration)
 
     seeds = np.random.SeedSequence(sc.seed).spawn(2)
     model, factors = perturbed_model(robot.params, sc.model_error.scale,
