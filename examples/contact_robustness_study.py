@@ -7,8 +7,9 @@ Runs every ``[[cells]]`` sweep of ``examples/contact_robustness_sweep.toml`` (ea
 * per cell: runs, runs rejected at build (with their reasons), runs that keep contact
   (acquired, status ok and ``contact_losses`` = 0), runs that never acquire, runs whose
   losses all end within 1 s;
-* on the rigid plant without model error: the worst RMS of λ − λ_d after
-  ``time_to_force_settle_s``, relative to λ_d;
+* on the rigid plant without model error, over the runs that acquired the surface: the
+  worst RMS of λ − λ_d after ``time_to_force_settle_s``, relative to λ_d, and the runs
+  over 2 % (a run that never settles counts as over);
 * the fraction of runs keeping contact per value of every swept factor, for both start-ups
   on the cells they share (in contact at t0).
 
@@ -125,13 +126,16 @@ def summarize(cell: dict, table: pd.DataFrame) -> dict:
                "lost_and_recovered_within_1s": recovered,
                "lost_not_recovered": int(len(lost) - recovered),
                "stopped": int((ran["status"] == "stopped").sum())}
-    rigid = ran[(ran.get("plant") == "rigid") & (ran.get("model_error.scale", 0.0) == 0.0)]
+    rigid = ran[(ran.get("plant") == "rigid") & (ran.get("model_error.scale", 0.0) == 0.0)
+                & (ran.get("acquisitions", 0) >= 1)]
     if len(rigid) and "rms_force_error_after_settle_N" in rigid:
         lam = rigid["mean_desired_force_N"].to_numpy(float)
         rel = rigid["rms_force_error_after_settle_N"].to_numpy(float) / lam
         summary["worst_rms_force_error_after_settle_rel"] = float(np.nanmax(rel)) \
             if np.isfinite(rel).any() else None
+        # of the runs that acquired the surface; a run that never settles counts as over
         summary["runs_over_2pct_after_settle"] = int(np.sum(~(rel <= 0.02)))
+        summary["runs_never_settled"] = int(np.sum(np.isnan(rel)))
     return summary
 
 

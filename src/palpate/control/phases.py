@@ -77,8 +77,8 @@ class ContactSpec(BaseModel):
 
     approach_direction: tuple[float, ...] | None = None  # task coordinates; None: −Ĵ_φx(t₀)
     approach_speed: Annotated[float, Field(gt=0, le=1.0)] = 0.02  # [m/s]
-    # time a line takes to reach its speed, and to stop at its end (smoothsteps) [s]
-    accel_time_s: Annotated[float, Field(gt=0)] = 0.3
+    # time a line takes to reach its speed, and to stop at its end (smoothsteps; 0: steps)
+    accel_time_s: Annotated[float, Field(ge=0)] = 0.3  # [s]
     approach_max_distance: Annotated[float, Field(gt=0)] = 0.1  # [m], then the line ends
     detect_threshold_N: Annotated[float, Field(gt=0)] = 0.5
     liftoff_threshold_N: Annotated[float, Field(gt=0)] | None = None  # None: half the above
