@@ -15,8 +15,9 @@ estimates only:
     as a push (5 % reads 0.57 N 3 cm off the surface), and only a motion into the surface
     tells the two apart.
 ``APPROACH`` / ``REAPPROACH``
-    free motion along a line at ``approach_speed`` (the first one along
-    ``approach_direction``, a re-approach after an unplanned lift-off along ``−Ĵ_φx``),
+    free motion along a line at ``approach_speed``, rest to rest with speed ramps of
+    ``accel_time_s`` (the first one along ``approach_direction``, a re-approach after an
+    unplanned lift-off along ``−Ĵ_φx`` and at speed from its start),
     until contact is *detected*: the estimated force ``f̂`` of eq. (22) pushing back against
     the motion by more than ``detect_threshold_N``, and by as much above its free-motion
     bias (a model error's, followed by a low-pass of ``bias_time_s``), for
@@ -29,10 +30,12 @@ estimates only:
     one by a rest-to-rest quintic over ``ramp_time_s``. With ``normal_guess = "force"`` the
     first acquisition sets ``Ĵ_φx`` to the direction of the touch's push, ``f̂`` less its
     bias on the line. An *unplanned lift-off*, the signed estimate below
-    ``liftoff_threshold_N`` while the planned force is above the detection threshold, with
-    the tool moved out along ``Ĵ_φx`` by ``liftoff_distance`` from where the push went,
-    for ``liftoff_persistence_s``, leads to ``REAPPROACH``. A *planned release*, the
-    planned ``λ_d`` falling to 0, leads to ``RETREAT``.
+    ``liftoff_threshold_N`` while the planned force is above the detection threshold (the
+    ramp over, no planned decrease), with the tool moved out along ``Ĵ_φx`` by
+    ``liftoff_distance`` from where the push went or the push gone for
+    ``liftoff_timeout_s``, for ``liftoff_persistence_s``, leads to ``REAPPROACH``. A
+    *planned release*, the planned ``λ_d`` falling to 0, leads to ``RETREAT``. In
+    ``CONTACT`` the integrand of (34) is clipped (``force_error_clip``).
 ``RETREAT``
     free motion ``retreat_distance`` along ``+Ĵ_φx``, then ``FREE``.
 ``FREE``
