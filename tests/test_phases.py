@@ -117,8 +117,9 @@ def test_detection_needs_the_force_for_the_persistence_time():
 
 def _phase_params(**changes):
     base = phases.PhaseParams(True, np.array([0.0, -1.0, 0.0]), np.array([1.0, 1.0, 0.0]),
-                              0.01, 0.1, 0.1, 0.5, 0.25, 0.003, 0.003, 0.0005, 0.1, 0.5, 0.01, 0.1,
-                              False, 0.0, 5.0, False, False, np.inf)
+                              0.01, 0.03, 0.1, 0.1, 0.5, 0.25, 0.003, 0.003, 0.0005, 0.1,
+                              0.5, 0.01, 0.1, False, 0.0, 5.0, False, False, np.inf,
+                              np.zeros((0, 3)))
     return base._replace(**changes)
 
 
@@ -227,3 +228,25 @@ def test_a_push_below_the_arms_weight_is_acquired_kept_and_settled():
     assert m["rms_force_error_after_settle_N"] <= 0.02 * 2.0
     _, unclipped = _run(8.0, *sets, "contact.force_error_clip=1e9")
     assert unclipped["acquisitions"] > 1 or unclipped["contact_losses"] > 0
+
+
+def test_an_approach_that_misses_searches_and_finds_the_surface():
+    # 3 cm off the circle with a guess 60° off: the approach line passes the circle (its
+    # closest point 11.3 cm from the centre, the radius 10 cm); the search turns it 45°
+    # one way, then the other, from the start
+    sets = [*ROBUST, "task.initial_normal_rotation_deg=60", "task.start_distance=0.03",
+            'contact.normal_guess="force"', "contact.approach_speed=0.05",
+            "contact.approach_max_distance=0.05"]
+    _, missed = _run(4.0, *sets)
+    assert missed["acquisitions"] == 0
+    result, m = _run(6.0, *sets, "contact.search_angles_deg=[45.0, -45.0]")
+    assert [t[1:] for t in m["phase_transitions"]] == [
+        ["warmup", "approach"], ["approach", "return"], ["return", "approach"],
+        ["approach", "return"], ["return", "approach"], ["approach", "contact"]]
+    assert result.ok and m["acquisitions"] == 1 and m["contact_losses"] == 0
+    assert 0.0 <= m["detection_latency_s"] <= 0.02
+
+
+def test_a_search_needs_a_planar_arm():
+    with pytest.raises(InputError, match=r"contact\.search_angles_deg"):
+        build(load_scenario("ur5-polish", ["contact.search_angles_deg=[30.0]"]))

@@ -65,8 +65,9 @@ APPROACH = 2
 REAPPROACH = 3
 RETREAT = 4
 FREE = 5
+RETURN = 6
 
-PHASE_NAMES = ("contact", "warmup", "approach", "reapproach", "retreat", "free")
+PHASE_NAMES = ("contact", "warmup", "approach", "reapproach", "retreat", "free", "return")
 """Names of the phases, indexed by their codes (the log's ``phase`` series)."""
 
 
@@ -105,6 +106,11 @@ class ContactSpec(BaseModel):
     warmup_exit: Literal["estimate", "probe"] = "estimate"
     # the integrand λ̂ − λ_d of (34) clipped to ± this times max(λ_d, detect_threshold_N)
     force_error_clip: Annotated[float, Field(gt=0)] | None = 1.0  # None: not clipped
+    # when the first approach line ends without a touch: back to its start, then again
+    # along its direction turned by each of these angles in turn (planar arms) [deg]
+    search_angles_deg: tuple[float, ...] = ()
+    # the speed of the search's return to the start [m/s]; None: three times approach_speed
+    search_return_speed: Annotated[float, Field(gt=0, le=1.0)] | None = None
     # the push that the switch into contact keeps: "dynamic" J_φ H⁻¹ τ (the rigid contact's
     # force), "row" J_φ τ; None: "dynamic" for a spatial arm, "row" otherwise (measured:
     # docs/contact.md)
@@ -118,6 +124,7 @@ class PhaseParams(NamedTuple):
     direction: np.ndarray  # (n,) unit approach direction (0 on angle rows)
     position_rows: np.ndarray  # (n,) 1.0 on position rows, 0.0 on angle rows
     speed: float  # [m/s]
+    return_speed: float  # [m/s] of a search's return
     accel_time: float  # [s] to reach it on a line
     max_distance: float  # [m]
     detect: float  # [N]
@@ -135,6 +142,7 @@ class PhaseParams(NamedTuple):
     bumpless_dynamic: bool  # the switch into contact keeps J_φ H⁻¹ τ (else J_φ τ)
     probe: bool  # the warm-up always ends in an approach (warmup_exit = "probe")
     error_clip: float  # the integrand of (34) within ± error_clip · max(λ_d, detect)
+    search: np.ndarray  # (k, n) the directions of the search's approaches, in turn
 
 
 class PhaseBuffers(NamedTuple):
@@ -154,13 +162,14 @@ class PhaseBuffers(NamedTuple):
     hold: np.ndarray  # (1,) time after the switch into CONTACT with ΔF̄ of (34) held [s]
     low: np.ndarray  # (1,) the tool's height along Ĵ_φx where the push went (NaN: it has not)
     low_for: np.ndarray  # (1,) how long the push has been gone [s]
+    attempt: np.ndarray  # (1,) int64: the search's approaches started so far
 
 
 def disabled(n: int) -> PhaseParams:
     """The paper's start-up: no phases."""
     rows = np.zeros(n)
-    return PhaseParams(False, rows, rows, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0,
-                       0.0, 0.0, False, 0.0, 0.0, False, False, np.inf)
+    return PhaseParams(False, rows, rows, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0,
+                       0.0, 0.0, False, 0.0, 0.0, False, False, np.inf, np.zeros((0, n)))
 
 
 def initial_buffers(phase: int, x0: np.ndarray, direction: np.ndarray) -> PhaseBuffers:
@@ -170,7 +179,8 @@ def initial_buffers(phase: int, x0: np.ndarray, direction: np.ndarray) -> PhaseB
                         np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1),
                         np.zeros(1, dtype=np.int64), np.array(x0, dtype=float),
                         np.array(direction, dtype=float), np.zeros(n), np.zeros(n),
-                        np.zeros(1), np.full(1, np.nan), np.zeros(1))
+                        np.zeros(1), np.full(1, np.nan), np.zeros(1),
+                        np.zeros(1, dtype=np.int64))
 
 
 def copy_buffers(S: PhaseBuffers) -> PhaseBuffers:
@@ -227,6 +237,20 @@ def line_progress(speed, accel_time, t, length):
     if t < accel_time:
         return _speed_ramp(v, accel_time, t)
     return v * (t - 0.5 * accel_time), v
+
+
+@fused
+def line_speed(P, phase):
+    """The speed of a line phase: a search's return runs back along a line the tool has
+    just found free, at ``return_speed``; every other line at ``approach_speed``."""
+    return P.return_speed if phase == RETURN else P.speed
+
+
+@fused
+def line_ended(P, S, length):
+    """True once the current line (rest to rest) has run its ``length``."""
+    s, v = line_progress(line_speed(P, S.phase[0]), P.accel_time, S.since[0], length)
+    return s >= length and v == 0.0
 
 
 @inplace
@@ -341,6 +365,14 @@ def next_phase(P, S, T, J_hat, x, x_ref, f_hat, lam_signed, lam_planned, n):
             S.f0[i] += T * P.bias_rate * (f_hat[i] - S.f0[i])
         if persisted(S, min(against, above_bias) >= P.detect, T, P.persistence):
             entered = True
+        elif (phase == APPROACH and S.acquisitions[0] == 0
+              and S.attempt[0] < P.search.shape[0] and line_ended(P, S, P.max_distance)):
+            # the surface is not along this line: back to its start for the next direction
+            start_line(S, x_ref, S.line_dir, -1.0, RETURN, f_hat, n)
+    elif phase == RETURN:
+        if line_ended(P, S, P.max_distance):
+            start_line(S, x_ref, P.search[S.attempt[0]], 1.0, APPROACH, f_hat, n)
+            S.attempt[0] += 1
     elif phase == CONTACT:
         if lam_planned <= 0.0 < S.lam_prev[0]:
             start_line(S, x_ref, J_hat, 1.0, RETREAT, f_hat, n)
@@ -354,8 +386,7 @@ def next_phase(P, S, T, J_hat, x, x_ref, f_hat, lam_signed, lam_planned, n):
             start_line(S, x_ref, J_hat, -1.0, REAPPROACH, f_hat, n)
             event = LEFT_CONTACT
     elif phase == RETREAT:
-        s, _ = line_progress(P.speed, P.accel_time, S.since[0], P.retreat_distance)
-        if s >= P.retreat_distance:
+        if line_ended(P, S, P.retreat_distance):
             S.phase[0] = FREE
             S.since[0] = 0.0
             event = ENTERED_FREE

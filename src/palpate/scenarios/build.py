@@ -440,9 +440,12 @@ def phase_params(sc: Scenario, robot: RobotModel, J_hat0: np.ndarray) -> phases.
     if not release < k.detect_threshold_N:
         raise InputError(f"contact.liftoff_threshold_N = {release} must be below "
                          f"contact.detect_threshold_N = {k.detect_threshold_N}")
+    direction = direction / np.linalg.norm(direction)
     return phases.PhaseParams(
-        enabled=True, direction=direction / np.linalg.norm(direction), position_rows=rows,
+        enabled=True, direction=direction, position_rows=rows,
         speed=k.approach_speed, accel_time=k.accel_time_s,
+        return_speed=3.0 * k.approach_speed if k.search_return_speed is None
+        else k.search_return_speed,
         max_distance=k.approach_max_distance,
         detect=k.detect_threshold_N, release=release, persistence=k.detect_persistence_s,
         liftoff_persistence=k.detect_persistence_s if k.liftoff_persistence_s is None
@@ -454,7 +457,24 @@ def phase_params(sc: Scenario, robot: RobotModel, J_hat0: np.ndarray) -> phases.
         bias_rate=1.0 / k.bias_time_s,
         bumpless_dynamic=robot.spatial if k.bumpless is None else k.bumpless == "dynamic",
         probe=k.warmup_exit == "probe",
-        error_clip=np.inf if k.force_error_clip is None else k.force_error_clip)
+        error_clip=np.inf if k.force_error_clip is None else k.force_error_clip,
+        search=_search_directions(k.search_angles_deg, direction, rows))
+
+
+def _search_directions(angles_deg, direction: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """The directions of the search's approaches (``contact.search_angles_deg``): the first
+    approach's ``direction`` turned by each angle in the plane of the two position rows."""
+    plane = np.flatnonzero(rows)
+    if angles_deg and plane.size != 2:
+        raise InputError(f"contact.search_angles_deg = {list(angles_deg)}: a search turns the "
+                         f"approach in the plane of two position rows, and this arm has "
+                         f"{plane.size}; allowed: [] (no search)")
+    out = np.zeros((len(angles_deg), direction.shape[0]))
+    i, j = plane[:2] if plane.size >= 2 else (0, 0)
+    for k, angle in enumerate(np.deg2rad(np.asarray(angles_deg, dtype=float))):
+        out[k, i] = np.cos(angle) * direction[i] - np.sin(angle) * direction[j]
+        out[k, j] = np.sin(angle) * direction[i] + np.cos(angle) * direction[j]
+    return out
 
 
 def _start_phase(sc: Scenario, robot: RobotModel, surface, q0) -> int:
