@@ -128,9 +128,8 @@ def summarize(cell: dict, table: pd.DataFrame) -> dict:
                "stopped": int((ran["status"] == "stopped").sum())}
     rigid = ran[(ran.get("plant") == "rigid") & (ran.get("model_error.scale", 0.0) == 0.0)
                 & (ran.get("acquisitions", 0) >= 1)]
-    if len(rigid) and "rms_force_error_after_settle_N" in rigid:
-        lam = rigid["mean_desired_force_N"].to_numpy(float)
-        rel = rigid["rms_force_error_after_settle_N"].to_numpy(float) / lam
+    if len(rigid) and "rms_force_error_after_settle_rel" in rigid:
+        rel = rigid["rms_force_error_after_settle_rel"].to_numpy(float)
         summary["worst_rms_force_error_after_settle_rel"] = float(np.nanmax(rel)) \
             if np.isfinite(rel).any() else None
         # of the runs that acquired the surface; a run that never settles counts as over

@@ -226,6 +226,9 @@ def test_a_push_below_the_arms_weight_is_acquired_kept_and_settled():
     assert result.ok and m["acquisitions"] == 1 and m["contact_losses"] == 0
     assert 0.0 <= m["detection_latency_s"] <= 0.02
     assert m["rms_force_error_after_settle_N"] <= 0.02 * 2.0
+    # the same, over the mean λ_d of those samples (the run's own mean counts the approach)
+    assert m["rms_force_error_after_settle_rel"] == pytest.approx(
+        m["rms_force_error_after_settle_N"] / 2.0, rel=1e-9)
     _, unclipped = _run(8.0, *sets, "contact.force_error_clip=1e9")
     assert unclipped["acquisitions"] > 1 or unclipped["contact_losses"] > 0
 

@@ -79,7 +79,9 @@ def phase_metrics(log, T: float, detect_N: float, enabled: bool) -> dict:
       first acquisition;
     * ``time_to_force_settle_s``: the time after which |λ − λ_d| < 5 % of λ_d for good,
       on the samples in ``contact`` with λ_d > 0, and ``rms_force_error_after_settle_N``
-      the RMS of λ − λ_d on those samples after it.
+      the RMS of λ − λ_d on those samples after it; ``rms_force_error_after_settle_rel``
+      that RMS over the mean λ_d of the same samples (the issue's "% of λ_d", which the
+      run's mean λ_d understates when an approach takes part of the run).
     """
     phase = log.phase.astype(np.int64)
     t = log.t
@@ -115,11 +117,13 @@ def phase_metrics(log, T: float, detect_N: float, enabled: bool) -> dict:
     good_after = np.flatnonzero(in_contact)
     settle = None
     rms_after = float("nan")
+    rms_rel = float("nan")
     if good_after.size:
         later = good_after[good_after > bad[-1]] if bad.size else good_after
         if later.size:
             settle = float(t[later[0]])
             rms_after = _rms((log.lam - log.lam_d)[later])
+            rms_rel = rms_after / float(np.mean(log.lam_d[later]))
     return {
         "phase_transitions": transitions,
         "phase_time_s": time_in,
@@ -129,6 +133,7 @@ def phase_metrics(log, T: float, detect_N: float, enabled: bool) -> dict:
         "detection_latency_s": latency,
         "time_to_force_settle_s": settle,
         "rms_force_error_after_settle_N": rms_after,
+        "rms_force_error_after_settle_rel": rms_rel,
     }
 
 
