@@ -300,11 +300,8 @@ def task_reference_into(P, W, B, phase, event, t_task, m):
                                     W.x_ref, B.x_d, B.xd_d, m)
     else:
         length = Q.retreat_distance if phase == phases.RETREAT else Q.max_distance
-        # a re-approach chases a tool that has left the surface: at speed from its start
-        accel = 0.0 if phase == phases.REAPPROACH else Q.accel_time
-        phases.line_reference_into(S, 0.0 if phase == phases.WARMUP
-                                   else phases.line_speed(Q, phase), accel, length, B.x_d,
-                                   B.xd_d, m)
+        speed, accel_time = phases.line_motion(Q, phase)
+        phases.line_reference_into(S, speed, accel_time, length, B.x_d, B.xd_d, m)
         for i in range(m):
             xa_rate[i] = 0.0
 

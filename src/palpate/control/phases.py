@@ -240,16 +240,25 @@ def line_progress(speed, accel_time, t, length):
 
 
 @fused
-def line_speed(P, phase):
-    """The speed of a line phase: a search's return runs back along a line the tool has
-    just found free, at ``return_speed``; every other line at ``approach_speed``."""
-    return P.return_speed if phase == RETURN else P.speed
+def line_motion(P, phase):
+    """``(speed, accel_time)`` of the line of ``phase``: the warm-up holds its start; a
+    re-approach chases a tool that has left the surface, at speed from its start; a
+    search's return runs back along a line the tool has just found free, at
+    ``return_speed``; every other line at ``approach_speed``, rest to rest."""
+    if phase == WARMUP:
+        return 0.0, P.accel_time
+    if phase == REAPPROACH:
+        return P.speed, 0.0
+    if phase == RETURN:
+        return P.return_speed, P.accel_time
+    return P.speed, P.accel_time
 
 
 @fused
 def line_ended(P, S, length):
-    """True once the current line (rest to rest) has run its ``length``."""
-    s, v = line_progress(line_speed(P, S.phase[0]), P.accel_time, S.since[0], length)
+    """True once the current line has run its ``length``."""
+    speed, accel_time = line_motion(P, S.phase[0])
+    s, v = line_progress(speed, accel_time, S.since[0], length)
     return s >= length and v == 0.0
 
 

@@ -245,11 +245,17 @@ def _initial_normal(sc: Scenario, robot: RobotModel, normal: np.ndarray) -> np.n
     if i == j:
         raise InputError(f"task.initial_normal_plane must name two different task "
                          f"coordinates, got {list(t.initial_normal_plane)}")
-    a = np.deg2rad(t.initial_normal_rotation_deg)
-    v = normal.copy()
-    v[i] = np.cos(a) * normal[i] - np.sin(a) * normal[j]
-    v[j] = np.sin(a) * normal[i] + np.cos(a) * normal[j]
+    v = _turned(normal, i, j, t.initial_normal_rotation_deg)
     return v / np.linalg.norm(v)
+
+
+def _turned(v: np.ndarray, i: int, j: int, angle_deg: float) -> np.ndarray:
+    """``v`` turned by ``angle_deg`` in the plane of its coordinates ``i`` and ``j``."""
+    a = np.deg2rad(angle_deg)
+    out = v.copy()
+    out[i] = np.cos(a) * v[i] - np.sin(a) * v[j]
+    out[j] = np.sin(a) * v[i] + np.cos(a) * v[j]
+    return out
 
 
 def _plane_rows(robot: RobotModel, row: int) -> np.ndarray:
@@ -469,12 +475,9 @@ def _search_directions(angles_deg, direction: np.ndarray, rows: np.ndarray) -> n
         raise InputError(f"contact.search_angles_deg = {list(angles_deg)}: a search turns the "
                          f"approach in the plane of two position rows, and this arm has "
                          f"{plane.size}; allowed: [] (no search)")
-    out = np.zeros((len(angles_deg), direction.shape[0]))
-    i, j = plane[:2] if plane.size >= 2 else (0, 0)
-    for k, angle in enumerate(np.deg2rad(np.asarray(angles_deg, dtype=float))):
-        out[k, i] = np.cos(angle) * direction[i] - np.sin(angle) * direction[j]
-        out[k, j] = np.sin(angle) * direction[i] + np.cos(angle) * direction[j]
-    return out
+    if not angles_deg:
+        return np.zeros((0, direction.shape[0]))
+    return np.array([_turned(direction, plane[0], plane[1], a) for a in angles_deg])
 
 
 def _start_phase(sc: Scenario, robot: RobotModel, surface, q0) -> int:
@@ -660,9 +663,9 @@ def build(sc: Scenario) -> Built:
     # the robust start-up re-bases the path where it first touches, and with the force
     # guess reads the normal there: the guess's tangent plane through the start is then no
     # path the controller follows (a path out of reach stops the run: Status.IK_FAILED)
-    rebased = sc.controller.startup == "robust" and (
-        sc.task.start_distance > 0 or sc.contact.normal_guess == "force")
-    force_guess = sc.controller.startup == "robust" and sc.contact.normal_guess == "force"
+    robust = sc.controller.startup == "robust"
+    force_guess = robust and sc.contact.normal_guess == "force"
+    rebased = force_guess or (robust and sc.task.start_distance > 0)
     if not abs(J_hat0[c]) >= MIN_SOLVED_COMPONENT and not force_guess:
         field = ("task.initial_normal" if sc.task.initial_normal is not None
                  else "task.initial_normal_rotation_deg")
