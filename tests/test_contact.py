@@ -351,12 +351,13 @@ def test_brakes_lock_every_joint_hold_the_force_and_release_from_rest():
     truth = allocate_truth(3)
     for _ in range(20):  # a pull off the surface and a spin: nothing moves, no separation
         assert _advance(plant, state, pull + 3.0, truth, brake=1) == Status.OK
-        np.testing.assert_array_equal(state.q, q_lock)
+        # held, up to the round-off of the projection onto φ = 0 (see rigid.advance)
+        np.testing.assert_allclose(state.q, q_lock, rtol=0, atol=1e-15)
         np.testing.assert_array_equal(state.qd, 0.0)
         assert state.contact[0] == rigid.IN_CONTACT
         assert state.lam[0] == lam_lock and truth.impulse[0] == 0.0
     # released, the plant resumes as a plant at rest at the locked pose does
-    rest = rigid.init(plant, q_lock, np.zeros(3), rigid.IN_CONTACT)
+    rest = rigid.init(plant, state.q.copy(), np.zeros(3), rigid.IN_CONTACT)
     tau = push + _tangential(plant, rest, np.array([2.0, -1, 0]))
     assert _advance(plant, state, tau) == Status.OK
     assert _advance(plant, rest, tau) == Status.OK

@@ -17,6 +17,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 from numba import njit
+from numba.core.registry import cpu_target
 
 from helpers import installed
 from palpate.errors import InputError
@@ -215,12 +216,25 @@ def test_exported_urdf_limits(model: RobotModel) -> None:
 
 
 # --- free-motion energy ----------------------------------------------------------------
+def _overloaded(func: types.FunctionType) -> bool:
+    """True for a plain-Python function that numba compiles through its overload (the
+    chain's dispatch on its structure, say)."""
+    context = cpu_target.typing_context
+    context.refresh()
+    try:
+        context.resolve_value_type(func)
+    except ValueError:
+        return False
+    return True
+
+
 class _CompiledGlobals(dict):
     """Globals in which palpate's plain-Python functions are their compiled twins."""
 
     def __getitem__(self, key):
         value = super().__getitem__(key)
-        if isinstance(value, types.FunctionType) and value.__module__.startswith("palpate."):
+        if (isinstance(value, types.FunctionType) and value.__module__.startswith("palpate.")
+                and not _overloaded(value)):
             return compiled(value)
         return value
 

@@ -67,7 +67,8 @@ def _generic_chain(n: int, seed: int) -> ChainParams:
 
 
 ROBOTS = {
-    "crs-a465-planar": load("crs-a465-planar").params,
+    "crs-a465-planar": load("crs-a465-planar").params,  # the planar kernels
+    "crs-a465-general": load("crs-a465-planar").params._replace(planar=()),
     "geomagic-touch": load("geomagic-touch").params,
     "generic-5": _generic_chain(5, 3),
 }
@@ -140,7 +141,8 @@ def test_frames_match_an_independent_composition(name):
         np.testing.assert_allclose(W.axes[i], Rj @ a, atol=1e-14)
         np.testing.assert_allclose(W.rots[i], R, atol=1e-14)
         np.testing.assert_allclose(W.coms[i], p + R @ P.com[i], atol=1e-14)
-        np.testing.assert_allclose(W.inertias[i], R @ P.inertia[i] @ R.T, atol=1e-14)
+        if not P.planar:  # (the planar kernels need no world inertias)
+            np.testing.assert_allclose(W.inertias[i], R @ P.inertia[i] @ R.T, atol=1e-14)
     np.testing.assert_allclose(W.tip, p + R @ P.tip_xyz, atol=1e-14)
 
 
@@ -155,7 +157,8 @@ def test_position_into_mass_matrix_is_the_composite_of_link_jacobians(name):
         Jv = chain.point_jacobian(W.origins, W.axes, W.coms[i], i)
         Jw = np.zeros((3, n))
         Jw[:, : i + 1] = W.axes[: i + 1].T
-        ref += P.mass[i] * Jv.T @ Jv + Jw.T @ W.inertias[i] @ Jw
+        inertia = W.rots[i] @ P.inertia[i] @ W.rots[i].T
+        ref += P.mass[i] * Jv.T @ Jv + Jw.T @ inertia @ Jw
     np.testing.assert_allclose(H, ref, rtol=1e-12, atol=1e-14)
     np.testing.assert_array_equal(H, H.T)
     np.testing.assert_array_equal(H, chain.mass_matrix(P, q))

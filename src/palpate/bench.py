@@ -134,17 +134,38 @@ def measure(fn: Callable[[], Any], *, warmup: int = 1, repeats: int = 5) -> np.n
     return out
 
 
+def interleaved(a: Callable[[], Any], b: Callable[[], Any], repeats: int
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Wall times of ``a`` and of ``b`` called in turn, ``repeats`` times each after one
+    untimed call of each: a ratio of the i-th times compares two runs made moments apart,
+    so that a slow spell of the machine weighs on both (a shared VM's speed drifts by
+    10-30 % over seconds)."""
+    a()
+    b()
+    times = np.array([[measure(fn, warmup=0, repeats=1)[0] for fn in (a, b)]
+                      for _ in range(repeats)])
+    return times[:, 0], times[:, 1]
+
+
 # --- the closed loop ---------------------------------------------------------------------
-def _per_step(runner: Callable, built, repeats: int) -> float:
-    """Median seconds per control step of the closed loop run by ``runner`` (see
-    :func:`palpate.loop.simulate`), the path ``palpate run`` takes."""
+def _loop_runner(built, runner: Callable | None = None) -> Callable[[], None]:
+    """A call that runs the closed loop of ``built`` once on the rigid plant with ``runner``
+    (default :func:`palpate.loop.run_samples`, compiled), through
+    :func:`palpate.loop.simulate`, the path ``palpate run`` takes."""
     from palpate import loop
 
     def call():
-        status, log = loop.simulate(built, "rigid", runner)
+        status, log = loop.simulate(built, "rigid", runner or loop.run_samples)
         if len(log.t) != built.n_samples:
             raise RuntimeError(f"benchmark run stopped after {len(log.t)} samples ({status})")
 
+    return call
+
+
+def _per_step(runner: Callable, built, repeats: int) -> float:
+    """Median seconds per control step of the closed loop run by ``runner`` (see
+    :func:`palpate.loop.simulate`), the path ``palpate run`` takes."""
+    call = _loop_runner(built, runner)
     return float(np.median(measure(call, warmup=1, repeats=repeats))) / built.n_samples
 
 
@@ -242,15 +263,16 @@ def _pressed(text: str, q0: np.ndarray, outward: Callable[[np.ndarray], np.ndarr
     return m, d
 
 
-def _time_mj_step(m, d, seconds: float, repeats: int) -> tuple[float, str]:
-    """Median wall seconds per simulated second of ``mj_step`` from the state of ``d`` (its
-    applied forces held), and a note on the integrator and the final contact."""
+def _mj_runner(m, d, seconds: float) -> tuple[Callable[[], None], int, list]:
+    """A call that runs ``mj_step`` for ``seconds`` from the state of ``d`` (its applied
+    forces held), its step count, and the list that each call appends its final
+    ``(contacts, normal force)`` to."""
     import mujoco
 
     steps = max(1, round(seconds / m.opt.timestep))
     qpos0 = d.qpos.copy()
     qfrc = d.qfrc_applied.copy()
-    contacts = []
+    contacts: list = []
 
     def run():
         mujoco.mj_resetData(m, d)
@@ -262,16 +284,19 @@ def _time_mj_step(m, d, seconds: float, repeats: int) -> tuple[float, str]:
             mujoco.mj_contactForce(m, d, 0, force)
         contacts.append((d.ncon, force[0]))
 
-    wall = float(np.median(measure(run, warmup=1, repeats=repeats)))
+    return run, steps, contacts
+
+
+def _mj_note(m, steps: int, contacts: list) -> str:
     integrator = {0: "Euler", 1: "RK4", 2: "implicit", 3: "implicitfast"}.get(
         int(m.opt.integrator), str(m.opt.integrator))
-    note = (f"{integrator}, timestep {m.opt.timestep:g} s, {steps} steps per repeat; at the "
+    return (f"{integrator}, timestep {m.opt.timestep:g} s, {steps} steps per repeat; at the "
             f"end {contacts[-1][0]} contacts, normal force {contacts[-1][1]:.3g} N")
-    return wall / (steps * m.opt.timestep), note
 
 
 def bench_mujoco(cfg: BenchConfig, results: dict, notes: dict) -> None:
-    """``mj_step`` per simulated second, free and pressed on the circle, vs the rollout."""
+    """``mj_step`` per simulated second, free and pressed on the circle, and the closed loop
+    of the rollout against each, timed in turn (:func:`interleaved`)."""
     from palpate.robots import load
     from palpate.scenarios import load_scenario
     from palpate.scenarios.build import build
@@ -282,24 +307,25 @@ def bench_mujoco(cfg: BenchConfig, results: dict, notes: dict) -> None:
     surface = built.scenario.surface
     center = np.array([float(surface.center[0]), float(surface.center[1])])
     contact_xml, _ = _contact_xml(xml, (center[0], center[1]), float(surface.radius))
+    rollout = build(load_scenario(SCENARIO, _short(cfg.rollout_s)))
+    rollout_sim_s = rollout.n_samples * rollout.controller.T
 
     def radial(tip: np.ndarray) -> np.ndarray:
         n = tip[:2] - center
         return np.append(n / np.linalg.norm(n), 0.0)
 
-    out = {}
     for name, text, outward in (("free", xml, None), ("contact", contact_xml, radial)):
         m, d = _pressed(text, built.q0, outward)
-        out[name], notes[f"mujoco_{name}"] = _time_mj_step(m, d, cfg.mujoco_s, cfg.repeats)
-    results["mujoco.free_wall_s_per_sim_s"] = out["free"]
-    results["mujoco.contact_wall_s_per_sim_s"] = out["contact"]
-    rollout = results.get("rollout.compiled_wall_s_per_sim_s")
-    if rollout:
-        results["rollout_over_mujoco.free"] = rollout / out["free"]
-        results["rollout_over_mujoco.contact"] = rollout / out["contact"]
-        notes["rollout_over_mujoco"] = ("wall time of the palpate closed loop (controller, "
-                                        "rigid plant, log) per simulated second over MuJoCo's "
-                                        "plant alone (mj_step, constant torque)")
+        run, steps, contacts = _mj_runner(m, d, cfg.mujoco_s)
+        loop_s, mj_s = interleaved(_loop_runner(rollout), run, cfg.repeats)
+        loop_s, mj_s = loop_s / rollout_sim_s, mj_s / (steps * m.opt.timestep)
+        notes[f"mujoco_{name}"] = _mj_note(m, steps, contacts)
+        results[f"mujoco.{name}_wall_s_per_sim_s"] = float(np.median(mj_s))
+        results[f"rollout_over_mujoco.{name}"] = float(np.median(loop_s / mj_s))
+    notes["rollout_over_mujoco"] = ("wall time of the palpate closed loop (controller, rigid "
+                                    "plant, log) per simulated second over MuJoCo's plant "
+                                    "alone (mj_step, constant torque), the median of the "
+                                    f"ratios of {cfg.repeats} pairs of runs made in turn")
 
 
 # --- the Panda (issue 12) ----------------------------------------------------------------
@@ -319,20 +345,26 @@ def bench_panda(cfg: BenchConfig, results: dict, notes: dict) -> None:
     q0 = robot.home
     xml = _box_xml(robot.to_mjcf(), robot.tip_position(q0), PANDA_FRICTION)
     m, d = _pressed(xml, q0, lambda tip: np.array([0.0, 0.0, 1.0]))
-    mujoco_s, note = _time_mj_step(m, d, cfg.mujoco_s, cfg.repeats)
-    results["panda.mujoco_contact_us_per_step"] = mujoco_s * 1e-3 * 1e6  # per 1 ms step
+    run, steps, contacts = _mj_runner(m, d, cfg.mujoco_s)
     notes["panda_mujoco"] = (f"exported panda MJCF at its home pose, the hand pushed "
-                             f"{PUSH_FORCE_N:g} N down on a box, μ = {PANDA_FRICTION:g}: {note}")
-    rollout = _panda_rollout(cfg, notes)
-    if rollout is not None:
-        results["panda.rollout_us_per_step"] = rollout * 1e-3 * 1e6
-        results["rollout_over_mujoco.panda_contact"] = rollout / mujoco_s
+                             f"{PUSH_FORCE_N:g} N down on a box, μ = {PANDA_FRICTION:g}: ")
+    built = _panda_rollout(cfg, notes)
+    if built is None:
+        mj_s = measure(run, warmup=1, repeats=cfg.repeats)
+    else:
+        loop_s, mj_s = interleaved(_loop_runner(built), run, cfg.repeats)
+        loop_s = loop_s / built.n_samples / built.scenario.controller.T
+    mj_s = mj_s / (steps * m.opt.timestep)
+    notes["panda_mujoco"] += _mj_note(m, steps, contacts)
+    results["panda.mujoco_contact_us_per_step"] = float(np.median(mj_s)) * 1e-3 * 1e6
+    if built is not None:
+        results["panda.rollout_us_per_step"] = float(np.median(loop_s)) * 1e-3 * 1e6
+        results["rollout_over_mujoco.panda_contact"] = float(np.median(loop_s / mj_s))
 
 
-def _panda_rollout(cfg: BenchConfig, notes: dict) -> float | None:
-    """Wall seconds per simulated second of :data:`PANDA_SCENARIO`'s compiled closed loop
-    (None, with the reason in the notes, while the scenario does not exist)."""
-    from palpate import loop
+def _panda_rollout(cfg: BenchConfig, notes: dict):
+    """:data:`PANDA_SCENARIO` built for the benchmark's horizon (None, with the reason in
+    the notes, while the scenario does not exist)."""
     from palpate.scenarios import builtin_names, load_scenario
     from palpate.scenarios.build import build
 
@@ -342,11 +374,11 @@ def _panda_rollout(cfg: BenchConfig, notes: dict) -> float | None:
     sc = load_scenario(PANDA_SCENARIO)
     horizon = sc.task.duration if cfg.panda_s is None else min(cfg.panda_s, sc.task.duration)
     built = build(load_scenario(PANDA_SCENARIO, _short(horizon)))
-    per_step = _per_step(loop.run_samples, built, cfg.repeats)
     T = built.scenario.controller.T
     notes["panda_rollout"] = (f"{PANDA_SCENARIO} on the rigid plant, task.duration "
-                              f"{horizon:g} s, controller.T {T:g} s, median of {cfg.repeats}")
-    return per_step / T
+                              f"{horizon:g} s, controller.T {T:g} s, median of {cfg.repeats}, "
+                              "timed in turn with mj_step")
+    return built
 
 
 # --- controller, real-time factor --------------------------------------------------------

@@ -54,8 +54,10 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from numba.core.extending import overload
 
 from palpate._jit import fused, inplace, linked
+from palpate.robots import planar
 from palpate.small import copy_vector, dot, matmul, matvec, solve_inplace
 
 POSITION_ROWS = (0, 1, 2)
@@ -82,6 +84,9 @@ class ChainParams(NamedTuple):
     # (0, 1, .., n − 1): a tuple, so that n = len(joint_ids) is known when numba compiles
     # (see "Speed" in the module docstring); build it with joint_ids_of(n)
     joint_ids: tuple
+    # (True,) for a planar chain (robots/planar.py), () otherwise; a tuple for the same
+    # reason as joint_ids. Set by specialized(), never by hand
+    planar: tuple = ()
 
 
 class ChainWork(NamedTuple):
@@ -107,6 +112,18 @@ class ChainWork(NamedTuple):
 def joint_ids_of(n: int) -> tuple:
     """The :attr:`ChainParams.joint_ids` of an ``n``-joint chain."""
     return tuple(range(n))
+
+
+def specialized(P: ChainParams) -> ChainParams:
+    """``P`` marked for the kernels its structure allows: planar (:mod:`palpate.robots.planar`)
+    when every joint turns about the base z axis, general otherwise. Every robot model's
+    chain passes through here (:class:`palpate.robots.model.RobotModel`)."""
+    return P._replace(planar=(True,) if planar.is_planar(P.joint_rot, P.joint_axis) else ())
+
+
+def _planar_type(P) -> bool:
+    """True when the numba type of a :class:`ChainParams` is a planar chain's."""
+    return len(P.types[P.fields.index("planar")]) > 0
 
 
 def chain_work(n):
@@ -149,8 +166,25 @@ def frames_into(P, q, W):
     _frames(P, q, W)
 
 
-@fused
 def _frames(P, q, W):
+    """World placement of every joint frame and of the tool point at ``q``, into ``W``:
+    :func:`palpate.robots.planar.frames` for a planar chain, :func:`_spatial_frames`
+    otherwise (chosen when numba types the call)."""
+    (planar.frames if P.planar else _spatial_frames)(P, q, W)
+
+
+@overload(_frames, inline="always")
+def _frames_by_structure(P, q, W):
+    kernel = planar.frames if _planar_type(P) else _spatial_frames
+
+    def impl(P, q, W):
+        kernel(P, q, W)
+
+    return impl
+
+
+@linked
+def _spatial_frames(P, q, W):
     """World placement of every joint frame and of the tool point at ``q``, into ``W``.
 
     Fills ``W.origins``, ``W.axes``, ``W.rots`` and ``W.tip`` (see :func:`link_frames`):
@@ -197,8 +231,24 @@ def _frames(P, q, W):
     tip[2] = p2 + (r20 * t0 + r21 * t1 + r22 * t2)
 
 
-@fused
 def _bodies(P, W):
+    """World COMs (and, for a general chain, inertias) from the frames in ``W``:
+    :func:`palpate.robots.planar.bodies` or :func:`_spatial_bodies`."""
+    (planar.bodies if P.planar else _spatial_bodies)(P, W)
+
+
+@overload(_bodies, inline="always")
+def _bodies_by_structure(P, W):
+    kernel = planar.bodies if _planar_type(P) else _spatial_bodies
+
+    def impl(P, W):
+        kernel(P, W)
+
+    return impl
+
+
+@linked
+def _spatial_bodies(P, W):
     """World COMs ``c_i = o_i + R_i c_i^l`` and inertias ``R_i I_i R_iᵀ`` (products in the
     order of :func:`palpate.small.matmul`) from the frames in ``W``."""
     com, inertia = P.com, P.inertia
@@ -300,24 +350,37 @@ def position_into(P, q, W, H):
 COMPOSITE_FROM = 6  # joints from which H(q) is built by composite rigid bodies
 
 
-@fused
 def _mass_matrix(P, W, H):
     """Inertia matrix ``H(q)`` of eq. (1) into ``H`` from the frames and bodies in ``W``.
 
-    Chains of ``COMPOSITE_FROM`` joints or more (the spatial arms) use composite rigid
-    bodies, O(n²) (:func:`_mass_matrix_composite`): for the Panda it took the position
-    evaluation from 503 ns to 381 ns. The paper's 3-joint arms keep the O(n³) sum over
-    links (:func:`_mass_matrix_sum`), whose round-off their golden metrics were recorded
-    with (the composite form moved ``max_constraint_violation_m`` of paper-simulation from
-    1.5e-16 m to 1.8e-16 m). Both agree with Pinocchio to round-off.
+    A planar chain uses :func:`palpate.robots.planar.mass_matrix`. Chains of
+    ``COMPOSITE_FROM`` joints or more (the spatial arms) use composite rigid bodies, O(n²)
+    (:func:`_mass_matrix_composite`): for the Panda it took the position evaluation from
+    503 ns to 381 ns. The other short chains (the Touch) keep the O(n³) sum over links
+    (:func:`_mass_matrix_sum`), whose round-off paper-experiment's golden metrics were
+    recorded with. All agree with Pinocchio to round-off. The form is chosen when numba
+    types the call, so a chain compiles one.
     """
-    if len(P.joint_ids) >= COMPOSITE_FROM:
-        _mass_matrix_composite(P, W, H)
-    else:
-        _mass_matrix_sum(P, W, H)
+    _mass_matrix_kernel(P.planar, len(P.joint_ids))(P, W, H)
 
 
-@fused
+def _mass_matrix_kernel(planar_chain, n):
+    if planar_chain:
+        return planar.mass_matrix
+    return _mass_matrix_composite if n >= COMPOSITE_FROM else _mass_matrix_sum
+
+
+@overload(_mass_matrix, inline="always")
+def _mass_matrix_by_structure(P, W, H):
+    kernel = _mass_matrix_kernel(_planar_type(P), len(P.types[P.fields.index("joint_ids")]))
+
+    def impl(P, W, H):
+        kernel(P, W, H)
+
+    return impl
+
+
+@linked
 def _mass_matrix_sum(P, W, H):
     """Inertia matrix ``H(q)`` of eq. (1) into ``H`` from the frames and bodies in ``W``, as
     the O(n³) sum over links (the short chains' form, see :func:`_mass_matrix`).
@@ -353,7 +416,7 @@ def _mass_matrix_sum(P, W, H):
             H[k, j] = H[j, k]
 
 
-@fused
+@linked
 def _mass_matrix_composite(P, W, H):
     """Inertia matrix ``H(q)`` of eq. (1) into ``H`` from the frames and bodies in ``W``, by
     composite rigid bodies in the world frame (O(n²)).
@@ -489,10 +552,28 @@ def coriolis_matrix(P, q, qd):
     return coriolis_from_derivatives(mass_matrix_derivatives(P, q), qd)
 
 
-@fused
 def newton_euler_into(P, W, qd, qdd, damped, tau):
     """Recursive Newton-Euler ``H q̈ + C q̇ + g`` (``+ D q̇`` when ``damped``) into ``tau``,
-    from the frames and bodies in ``W``.
+    from the frames and bodies in ``W``: :func:`palpate.robots.planar.newton_euler` for a
+    planar chain, :func:`_spatial_newton_euler` otherwise (chosen when numba types the
+    call)."""
+    (planar.newton_euler if P.planar else _spatial_newton_euler)(P, W, qd, qdd, damped, tau)
+
+
+@overload(newton_euler_into, inline="always")
+def _newton_euler_by_structure(P, W, qd, qdd, damped, tau):
+    kernel = planar.newton_euler if _planar_type(P) else _spatial_newton_euler
+
+    def impl(P, W, qd, qdd, damped, tau):
+        kernel(P, W, qd, qdd, damped, tau)
+
+    return impl
+
+
+@linked
+def _spatial_newton_euler(P, W, qd, qdd, damped, tau):
+    """Recursive Newton-Euler ``H q̈ + C q̇ + g`` (``+ D q̇`` when ``damped``) into ``tau``,
+    from the frames and bodies in ``W``, for a general chain.
 
     Fused into its callers: called, it measured 280 ns against 53 ns fused (a 3-joint arm,
     in a compiled loop), and the plant and the controller evaluate it five times a sample.

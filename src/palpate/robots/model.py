@@ -71,6 +71,10 @@ class RobotModel:
     provenance: dict[str, str] = field(default_factory=dict)
     link_names: tuple[str, ...] = ()
 
+    def __post_init__(self) -> None:
+        # the kernels its structure allows (a planar arm's: robots/planar.py)
+        object.__setattr__(self, "params", chain.specialized(self.params))
+
     @property
     def n(self) -> int:
         """Number of joints (= task dimension)."""
