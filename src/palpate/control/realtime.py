@@ -15,7 +15,7 @@ import numpy as np
 from numba import types
 from numba.experimental import structref
 
-from palpate._jit import allocating
+from palpate._jit import allocating, linked
 from palpate.control import registry
 from palpate.control.controller import (
     ControllerBuffers,
@@ -69,11 +69,24 @@ def _new_handle(params, work, buffers, supervisor, sup_buffers, plant_input, rea
 
 @allocating
 def _handle_step(handle, t, y, tau_out):
-    """:func:`supervised_step_into` on a :class:`_Handle`, the command copied to ``tau_out``
-    (the call path of :meth:`Controller.step`); returns the supervised step's status code."""
-    P, u = handle.params, handle.input
-    code = supervised_step_into(P, handle.work, handle.buffers, handle.supervisor,
-                                handle.sup_buffers, t, y, u, handle.readings)
+    """:func:`_supervised_step` on the fields of a :class:`_Handle` (the call path of
+    :meth:`Controller.step`); returns the supervised step's status code."""
+    return _supervised_step(handle.params, handle.work, handle.buffers, handle.supervisor,
+                            handle.sup_buffers, handle.input, handle.readings, t, y, tau_out)
+
+
+@linked
+def _supervised_step(P, W, B, S, SB, u, r, t, y, tau_out):
+    """:func:`supervised_step_into`, the command copied to ``tau_out``; returns the
+    supervised step's status code.
+
+    A kernel without reference counting, inlined by LLVM into :func:`_handle_step`: fused
+    there instead, inside a function that counts references, the step counted every array
+    it read in and out, and ``Controller.step`` took 4.1 µs against 3.1 µs (median, the
+    readings of paper-simulation; perf showed a third of the time in ``NRT_incref`` and
+    ``NRT_decref``).
+    """
+    code = supervised_step_into(P, W, B, S, SB, t, y, u, r)
     copy_vector(u.tau, tau_out, len(registry.core(P).robot.joint_ids))
     return code
 
