@@ -35,10 +35,16 @@ nothing of their own and give the kernels' results bit for bit.
 
 The ``*_into`` kernels keep 3-vectors and 3x3 products in scalar locals. The frames,
 bodies, inertia matrix and tool Jacobian of one configuration are one kernel,
-:func:`position_into` (its pieces fused into it: one call instead of four, each passing
-the 25 arrays of ``ChainParams`` and ``ChainWork``), and :func:`newton_euler_into` is
-fused into its callers (called, it measured 280 ns against 53 ns); see
-:mod:`palpate._jit` and ``docs/design.md`` for the compile-time rules.
+:func:`position_into`, and its pieces and :func:`newton_euler_into` are ``linked``
+kernels, which LLVM inlines into their callers (called with their arguments spelled out,
+each passing the 25 arrays of ``ChainParams`` and ``ChainWork``, Newton-Euler measured
+280 ns against 53 ns inlined); see :mod:`palpate._jit` and ``docs/design.md`` for the
+compile-time rules.
+
+A planar chain (every joint turning about the base z axis, :func:`specialized`) runs the
+kernels of :mod:`palpate.robots.planar` instead: :func:`_frames`, :func:`_bodies`,
+:func:`_mass_matrix` and :func:`newton_euler_into` dispatch on ``ChainParams.planar``
+when numba types the call, so each chain compiles one form.
 
 The joint count of the hot kernels is ``n = len(P.joint_ids)``, the length of a tuple,
 which is part of its numba type: every loop over the joints then has a trip count fixed
@@ -338,8 +344,9 @@ def position_into(P, q, W, H):
     """The position evaluation shared by the plant and the controller: the frames, bodies
     and tool Jacobian at ``q`` into ``W`` and the inertia matrix ``H(q)`` into ``H``.
 
-    One call instead of four: the chain's parameters and workspace hold 25 arrays, whose
-    passing cost as much as the arithmetic of a 3-joint arm when each step was a call.
+    One kernel for four: the chain's parameters and workspace hold 25 arrays, whose
+    passing cost as much as the arithmetic of a 3-joint arm when each step was a call (the
+    pieces are inlined into it).
     """
     _frames(P, q, W)
     _bodies(P, W)
@@ -575,8 +582,9 @@ def _spatial_newton_euler(P, W, qd, qdd, damped, tau):
     """Recursive Newton-Euler ``H q̈ + C q̇ + g`` (``+ D q̇`` when ``damped``) into ``tau``,
     from the frames and bodies in ``W``, for a general chain.
 
-    Fused into its callers: called, it measured 280 ns against 53 ns fused (a 3-joint arm,
-    in a compiled loop), and the plant and the controller evaluate it five times a sample.
+    Inlined into its callers: called, it measured 280 ns against 53 ns inlined (a 3-joint
+    arm, in a compiled loop), and the plant and the controller evaluate it five times a
+    sample.
 
     Gravity enters as a base acceleration ``−g``; the forward pass propagates angular and
     origin accelerations, the backward pass the link wrenches about each joint origin.
