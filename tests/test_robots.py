@@ -633,19 +633,21 @@ def test_joints_outside_limits_flags_excursions_and_nan():
 @pytest.mark.parametrize("name", ["crs-a465-planar", "geomagic-touch", "ur5", "panda"])
 def test_both_inertia_matrix_forms_agree(name: str) -> None:
     """The O(n²) composite-rigid-body form (the spatial arms') and the O(n³) sum over links
-    (the 3-joint arms') give the same H(q) to round-off at random states."""
+    (the 3-joint arms') give the same H(q) to round-off at random states (the general
+    kernels: the planar ones leave the world inertias these forms read unfilled)."""
     if name in ("ur5", "panda") and not installed("example-robot-data"):
         pytest.skip("example-robot-data is not installed (pip install palpate[robots])")
     model = load(name)
+    params = model.params._replace(planar=())
     rng = np.random.default_rng(7)
     W = chain.chain_work(model.n)
     H_sum, H_composite = np.empty((model.n, model.n)), np.empty((model.n, model.n))
     for _ in range(10):
         q = rng.uniform(-2.0, 2.0, model.n)
-        chain.frames_into(model.params, q, W)
-        chain._bodies(model.params, W)
-        chain._mass_matrix_sum(model.params, W, H_sum)
-        chain._mass_matrix_composite(model.params, W, H_composite)
+        chain.frames_into(params, q, W)
+        chain._bodies(params, W)
+        chain._mass_matrix_sum(params, W, H_sum)
+        chain._mass_matrix_composite(params, W, H_composite)
         scale = np.max(np.abs(H_sum))
         assert np.max(np.abs(H_composite - H_sum)) <= 1e-13 * scale
         assert np.array_equal(H_composite, H_composite.T)

@@ -7,9 +7,10 @@
   by the compiler, not by review.
 * :data:`fused` — an ``inplace`` kernel typed inside its caller (numba's IR-level inlining),
   for the few pieces of the hot path whose call was measured to cost more than their
-  arithmetic (the chain's bodies, inertia matrix and tool Jacobian inside one position
-  evaluation, Newton-Euler, the plant's evaluations and accelerations inside a sample, the
-  controller's small blocks inside its step). Each has as few fused call sites as the code
+  arithmetic (the tool Jacobian inside one position evaluation, the plant's evaluations and
+  accelerations inside a sample, the controller's small blocks inside its step; the chain's
+  frames, bodies, inertia matrix and Newton-Euler are :func:`linked` since they are chosen
+  by the chain's structure). Each has as few fused call sites as the code
   allows: every site types the kernel again, which is what made the closed loop take
   minutes to compile when everything was inlined everywhere.
 * :data:`allocating` — everything else (wrappers that return fresh arrays, build-time

@@ -376,12 +376,13 @@ def supervised_step_into(P, W, B, S, SB, t, y, u, r):
 
     Returns 0 (``Status.OK``), or the ``SAFE_STOP_*`` code once the brakes are engaged.
 
-    Fused into its two callers (the closed loop and the real-time handle): called, it passes
+    Fused into its two callers (the closed loop and the real-time handle's kernel,
+    :func:`palpate.control.realtime._supervised_step`): called, it passes
     the controller's parameters, workspace and buffers (some 70 arrays) through one more
     call level, and a sample took 2.2 µs instead of 1.2 µs (a compiled loop over
     paper-simulation's readings). Its two halves are called kernels without reference
-    counting: fused into the real-time handle, which counts references, they took 0.7 µs
-    more per ``Controller.step``.
+    counting: fused into a kernel that counts references, they took 0.7 µs more per
+    ``Controller.step`` (and that kernel no longer counts them either).
     """
     n = len(registry.core(P).robot.joint_ids)
     valid = _accept_into(S, SB, y, n)

@@ -26,12 +26,13 @@ base x, y or z axis, allowed only when every joint axis is parallel to that base
 
 Speed: every kernel that needs the placement of the links at ``q`` reads it from a
 :class:`ChainWork`, filled once per configuration by :func:`frames_into` (kinematics) and
-:func:`_bodies` (world COMs and inertias), so ``H``, ``N``, ``J``, ``J̇q̇`` and the
-contact terms of one plant evaluation share a single forward pass. The ``*_into`` kernels
-write into caller-owned buffers and allocate nothing (a numba allocation costs about as
-much as a 3x3 product); the allocating functions (:func:`mass_matrix`, :func:`jacobian`,
-...) are plain Python that allocates a workspace and calls the kernels, so they compile
-nothing of their own and give the kernels' results bit for bit.
+:func:`_bodies` (world COMs and, for a general chain, inertias), so ``H``, ``N``, ``J``,
+``J̇q̇`` and the contact terms of one plant evaluation share a single forward pass. The
+``*_into`` kernels write into caller-owned buffers and allocate nothing (a numba
+allocation costs about as much as a 3x3 product); the allocating functions
+(:func:`mass_matrix`, :func:`jacobian`, ...) are plain Python that allocates a workspace
+and calls the kernels, so they compile nothing of their own and give the kernels' results
+bit for bit.
 
 The ``*_into`` kernels keep 3-vectors and 3x3 products in scalar locals. The frames,
 bodies, inertia matrix and tool Jacobian of one configuration are one kernel,
@@ -91,7 +92,8 @@ class ChainParams(NamedTuple):
     # (see "Speed" in the module docstring); build it with joint_ids_of(n)
     joint_ids: tuple
     # (True,) for a planar chain (robots/planar.py), () otherwise; a tuple for the same
-    # reason as joint_ids. Set by specialized(), never by hand
+    # reason as joint_ids. Set by specialized(), never by hand: a chain whose joint_rot or
+    # joint_axis is replaced passes through specialized() again (() is always correct)
     planar: tuple = ()
 
 
@@ -99,7 +101,8 @@ class ChainWork(NamedTuple):
     """One chain at one configuration (allocate once with :func:`chain_work`).
 
     ``origins`` .. ``tip`` are filled by :func:`frames_into`, ``coms`` and ``inertias`` by
-    :func:`_bodies`, ``Jv`` by :func:`tip_jacobian_into`; the rest is scratch.
+    :func:`_bodies`, ``Jv`` by :func:`tip_jacobian_into`; the rest is scratch. For a planar
+    chain ``inertias`` stays unfilled: only the general kernels read it.
     """
 
     origins: np.ndarray  # (n, 3) joint origins o_i
@@ -111,7 +114,7 @@ class ChainWork(NamedTuple):
     Jv: np.ndarray  # (3, n) linear Jacobian of the tool point
     Jc: np.ndarray  # (3, n) linear Jacobian of one link's COM (mass matrix scratch)
     forces: np.ndarray  # (n, 3) Newton-Euler link forces
-    moments: np.ndarray  # (n, 3) Newton-Euler link moments about the COM
+    moments: np.ndarray  # (n, 3) Newton-Euler link moments about the joint origin o_i
     zero: np.ndarray  # (n,) zeros (the q̈ = 0 of the bias forces); never written
 
 

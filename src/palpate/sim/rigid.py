@@ -17,7 +17,8 @@ The generalized force of a sample is ``τ_sat + J_v(q_k)ᵀ f_ext``: the motors'
 saturated at ``±torque_limit``, plus the external force on the tool point
 (``u.f_ext``, world frame, not saturated: it is not the motors'), with the Jacobian at the
 sample's start state and both held over the sample. ``u.brake[0] == 1`` locks every joint
-(the brakes): ``q`` is held, ``q̇ = 0``, nothing is integrated.
+(the brakes): ``q`` is held (up to the round-off of the projection onto φ = 0),
+``q̇ = 0``, nothing is integrated.
 
 In contact the constraint acceleration is that of :func:`palpate.sim.contact.contact_solve`
 (computed from the shared factor by :func:`palpate.sim.contact.constrained_acceleration`)
