@@ -162,6 +162,11 @@ def _loop_runner(built, runner: Callable | None = None) -> Callable[[], None]:
     return call
 
 
+def _sim_seconds(built) -> float:
+    """Simulated seconds of one closed-loop run of ``built``."""
+    return built.n_samples * built.scenario.controller.T
+
+
 def _per_step(runner: Callable, built, repeats: int) -> float:
     """Median seconds per control step of the closed loop run by ``runner`` (see
     :func:`palpate.loop.simulate`), the path ``palpate run`` takes."""
@@ -308,7 +313,6 @@ def bench_mujoco(cfg: BenchConfig, results: dict, notes: dict) -> None:
     center = np.array([float(surface.center[0]), float(surface.center[1])])
     contact_xml, _ = _contact_xml(xml, (center[0], center[1]), float(surface.radius))
     rollout = build(load_scenario(SCENARIO, _short(cfg.rollout_s)))
-    rollout_sim_s = rollout.n_samples * rollout.controller.T
 
     def radial(tip: np.ndarray) -> np.ndarray:
         n = tip[:2] - center
@@ -318,7 +322,7 @@ def bench_mujoco(cfg: BenchConfig, results: dict, notes: dict) -> None:
         m, d = _pressed(text, built.q0, outward)
         run, steps, contacts = _mj_runner(m, d, cfg.mujoco_s)
         loop_s, mj_s = interleaved(_loop_runner(rollout), run, cfg.repeats)
-        loop_s, mj_s = loop_s / rollout_sim_s, mj_s / (steps * m.opt.timestep)
+        loop_s, mj_s = loop_s / _sim_seconds(rollout), mj_s / (steps * m.opt.timestep)
         notes[f"mujoco_{name}"] = _mj_note(m, steps, contacts)
         results[f"mujoco.{name}_wall_s_per_sim_s"] = float(np.median(mj_s))
         results[f"rollout_over_mujoco.{name}"] = float(np.median(loop_s / mj_s))
@@ -346,16 +350,16 @@ def bench_panda(cfg: BenchConfig, results: dict, notes: dict) -> None:
     xml = _box_xml(robot.to_mjcf(), robot.tip_position(q0), PANDA_FRICTION)
     m, d = _pressed(xml, q0, lambda tip: np.array([0.0, 0.0, 1.0]))
     run, steps, contacts = _mj_runner(m, d, cfg.mujoco_s)
-    notes["panda_mujoco"] = (f"exported panda MJCF at its home pose, the hand pushed "
-                             f"{PUSH_FORCE_N:g} N down on a box, μ = {PANDA_FRICTION:g}: ")
     built = _panda_rollout(cfg, notes)
     if built is None:
         mj_s = measure(run, warmup=1, repeats=cfg.repeats)
     else:
         loop_s, mj_s = interleaved(_loop_runner(built), run, cfg.repeats)
-        loop_s = loop_s / built.n_samples / built.scenario.controller.T
+        loop_s = loop_s / _sim_seconds(built)
     mj_s = mj_s / (steps * m.opt.timestep)
-    notes["panda_mujoco"] += _mj_note(m, steps, contacts)
+    notes["panda_mujoco"] = (f"exported panda MJCF at its home pose, the hand pushed "
+                             f"{PUSH_FORCE_N:g} N down on a box, μ = {PANDA_FRICTION:g}: "
+                             f"{_mj_note(m, steps, contacts)}")
     results["panda.mujoco_contact_us_per_step"] = float(np.median(mj_s)) * 1e-3 * 1e6
     if built is not None:
         results["panda.rollout_us_per_step"] = float(np.median(loop_s)) * 1e-3 * 1e6
