@@ -134,6 +134,8 @@ def cmd_robot(args) -> int:
         print(f"damping [N m s/rad]: {robot.damping}")
         print(f"gravity [m/s^2]: {robot.gravity_vector}")
         print(f"position limits [rad]: {robot.position_limits.tolist()}")
+        if robot.export_limits is not None:
+            print(f"URDF export limits [rad]: {robot.export_limits.tolist()}")
         print(f"velocity limits [rad/s]: {robot.velocity_limits}")
         print(f"torque limits [N m]: {robot.torque_limits}")
         print(f"H(home):\n{robot.mass_matrix(robot.home)}")
@@ -150,6 +152,11 @@ def cmd_robot(args) -> int:
             except OSError as err:
                 raise InputError(f"{option} {path!r}: cannot write ({err.strerror or err})"
                                  ) from None
+    if args.urdf:
+        from palpate.robots.export import urdf_warnings
+
+        for line in urdf_warnings(robot):
+            print(f"warning: {line}", file=sys.stderr)
     return 0
 
 

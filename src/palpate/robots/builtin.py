@@ -104,6 +104,10 @@ def crs_a465_planar() -> RobotModel:
         # shoulder ±110° about the vertical (model zero is +x), elbow and wrist relative
         position_limits=np.array([[-20 * deg, 200 * deg], [-110 * deg, 110 * deg],
                                   [-105 * deg, 105 * deg]]),
+        # the paper's task bends the elbow to -145.3 deg (docs/robots.md): the URDF export
+        # leaves the elbow a full turn, which the paper's ideal planar arm has
+        export_limits=np.array([[-20 * deg, 200 * deg], [-np.pi, np.pi],
+                                [-105 * deg, 105 * deg]]),
         velocity_limits=np.array([3.14, 3.14, 3.02]),
         torque_limits=np.array(CRS_TORQUE_LIMITS),
         home=np.array([1.6, -2.3, -0.85]),
@@ -115,6 +119,7 @@ def crs_a465_planar() -> RobotModel:
             "armature": "assumed rotors 1e-4 / 1e-4 / 1e-5 kg m^2 behind 100:1 gears",
             "damping": "assumed 0.5 / 0.5 / 0.1 N m s/rad",
             "position_limits": "public tables: J2 ±110° (about vertical), J3 ±110°, J5 ±105°",
+            "export_limits": "URDF export: the elbow ±180° (the paper's task needs −145°)",
             "velocity_limits": "public tables: 3.14 / 3.14 / 3.02 rad/s",
             "torque_limits": "assumed: 2x the static torque with a 2 kg payload at full reach",
         },

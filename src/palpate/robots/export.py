@@ -8,8 +8,15 @@ same doubles.
 
 * URDF: a ``base`` link, one link per chain link (inertial at the centre of mass with the
   full tensor), revolute joints with limits and ``<dynamics damping>``, and a fixed joint
-  ``tip_joint`` to an empty link ``tip`` at the tool point. URDF has no armature: set
-  ``pinocchio.Model.armature`` after parsing.
+  ``tip_joint`` to a link ``tip`` at the tool point. Every link has an explicit
+  ``<inertial>``, zeros for ``base`` and ``tip``: a reader that gives a link without one a
+  default (Bullet: 1 kg, unit inertia) would otherwise add a mass at the tool point. URDF
+  has no armature: it is written as each joint's ``<transmission>`` with the Drake
+  extension ``<drake:rotor_inertia>`` (gear ratio 1, so the rotor inertia is the
+  armature), which MuJoCo's URDF compiler, Pinocchio and most readers drop
+  (:func:`urdf_warnings`). The gravity is in MuJoCo's ``<mujoco><option gravity>``
+  extension, read by MuJoCo's URDF compiler only. The limits are
+  :func:`exported_position_limits` (MuJoCo's URDF compiler enforces them).
 * MJCF: the same tree as nested bodies with hinge joints (armature, damping, reported
   range, ``limited="false"``), one torque ``<motor>`` per joint limited to ``±τ_max``, a
   ``tip`` site and a ``tip_geom`` sphere, and capsule visuals. Every geom has
@@ -36,6 +43,10 @@ CAPSULE_RADIUS_PER_REACH = 0.03  # visual capsule radius as a fraction of the to
 MIN_CAPSULE_LENGTH = 1e-9  # m, shorter link segments are drawn as spheres
 TIMESTEP = 0.001  # s, MJCF option timestep
 GIMBAL_LOCK = 1e-12  # |cos(pitch)| below which the rpy decomposition is degenerate
+DRAKE_NAMESPACE = "http://drake.mit.edu"  # the xmlns of the drake: URDF extensions
+TRANSMISSION_TYPE = "transmission_interface/SimpleTransmission"
+EFFORT_INTERFACE = "hardware_interface/EffortJointInterface"
+PINOCCHIO_GRAVITY = (0.0, 0.0, -9.81)  # what Pinocchio (and MuJoCo) assume without one
 
 
 # --- number formatting and rotations -------------------------------------------------
@@ -48,6 +59,11 @@ def _num(value: float) -> str:
 def _vec(values: np.ndarray) -> str:
     """Space-separated numbers."""
     return " ".join(_num(v) for v in np.ravel(values))
+
+
+def _short(values: np.ndarray) -> str:
+    """Space-separated numbers for a message (6 significant digits)."""
+    return " ".join(f"{float(v):.6g}" for v in np.ravel(values))
 
 
 def rotation_to_rpy(R: np.ndarray) -> np.ndarray:
@@ -138,6 +154,25 @@ def _reach(model: RobotModel) -> float:
     return float(max(lengths.sum(), 1e-3))
 
 
+def exported_position_limits(model: RobotModel) -> np.ndarray:
+    """Position limits written to the URDF: the published ones unless the model says its
+    tasks need wider ones.
+
+    URDF has no unlimited revolute joint that keeps one coordinate (``continuous`` is a
+    ``(cos, sin)`` pair in Pinocchio), and MuJoCo's URDF compiler enforces every range it
+    reads, so the limits written must hold the built-in tasks: ``model.export_limits``
+    where set (the CRS A465's paper task bends the elbow beyond the published ±110°),
+    else ``model.position_limits``.
+
+    Returns
+    -------
+    ndarray (n, 2)
+        ``[lower, upper]`` per joint [rad].
+    """
+    limits = model.position_limits if model.export_limits is None else model.export_limits
+    return np.asarray(limits, dtype=float)
+
+
 def _check_limits_finite(model: RobotModel) -> None:
     """URDF revolute joints need finite limits."""
     arrays = (model.position_limits, model.velocity_limits, model.torque_limits)
@@ -164,8 +199,11 @@ def _urdf_inertial(mass: float, com: np.ndarray, inertia: np.ndarray) -> list[st
     ]
 
 
-def _urdf_link(name: str, mass: float, com: np.ndarray, inertia: np.ndarray) -> list[str]:
-    """A chain ``<link>``."""
+def _urdf_link(name: str, mass: float = 0.0, com: np.ndarray | None = None,
+               inertia: np.ndarray | None = None) -> list[str]:
+    """A ``<link>`` with its ``<inertial>`` (zeros by default: ``base`` and ``tip``)."""
+    com = np.zeros(3) if com is None else com
+    inertia = np.zeros((3, 3)) if inertia is None else inertia
     return [f"  <link name={quoteattr(name)}>", *_urdf_inertial(mass, com, inertia),
             "  </link>"]
 
@@ -173,7 +211,7 @@ def _urdf_link(name: str, mass: float, com: np.ndarray, inertia: np.ndarray) -> 
 def _urdf_joint(model: RobotModel, i: int, parent: str, child: str) -> list[str]:
     """Revolute ``<joint>`` ``i`` with origin, axis, limits and damping."""
     P = model.params
-    lo, hi = model.position_limits[i]
+    lo, hi = exported_position_limits(model)[i]
     return [
         f'  <joint name={quoteattr(model.joint_names[i])} type="revolute">',
         f"    <parent link={quoteattr(parent)}/>",
@@ -188,16 +226,43 @@ def _urdf_joint(model: RobotModel, i: int, parent: str, child: str) -> list[str]
 
 
 def _urdf_tip(parent: str, model: RobotModel) -> list[str]:
-    """The empty ``tip`` link and its fixed joint at the tool point."""
+    """The massless ``tip`` link and its fixed joint at the tool point."""
     P = model.params
     return [
-        f'  <link name="{TIP_LINK}"/>',
+        *_urdf_link(TIP_LINK),
         f'  <joint name="{TIP_JOINT}" type="fixed">',
         f"    <parent link={quoteattr(parent)}/>",
         f'    <child link="{TIP_LINK}"/>',
         f"    {_urdf_origin(P.tip_xyz, P.tip_rot)}",
         "  </joint>",
     ]
+
+
+def _urdf_transmission(model: RobotModel, i: int) -> list[str]:
+    """Joint ``i``'s ``<transmission>``: a ros_control simple transmission of reduction 1
+    whose actuator carries the armature as Drake's ``rotor_inertia`` (Drake's reflected
+    inertia is ``rotor_inertia · gear_ratio²``)."""
+    joint = model.joint_names[i]
+    return [
+        f"  <transmission name={quoteattr(joint + '_transmission')}>",
+        f"    <type>{TRANSMISSION_TYPE}</type>",
+        f"    <joint name={quoteattr(joint)}>",
+        f"      <hardwareInterface>{EFFORT_INTERFACE}</hardwareInterface>",
+        "    </joint>",
+        f"    <actuator name={quoteattr(joint + '_motor')}>",
+        f"      <hardwareInterface>{EFFORT_INTERFACE}</hardwareInterface>",
+        "      <mechanicalReduction>1</mechanicalReduction>",
+        f'      <drake:rotor_inertia value="{_num(model.armature[i])}"/>',
+        '      <drake:gear_ratio value="1"/>',
+        "    </actuator>",
+        "  </transmission>",
+    ]
+
+
+def _urdf_mujoco(model: RobotModel) -> list[str]:
+    """MuJoCo's URDF extension: the gravity, which URDF itself cannot store."""
+    return ["  <mujoco>", f'    <option gravity="{_vec(model.gravity_vector)}"/>',
+            "  </mujoco>"]
 
 
 def chain_to_urdf(model: RobotModel) -> str:
@@ -211,23 +276,54 @@ def chain_to_urdf(model: RobotModel) -> str:
     Returns
     -------
     str
-        A URDF document: links ``base``, the chain links and ``tip``; revolute joints
-        with origin, axis, limits and damping; a fixed ``tip_joint``. The armature is not
-        representable in URDF (set it on the parsed model).
+        A URDF document: links ``base``, the chain links and ``tip``, each with an
+        explicit ``<inertial>`` (zeros for ``base`` and ``tip``); revolute joints with
+        origin, axis, :func:`exported_position_limits` and damping; a fixed
+        ``tip_joint``; one ``<transmission>`` per joint carrying the armature as
+        ``drake:rotor_inertia``; the gravity in a ``<mujoco><option>`` element.
     """
     _check_limits_finite(model)
     P = model.params
     links = _link_names(model)
-    lines = ['<?xml version="1.0"?>', f"<robot name={quoteattr(model.name)}>",
-             f'  <link name="{BASE_LINK}"/>']
+    lines = ['<?xml version="1.0"?>',
+             f"<robot name={quoteattr(model.name)} xmlns:drake={quoteattr(DRAKE_NAMESPACE)}>",
+             *_urdf_link(BASE_LINK)]
     parent = BASE_LINK
     for i, link in enumerate(links):
         lines += _urdf_link(link, P.mass[i], P.com[i], P.inertia[i])
         lines += _urdf_joint(model, i, parent, link)
         parent = link
     lines += _urdf_tip(parent, model)
+    for i in range(model.n):
+        lines += _urdf_transmission(model, i)
+    lines += _urdf_mujoco(model)
     lines.append("</robot>")
     return "\n".join(lines) + "\n"
+
+
+def urdf_warnings(model: RobotModel) -> list[str]:
+    """What a plain URDF reader loses from :func:`chain_to_urdf` (one line each).
+
+    Returns
+    -------
+    list of str
+        A line for a nonzero armature (only Drake reads the ``<transmission>``'s rotor
+        inertia) and one for a gravity other than ``(0, 0, −9.81)`` (only MuJoCo reads
+        the ``<mujoco>`` extension); empty when nothing is lost.
+    """
+    warnings = []
+    if np.any(model.armature != 0.0):
+        warnings.append(
+            f"{model.name}: the rotor inertia (armature {_short(model.armature)} kg m^2) is "
+            "written as <transmission> drake:rotor_inertia, which MuJoCo's URDF compiler, "
+            "Pinocchio and other plain URDF readers drop: set it after loading "
+            "(MuJoCo dof_armature, Pinocchio model.armature) or use --mjcf")
+    if not np.array_equal(model.gravity_vector, PINOCCHIO_GRAVITY):
+        warnings.append(
+            f"{model.name}: the gravity ({_short(model.gravity_vector)}) m/s^2 is in the "
+            "<mujoco> extension only, which readers other than MuJoCo drop (they assume "
+            "0 0 -9.81): set it after loading (Pinocchio model.gravity)")
+    return warnings
 
 
 # --- MJCF -----------------------------------------------------------------------------
@@ -323,6 +419,8 @@ def chain_to_mjcf(model: RobotModel) -> str:
         f'  <option gravity="{_vec(P.gravity)}" timestep="{_num(TIMESTEP)}" integrator="RK4"/>',
         "  <worldbody>",
         f'    <body name="{BASE_LINK}">',
+        # explicit and massless (MuJoCo rejects a zero fullinertia, not a zero diagonal)
+        '      <inertial pos="0 0 0" mass="0" diaginertia="0 0 0"/>',
         f"      {_mjcf_geom(BASE_LINK + '_geom', np.zeros(3), 1.5 * base_radius)}",
         *_mjcf_bodies(model),
         "    </body>",

@@ -57,6 +57,10 @@ class RobotModel:
         A regular configuration used as the default IK hint.
     provenance : dict
         Parameter name -> where its value comes from (shown by ``palpate robot info``).
+    export_limits : ndarray (n, 2) or None
+        Position limits [rad] the URDF export writes when the robot's tasks leave the
+        published ``position_limits`` (MuJoCo's URDF compiler enforces what it reads);
+        ``None``: the published ones.
     """
 
     name: str
@@ -70,6 +74,7 @@ class RobotModel:
     closed_form_ik: ClosedFormIK | None = None
     provenance: dict[str, str] = field(default_factory=dict)
     link_names: tuple[str, ...] = ()
+    export_limits: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         # the kernels its structure allows (a planar arm's: robots/planar.py)
@@ -266,7 +271,8 @@ class RobotModel:
         return [self.joint_names[i] for i in range(self.n) if not lo[i] <= q[i] <= hi[i]]
 
     def to_urdf(self) -> str:
-        """URDF text (armature cannot be stored: set ``model.armature`` after parsing)."""
+        """URDF text; the armature and gravity are in extensions that most readers drop
+        (see :func:`palpate.robots.export.urdf_warnings`)."""
         from palpate.robots.export import chain_to_urdf
 
         return chain_to_urdf(self)
