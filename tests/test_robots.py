@@ -23,7 +23,7 @@ from helpers import installed
 from palpate.errors import InputError
 from palpate.robots import chain, from_urdf, load
 from palpate.robots.chain import ChainParams, joint_ids_of
-from palpate.robots.export import rotation_to_quat, rotation_to_rpy
+from palpate.robots.export import exported_position_limits, rotation_to_quat, rotation_to_rpy
 from palpate.robots.model import RobotModel
 
 ROBOTS = ("crs-a465-planar", "geomagic-touch")
@@ -208,8 +208,9 @@ def test_pinocchio_rnea_ignores_damping(model: RobotModel) -> None:
 
 def test_exported_urdf_limits(model: RobotModel) -> None:
     pmodel = pinocchio_model(model)
-    np.testing.assert_array_equal(pmodel.lowerPositionLimit, model.position_limits[:, 0])
-    np.testing.assert_array_equal(pmodel.upperPositionLimit, model.position_limits[:, 1])
+    limits = exported_position_limits(model)
+    np.testing.assert_array_equal(pmodel.lowerPositionLimit, limits[:, 0])
+    np.testing.assert_array_equal(pmodel.upperPositionLimit, limits[:, 1])
     np.testing.assert_array_equal(pmodel.velocityLimit, model.velocity_limits)
     np.testing.assert_array_equal(pmodel.effortLimit, model.torque_limits)
     assert list(pmodel.names)[1:] == list(model.joint_names)
