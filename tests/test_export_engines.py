@@ -65,20 +65,43 @@ def random_q(robot: RobotModel) -> np.ndarray:
     return lo + (hi - lo) * np.random.default_rng(21).random((N_STATES, robot.n))
 
 
-def mujoco_errors(model: mujoco.MjModel, robot: RobotModel, armature: bool) -> dict:
-    """Max relative errors of MuJoCo's ``mj_fullM`` and rest ``qfrc_bias`` against the
-    model's ``H`` (with or without the armature) and ``g``."""
-    data = mujoco.MjData(model)
-    M = np.zeros((robot.n, robot.n))
+def max_errors(robot: RobotModel, label: str, dynamics, armature: bool) -> dict:
+    """Max relative errors of an engine's ``(H, g)`` at :func:`random_q` against the model's
+    ``H`` (with or without the armature) and ``g``; printed with ``label``."""
     errors = {"H": 0.0, "g": 0.0}
     for q in random_q(robot):
-        data.qpos[:], data.qvel[:] = q, 0.0
-        mujoco.mj_forward(model, data)
-        mujoco.mj_fullM(model, data, M)
+        M, g = dynamics(q)
         H = robot.mass_matrix(q) - (0.0 if armature else np.diag(robot.armature))
         errors["H"] = max(errors["H"], rel(M, H))
-        errors["g"] = max(errors["g"], rel(data.qfrc_bias, robot.gravity(q)))
+        errors["g"] = max(errors["g"], rel(g, robot.gravity(q)))
+    print(f"\n{robot.name}: {label} vs model: "
+          + ", ".join(f"{k} {v:.1e}" for k, v in errors.items()))
     return errors
+
+
+def mujoco_dynamics(model: mujoco.MjModel):
+    """``q ↦ (mj_fullM, qfrc_bias at rest)`` after ``mj_forward``."""
+    data = mujoco.MjData(model)
+
+    def dynamics(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        data.qpos[:], data.qvel[:] = q, 0.0
+        mujoco.mj_forward(model, data)
+        M = np.zeros((model.nv, model.nv))
+        mujoco.mj_fullM(model, data, M)
+        return M, data.qfrc_bias.copy()
+
+    return dynamics
+
+
+def pinocchio_dynamics(model: pin.Model):
+    """``q ↦ (crba symmetrized, computeGeneralizedGravity)``."""
+    data = model.createData()
+
+    def dynamics(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        M = pin.crba(model, data, q)
+        return np.triu(M) + np.triu(M, 1).T, pin.computeGeneralizedGravity(model, data, q)
+
+    return dynamics
 
 
 def test_mujoco_urdf_compiler_gives_the_rigid_body_model(robot: RobotModel,
@@ -91,9 +114,8 @@ def test_mujoco_urdf_compiler_gives_the_rigid_body_model(robot: RobotModel,
     # the range is read and enforced (limited): it is the exported one
     np.testing.assert_array_equal(model.jnt_range, exported_position_limits(robot))
     assert model.jnt_limited.all()
-    errors = mujoco_errors(model, robot, armature=False)
-    print(f"\n{robot.name}: MuJoCo URDF compiler vs model (H less armature, g): "
-          + ", ".join(f"{k} {v:.1e}" for k, v in errors.items()))
+    errors = max_errors(robot, "MuJoCo URDF compiler (H less armature, g)",
+                        mujoco_dynamics(model), armature=False)
     assert max(errors.values()) <= TOL, errors
 
 
@@ -103,17 +125,8 @@ def test_pinocchio_gives_the_rigid_body_model(robot: RobotModel,
     assert list(model.names)[1:] == list(robot.joint_names)
     assert not model.armature.any()
     model.gravity.linear = np.array(robot.gravity_vector)  # URDF has none
-    data = model.createData()
-    errors = {"H": 0.0, "g": 0.0}
-    for q in random_q(robot):
-        M = pin.crba(model, data, q)
-        M = np.triu(M) + np.triu(M, 1).T
-        H = robot.mass_matrix(q) - np.diag(robot.armature)
-        errors["H"] = max(errors["H"], rel(M, H))
-        errors["g"] = max(errors["g"],
-                          rel(pin.computeGeneralizedGravity(model, data, q), robot.gravity(q)))
-    print(f"\n{robot.name}: Pinocchio on the URDF vs model (H less armature, g): "
-          + ", ".join(f"{k} {v:.1e}" for k, v in errors.items()))
+    errors = max_errors(robot, "Pinocchio on the URDF (H less armature, g)",
+                        pinocchio_dynamics(model), armature=False)
     assert max(errors.values()) <= TOL, errors
 
 
@@ -121,9 +134,8 @@ def test_mjcf_gives_the_model_with_armature(robot: RobotModel,
                                             exported: dict[str, Path]) -> None:
     model = mujoco.MjModel.from_xml_path(str(exported["mjcf"]))
     np.testing.assert_array_equal(model.dof_armature, robot.armature)
-    errors = mujoco_errors(model, robot, armature=True)
-    print(f"\n{robot.name}: MuJoCo on the MJCF vs model (H with armature, g): "
-          + ", ".join(f"{k} {v:.1e}" for k, v in errors.items()))
+    errors = max_errors(robot, "MuJoCo on the MJCF (H with armature, g)",
+                        mujoco_dynamics(model), armature=True)
     assert max(errors.values()) <= TOL, errors
 
 
