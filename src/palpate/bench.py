@@ -551,6 +551,10 @@ def cmd_bench(args) -> int:
     from rich.console import Console
     from rich.table import Table
 
+    from palpate.commands import check_file
+
+    if args.json:  # before the minutes of benchmarking, not after
+        check_file(args.json, "--json")
     console = Console(stderr=True)
     with console.status("benchmarking") as spinner:
         report = run_bench(args.quick, status=lambda s: spinner.update(f"benchmarking: {s}"))

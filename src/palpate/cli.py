@@ -15,30 +15,19 @@ from __future__ import annotations
 
 import argparse
 import os
-import shlex
 import sys
 from pathlib import Path
 
+from palpate.commands import (
+    EXIT_BROKEN_PIPE,
+    EXIT_SAFE_STOP,
+    EXIT_STOPPED,
+    EXIT_USAGE,
+    command_line,
+    free_dir,
+    make_dir,
+)
 from palpate.errors import InputError
-
-EXIT_USAGE = 2
-EXIT_STOPPED = 3
-EXIT_SAFE_STOP = 4
-EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, as the shell reports a reader that left
-
-
-def _free_dir(base: Path) -> Path:
-    """``base`` if it is free, else the first free ``base-2``, ``base-3``, ..."""
-    if base.exists() and not base.is_dir():
-        raise InputError(f"--out {str(base)!r}: exists and is not a directory")
-    if not base.exists() or not any(base.iterdir()):
-        return base
-    k = 2
-    while True:
-        candidate = base.with_name(f"{base.name}-{k}")
-        if not candidate.exists():
-            return candidate
-        k += 1
 
 
 def cmd_run(args) -> int:
@@ -54,15 +43,11 @@ def cmd_run(args) -> int:
     if args.plant:
         overrides.append(f'plant.type="{args.plant}"')
     sc = load_scenario(args.scenario, overrides)
-    out = _free_dir(Path(args.out) if args.out else Path("palpate-out") / sc.name)
+    out = free_dir(Path(args.out) if args.out else Path("palpate-out") / sc.name)
     console = Console(stderr=True)
     with console.status(f"running {sc.name} on the {sc.plant.type} plant"):
         result = run_scenario(sc, parallel_compile=True)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise InputError(f"--out {str(out)!r}: cannot create the directory "
-                         f"({err.strerror or err})") from None
+    make_dir(out)
     write_json_atomic(out / "metrics.json", result.metrics)
     write_netcdf_atomic(result, out / "timeseries.nc")
     figures = [] if args.no_figures else result.plot(out)
@@ -88,11 +73,6 @@ def cmd_run(args) -> int:
     if result.ok:
         return 0
     return EXIT_SAFE_STOP if result.status.is_safe_stop else EXIT_STOPPED
-
-
-def command_line(args) -> str:
-    """The command as typed (for the report's header), ``palpate`` and its arguments."""
-    return shlex.join(["palpate", *getattr(args, "argv", [])])
 
 
 def cmd_report(args) -> int:
@@ -162,16 +142,12 @@ def cmd_identify(args) -> int:
     from palpate.scenarios import load_scenario
 
     sc = load_scenario(args.scenario, list(args.set or []))
-    out = _free_dir(Path(args.out) if args.out else Path("palpate-out") / f"identify-{sc.name}")
+    out = free_dir(Path(args.out) if args.out else Path("palpate-out") / f"identify-{sc.name}")
     with Console(stderr=True).status(f"identifying {sc.name} on the {sc.plant.type} plant"):
         options = {key: getattr(args, key) for key in ("duration", "amplitude",
                                                        "start_distance")}
         ident = identify(sc, **{k: v for k, v in options.items() if v is not None})
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise InputError(f"--out {str(out)!r}: cannot create the directory "
-                         f"({err.strerror or err})") from None
+    make_dir(out)
     model, report = write_results(ident, out)
     Console().print(summary_table(ident))
     from palpate.html_report import write_report

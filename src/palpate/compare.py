@@ -406,7 +406,7 @@ def cmd_compare(args) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    from palpate.cli import EXIT_STOPPED, _free_dir, command_line
+    from palpate.commands import EXIT_STOPPED, command_line, free_dir, make_dir
     from palpate.run import write_json_atomic
     from palpate.scenarios import load_scenario
 
@@ -416,6 +416,7 @@ def cmd_compare(args) -> int:
         raise InputError(f"--workers {args.workers}: allowed: 1 or more")
     base = load_scenario(args.scenario)
     shared = run_overrides(args.duration, base.settle_time_s, args.plant)
+    out = free_dir(Path(args.out) if args.out else Path("palpate-out") / f"compare-{base.name}")
     console = Console(stderr=True)
     start = time.perf_counter()
     with console.status("planning") as status:
@@ -424,12 +425,7 @@ def cmd_compare(args) -> int:
 
         comp, datasets, built = run(args.scenario, names, seeds, shared, args.workers,
                                     progress)
-    out = _free_dir(Path(args.out) if args.out else Path("palpate-out") / f"compare-{base.name}")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise InputError(f"--out {str(out)!r}: cannot create the directory "
-                         f"({err.strerror or err})") from None
+    make_dir(out)
     write_json_atomic(out / MARKER, comp.to_json())
     figures = [] if args.no_figures else plot_figures(
         datasets, names, [r for r, c in enumerate(built.robot.params.task_rows) if c < 3],

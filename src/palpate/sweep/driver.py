@@ -18,6 +18,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+from palpate.commands import check_dir
 from palpate.errors import InputError
 from palpate.sweep import backends
 from palpate.sweep.backends import BACKENDS, RunOutcome, default_workers, failed_outcome
@@ -85,7 +86,8 @@ def run_sweep(sweep: str | os.PathLike | dict[str, Any] | SweepSpec,
         raise InputError(f"--workers {workers}: must be >= 1")
     if address is not None and backend != "ray":
         raise InputError("--address needs --backend ray")
-    store = RunStore(out if out is not None else Path("palpate-out") / f"sweep-{spec.name}")
+    store = RunStore(check_dir(out if out is not None else Path("palpate-out")
+                               / f"sweep-{spec.name}"))
     store.create()
     left = resume(store, spec, base)
     n_workers = pool.workers if pool is not None else (
@@ -195,7 +197,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     for line in summary.lines():
         print(line)
     if getattr(args, "report", False):
-        from palpate.cli import command_line
+        from palpate.commands import command_line
         from palpate.html_report import write_report
 
         print(f"wrote {write_report(summary.out, command=command_line(args))}")

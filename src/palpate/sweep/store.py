@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from palpate.atomic import atomic_output
+from palpate.commands import make_dir
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -131,8 +132,9 @@ class RunStore:
         return self.out / "timeseries" / f"{run_id:0{RUN_ID_WIDTH}d}.nc"
 
     def create(self) -> None:
-        """Make the directory (and its parents) if missing."""
-        self.out.mkdir(parents=True, exist_ok=True)
+        """Make the directory (and its parents) if missing (an :class:`InputError` naming
+        ``--out`` when that fails)."""
+        make_dir(self.out)
 
     def read_manifest(self) -> dict[str, Any] | None:
         """The content of ``sweep.json``, or None in a directory that holds no sweep yet."""
