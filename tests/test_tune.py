@@ -170,7 +170,7 @@ class _Bowl:
 
 
 def _fake_tune(monkeypatch, out, bowl, trials=12):
-    monkeypatch.setattr(tn, "evaluate", bowl)
+    monkeypatch.setattr(tn.study, "evaluate", bowl)  # what the staged study calls
     return tn.tune("paper-experiment", trials=trials, out=out, figures=False, seed=3)
 
 
