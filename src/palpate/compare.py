@@ -35,6 +35,7 @@ import numpy as np
 from palpate.atomic import atomic_output
 from palpate.errors import InputError
 from palpate.html_report import Report, metric_unit, register_folder_kind
+from palpate.status import Outcome
 
 CONTROLLERS: dict[str, tuple[str, ...]] = {
     "paper": (),
@@ -157,7 +158,7 @@ class Comparison:
 
     def ok_counts(self) -> dict[str, str]:
         """``"ok runs/runs"`` per controller."""
-        return {name: f"{sum(r['status'] == 'ok' for r in self.records(name))}/"
+        return {name: f"{sum(r['status'] == Outcome.OK for r in self.records(name))}/"
                       f"{len(self.records(name))}" for name in self.controllers}
 
     def to_json(self) -> dict[str, Any]:
@@ -381,7 +382,7 @@ def compare_report(folder: str | Path, *, command: str | None = None) -> Report:
     report.section("Controllers").add_table(
         ["controller", "overrides"],
         [(n, " ".join(comp.overrides[n]) or "(the scenario as it is)") for n in comp.controllers])
-    stopped = [r for r in comp.runs if r["status"] != "ok"]
+    stopped = [r for r in comp.runs if r["status"] != Outcome.OK]
     if stopped:
         report.section("Runs that did not reach their end").add_table(
             ["controller", "seed", "status", "message"],
@@ -441,11 +442,11 @@ def cmd_compare(args) -> int:
         table.add_row(*row)
     Console(width=64 + 22 * len(names)).print(table)  # wide enough for every cell
     for r in comp.runs:
-        if r["status"] != "ok":
+        if r["status"] != Outcome.OK:
             print(f"{r['controller']} seed {r['seed']}: {r['status']}: {r['message']}")
     print(f"wrote {out}/{MARKER}, {len(figures)} figures and {report.name} "
           f"({len(comp.runs)} runs in {time.perf_counter() - start:.1f} s)")
-    return 0 if all(r["status"] == "ok" for r in comp.runs) else EXIT_STOPPED
+    return 0 if all(r["status"] == Outcome.OK for r in comp.runs) else EXIT_STOPPED
 
 
 __all__ = ["CONTROLLERS", "Comparison", "cell", "check_seeds", "cmd_compare",

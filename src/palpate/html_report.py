@@ -606,9 +606,10 @@ def sweep_report(folder: str | Path, *, command: str | None = None) -> Report:
     from pydantic import ValidationError
 
     from palpate.scenarios import to_toml
+    from palpate.status import Outcome
     from palpate.sweep.report import MAIN_METRICS, count_statuses
     from palpate.sweep.spec import SweepSpec, resolved_base
-    from palpate.sweep.store import STATUS_FAILED, read_records
+    from palpate.sweep.store import read_records
 
     folder = Path(folder)
     manifest = _read_json(folder / "sweep.json")
@@ -644,7 +645,7 @@ def sweep_report(folder: str | Path, *, command: str | None = None) -> Report:
         report.add_text("No parameters: every run is the base scenario with its own seed.")
     if spec.overrides:
         report.add_table(["fixed override", "value"], list(spec.overrides.items()))
-    ran = [r for r in records if r["status"] != STATUS_FAILED]
+    ran = [r for r in records if r["status"] != Outcome.FAILED]
     summary = _metric_summary(ran, MAIN_METRICS)
     report.section("Summary of the metrics")
     if summary:
@@ -653,7 +654,7 @@ def sweep_report(folder: str | Path, *, command: str | None = None) -> Report:
     else:
         report.add_text("No run has a finite value of the main metrics.")
     _add_run_table(report, spec, records, MAIN_METRICS, n_runs)
-    failed = [r for r in records if r["status"] == STATUS_FAILED]
+    failed = [r for r in records if r["status"] == Outcome.FAILED]
     if failed:
         report.section("Failed runs").add_table(
             ["run", "message"], [(r["run_id"], r["message"]) for r in failed[:MAX_FAILED_ROWS]],

@@ -21,7 +21,7 @@ import numpy as np
 import palpate
 from palpate.control import phases
 from palpate.robots import chain
-from palpate.status import Status
+from palpate.status import Outcome, Status
 
 LOSS_MIN_S = 0.010
 """A separation shorter than this is not counted as a contact loss (``contact_losses``)."""
@@ -204,7 +204,7 @@ def compute_metrics(result, *, wall_time_s: float, plant: str) -> dict:
     impulse, peak = _impact_metrics(log, plant)
     stops = log.stop[log.stop > 0]
     metrics = {
-        "status": "ok" if result.ok else "stopped",
+        "status": Outcome.of(result.status).value,  # stored as the plain string
         "message": result.message,
         "settle_time_s": settle,
         "rms_position_error_m": _rms(pos_err[after]),

@@ -10,9 +10,9 @@ so the values of :class:`Status` are fixed: they are the integers the kernels re
 
 from __future__ import annotations
 
-from enum import IntEnum, unique
+from enum import IntEnum, StrEnum, unique
 
-__all__ = ["Status"]
+__all__ = ["Outcome", "Status"]
 
 
 @unique
@@ -94,3 +94,22 @@ _MESSAGES: dict[Status, str] = {
     Status.SAFE_STOP_STUCK_ENCODER: ("safe stop: a joint's encoder stood still while its "
                                      "reference moved (stuck encoder or blocked joint)"),
 }
+
+
+@unique
+class Outcome(StrEnum):
+    """How one run of a sweep, a comparison or a tune ended, as its record says.
+
+    String-valued: a record (``runs/<id>.json``, ``results.parquet``, ``compare.json``)
+    stores the value, ``"ok"``, ``"stopped"`` or ``"failed"``, as it always has, and a
+    member compares equal to it (``Outcome.OK == "ok"``).
+    """
+
+    OK = "ok"  # the run reached its end
+    STOPPED = "stopped"  # the closed loop stopped early (a Status other than OK)
+    FAILED = "failed"  # the run raised or did not validate: no metrics
+
+    @classmethod
+    def of(cls, status: Status) -> Outcome:
+        """The outcome of a closed-loop run that ended with ``status``."""
+        return cls.OK if status == Status.OK else cls.STOPPED

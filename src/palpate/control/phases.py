@@ -51,6 +51,7 @@ runs in ``CONTACT`` and ``FREE`` only: an approach takes as long as the surface 
 
 from __future__ import annotations
 
+from enum import IntEnum, unique
 from typing import Annotated, Literal, NamedTuple
 
 import numpy as np
@@ -59,15 +60,43 @@ from pydantic import BaseModel, ConfigDict, Field
 from palpate._jit import fused, inplace
 from palpate.control.planner import quintic
 
-CONTACT = 0
-WARMUP = 1
-APPROACH = 2
-REAPPROACH = 3
-RETREAT = 4
-FREE = 5
-RETURN = 6
 
-PHASE_NAMES = ("contact", "warmup", "approach", "reapproach", "retreat", "free", "return")
+@unique
+class Phase(IntEnum):
+    """The contact phases (see the module docstring), by the codes of the log's ``phase``
+    series. Members are integers: the kernels compare the buffers' ``int64`` phase with
+    them as compile-time constants (the compiled code is that of plain integers), and
+    ``Phase(code).label`` names a logged code."""
+
+    CONTACT = 0
+    WARMUP = 1
+    APPROACH = 2
+    REAPPROACH = 3
+    RETREAT = 4
+    FREE = 5
+    RETURN = 6
+
+    @property
+    def label(self) -> str:
+        """The phase's name in lower case, as logs and metrics write it (``"contact"``)."""
+        return self.name.lower()
+
+
+@unique
+class Event(IntEnum):
+    """What :func:`next_phase` returns: the switch the caller must act on at this sample."""
+
+    NONE = 0
+    ENTERED_CONTACT = 1
+    ENTERED_FREE = 2
+    LEFT_CONTACT = 3
+
+
+# the members under their short names, as the kernels and callers use them
+CONTACT, WARMUP, APPROACH, REAPPROACH, RETREAT, FREE, RETURN = Phase
+NO_EVENT, ENTERED_CONTACT, ENTERED_FREE, LEFT_CONTACT = Event
+
+PHASE_NAMES = tuple(p.label for p in Phase)
 """Names of the phases, indexed by their codes (the log's ``phase`` series)."""
 
 
@@ -335,17 +364,13 @@ def set_direction_from(J_hat, f_hat, f0, rows, n):
             J_hat[i] = rows[i] * (f_hat[i] - f0[i]) * scale
 
 
-ENTERED_CONTACT = 1
-ENTERED_FREE = 2
-LEFT_CONTACT = 3
-
-
 @inplace
 def next_phase(P, S, T, J_hat, x, x_ref, f_hat, lam_signed, lam_planned, n):
     """Advance the phase machine by one sample; returns :data:`ENTERED_CONTACT` or
     :data:`ENTERED_FREE` when that phase was just entered (the caller then restarts the
     path there, see the module docstring), :data:`LEFT_CONTACT` when ``CONTACT`` was just
-    left (the caller hands the force loop's push to the position loop), else 0.
+    left (the caller hands the force loop's push to the position loop), else
+    :data:`NO_EVENT` (members of :class:`Event`, returned as ``int64``).
 
     ``lam_signed = Ĵ_φx f̂`` is the estimate at this sample, ``lam_planned`` the planned
     ``λ_d`` at the task clock, ``x`` the tool at the reading, ``x_ref`` the last reference,
@@ -356,7 +381,7 @@ def next_phase(P, S, T, J_hat, x, x_ref, f_hat, lam_signed, lam_planned, n):
     """
     phase = S.phase[0]
     entered = False
-    event = 0
+    event = NO_EVENT
     if phase == WARMUP:
         if S.since[0] >= P.warmup - 0.5 * T:
             if lam_signed >= P.detect and not P.probe:

@@ -42,6 +42,7 @@ at every sample, and the closed loop measured 0.2 µs/step slower.
 from __future__ import annotations
 
 import math
+from enum import IntEnum, unique
 from typing import Annotated, Literal, NamedTuple
 
 import numpy as np
@@ -50,14 +51,29 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from palpate._jit import fused
 from palpate.errors import InputError
 
-DROPOUT = 0
-NAN = 1
-STUCK = 2
-SPIKE = 3
-JITTER = 4
-EXTERNAL_PULL = 5
 
-FAULT_TYPES = ("dropout", "nan", "stuck", "spike", "jitter", "external_pull")
+@unique
+class FaultKind(IntEnum):
+    """The fault types by their codes in :attr:`FaultParams.kind` (the kernels compare the
+    ``int64`` codes with these members, compile-time constants); ``FaultKind(code).label``
+    is the type's name in a scenario (``"external_pull"``)."""
+
+    DROPOUT = 0
+    NAN = 1
+    STUCK = 2
+    SPIKE = 3
+    JITTER = 4
+    EXTERNAL_PULL = 5
+
+    @property
+    def label(self) -> str:
+        """The fault type as a scenario's ``[[faults]]`` table names it."""
+        return self.name.lower()
+
+
+DROPOUT, NAN, STUCK, SPIKE, JITTER, EXTERNAL_PULL = FaultKind
+
+FAULT_TYPES = tuple(k.label for k in FaultKind)
 """The fault types, in the order of their codes."""
 
 SAMPLE_TOL = 1e-9  # of a sample: a time within it of a sample instant is that instant
@@ -244,7 +260,7 @@ def fault_params(faults: tuple[FaultSpec, ...], T: float, n_samples: int, n: int
         if f.joint is not None and not f.joint < n:
             raise InputError(f"faults.{i}.joint = {f.joint}: allowed 0 to {n - 1} (the robot "
                              f"has {n} joints), or leave it out for all joints")
-        P.kind[i] = FAULT_TYPES.index(f.type)
+        P.kind[i] = FaultKind[f.type.upper()]
         P.start[i], P.stop[i] = f.window(T, n_samples)
         P.joint[i] = -1 if f.joint is None else f.joint
         if f.type == "spike":

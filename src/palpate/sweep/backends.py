@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from palpate.errors import InputError
-from palpate.sweep.store import STATUS_FAILED, STATUS_OK, STATUS_STOPPED
+from palpate.status import Outcome
 
 if TYPE_CHECKING:
     from multiprocessing.context import BaseContext
@@ -94,13 +94,13 @@ def execute(task: RunTask) -> RunOutcome:
         from palpate.run import run_scenario
 
         result = run_scenario(task.scenario)
-        record["status"] = STATUS_OK if result.ok else STATUS_STOPPED
+        record["status"] = Outcome.of(result.status).value
         record["message"] = result.message
         record["metrics"] = _plain(result.metrics)
         if task.timeseries:
             dataset = result.to_dataset()
     except Exception as err:  # a failing run is a result, never the end of the sweep
-        record["status"] = STATUS_FAILED
+        record["status"] = Outcome.FAILED.value
         record["message"] = f"{type(err).__name__}: {err}"
         record["metrics"] = {}
         if not isinstance(err, InputError):
@@ -124,7 +124,7 @@ def failed_outcome(run: RunTask | InvalidRun, message: str) -> RunOutcome:
         A ``"failed"`` record with empty metrics (the keys of :func:`execute`'s records).
     """
     return RunOutcome({"run_id": run.run_id, "parameters": dict(run.parameters),
-                       "seed": run.seed, "status": STATUS_FAILED, "message": message,
+                       "seed": run.seed, "status": Outcome.FAILED.value, "message": message,
                        "metrics": {}})
 
 

@@ -20,12 +20,13 @@ from typing import Any
 
 from palpate.commands import check_dir
 from palpate.errors import InputError
+from palpate.status import Outcome
 from palpate.sweep import backends
 from palpate.sweep.backends import BACKENDS, RunOutcome, default_workers, failed_outcome
 from palpate.sweep.plan import InvalidRun, RunTask, iter_runs, resume
 from palpate.sweep.report import SweepSummary, count_statuses, plot_sweep
 from palpate.sweep.spec import SweepSpec, check_sweep, load_sweep
-from palpate.sweep.store import STATUS_FAILED, STATUSES, RunStore, write_json_atomic
+from palpate.sweep.store import RunStore, write_json_atomic
 
 __all__ = ["cmd_sweep", "run_sweep"]
 
@@ -94,14 +95,14 @@ def run_sweep(sweep: str | os.PathLike | dict[str, Any] | SweepSpec,
         workers or (default_workers() if address is None else 0))
 
     executed = 0
-    counts = dict.fromkeys(STATUSES, 0)
+    counts = dict.fromkeys(Outcome, 0)
     if progress and left.skipped:  # the bar counts the failures of the resumed part too
         for r in store.records(spec.n_runs):
             counts[r["status"]] += 1
     t0 = time.perf_counter()
     t_ready = t_last = t0
 
-    with _progress(progress, spec.n_runs, left.skipped, counts[STATUS_FAILED],
+    with _progress(progress, spec.n_runs, left.skipped, counts[Outcome.FAILED],
                    spec.name) as advance:
         def on_outcome(outcome: RunOutcome) -> None:
             nonlocal executed, t_last
@@ -109,7 +110,7 @@ def run_sweep(sweep: str | os.PathLike | dict[str, Any] | SweepSpec,
             t_last = time.perf_counter()
             executed += 1
             counts[outcome.record["status"]] += 1
-            advance(counts[STATUS_FAILED])
+            advance(counts[Outcome.FAILED])
 
         def on_ready() -> None:
             nonlocal t_ready

@@ -16,8 +16,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from palpate.status import Outcome
 from palpate.sweep.spec import Normal, SweepSpec, Uniform
-from palpate.sweep.store import STATUS_FAILED, STATUS_OK, STATUS_STOPPED, STATUSES
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -94,8 +94,8 @@ class SweepSummary:
         """What ``palpate sweep`` prints at the end: counts, throughput, written files."""
         c = self.counts
         resumed = f", {self.skipped} already done" if self.skipped else ""
-        out = [f"{self.total} runs ({self.executed} executed{resumed}): {c[STATUS_OK]} ok, "
-               f"{c[STATUS_STOPPED]} stopped early, {c[STATUS_FAILED]} failed"]
+        out = [f"{self.total} runs ({self.executed} executed{resumed}): {c[Outcome.OK]} ok, "
+               f"{c[Outcome.STOPPED]} stopped early, {c[Outcome.FAILED]} failed"]
         if self.executed:
             out.append(f"{self.runs_per_s:.2f} runs/s on {self.backend} "
                        f"({self.workers or 'cluster'} workers; start-up {self.startup_s:.1f} s)")
@@ -117,7 +117,7 @@ def count_statuses(records: Sequence[dict[str, Any]]) -> dict[str, int]:
     dict
         The counts.
     """
-    return {s: sum(r["status"] == s for r in records) for s in STATUSES}
+    return {s.value: sum(r["status"] == s for r in records) for s in Outcome}
 
 
 def _finite(values: Sequence[Any]) -> np.ndarray:
@@ -158,13 +158,13 @@ def plot_sweep(records: Sequence[dict[str, Any]], spec: SweepSpec, out_dir: Path
 
     out_dir.mkdir(parents=True, exist_ok=True)
     paths: list[Path] = []
-    ran = [r for r in records if r["status"] != STATUS_FAILED]
+    ran = [r for r in records if r["status"] != Outcome.FAILED]
     metrics = [m for m in MAIN_METRICS
                if _finite([r["metrics"].get(m) for r in ran]).size]
 
     fig, ax = plt.subplots(figsize=(5, 3))
-    n = [sum(r["status"] == s for r in records) for s in STATUSES]
-    ax.bar(STATUSES, n, color=["tab:green", "tab:orange", "tab:red"])
+    n = [sum(r["status"] == s for r in records) for s in Outcome]
+    ax.bar([s.value for s in Outcome], n, color=["tab:green", "tab:orange", "tab:red"])
     ax.set_ylabel("runs")
     ax.set_title(f"{spec.name}: {len(records)} runs")
     paths.append(_save(fig, out_dir / "status.png"))
@@ -190,14 +190,14 @@ def plot_sweep(records: Sequence[dict[str, Any]], spec: SweepSpec, out_dir: Path
             pairs = [(r["parameters"][p.key], r["metrics"].get(m), r["status"]) for r in ran
                      if r["metrics"].get(m) is not None]
             if isinstance(p, (Uniform, Normal)):
-                for status, marker, color in ((STATUS_OK, "o", "tab:blue"),
-                                              (STATUS_STOPPED, "x", "tab:orange")):
+                for status, marker, color in ((Outcome.OK, "o", "tab:blue"),
+                                              (Outcome.STOPPED, "x", "tab:orange")):
                     xs = [a for a, _, s in pairs if s == status]
                     ys = [b for _, b, s in pairs if s == status]
                     if xs:
                         ax.scatter(xs, ys, s=8, marker=marker, color=color, alpha=0.6,
                                    label=status)
-                if any(s == STATUS_STOPPED for _, _, s in pairs):
+                if any(s == Outcome.STOPPED for _, _, s in pairs):
                     ax.legend(fontsize=7)
             else:
                 labels = [_label(v) for v in p.values]

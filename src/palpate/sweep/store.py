@@ -27,6 +27,7 @@ import numpy as np
 
 from palpate.atomic import atomic_output
 from palpate.commands import make_dir
+from palpate.status import Outcome
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -51,10 +52,11 @@ __all__ = [
     "write_table",
 ]
 
-STATUS_OK = "ok"
-STATUS_STOPPED = "stopped"
-STATUS_FAILED = "failed"
-STATUSES = (STATUS_OK, STATUS_STOPPED, STATUS_FAILED)
+# a record's ``status``: an Outcome's value, the plain string that the files hold
+STATUS_OK = Outcome.OK.value
+STATUS_STOPPED = Outcome.STOPPED.value
+STATUS_FAILED = Outcome.FAILED.value
+STATUSES = tuple(o.value for o in Outcome)
 #: record fields that legitimately differ between two executions of the same run
 NONDETERMINISTIC_METRICS = ("wall_time_s",)
 #: metric keys that repeat a record column (left out of the table)

@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 
+from palpate.status import Outcome
+
 POSITION_SCALE_M = 1e-3
 """The position error is counted in units of 1 mm in the objective."""
 PENALTY = 1000.0
@@ -67,7 +69,7 @@ class Evaluation:
     @property
     def not_ok(self) -> int:
         """Runs that did not reach their end (or have no objective)."""
-        return sum(s != "ok" or t is None for s, t in zip(self.statuses, self.terms,
+        return sum(s != Outcome.OK or t is None for s, t in zip(self.statuses, self.terms,
                                                           strict=True))
 
     @property
