@@ -201,3 +201,60 @@ def test_a_closed_pipe_ends_quietly():
     err = proc.stderr.read().decode()
     assert proc.wait() == 141
     assert "Traceback" not in err and "BrokenPipe" not in err
+
+
+# --- outputs checked before the work -------------------------------------------------------
+def _no_work(monkeypatch):
+    """Every command's work replaced by a failure: an output check must come first."""
+    import palpate.bench
+    import palpate.compare
+    import palpate.identify
+    import palpate.run
+    import palpate.sweep
+    import palpate.sweep.backends
+
+    def started(*args, **kwargs):
+        raise AssertionError("the work started before the output was checked")
+
+    for module, name in ((palpate.run, "run_scenario"), (palpate.identify, "identify"),
+                         (palpate.compare, "run"), (palpate.bench, "run_bench"),
+                         (palpate.sweep.backends, "run_tasks"), (palpate.sweep, "LocalPool")):
+        monkeypatch.setattr(module, name, started)
+
+
+@pytest.mark.parametrize(("argv", "option"), [
+    (["run", "paper-simulation", "--out", "{blocked}/out"], "--out"),
+    (["identify", "paper-simulation", "--out", "{blocked}/out"], "--out"),
+    (["compare", "paper-simulation", "--out", "{blocked}/out"], "--out"),
+    (["sweep", "{sweep}", "--out", "{blocked}/out"], "--out"),
+    (["tune", "paper-experiment", "--out", "{blocked}/a/b"], "--out"),
+    (["bench", "--json", "{blocked}/bench.json"], "--json"),
+    (["bench", "--json", "{folder}"], "--json"),
+])
+def test_every_output_is_checked_before_the_work(argv, option, tmp_path, capsys, monkeypatch):
+    # tests run as root, who may write anywhere: a path under a regular file is what no one
+    # can create
+    blocked = tmp_path / "file"
+    blocked.write_text("")
+    sweep = tmp_path / "s.toml"
+    sweep.write_text('name = "s"\nbase = "paper-simulation"\nsamples = 1\n')
+    _no_work(monkeypatch)
+    fill = {"blocked": str(blocked), "sweep": str(sweep), "folder": str(tmp_path)}
+    code = cli.main([a.format(**fill) for a in argv])
+    err = capsys.readouterr().err
+    assert code == cli.EXIT_USAGE
+    assert err.startswith(f"palpate: error: {option} ") and "cannot write there" in err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+
+
+def test_the_output_checks_create_nothing(tmp_path):
+    from palpate.commands import check_dir, check_file, free_dir
+
+    deep = tmp_path / "a" / "b" / "c"
+    assert check_dir(deep) == deep and check_file(deep / "x.json", "--json") == deep / "x.json"
+    assert not (tmp_path / "a").exists()  # missing folders are fine, and left missing
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "metrics.json").write_text("{}")
+    assert free_dir(tmp_path / "run") == tmp_path / "run-2"  # a used folder is kept
+    with pytest.raises(InputError, match=r"--urdf .*is not a directory"):
+        check_file(tmp_path / "run" / "metrics.json" / "arm.urdf", "--urdf")

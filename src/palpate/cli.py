@@ -35,6 +35,7 @@ def cmd_run(args) -> int:
     from rich.console import Console
     from rich.table import Table
 
+    from palpate.compile_notice import StatusLine
     from palpate.report import write_netcdf_atomic
     from palpate.run import run_scenario, write_json_atomic
     from palpate.scenarios import load_scenario
@@ -44,9 +45,8 @@ def cmd_run(args) -> int:
         overrides.append(f'plant.type="{args.plant}"')
     sc = load_scenario(args.scenario, overrides)
     out = free_dir(Path(args.out) if args.out else Path("palpate-out") / sc.name)
-    console = Console(stderr=True)
-    with console.status(f"running {sc.name} on the {sc.plant.type} plant"):
-        result = run_scenario(sc, parallel_compile=True)
+    with StatusLine(f"running {sc.name} on the {sc.plant.type} plant") as status:
+        result = run_scenario(sc, parallel_compile=True, on_compile=status.compiling)
     make_dir(out)
     write_json_atomic(out / "metrics.json", result.metrics)
     write_netcdf_atomic(result, out / "timeseries.nc")
@@ -138,15 +138,17 @@ def cmd_identify(args) -> int:
     file and the report."""
     from rich.console import Console
 
+    from palpate.compile_notice import StatusLine
     from palpate.identify import identify, summary_table, write_results
     from palpate.scenarios import load_scenario
 
     sc = load_scenario(args.scenario, list(args.set or []))
     out = free_dir(Path(args.out) if args.out else Path("palpate-out") / f"identify-{sc.name}")
-    with Console(stderr=True).status(f"identifying {sc.name} on the {sc.plant.type} plant"):
+    with StatusLine(f"identifying {sc.name} on the {sc.plant.type} plant") as status:
         options = {key: getattr(args, key) for key in ("duration", "amplitude",
                                                        "start_distance")}
-        ident = identify(sc, **{k: v for k, v in options.items() if v is not None})
+        ident = identify(sc, **{k: v for k, v in options.items() if v is not None},
+                         on_compile=status.compiling)
     make_dir(out)
     model, report = write_results(ident, out)
     Console().print(summary_table(ident))

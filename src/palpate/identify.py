@@ -53,6 +53,7 @@ docs/identification.md has the measurements behind these choices.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -61,7 +62,7 @@ import pinocchio as pin
 from scipy import linalg, signal
 
 import palpate
-from palpate import loop
+from palpate import compile_notice, loop
 from palpate.control import controller, observer, phases, planner
 from palpate.errors import InputError
 from palpate.robots import RobotModel, chain
@@ -813,7 +814,8 @@ def identification_report(ident: Identification, with_coulomb: bool, duration: f
 
 def identify(sc: Scenario, *, duration: float = DEFAULT_DURATION_S,
              amplitude: float = DEFAULT_AMPLITUDE_RAD,
-             start_distance: float = DEFAULT_START_DISTANCE_M) -> Identification:
+             start_distance: float = DEFAULT_START_DISTANCE_M,
+             on_compile: Callable[[bool], None] | None = None) -> Identification:
     """Identify the controller's model of ``sc`` on its plant (see the module docstring).
 
     Parameters
@@ -827,6 +829,8 @@ def identify(sc: Scenario, *, duration: float = DEFAULT_DURATION_S,
         Largest joint excursion of the reference [rad] (less near a joint limit).
     start_distance : float
         Distance of the excitation's centre from the surface [m].
+    on_compile : callable, optional
+        Told when the excitation's loop compiles (:func:`palpate.compile_notice.runner`).
 
     Raises
     ------
@@ -846,7 +850,8 @@ def identify(sc: Scenario, *, duration: float = DEFAULT_DURATION_S,
     base = base_map(model, robot, with_coulomb, np.random.default_rng(0))
     exc = design_excitation(base_built, model, base, with_coulomb, amplitude, duration)
     built = excitation_build(base_built, exc)
-    status, log = loop.simulate(built, sc.plant.type)
+    status, log = loop.simulate(built, sc.plant.type, None if on_compile is None
+                                else compile_notice.runner(sc.plant.type, on_compile))
     if status != Status.OK:
         raise InputError(f"identify: the excitation stopped at t = {log.t[-1]:.3f} s "
                          f"({status.message}); allowed: a smaller --amplitude")

@@ -5,12 +5,13 @@ from __future__ import annotations
 import json
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from palpate import loop
+from palpate import compile_notice, loop
 from palpate.atomic import atomic_output
 from palpate.metrics import compute_metrics
 from palpate.scenarios.build import Built, build
@@ -60,14 +61,17 @@ class RunResult:
         return plot_all(self, Path(out_dir))
 
 
-def simulate(built: Built, plant: str | None = None, parallel_compile: bool = False
-             ) -> RunResult:
+def simulate(built: Built, plant: str | None = None, parallel_compile: bool = False,
+             on_compile: Callable[[bool], None] | None = None) -> RunResult:
     """Run the closed loop of a built scenario on its plant (or the one named); with
     ``parallel_compile``, a cold loop compiles on two cores
-    (:func:`palpate.loop.compile_on_two_cores`)."""
+    (:func:`palpate.loop.compile_on_two_cores`); ``on_compile`` is told when a cold loop
+    compiles (:func:`palpate.compile_notice.runner`)."""
     kind = plant or built.scenario.plant.type
     start = time.perf_counter()
-    status, log = loop.simulate(built, kind, parallel_compile=parallel_compile)
+    runner = None if on_compile is None else compile_notice.runner(kind, on_compile,
+                                                                   parallel_compile)
+    status, log = loop.simulate(built, kind, runner, parallel_compile=parallel_compile)
     wall = time.perf_counter() - start
     message = status.message
     if status != Status.OK:
@@ -77,10 +81,11 @@ def simulate(built: Built, plant: str | None = None, parallel_compile: bool = Fa
     return result
 
 
-def run_scenario(sc: Scenario, plant: str | None = None, parallel_compile: bool = False
-                 ) -> RunResult:
-    """Build and simulate a scenario (``parallel_compile``: see :func:`simulate`)."""
-    return simulate(build(sc), plant, parallel_compile)
+def run_scenario(sc: Scenario, plant: str | None = None, parallel_compile: bool = False,
+                 on_compile: Callable[[bool], None] | None = None) -> RunResult:
+    """Build and simulate a scenario (``parallel_compile``, ``on_compile``: see
+    :func:`simulate`)."""
+    return simulate(build(sc), plant, parallel_compile, on_compile)
 
 
 def write_json_atomic(path: Path, payload) -> None:
