@@ -163,7 +163,7 @@ def test_cli_lets_a_bug_through_with_its_traceback(monkeypatch, tmp_path):
     """A plain ValueError is not the user's mistake: main does not turn it into exit 2."""
     import palpate.run
 
-    def broken(sc, plant=None, parallel_compile=False):
+    def broken(sc, plant=None, parallel_compile=False, on_compile=None):
         raise ValueError("a bug")
 
     monkeypatch.setattr(palpate.run, "run_scenario", broken)

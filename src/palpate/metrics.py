@@ -204,7 +204,7 @@ def compute_metrics(result, *, wall_time_s: float, plant: str) -> dict:
     impulse, peak = _impact_metrics(log, plant)
     stops = log.stop[log.stop > 0]
     metrics = {
-        "status": Outcome.of(result.status).value,  # stored as the plain string
+        "status": Outcome.of(result.ok).value,  # stored as the plain string
         "message": result.message,
         "settle_time_s": settle,
         "rms_position_error_m": _rms(pos_err[after]),

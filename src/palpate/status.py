@@ -110,6 +110,6 @@ class Outcome(StrEnum):
     FAILED = "failed"  # the run raised or did not validate: no metrics
 
     @classmethod
-    def of(cls, status: Status) -> Outcome:
-        """The outcome of a closed-loop run that ended with ``status``."""
-        return cls.OK if status == Status.OK else cls.STOPPED
+    def of(cls, ok: bool) -> Outcome:
+        """The outcome of a closed-loop run that reached its end (``ok``) or stopped."""
+        return cls.OK if ok else cls.STOPPED

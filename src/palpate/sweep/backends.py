@@ -94,7 +94,7 @@ def execute(task: RunTask) -> RunOutcome:
         from palpate.run import run_scenario
 
         result = run_scenario(task.scenario)
-        record["status"] = Outcome.of(result.status).value
+        record["status"] = Outcome.of(result.ok).value
         record["message"] = result.message
         record["metrics"] = _plain(result.metrics)
         if task.timeseries:
