@@ -35,6 +35,7 @@ import numpy as np
 from palpate.atomic import atomic_output
 from palpate.errors import InputError
 from palpate.html_report import Report, metric_unit, register_folder_kind
+from palpate.status import Outcome
 
 CONTROLLERS: dict[str, tuple[str, ...]] = {
     "paper": (),
@@ -157,7 +158,7 @@ class Comparison:
 
     def ok_counts(self) -> dict[str, str]:
         """``"ok runs/runs"`` per controller."""
-        return {name: f"{sum(r['status'] == 'ok' for r in self.records(name))}/"
+        return {name: f"{sum(r['status'] == Outcome.OK for r in self.records(name))}/"
                       f"{len(self.records(name))}" for name in self.controllers}
 
     def to_json(self) -> dict[str, Any]:
@@ -381,7 +382,7 @@ def compare_report(folder: str | Path, *, command: str | None = None) -> Report:
     report.section("Controllers").add_table(
         ["controller", "overrides"],
         [(n, " ".join(comp.overrides[n]) or "(the scenario as it is)") for n in comp.controllers])
-    stopped = [r for r in comp.runs if r["status"] != "ok"]
+    stopped = [r for r in comp.runs if r["status"] != Outcome.OK]
     if stopped:
         report.section("Runs that did not reach their end").add_table(
             ["controller", "seed", "status", "message"],
@@ -406,7 +407,7 @@ def cmd_compare(args) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    from palpate.cli import EXIT_STOPPED, _free_dir, command_line
+    from palpate.commands import EXIT_STOPPED, command_line, free_dir, make_dir
     from palpate.run import write_json_atomic
     from palpate.scenarios import load_scenario
 
@@ -416,6 +417,7 @@ def cmd_compare(args) -> int:
         raise InputError(f"--workers {args.workers}: allowed: 1 or more")
     base = load_scenario(args.scenario)
     shared = run_overrides(args.duration, base.settle_time_s, args.plant)
+    out = free_dir(Path(args.out) if args.out else Path("palpate-out") / f"compare-{base.name}")
     console = Console(stderr=True)
     start = time.perf_counter()
     with console.status("planning") as status:
@@ -424,12 +426,7 @@ def cmd_compare(args) -> int:
 
         comp, datasets, built = run(args.scenario, names, seeds, shared, args.workers,
                                     progress)
-    out = _free_dir(Path(args.out) if args.out else Path("palpate-out") / f"compare-{base.name}")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise InputError(f"--out {str(out)!r}: cannot create the directory "
-                         f"({err.strerror or err})") from None
+    make_dir(out)
     write_json_atomic(out / MARKER, comp.to_json())
     figures = [] if args.no_figures else plot_figures(
         datasets, names, [r for r, c in enumerate(built.robot.params.task_rows) if c < 3],
@@ -445,11 +442,11 @@ def cmd_compare(args) -> int:
         table.add_row(*row)
     Console(width=64 + 22 * len(names)).print(table)  # wide enough for every cell
     for r in comp.runs:
-        if r["status"] != "ok":
+        if r["status"] != Outcome.OK:
             print(f"{r['controller']} seed {r['seed']}: {r['status']}: {r['message']}")
     print(f"wrote {out}/{MARKER}, {len(figures)} figures and {report.name} "
           f"({len(comp.runs)} runs in {time.perf_counter() - start:.1f} s)")
-    return 0 if all(r["status"] == "ok" for r in comp.runs) else EXIT_STOPPED
+    return 0 if all(r["status"] == Outcome.OK for r in comp.runs) else EXIT_STOPPED
 
 
 __all__ = ["CONTROLLERS", "Comparison", "cell", "check_seeds", "cmd_compare",

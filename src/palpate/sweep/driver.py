@@ -18,13 +18,15 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+from palpate.commands import check_dir
 from palpate.errors import InputError
+from palpate.status import Outcome
 from palpate.sweep import backends
 from palpate.sweep.backends import BACKENDS, RunOutcome, default_workers, failed_outcome
 from palpate.sweep.plan import InvalidRun, RunTask, iter_runs, resume
 from palpate.sweep.report import SweepSummary, count_statuses, plot_sweep
 from palpate.sweep.spec import SweepSpec, check_sweep, load_sweep
-from palpate.sweep.store import STATUS_FAILED, STATUSES, RunStore, write_json_atomic
+from palpate.sweep.store import RunStore, write_json_atomic
 
 __all__ = ["cmd_sweep", "run_sweep"]
 
@@ -85,21 +87,22 @@ def run_sweep(sweep: str | os.PathLike | dict[str, Any] | SweepSpec,
         raise InputError(f"--workers {workers}: must be >= 1")
     if address is not None and backend != "ray":
         raise InputError("--address needs --backend ray")
-    store = RunStore(out if out is not None else Path("palpate-out") / f"sweep-{spec.name}")
+    store = RunStore(check_dir(out if out is not None else Path("palpate-out")
+                               / f"sweep-{spec.name}"))
     store.create()
     left = resume(store, spec, base)
     n_workers = pool.workers if pool is not None else (
         workers or (default_workers() if address is None else 0))
 
     executed = 0
-    counts = dict.fromkeys(STATUSES, 0)
+    counts = dict.fromkeys(Outcome, 0)
     if progress and left.skipped:  # the bar counts the failures of the resumed part too
         for r in store.records(spec.n_runs):
             counts[r["status"]] += 1
     t0 = time.perf_counter()
     t_ready = t_last = t0
 
-    with _progress(progress, spec.n_runs, left.skipped, counts[STATUS_FAILED],
+    with _progress(progress, spec.n_runs, left.skipped, counts[Outcome.FAILED],
                    spec.name) as advance:
         def on_outcome(outcome: RunOutcome) -> None:
             nonlocal executed, t_last
@@ -107,7 +110,7 @@ def run_sweep(sweep: str | os.PathLike | dict[str, Any] | SweepSpec,
             t_last = time.perf_counter()
             executed += 1
             counts[outcome.record["status"]] += 1
-            advance(counts[STATUS_FAILED])
+            advance(counts[Outcome.FAILED])
 
         def on_ready() -> None:
             nonlocal t_ready
@@ -195,7 +198,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     for line in summary.lines():
         print(line)
     if getattr(args, "report", False):
-        from palpate.cli import command_line
+        from palpate.commands import command_line
         from palpate.html_report import write_report
 
         print(f"wrote {write_report(summary.out, command=command_line(args))}")

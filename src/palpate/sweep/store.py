@@ -26,6 +26,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from palpate.atomic import atomic_output
+from palpate.commands import make_dir
+from palpate.status import Outcome
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -50,10 +52,11 @@ __all__ = [
     "write_table",
 ]
 
-STATUS_OK = "ok"
-STATUS_STOPPED = "stopped"
-STATUS_FAILED = "failed"
-STATUSES = (STATUS_OK, STATUS_STOPPED, STATUS_FAILED)
+# a record's ``status``: an Outcome's value, the plain string that the files hold
+STATUS_OK = Outcome.OK.value
+STATUS_STOPPED = Outcome.STOPPED.value
+STATUS_FAILED = Outcome.FAILED.value
+STATUSES = tuple(o.value for o in Outcome)
 #: record fields that legitimately differ between two executions of the same run
 NONDETERMINISTIC_METRICS = ("wall_time_s",)
 #: metric keys that repeat a record column (left out of the table)
@@ -131,8 +134,9 @@ class RunStore:
         return self.out / "timeseries" / f"{run_id:0{RUN_ID_WIDTH}d}.nc"
 
     def create(self) -> None:
-        """Make the directory (and its parents) if missing."""
-        self.out.mkdir(parents=True, exist_ok=True)
+        """Make the directory (and its parents) if missing (an :class:`InputError` naming
+        ``--out`` when that fails)."""
+        make_dir(self.out)
 
     def read_manifest(self) -> dict[str, Any] | None:
         """The content of ``sweep.json``, or None in a directory that holds no sweep yet."""
