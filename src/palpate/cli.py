@@ -81,6 +81,10 @@ def cmd_run(args) -> int:
         table.add_row(key, f"{value:.4g}" if isinstance(value, float) else str(value))
     Console().print(table)
     print(f"wrote {out}/metrics.json, timeseries.nc and {len(figures)} figures")
+    if args.map:
+        from palpate.mapping.pipeline import map_result
+
+        _print_map(map_result(result, out, figures=not args.no_figures).metrics, out)
     if args.report:
         from palpate.html_report import write_report
 
@@ -88,6 +92,26 @@ def cmd_run(args) -> int:
     if result.ok:
         return 0
     return EXIT_SAFE_STOP if result.status.is_safe_stop else EXIT_STOPPED
+
+
+def _print_map(metrics: dict, out: Path) -> None:
+    keys = ("map_rms_distance_m", "rms_map_normal_angle_error_deg", "map_calibration",
+            "map_samples", "map_time_s")
+    print("map: " + ", ".join(f"{k} = {_short(metrics.get(k))}" for k in keys))
+    print(f"wrote {out}/map.nc, surface.ply and the map metrics into metrics.json")
+
+
+def _short(value) -> str:
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
+
+
+def cmd_map(args) -> int:
+    """Map a written run: ``map.nc``, ``surface.ply``, ``map.png``, metrics."""
+    from palpate.mapping.pipeline import map_folder
+
+    folder = Path(args.folder)
+    _print_map(map_folder(folder, figures=not args.no_figures).metrics, folder)
+    return 0
 
 
 def command_line(args) -> str:
@@ -197,7 +221,14 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument("--animate", action="store_true", help="also write an animation")
     run.add_argument("--report", action="store_true",
                      help="also write report.html (self-contained HTML report)")
+    run.add_argument("--map", action="store_true",
+                     help="also map the touched surface (palpate map; docs/mapping.md)")
     run.set_defaults(func=cmd_run)
+    mp = sub.add_parser("map", help="map the surface a run touched: map.nc, surface.ply "
+                        "(docs/mapping.md)")
+    mp.add_argument("folder", help="an output folder of palpate run")
+    mp.add_argument("--no-figures", action="store_true", help="skip map.png")
+    mp.set_defaults(func=cmd_map)
     sc = sub.add_parser("scenarios", help="list the built-in scenarios")
     sc.set_defaults(func=cmd_scenarios)
     rb = sub.add_parser("robot", help="robot model information and export")

@@ -52,6 +52,8 @@ def _contents(result):
         "phi": ("time", log.phi, {"units": "m", "long_name": "constraint value"}),
         "impulse": ("time", log.impulse, {"units": "N s",
                                           "long_name": "contact impulse of the sample"}),
+        "phase": ("time", log.phase, {"units": "1", "long_name": "the controller's contact "
+                                      "phase (palpate.control.phases.PHASE_NAMES index)"}),
         "stop": ("time", log.stop, {"units": "1", "long_name": "safe-stop reason of the "
                                     "supervisor (palpate.status.Status code, 0: none)"}),
         "brake": ("time", log.brake, {"units": "1", "long_name": "brakes engaged (1)"}),

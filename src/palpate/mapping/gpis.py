@@ -1,0 +1,194 @@
+"""A Gaussian-process implicit surface fitted to the map's points *and* normals.
+
+The surface is the zero set of a function ``f`` with a Gaussian-process prior, ``f ≈`` the
+signed distance (``f > 0`` in free space, ``∇f`` the outward normal, as φ in
+docs/conventions.md). Instead of the usual trick of off-surface points at ``±ε`` along each
+normal, the normals enter as what they are, observations of the gradient: the squared
+exponential kernel ``k(x, x') = s² exp(−‖x − x'‖²/(2ℓ²))`` is differentiated analytically,
+so every map sample ``i`` gives four observations,
+
+* ``f(p_i) = 0`` with variance ``n̂_iᵀ Σ_p,i n̂_i`` (the point's error along the normal),
+* ``∇f(p_i) = n̂_i`` with the normal's covariance ``Σ_n,i`` (tangent plane) and a small
+  variance along ``n̂_i`` (``‖∇f‖ = 1`` holds only near the surface).
+
+The normal errors of successive samples are correlated through the estimator's time
+constant τ (:mod:`palpate.mapping.samples`): their noise covariance is
+``exp(−|t_i − t_j|/τ) A_i A_jᵀ`` with ``A_i A_iᵀ = Σ_n,i``, positive semi-definite as a
+product of two such kernels. The prior mean is the plane through the mean point along the
+mean normal; ``ℓ`` and ``s`` maximize the marginal likelihood on a coarser thinning of
+the samples, then the fit uses all samples. The predictive standard deviation of ``f`` is
+the band: a point ``x`` is within 2σ of the fit when ``|μ(x)| ≤ 2 σ(x)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import cho_factor, cho_solve, solve_triangular
+
+GRADIENT_NORM_STD = 0.05  # std of ‖∇f‖ − 1 at a sample (f is a distance only near φ = 0)
+JITTER = 1e-12
+LENGTH_GRID_M = (0.02, 0.05, 0.1, 0.2, 0.5)
+SCALE_GRID_M = (0.003, 0.01, 0.03, 0.1)
+HYPER_SAMPLES = 60
+BLOCK_M = 0.01  # arc length of a held-out block
+FOLDS = 4  # samples of the marginal-likelihood fit
+
+
+def _sqrt_psd(C: np.ndarray) -> np.ndarray:
+    """Symmetric square roots of a stack of PSD 3x3 matrices."""
+    w, V = np.linalg.eigh(C)
+    return np.einsum("kij,kj,klj->kil", V, np.sqrt(np.clip(w, 0.0, None)), V)
+
+
+def _blocks(X: np.ndarray, Y: np.ndarray, ell: float, s2: float):
+    """Kernel ``k``, differences ``d = x − y`` and ``k/ℓ²`` between two point sets."""
+    d = X[:, None, :] - Y[None, :, :]
+    k = s2 * np.exp(-0.5 * np.einsum("ijc,ijc->ij", d, d) / ell**2)
+    return k, d
+
+
+def joint_kernel(X: np.ndarray, ell: float, s2: float) -> np.ndarray:
+    """Prior covariance of ``[f(x_1..N), ∇f(x_1), ..., ∇f(x_N)]`` (4N x 4N)."""
+    N = len(X)
+    k, d = _blocks(X, X, ell, s2)
+    K = np.empty((4 * N, 4 * N))
+    K[:N, :N] = k
+    fg = (k[:, :, None] * d / ell**2).reshape(N, 3 * N)  # Cov(f(x_i), ∂_b f(x_j))
+    K[:N, N:] = fg
+    K[N:, :N] = fg.T
+    gg = k[:, :, None, None] * (np.eye(3)[None, None] / ell**2
+                                - d[:, :, :, None] * d[:, :, None, :] / ell**4)
+    K[N:, N:] = gg.transpose(0, 2, 1, 3).reshape(3 * N, 3 * N)
+    return K
+
+
+def noise_matrix(normals, point_cov, normal_cov, t, tau) -> np.ndarray:
+    """Observation noise of the values and gradients (see the module docstring)."""
+    N = len(normals)
+    R = np.zeros((4 * N, 4 * N))
+    R[:N, :N] = np.diag(np.einsum("ki,kij,kj->k", normals, point_cov, normals))
+    C = normal_cov + GRADIENT_NORM_STD**2 * normals[:, :, None] * normals[:, None, :]
+    A = _sqrt_psd(C)
+    rho = np.exp(-np.abs(t[:, None] - t[None, :]) / tau)
+    G = np.einsum("iab,jcb->iajc", A, A) * rho[:, None, :, None]
+    R[N:, N:] = G.reshape(3 * N, 3 * N)
+    return R
+
+
+@dataclass
+class ImplicitSurface:
+    """The fitted implicit surface: ``μ(x)`` and ``σ(x)`` of ``f`` at any point."""
+
+    X: np.ndarray  # (N, 3) sample points
+    ell: float
+    s2: float
+    p0: np.ndarray  # prior mean: the plane (x − p0)·n0
+    n0: np.ndarray
+    alpha: np.ndarray  # (4N,) (K + R)⁻¹ (observations − prior mean)
+    L: np.ndarray  # lower Cholesky factor of K + R
+
+    def _cross(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        k, d = _blocks(x, self.X, self.ell, self.s2)
+        kg = (k[:, :, None] * d / self.ell**2).reshape(len(x), -1)  # Cov(f(x), ∇f(x_j))
+        return np.hstack([k, kg]), k, d
+
+    def mean(self, x: np.ndarray, chunk: int = 4096) -> np.ndarray:
+        """μ(x) for points ``x`` (M, 3)."""
+        x = np.atleast_2d(x)
+        out = np.empty(len(x))
+        for a in range(0, len(x), chunk):
+            ks, _, _ = self._cross(x[a:a + chunk])
+            out[a:a + chunk] = (x[a:a + chunk] - self.p0) @ self.n0 + ks @ self.alpha
+        return out
+
+    def gradient(self, x: np.ndarray) -> np.ndarray:
+        """∇μ(x) (M, 3), analytic."""
+        x = np.atleast_2d(x)
+        _, k, d = self._cross(x)
+        N = len(self.X)
+        af = self.alpha[:N]
+        ag = self.alpha[N:].reshape(N, 3)
+        ell2 = self.ell**2
+        # ∂/∂x_c of k: −k d_c/ℓ²; of k d_b/ℓ²: k (δ_bc/ℓ² − d_b d_c/ℓ⁴)
+        g = -np.einsum("mj,mjc,j->mc", k, d, af) / ell2
+        g += np.einsum("mj,jc->mc", k, ag) / ell2
+        g -= np.einsum("mj,mjb,mjc,jb->mc", k, d, d, ag) / ell2**2
+        return self.n0[None] + g
+
+    def std(self, x: np.ndarray, chunk: int = 1024) -> np.ndarray:
+        """σ(x), the posterior standard deviation of ``f`` at ``x`` (M, 3)."""
+        x = np.atleast_2d(x)
+        out = np.empty(len(x))
+        for a in range(0, len(x), chunk):
+            ks, _, _ = self._cross(x[a:a + chunk])
+            v = solve_triangular(self.L, ks.T, lower=True, check_finite=False)
+            out[a:a + chunk] = np.sqrt(np.clip(self.s2 - np.einsum("ij,ij->j", v, v),
+                                               0.0, None))
+        return out
+
+
+def _observations(cmap, idx, p0, n0) -> np.ndarray:
+    """Observed values (0) and gradients (the normals), less the prior mean's."""
+    X = cmap.points[idx]
+    values = -(X - p0) @ n0
+    grads = (cmap.normals[idx] - n0[None]).ravel()
+    return np.concatenate([values, grads])
+
+
+def _system(cmap, idx, ell, s2):
+    X = cmap.points[idx]
+    K = joint_kernel(X, ell, s2)
+    K += noise_matrix(cmap.normals[idx], cmap.point_cov[idx], cmap.normal_cov[idx],
+                      cmap.t[idx], cmap.tau_s)
+    K[np.diag_indices_from(K)] += JITTER + 1e-9 * s2
+    return K
+
+
+def _neg_log_likelihood(theta, cmap, idx, p0, n0) -> float:
+    ell, s = np.exp(theta)
+    K = _system(cmap, idx, ell, s * s)
+    r = _observations(cmap, idx, p0, n0)
+    try:
+        c, low = cho_factor(K, lower=True, check_finite=False)
+    except np.linalg.LinAlgError:
+        return 1e30
+    a = cho_solve((c, low), r, check_finite=False)
+    return float(0.5 * r @ a + np.sum(np.log(np.diag(c))))
+
+
+def prior_plane(cmap) -> tuple[np.ndarray, np.ndarray]:
+    """The prior mean's plane: the mean point and the mean normal."""
+    n0 = cmap.normals.mean(axis=0)
+    return cmap.points.mean(axis=0), n0 / np.linalg.norm(n0)
+
+
+def fit_hyperparameters(cmap, p0, n0) -> tuple[float, float]:
+    """``(ℓ, s)`` maximizing the marginal likelihood over the grid
+    :data:`LENGTH_GRID_M` x :data:`SCALE_GRID_M`, on at most :data:`HYPER_SAMPLES`
+    evenly spread samples (a grid: a handful of Cholesky factorizations, against the
+    ~100 that a gradient search with finite differences took)."""
+    idx = np.unique(np.linspace(0, len(cmap) - 1, min(len(cmap), HYPER_SAMPLES)).astype(int))
+    scores = {(ell, s): _neg_log_likelihood(np.log([ell, s]), cmap, idx, p0, n0)
+              for ell in LENGTH_GRID_M for s in SCALE_GRID_M}
+    ell, s = min(scores, key=scores.get)
+    return float(ell), float(s)
+
+
+def _fit_on(cmap, idx, ell, s, p0, n0) -> ImplicitSurface:
+    K = _system(cmap, idx, ell, s * s)
+    L = np.linalg.cholesky(K)
+    r = _observations(cmap, idx, p0, n0)
+    alpha = cho_solve((L, True), r, check_finite=False)
+    return ImplicitSurface(X=cmap.points[idx].copy(), ell=ell, s2=s * s, p0=p0, n0=n0,
+                           alpha=alpha, L=L)
+
+
+def fit(cmap, ell: float | None = None, s: float | None = None) -> ImplicitSurface:
+    """Fit the implicit surface to a :class:`~palpate.mapping.samples.ContactMap`
+    (hyperparameters from the marginal likelihood unless given)."""
+    p0, n0 = prior_plane(cmap)
+    if ell is None or s is None:
+        ell, s = fit_hyperparameters(cmap, p0, n0)
+    return _fit_on(cmap, np.arange(len(cmap)), ell, s, p0, n0)

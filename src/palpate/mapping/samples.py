@@ -1,0 +1,281 @@
+"""The map's samples: contact points, normals and forces with their covariances.
+
+Read after the run from the log (the in-memory :class:`palpate.loop.Log` or a run's
+``timeseries.nc``), never in the loop: the loop is untouched and pays nothing for the map
+(docs/mapping.md). Only what the controller knew enters the samples:
+
+* the point ``p_k = x(y_k)``, the forward kinematics of the joint *reading* ``y_k`` (not
+  the true ``q``);
+* the normal ``n̂_k = Ĵ_φx,k / ‖Ĵ_φx,k‖``, the estimator's (24)-(26) in 3-D;
+* the force ``λ̂_k`` of (23);
+* only samples of the ``contact`` phase (:mod:`palpate.control.phases`) with the planned
+  force up (``λ_d > 0``) and ``λ̂`` above the detection threshold.
+
+Uncertainty model (each a covariance in the base frame, documented in docs/mapping.md):
+
+* point: the encoder step Δ (uniform rounding, Δ²/12) and the noise σ_w of each joint,
+  through the position Jacobian, ``Σ_p = J diag(Δ²/12 + σ_w²) Jᵀ``, plus the sliding
+  speed ``v`` times the reading's delay along the path, plus an isotropic floor
+  ``point_floor_m`` (the contact's own extent and everything the model leaves out);
+* normal: the estimator's innovation angle. By (24) ``dĴ/dt = γ/(λ̂ + ε) Q̂x f̂``, so
+  ``‖dĴ/dt‖ ≈ γ sin∠(Ĵ, f̂)``: the logged rate of ``Ĵ`` (over 0.2 s, which the
+  estimator's own averaging of the observer's fast errors needs) measures how far it still
+  is from the force direction (the lag of a convergence or of a curved surface), and in
+  which direction. Its square is the variance along that direction, with a floor
+  ``normal_floor_rad`` in every tangent direction. Friction tilts the
+  force by up to ``atan μ`` against the sliding direction, so that direction gets a
+  variance ``μ_prior²`` (μ̂ of the friction-aware observer when it ran, which takes the
+  friction out of ``f̂``, then only its residual ``(0.2 μ̂)²`` and the floor are left);
+* force: ``‖f̂‖ = λ √(1 + μ²)`` when sliding, so ``σ_λ = λ̂ (1 − 1/√(1 + μ_prior²))``.
+
+The normal errors of successive samples are not independent: the estimator's time
+constant is ``1/γ``, so the fit (:mod:`palpate.mapping.gpis`) correlates them as
+``exp(−|t_i − t_j| γ)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from palpate.control import phases
+from palpate.errors import InputError
+
+
+@dataclass(frozen=True)
+class MapOptions:
+    """Settings of the map (all SI).
+
+    Attributes
+    ----------
+    spacing_m : float
+        Arc length between kept samples (thinning along the path).
+    point_floor_m : float
+        Isotropic standard deviation added to every point.
+    normal_floor_rad : float
+        Smallest standard deviation of a normal's direction.
+    friction_prior : float
+        Friction coefficient assumed when the run did not estimate it.
+    sliding_speed_mps : float
+        Above this tool speed the contact counts as sliding.
+    """
+
+    spacing_m: float = 0.003
+    point_floor_m: float = 1e-6
+    normal_floor_rad: float = 1e-4
+    friction_prior: float = 0.3
+    sliding_speed_mps: float = 0.002
+
+    def __post_init__(self) -> None:
+        for name in ("spacing_m", "point_floor_m", "normal_floor_rad", "sliding_speed_mps"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise InputError(f"mapping.{name}: must be a finite number > 0, got {value!r}")
+        if not (np.isfinite(self.friction_prior) and 0 <= self.friction_prior < 2):
+            raise InputError("mapping.friction_prior: must be in [0, 2), got "
+                             f"{self.friction_prior!r}")
+
+
+@dataclass
+class ContactMap:
+    """The map: one row per kept contact sample (``N`` rows).
+
+    Attributes
+    ----------
+    t : (N,) sample times [s]
+    points : (N, 3) tool points from the joint readings [m]
+    normals : (N, 3) unit estimated normals
+    force : (N,) estimated force λ̂ [N]
+    phase : (N,) contact phase codes (all ``contact``)
+    speed : (N,) tool speed along the path [m/s]
+    point_cov : (N, 3, 3) [m²]
+    normal_cov : (N, 3, 3) covariance of the unit normal (tangent plane) [1]
+    force_std : (N,) [N]
+    tau_s : correlation time of the normal errors, 1/γ [s]
+    path : (M, 3) the points of every contact sample before thinning [m]
+    """
+
+    t: np.ndarray
+    points: np.ndarray
+    normals: np.ndarray
+    force: np.ndarray
+    phase: np.ndarray
+    speed: np.ndarray
+    point_cov: np.ndarray
+    normal_cov: np.ndarray
+    force_std: np.ndarray
+    tau_s: float
+    path: np.ndarray = field(repr=False)
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+@dataclass(frozen=True)
+class RunSignals:
+    """The controller-side series the map reads (from a Log or a timeseries.nc)."""
+
+    t: np.ndarray
+    y: np.ndarray
+    J_hat: np.ndarray
+    lam_hat: np.ndarray
+    lam_d: np.ndarray
+    phase: np.ndarray
+    mu_hat: np.ndarray | None
+
+
+def signals_from_log(log) -> RunSignals:
+    """:class:`RunSignals` of an in-memory :class:`palpate.loop.Log`."""
+    mu = log.mu_hat if np.any(np.isfinite(log.mu_hat)) else None
+    return RunSignals(log.t, log.y, log.J_hat, log.lam_hat, log.lam_d, log.phase, mu)
+
+
+def contact_mask(sig: RunSignals, detect_N: float) -> np.ndarray:
+    """Samples in the ``contact`` phase with a planned push and λ̂ above detection."""
+    with np.errstate(invalid="ignore"):
+        return ((sig.phase == phases.CONTACT) & (sig.lam_d > 0.0) & (sig.lam_hat > detect_N)
+                & np.all(np.isfinite(sig.y), axis=1) & np.all(np.isfinite(sig.J_hat), axis=1))
+
+
+def thin_by_arc_length(points: np.ndarray, spacing: float) -> np.ndarray:
+    """Indices of ``points`` kept so that successive kept points are ``spacing`` apart
+    along the path (the first one always kept)."""
+    if len(points) == 0:
+        return np.zeros(0, dtype=np.int64)
+    s = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))))
+    _, first = np.unique(np.floor(s / spacing), return_index=True)
+    return first
+
+
+def _tangent_projector(n: np.ndarray) -> np.ndarray:
+    return np.eye(3)[None] - n[:, :, None] * n[:, None, :]
+
+
+def build_map(built, sig: RunSignals, options: MapOptions | None = None) -> ContactMap:
+    """The contact map of a run from the controller's signals.
+
+    Parameters
+    ----------
+    built : palpate.scenarios.build.Built
+        The run's built scenario (robot, sensor, controller gains; never its truth).
+    sig : RunSignals
+        The logged readings and estimates.
+    options : MapOptions, optional
+
+    Raises
+    ------
+    InputError
+        For a robot without three position task coordinates, or a run without a contact
+        sample.
+    """
+    opt = options or MapOptions()
+    robot = built.robot
+    rows = [r for r, c in enumerate(robot.params.task_rows) if c < 3]
+    if len(rows) != 3:
+        raise InputError(f"palpate map: robot {robot.name!r} has {len(rows)} position task "
+                         "coordinates; the map needs 3 (a spatial task x, y, z)")
+    core = built.core
+    mask = contact_mask(sig, float(core.phases.detect))
+    idx = np.flatnonzero(mask)
+    if idx.size < 3:
+        raise InputError("palpate map: the run has fewer than 3 samples in contact; "
+                         "nothing to map")
+    T = float(built.scenario.controller.T)
+    path = _contact_path(robot, sig.y[idx], opt.spacing_m)
+    # rate of Ĵ and speed per contact sample, by central differences within the contact set
+    J = sig.J_hat[:, rows]
+    J = J / np.linalg.norm(J, axis=1, keepdims=True)
+    keep = idx[thin_by_arc_length(path, opt.spacing_m)]
+    pos = np.searchsorted(idx, keep)
+    before = np.maximum(pos - 1, 0)
+    after = np.minimum(pos + 1, len(idx) - 1)
+    dt = np.maximum(sig.t[idx[after]] - sig.t[idx[before]], T)
+    velocity = (path[after] - path[before]) / dt[:, None]
+    rate = _smoothed_rate(sig.t[idx], J[idx], pos, RATE_WINDOW_S)
+    gamma = float(core.gamma)
+    normals = J[keep]
+    points = np.array([robot.tip_position(q) for q in sig.y[keep]])
+    speed = np.linalg.norm(velocity, axis=1)
+    point_cov = _point_cov(built, sig.y[keep], velocity, opt)
+    mu = _friction(sig, keep, opt)
+    normal_cov = _normal_cov(normals, velocity, speed, rate / gamma, mu, opt)
+    force = sig.lam_hat[keep]
+    force_std = force * (1.0 - 1.0 / np.sqrt(1.0 + mu**2))
+    return ContactMap(t=sig.t[keep], points=points, normals=normals, force=force,
+                      phase=sig.phase[keep].astype(np.int64), speed=speed,
+                      point_cov=point_cov, normal_cov=normal_cov, force_std=force_std,
+                      tau_s=1.0 / gamma, path=path)
+
+
+FK_STRIDE = 8
+RATE_WINDOW_S = 0.2
+
+
+def _smoothed_rate(t: np.ndarray, J: np.ndarray, pos: np.ndarray, window: float
+                   ) -> np.ndarray:
+    """``(Ĵ(t + w/2) − Ĵ(t − w/2)) / w`` at the contact samples ``pos`` (within the contact
+    samples ``t``, ``J``): the rate of the estimate over ``window``. The estimator averages
+    the observer's fast errors in ``f̂`` with its time constant 1/γ, so the instantaneous
+    rate overstates how far Ĵ is off; its rate over a window is the lag of a convergence
+    or of a curved surface, ``γ ∠(Ĵ, n)``."""
+    lo = np.searchsorted(t, t[pos] - 0.5 * window)
+    hi = np.minimum(np.searchsorted(t, t[pos] + 0.5 * window), len(t) - 1)
+    span = np.maximum(t[hi] - t[lo], 1e-9)
+    return (J[hi] - J[lo]) / span[:, None]
+
+
+def _contact_path(robot, y: np.ndarray, spacing: float) -> np.ndarray:
+    """Tool points ``x(y)`` of the contact samples: the forward kinematics of every
+    :data:`FK_STRIDE`-th one, linearly interpolated between (their arc length only picks
+    the kept samples, whose points :func:`build_map` recomputes exactly), unless a stride
+    moves more than a third of ``spacing``; then of every one."""
+    picks = np.unique(np.r_[np.arange(0, len(y), FK_STRIDE), len(y) - 1])
+    coarse = np.array([robot.tip_position(q) for q in y[picks]])
+    if len(picks) > 1 and np.max(np.linalg.norm(np.diff(coarse, axis=0), axis=1)) > spacing / 3:
+        return np.array([robot.tip_position(q) for q in y])
+    k = np.arange(len(y))
+    return np.stack([np.interp(k, picks, coarse[:, c]) for c in range(3)], axis=1)
+
+
+def _point_cov(built, y: np.ndarray, velocity: np.ndarray, opt: MapOptions) -> np.ndarray:
+    """``J Σ_y Jᵀ`` (quantization and noise) + the delay's along-path error + the floor."""
+    robot = built.robot
+    sc = built.scenario
+    n = robot.n
+    res = np.broadcast_to(np.asarray(sc.sensor.resolution, dtype=float), (n,))
+    noise = np.broadcast_to(np.asarray(sc.sensor.noise_std, dtype=float), (n,))
+    sigma_y = np.diag(res**2 / 12.0 + noise**2)
+    rows = [r for r, c in enumerate(robot.params.task_rows) if c < 3]
+    cov = np.empty((len(y), 3, 3))
+    for i, q in enumerate(y):
+        Jp = robot.jacobian(q)[rows]
+        cov[i] = Jp @ sigma_y @ Jp.T
+    lag = float(sc.sensor.delay) * float(sc.controller.T)
+    cov += (lag**2) * velocity[:, :, None] * velocity[:, None, :]
+    cov += opt.point_floor_m**2 * np.eye(3)[None]
+    return cov
+
+
+def _friction(sig: RunSignals, keep: np.ndarray, opt: MapOptions) -> np.ndarray:
+    """The friction left in ``f̂`` per sample: μ_prior, or 0.2 μ̂ when it was estimated."""
+    if sig.mu_hat is None:
+        return np.full(len(keep), opt.friction_prior)
+    return 0.2 * np.nan_to_num(sig.mu_hat[keep], nan=opt.friction_prior / 0.2)
+
+
+def _normal_cov(normals, velocity, speed, rate_over_gamma, mu, opt: MapOptions
+                ) -> np.ndarray:
+    """Tangent-plane covariance of the unit normals (see the module docstring): the floor
+    in every tangent direction, the lag ``(dĴ/dt)/γ`` along the direction Ĵ moves in (it
+    moves toward the true normal: the error lies along it), friction along the path."""
+    P = _tangent_projector(normals)
+    lag = np.einsum("kij,kj->ki", P, rate_over_gamma)
+    cov = opt.normal_floor_rad**2 * P + lag[:, :, None] * lag[:, None, :]
+    tangent = np.einsum("kij,kj->ki", P, velocity)
+    norm = np.linalg.norm(tangent, axis=1)
+    sliding = (speed > opt.sliding_speed_mps) & (norm > 0)
+    s = np.where(sliding[:, None], tangent / np.where(norm > 0, norm, 1.0)[:, None], 0.0)
+    # sliding: friction along the path; at rest: static friction in any tangent direction
+    along = np.where(sliding[:, None, None], s[:, :, None] * s[:, None, :], 0.5 * P)
+    return cov + (mu**2)[:, None, None] * along
