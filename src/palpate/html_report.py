@@ -1,9 +1,11 @@
 """One self-contained HTML report per output folder (``report.html``).
 
 The page holds everything it shows: the figures are embedded as base64 ``data:`` URIs, the
-style sheet is inline, there is no script, no web font and no link to anything outside the
-file; a Content-Security-Policy (``default-src 'none'``) makes the browser refuse any load
-that is not a ``data:`` image, so the page renders the same offline, mailed or archived.
+style sheet is inline, there is no web font and no link to anything outside the file; a
+Content-Security-Policy (``default-src 'none'``) makes the browser refuse any load that is
+not a ``data:`` image, so the page renders the same offline, mailed or archived. The only
+scripts are those of :meth:`Report.add_scripted` (a run's interactive 3-D surface map:
+plotly.js inlined), each allowed by its SHA-256 hash in the policy.
 Every piece of text goes through :func:`html.escape`. The file is written through a
 temporary file and an atomic rename (:func:`palpate.atomic.atomic_output`).
 
@@ -45,6 +47,7 @@ from __future__ import annotations
 
 import base64
 import datetime
+import hashlib
 import html
 import io
 import json
@@ -107,6 +110,9 @@ _UNITS = {
     "model_error": "1",
     "steps": "samples",
     "held_readings": "samples",
+    "map_calibration": "1",  # palpate.mapping.evaluate
+    "map_samples": "samples",
+    "map_eval_points": "points",
 }
 #: unit suffixes of metric names (palpate.metrics' convention), longest first
 _SUFFIXES = (("_Ns", "N s"), ("_Nm", "N m"), ("_deg", "deg"), ("_m", "m"), ("_N", "N"),
@@ -303,6 +309,7 @@ class Report:
         self.meta.append(("report written", created or _now()))
         self._sections = [_Section(None, "top")]
         self._targets = [0, 0]  # met, total
+        self._script_hashes: list[str] = []  # CSP hashes of the inline scripts
 
     @property
     def n_figures(self) -> int:
@@ -408,6 +415,27 @@ class Report:
         cap = f"<figcaption>{_e(caption)}</figcaption>" if caption else ""
         return self._add(f"<figure><img src=\"{uri}\" alt=\"{_e(alt)}\">{cap}</figure>")
 
+    def add_scripted(self, fragment: str, libraries: Sequence[str] = ()) -> Report:
+        """An interactive block: ``libraries`` (JavaScript sources) inlined, then the
+        HTML ``fragment`` with its inline scripts. Each inline script is allowed by its
+        SHA-256 hash in the page's Content-Security-Policy, which still blocks every
+        outside load (``default-src 'none'``; no ``'unsafe-inline'`` for scripts)."""
+        blocks = [f"<script>{_script_text(lib)}</script>" for lib in libraries]
+        self._add("".join(blocks) + fragment)
+        for body in re.findall(r"<script[^>]*>(.*?)</script>", "".join(blocks) + fragment,
+                               flags=re.S):
+            digest = base64.b64encode(hashlib.sha256(body.encode("utf-8")).digest())
+            tag = f"'sha256-{digest.decode('ascii')}'"
+            if tag not in self._script_hashes:
+                self._script_hashes.append(tag)
+        return self
+
+    def csp(self) -> str:
+        """The page's Content-Security-Policy."""
+        if not self._script_hashes:
+            return _CSP
+        return f"{_CSP}; script-src {' '.join(self._script_hashes)}"
+
     def to_html(self) -> str:
         """The whole page."""
         meta = list(self.meta)
@@ -425,7 +453,7 @@ class Report:
         version = _e(palpate.__version__)
         return (
             "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n"
-            f"<meta http-equiv=\"Content-Security-Policy\" content=\"{_CSP}\">\n"
+            f"<meta http-equiv=\"Content-Security-Policy\" content=\"{self.csp()}\">\n"
             "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\n"
             f"<meta name=\"generator\" content=\"palpate {version}\">\n"
             f"<title>{_e(self.title)}</title>\n"
@@ -449,6 +477,12 @@ class Report:
         with atomic_output(path) as tmp:
             tmp.write_text(text, encoding="utf-8")
         return path
+
+
+def _script_text(source: str) -> str:
+    """JavaScript made safe inside ``<script>``: no ``</script`` can close the element
+    early (plotly.js holds none; ``<\\/`` is the same inside a JavaScript string)."""
+    return re.sub(r"</(script)", r"<\\/\1", source, flags=re.I)
 
 
 def _cell(value: Any) -> str:
@@ -545,6 +579,7 @@ def run_report(folder: str | Path, *, command: str | None = None) -> Report:
     report.section("Metrics").add_metrics(metrics)
     _add_figures(report, folder, RUN_FIGURES, "This run has no figures (palpate run "
                  "--no-figures).")
+    _add_map_view(report, folder)
     report.section("Resolved scenario")
     if raw is None:
         report.add_text(why)
@@ -552,6 +587,16 @@ def run_report(folder: str | Path, *, command: str | None = None) -> Report:
         report.add_code(to_toml(raw))
     _add_files(report, folder)
     return report
+
+
+def _add_map_view(report: Report, folder: Path) -> None:
+    """The interactive 3-D view of the folder's surface map (palpate.mapping), if any."""
+    from palpate.mapping.plots import plotly_library, plotly_view
+
+    fragment = plotly_view(folder)
+    if fragment is not None:
+        report.section("Surface map (3-D)")
+        report.add_scripted(fragment, [plotly_library()])
 
 
 def _add_files(report: Report, folder: Path) -> None:
