@@ -515,3 +515,42 @@ def test_the_browser_checks_catch_a_broken_figure_and_an_outside_load(browser, t
     assert [[True, 0, 0], [True, 0, 0]] == seen["images"]
     assert any("palpate.invalid" in e["message"] and "Content Security Policy" in e["message"]
                for e in seen["severe"])
+
+
+def _resources(driver) -> list[str]:
+    """The URLs the page requested (the Resource Timing entries)."""
+    return driver.execute_script(
+        "return performance.getEntriesByType('resource').map(e => e.name)")
+
+
+def test_the_surface_map_view_renders_with_plotly_inlined_and_nothing_loaded(browser,
+                                                                             tmp_path):
+    from test_mapping import map_folder_of
+
+    from palpate.html_report import run_report
+
+    folder = map_folder_of(tmp_path)
+    report = run_report(folder)
+    page = report.write(folder / REPORT_NAME)
+    text = page.read_text()
+    script_src = report.csp().split("script-src", 1)[1]
+    assert script_src.split() and all(t.startswith("'sha256-") for t in script_src.split())
+    assert f'content="{report.csp()}"' in text
+    assert "<script src" not in text  # plotly.js is inlined, not linked
+    seen = _open(browser, page)
+    assert seen["severe"] == []
+    assert _resources(browser) == []  # no request at all, inside the file or out
+    # plotly drew the 3-D scene: its WebGL canvas and the two traces
+    drawn = browser.execute_script(
+        "const d = document.getElementById('map-3d');"
+        "return [d.querySelectorAll('canvas').length, d.data.length, d.data[1].type]")
+    assert drawn[0] >= 1 and drawn[1:] == [2, "mesh3d"]
+    # control: a script the policy does not hash is refused, with a console error
+    other = tmp_path / "unhashed.html"
+    other.write_text(text.replace("</body>", "<script>document.title='ran'</script>"
+                                  "<script src=\"https://palpate.invalid/x.js\"></script>"
+                                  "</body>"))
+    seen = _open(browser, other)
+    assert seen["title"] != "ran"
+    messages = " ".join(e["message"] for e in seen["severe"])
+    assert "Content Security Policy" in messages and "palpate.invalid" in messages
