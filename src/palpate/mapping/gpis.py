@@ -22,6 +22,7 @@ the band: a point ``x`` is within 2σ of the fit when ``|μ(x)| ≤ 2 σ(x)``.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +32,7 @@ GRADIENT_NORM_STD = 0.05  # std of ‖∇f‖ − 1 at a sample (f is a distance
 JITTER = 1e-12
 LENGTH_GRID_M = (0.02, 0.05, 0.1, 0.2, 0.5)
 SCALE_GRID_M = (0.003, 0.01, 0.03, 0.1)
+NUGGET_GRID_M = (0.0, 3e-5, 1e-4, 3e-4)
 HYPER_SAMPLES = 60
 BLOCK_M = 0.01  # arc length of a held-out block
 FOLDS = 4  # samples of the marginal-likelihood fit
@@ -88,6 +90,7 @@ class ImplicitSurface:
     n0: np.ndarray
     alpha: np.ndarray  # (4N,) (K + R)⁻¹ (observations − prior mean)
     L: np.ndarray  # lower Cholesky factor of K + R
+    nugget: float = 0.0  # white noise on the values, fitted [m]
 
     def _cross(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         k, d = _blocks(x, self.X, self.ell, self.s2)
@@ -137,18 +140,20 @@ def _observations(cmap, idx, p0, n0) -> np.ndarray:
     return np.concatenate([values, grads])
 
 
-def _system(cmap, idx, ell, s2):
+def _system(cmap, idx, ell, s2, nugget=0.0):
     X = cmap.points[idx]
     K = joint_kernel(X, ell, s2)
     K += noise_matrix(cmap.normals[idx], cmap.point_cov[idx], cmap.normal_cov[idx],
                       cmap.t[idx], cmap.tau_s)
+    N = len(idx)
+    K[np.arange(N), np.arange(N)] += nugget**2
     K[np.diag_indices_from(K)] += JITTER + 1e-9 * s2
     return K
 
 
 def _neg_log_likelihood(theta, cmap, idx, p0, n0) -> float:
-    ell, s = np.exp(theta)
-    K = _system(cmap, idx, ell, s * s)
+    ell, s, nugget = theta
+    K = _system(cmap, idx, ell, s * s, nugget)
     r = _observations(cmap, idx, p0, n0)
     try:
         c, low = cho_factor(K, lower=True, check_finite=False)
@@ -164,31 +169,35 @@ def prior_plane(cmap) -> tuple[np.ndarray, np.ndarray]:
     return cmap.points.mean(axis=0), n0 / np.linalg.norm(n0)
 
 
-def fit_hyperparameters(cmap, p0, n0) -> tuple[float, float]:
-    """``(ℓ, s)`` maximizing the marginal likelihood over the grid
-    :data:`LENGTH_GRID_M` x :data:`SCALE_GRID_M`, on at most :data:`HYPER_SAMPLES`
-    evenly spread samples (a grid: a handful of Cholesky factorizations, against the
-    ~100 that a gradient search with finite differences took)."""
+def fit_hyperparameters(cmap, p0, n0) -> tuple[float, float, float]:
+    """``(ℓ, s, nugget)`` maximizing the marginal likelihood over the grid
+    :data:`LENGTH_GRID_M` x :data:`SCALE_GRID_M` x :data:`NUGGET_GRID_M`, on at most
+    :data:`HYPER_SAMPLES` evenly spread samples (a grid: a fixed number of small Cholesky
+    factorizations; a gradient search with finite differences took ~100 larger ones).
+    The nugget is a white noise on the points' values that the error model leaves out
+    (a soft contact's varying depth: its stiffness is unknown to the controller)."""
     idx = np.unique(np.linspace(0, len(cmap) - 1, min(len(cmap), HYPER_SAMPLES)).astype(int))
-    scores = {(ell, s): _neg_log_likelihood(np.log([ell, s]), cmap, idx, p0, n0)
-              for ell in LENGTH_GRID_M for s in SCALE_GRID_M}
-    ell, s = min(scores, key=scores.get)
-    return float(ell), float(s)
+    scores = {theta: _neg_log_likelihood(theta, cmap, idx, p0, n0)
+              for theta in itertools.product(LENGTH_GRID_M, SCALE_GRID_M, NUGGET_GRID_M)}
+    ell, s, nugget = min(scores, key=scores.get)
+    return float(ell), float(s), float(nugget)
 
 
-def _fit_on(cmap, idx, ell, s, p0, n0) -> ImplicitSurface:
-    K = _system(cmap, idx, ell, s * s)
+def _fit_on(cmap, idx, ell, s, nugget, p0, n0) -> ImplicitSurface:
+    K = _system(cmap, idx, ell, s * s, nugget)
     L = np.linalg.cholesky(K)
     r = _observations(cmap, idx, p0, n0)
     alpha = cho_solve((L, True), r, check_finite=False)
     return ImplicitSurface(X=cmap.points[idx].copy(), ell=ell, s2=s * s, p0=p0, n0=n0,
-                           alpha=alpha, L=L)
+                           alpha=alpha, L=L, nugget=nugget)
 
 
-def fit(cmap, ell: float | None = None, s: float | None = None) -> ImplicitSurface:
+def fit(cmap, ell: float | None = None, s: float | None = None, nugget: float = 0.0
+        ) -> ImplicitSurface:
     """Fit the implicit surface to a :class:`~palpate.mapping.samples.ContactMap`
-    (hyperparameters from the marginal likelihood unless given)."""
+    (``ℓ``, ``s`` and the nugget from the marginal likelihood unless ``ℓ`` and ``s`` are
+    given)."""
     p0, n0 = prior_plane(cmap)
     if ell is None or s is None:
-        ell, s = fit_hyperparameters(cmap, p0, n0)
-    return _fit_on(cmap, np.arange(len(cmap)), ell, s, p0, n0)
+        ell, s, nugget = fit_hyperparameters(cmap, p0, n0)
+    return _fit_on(cmap, np.arange(len(cmap)), ell, s, nugget, p0, n0)

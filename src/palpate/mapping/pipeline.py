@@ -97,7 +97,8 @@ def make_map(built, sig: RunSignals, true_path: np.ndarray,
     truth = evaluate.touched_area(built.surface, true_path)
     metrics = evaluate.map_metrics(built.surface, fit, truth)
     metrics.update({"map_time_s": elapsed, "map_samples": len(cmap),
-                    "map_length_scale_m": fit.ell, "map_prior_scale_m": float(np.sqrt(fit.s2))})
+                    "map_length_scale_m": fit.ell, "map_prior_scale_m": float(np.sqrt(fit.s2)),
+                    "map_nugget_m": fit.nugget})
     return MapResult(cmap, fit, vertices, faces, truth, metrics, built.surface)
 
 

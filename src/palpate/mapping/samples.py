@@ -59,6 +59,8 @@ class MapOptions:
         Friction coefficient assumed when the run did not estimate it.
     sliding_speed_mps : float
         Above this tool speed the contact counts as sliding.
+    lag_compensation : bool
+        Take the estimator's lag ``(dĴ/dt)/γ`` out of the normals.
     """
 
     spacing_m: float = 0.003
@@ -66,6 +68,7 @@ class MapOptions:
     normal_floor_rad: float = 1e-4
     friction_prior: float = 0.3
     sliding_speed_mps: float = 0.002
+    lag_compensation: bool = False
 
     def __post_init__(self) -> None:
         for name in ("spacing_m", "point_floor_m", "normal_floor_rad", "sliding_speed_mps"):
@@ -194,12 +197,13 @@ def build_map(built, sig: RunSignals, options: MapOptions | None = None) -> Cont
     velocity = (path[after] - path[before]) / dt[:, None]
     rate = _smoothed_rate(sig.t[idx], J[idx], pos, RATE_WINDOW_S)
     gamma = float(core.gamma)
-    normals = J[keep]
+    lag = rate / gamma
+    normals = _lag_compensated(J[keep], lag, opt)
     points = np.array([robot.tip_position(q) for q in sig.y[keep]])
     speed = np.linalg.norm(velocity, axis=1)
     point_cov = _point_cov(built, sig.y[keep], velocity, opt)
     mu = _friction(sig, keep, opt)
-    normal_cov = _normal_cov(normals, velocity, speed, rate / gamma, mu, opt)
+    normal_cov = _normal_cov(normals, velocity, speed, lag, mu, opt)
     force = sig.lam_hat[keep]
     force_std = force * (1.0 - 1.0 / np.sqrt(1.0 + mu**2))
     return ContactMap(t=sig.t[keep], points=points, normals=normals, force=force,
@@ -210,6 +214,7 @@ def build_map(built, sig: RunSignals, options: MapOptions | None = None) -> Cont
 
 FK_STRIDE = 8
 RATE_WINDOW_S = 0.2
+LAG_RESIDUAL = 0.25  # the fraction of the lag left after its compensation (measured)
 
 
 def _smoothed_rate(t: np.ndarray, J: np.ndarray, pos: np.ndarray, window: float
@@ -264,6 +269,16 @@ def _friction(sig: RunSignals, keep: np.ndarray, opt: MapOptions) -> np.ndarray:
     return 0.2 * np.nan_to_num(sig.mu_hat[keep], nan=opt.friction_prior / 0.2)
 
 
+def _lag_compensated(J: np.ndarray, lag: np.ndarray, opt: MapOptions) -> np.ndarray:
+    """``(Ĵ + (dĴ/dt)/γ)`` normalized: the estimate with its lag taken out (with
+    ``lag_compensation`` on), since after the run the rate over a window centred on the
+    sample is known."""
+    if not opt.lag_compensation:
+        return J
+    n = J + lag
+    return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
 def _normal_cov(normals, velocity, speed, rate_over_gamma, mu, opt: MapOptions
                 ) -> np.ndarray:
     """Tangent-plane covariance of the unit normals (see the module docstring): the floor
@@ -271,6 +286,8 @@ def _normal_cov(normals, velocity, speed, rate_over_gamma, mu, opt: MapOptions
     moves toward the true normal: the error lies along it), friction along the path."""
     P = _tangent_projector(normals)
     lag = np.einsum("kij,kj->ki", P, rate_over_gamma)
+    if opt.lag_compensation:  # what is left of the lag once compensated (docs/mapping.md)
+        lag = LAG_RESIDUAL * lag
     cov = opt.normal_floor_rad**2 * P + lag[:, :, None] * lag[:, None, :]
     tangent = np.einsum("kij,kj->ki", P, velocity)
     norm = np.linalg.norm(tangent, axis=1)
