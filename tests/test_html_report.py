@@ -525,9 +525,8 @@ def _resources(driver) -> list[str]:
 
 def test_the_surface_map_view_renders_with_plotly_inlined_and_nothing_loaded(browser,
                                                                              tmp_path):
-    from test_mapping import map_folder_of
-
     from palpate.html_report import run_report
+    from test_mapping import map_folder_of
 
     folder = map_folder_of(tmp_path)
     report = run_report(folder)

@@ -48,7 +48,8 @@ def zigzag(z: float, rows: int = 3) -> np.ndarray:
     return np.concatenate(passes)
 
 
-def arc_points(radius=0.15, centre=(0.5, 0.0, 0.2), half_angle=np.radians(40)) -> np.ndarray:
+def arc_points(radius=0.15, centre=(0.5, 0.0, 0.2), half_angle_deg=40.0) -> np.ndarray:
+    half_angle = np.radians(half_angle_deg)
     a = np.linspace(-half_angle, half_angle, 80)
     c = np.asarray(centre)
     return c + radius * np.c_[np.sin(a), np.zeros_like(a), np.cos(a)]

@@ -30,6 +30,7 @@ from palpate.surfaces import (
     SURFACE_TYPES,
     Circle,
     Cylinder,
+    Ellipsoid,
     Expression,
     Plane,
     SineWave,
@@ -194,6 +195,24 @@ CASES = [
         ((0.02, -0.03, 0.03),),
         (0.0, 0.0, 0.2),
         (0.0, 0.0, -0.2),
+        False,
+    ),
+]
+CASES += [
+    Case(
+        "ellipsoid",
+        Ellipsoid((0.5, 0.0, 0.3), (0.08, 0.06, 0.04), (10.0, -20.0, 30.0)),
+        ((0.55, 0.02, 0.33), (0.45, -0.03, 0.28), (0.5, 0.0, 0.35)),
+        (0.5, 0.0, 0.4),
+        (0.5, 0.0, 0.3),
+        False,
+    ),
+    Case(
+        "ellipsoid_inside",
+        Ellipsoid((0.0, 0.0, 0.0), (0.2, 0.1, 0.1), side="inside"),
+        ((0.19, 0.02, 0.01), (-0.1, -0.05, 0.06)),
+        (0.0, 0.0, 0.0),
+        (0.0, 0.0, 0.3),
         False,
     ),
 ]
@@ -774,3 +793,29 @@ def test_surface_spec_mistakes_are_input_errors(spec, match: str) -> None:
 def test_scenario_surface_errors_name_the_key(surface, match: str) -> None:
     with pytest.raises(InputError, match=match):
         validate({"surface": surface})
+
+
+def test_ellipsoid_is_the_sphere_with_equal_axes_and_has_its_analytic_normal() -> None:
+    from palpate.surfaces.kinds.ellipsoid import rotation_rpy
+
+    for x in ((0.3, 0.1, 0.2), (0.52, -0.01, 0.44), (0.1, 0.0, 0.0)):
+        e = Ellipsoid((0.2, 0.0, 0.1), (0.1, 0.1, 0.1), (12.0, 34.0, 56.0))
+        s = Sphere((0.2, 0.0, 0.1), 0.1)
+        assert e.value(x) == pytest.approx(s.value(x), rel=1e-12, abs=1e-15)
+        assert np.allclose(e.normal(x), s.normal(x), atol=1e-12)
+        assert np.allclose(e.hessian(x), s.hessian(x), atol=1e-10)
+    # a rotated ellipsoid: on its surface the normal is R A⁻² Rᵀ (x − c), normalized
+    c = np.array([0.5, 0.0, 0.3])
+    axes = np.array([0.08, 0.06, 0.04])
+    e = Ellipsoid(tuple(c), tuple(axes), (0.0, 0.0, 30.0))
+    R = rotation_rpy((0.0, 0.0, 30.0))
+    for t, p in ((0.3, 1.1), (2.0, -0.4), (4.0, 0.9)):
+        local = axes * np.array([np.cos(t) * np.cos(p), np.sin(t) * np.cos(p), np.sin(p)])
+        x = c + R @ local
+        assert abs(e.value(x)) < 1e-14
+        g = R @ (local / axes**2)
+        assert np.allclose(e.normal(x), g / np.linalg.norm(g), atol=1e-12)
+    # the top of the yawed ellipsoid is where its smallest semi-axis points
+    assert e.project(c + np.array([0.0, 0.0, 0.1]))[2] == pytest.approx(0.34, abs=1e-12)
+    with pytest.raises(InputError, match="semi_axes"):
+        Ellipsoid((0, 0, 0), (0.1, 0.0, 0.1))

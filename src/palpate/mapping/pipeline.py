@@ -25,6 +25,7 @@ REQUIRED = ("y", "J_hat", "lam_hat", "lam_d", "x", "lam")
 def require_map_extra():
     """Import the optional packages of the map; one line naming the extra when missing."""
     try:
+        import plotly  # noqa: F401
         import skimage  # noqa: F401
         import trimesh  # noqa: F401
     except ImportError as err:

@@ -30,6 +30,7 @@ from palpate.surfaces.kernel import (
     surface_project,
 )
 from palpate.surfaces.kinds.cylinder import Circle, CircleSpec, Cylinder, CylinderSpec
+from palpate.surfaces.kinds.ellipsoid import Ellipsoid, EllipsoidSpec
 from palpate.surfaces.kinds.expression import Expression, ExpressionSpec
 from palpate.surfaces.kinds.plane import Plane, PlaneSpec
 from palpate.surfaces.kinds.sine_wave import SineWave, SineWaveSpec
@@ -56,6 +57,8 @@ __all__ = [
     "CircleSpec",
     "Cylinder",
     "CylinderSpec",
+    "Ellipsoid",
+    "EllipsoidSpec",
     "Expression",
     "ExpressionSpec",
     "Plane",

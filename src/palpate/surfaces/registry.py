@@ -44,7 +44,7 @@ from palpate.surfaces.base import (
     normalize,
     zero_outputs,
 )
-from palpate.surfaces.kinds import cylinder, expression, plane, sine_wave, sphere
+from palpate.surfaces.kinds import cylinder, ellipsoid, expression, plane, sine_wave, sphere
 
 KINDS: tuple[SurfaceKind, ...] = (
     plane.KIND,
@@ -52,6 +52,7 @@ KINDS: tuple[SurfaceKind, ...] = (
     sphere.KIND,
     sine_wave.KIND,
     expression.KIND,
+    ellipsoid.KIND,
 )
 """The registered kinds; ``KINDS[code].code == code``."""
 
@@ -105,6 +106,8 @@ def surface_eval_into(S: SurfaceParams, x: np.ndarray, n: np.ndarray, hess: np.n
         return normalize(phi_r, n, hess)
     if kind == expression.CODE:
         return expression.eval_into(S, x, n, hess)
+    if kind == ellipsoid.CODE:
+        return ellipsoid.eval_into(S, x, n, hess)
     zero_outputs(n, hess)
     return np.nan
 
@@ -121,6 +124,8 @@ def surface_grad_norm(S: SurfaceParams, x: np.ndarray) -> float:
         return sine_wave.grad_norm(S, x)
     if kind == expression.CODE:
         return expression.grad_norm(S, x)
+    if kind == ellipsoid.CODE:
+        return ellipsoid.grad_norm(S, x)
     n = np.empty(3, dtype=np.float64)
     hess = np.empty((3, 3), dtype=np.float64)
     surface_eval_into(S, x, n, hess)
