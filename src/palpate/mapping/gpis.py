@@ -97,13 +97,24 @@ class ImplicitSurface:
         kg = (k[:, :, None] * d / self.ell**2).reshape(len(x), -1)  # Cov(f(x), ∇f(x_j))
         return np.hstack([k, kg]), k, d
 
-    def mean(self, x: np.ndarray, chunk: int = 4096) -> np.ndarray:
-        """μ(x) for points ``x`` (M, 3)."""
+    def mean(self, x: np.ndarray, chunk: int = 8192) -> np.ndarray:
+        """μ(x) for points ``x`` (M, 3).
+
+        Written with matrix products only: ``Σ_j k_j (x − x_j)·a_j = x·(k a) − k (x_j·a_j)``
+        needs no (M, N, 3) array of differences (the mesh's grid evaluates 10⁵ points)."""
         x = np.atleast_2d(x)
+        N = len(self.X)
+        af = self.alpha[:N]
+        ag = self.alpha[N:].reshape(N, 3)
+        xa = np.einsum("jc,jc->j", self.X, ag)
+        sq = np.einsum("jc,jc->j", self.X, self.X)
         out = np.empty(len(x))
         for a in range(0, len(x), chunk):
-            ks, _, _ = self._cross(x[a:a + chunk])
-            out[a:a + chunk] = (x[a:a + chunk] - self.p0) @ self.n0 + ks @ self.alpha
+            xs = x[a:a + chunk]
+            r2 = np.einsum("mc,mc->m", xs, xs)[:, None] + sq[None] - 2.0 * xs @ self.X.T
+            k = self.s2 * np.exp(-0.5 * np.maximum(r2, 0.0) / self.ell**2)
+            grad_part = (np.einsum("mc,mc->m", xs, k @ ag) - k @ xa) / self.ell**2
+            out[a:a + chunk] = (xs - self.p0) @ self.n0 + k @ af + grad_part
         return out
 
     def gradient(self, x: np.ndarray) -> np.ndarray:

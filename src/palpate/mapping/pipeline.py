@@ -27,6 +27,7 @@ def require_map_extra():
     try:
         import plotly  # noqa: F401
         import skimage  # noqa: F401
+        import threadpoolctl  # noqa: F401
         import trimesh  # noqa: F401
     except ImportError as err:
         raise InputError(f"palpate map needs the extra 'map' (pip install 'palpate[map]'): "
@@ -85,8 +86,18 @@ def true_contact_path(built, x: np.ndarray, lam: np.ndarray) -> np.ndarray:
 
 def make_map(built, sig: RunSignals, true_path: np.ndarray,
              options: MapOptions | None = None) -> MapResult:
-    """Map, fit, mesh (timed) and evaluate against the true surface."""
+    """Map, fit, mesh (timed) and evaluate against the true surface, with BLAS on one
+    thread: its small factorizations are not worth a second one, and OpenBLAS's threads
+    spinning on a busy machine made a 240 x 240 Cholesky factorization take 0.17 s of CPU
+    instead of 0.9 ms (measured on the 2-core VM)."""
     require_map_extra()
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1):
+        return _make_map(built, sig, true_path, options)
+
+
+def _make_map(built, sig, true_path, options) -> MapResult:
     start = time.perf_counter()
     cmap = build_map(built, sig, options)
     fit = gpis.fit(cmap)
