@@ -39,7 +39,7 @@ def _run(kind: str, extra=()):
     args = loop.loop_arguments(built, model, data, log)
     status, done = loop.run_samples.py_func(*args)
     assert status == 0 and done == built.n_samples
-    return built, log, args[9]
+    return built, log, args.ctrl.data.buffers
 
 
 def _after(log, t0: float = 0.5) -> np.ndarray:

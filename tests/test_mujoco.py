@@ -23,7 +23,6 @@ from palpate.robots import load
 from palpate.run import run_scenario
 from palpate.scenarios import load_scenario
 from palpate.scenarios.build import build
-from palpate.scenarios.schema import MujocoSpec
 from palpate.sim import mujoco_plant as mp
 from palpate.sim import rigid
 from palpate.sim.contact import surface_terms
@@ -53,12 +52,12 @@ def rms(values: np.ndarray) -> float:
 
 def touch_plant(surface, q, **knobs):
     """The Touch against ``surface``, at rest at ``q``."""
-    return mp.make_plant(load("geomagic-touch"), surface, MujocoSpec(**knobs), 1e-3, q)
+    return mp.make_plant(load("geomagic-touch"), surface, mp.MujocoSpec(**knobs), 1e-3, q)
 
 
-def min_contact_distance(plant: mp.MujocoPlant) -> float | None:
+def min_contact_distance(plant: mp.MujocoPlant, data: mp.Data) -> float | None:
     """Smallest tool–surface contact distance of the last forward pass (None: no contact)."""
-    d = plant.data
+    d = data.mj
     pair = {plant.tip_geom, plant.surface_geom}
     dists = [float(d.contact[i].dist) for i in range(d.ncon)
              if {int(d.contact[i].geom1), int(d.contact[i].geom2)} == pair]
@@ -91,11 +90,11 @@ def test_surface_geometry_is_offset_by_the_tool_radius(kind: str) -> None:
     n = surface.normal(p)
     for gap in (1e-3, 1e-4, -1e-4, -3e-4):
         q = robot.inverse_kinematics(p + gap * n, robot.home)
-        plant = touch_plant(surface, q, friction=0.3)
+        plant, data = touch_plant(surface, q, friction=0.3)
         # p + gap·n lies at distance |gap| from the surface (φ of the sine wave is only a
         # first-order distance)
-        assert abs(surface.value(plant.tip_position()) - gap) < 0.01 * abs(gap)
-        dist = min_contact_distance(plant)
+        assert abs(surface.value(plant.tip_position(data.mj)) - gap) < 0.01 * abs(gap)
+        dist = min_contact_distance(plant, data)
         print(f"\n{kind}: φ = {gap:+.0e} m -> MuJoCo contact distance {dist}")
         if gap > 0:
             assert dist is None
@@ -139,10 +138,10 @@ def test_unsupported_surfaces_are_input_errors() -> None:
 def test_joint_friction_torque_limits_and_contact_parameters() -> None:
     robot = load("geomagic-touch")
     q = robot.inverse_kinematics(TOUCH_START)
-    plant = touch_plant(Plane((0, 0, 1), TOUCH_START), q, joint_coulomb=(0.01, 0.02, 0.03),
+    plant, data = touch_plant(Plane((0, 0, 1), TOUCH_START), q, joint_coulomb=(0.01, 0.02, 0.03),
                         joint_viscous=(0.1, 0.2, 0.3), stiffness=2e4, damping_ratio=0.8,
                         friction=0.25)
-    m, d = plant.model, plant.data
+    m, d = plant.model, data.mj
     np.testing.assert_allclose(m.dof_frictionloss, [0.01, 0.02, 0.03])
     np.testing.assert_allclose(m.dof_damping, robot.damping + np.array([0.1, 0.2, 0.3]))
     np.testing.assert_allclose(m.actuator_ctrlrange[:, 1], robot.torque_limits)
@@ -155,7 +154,7 @@ def test_joint_friction_torque_limits_and_contact_parameters() -> None:
     assert s.dampratio == 0.8
     # the static stiffness m̂ ω² / (1 − d) is the requested one
     assert abs(s.effective_mass * omega**2 / (1.0 - s.impedance) - 2e4) < 1e-6 * 2e4
-    assert plant.substeps == round(1e-3 / MujocoSpec().timestep)
+    assert plant.substeps == round(1e-3 / mp.MujocoSpec().timestep)
 
 
 # --- static push: MuJoCo's force equals palpate's multiplier ----------------------------
@@ -180,9 +179,9 @@ def test_static_push_force_equals_the_rigid_multiplier(name: str, friction: floa
     robot = load(name)
     q0 = robot.inverse_kinematics(x0, robot.home)
     plane = Plane(normal, robot.tip_position(q0))
-    plant = mp.make_plant(robot, plane, MujocoSpec(friction=friction, stiffness=stiffness),
+    plant, data = mp.make_plant(robot, plane, mp.MujocoSpec(friction=friction, stiffness=stiffness),
                           1e-3, q0)
-    m, d = plant.model, plant.data
+    m, d = plant.model, data.mj
     m.jnt_stiffness[:] = spring
     m.qpos_spring[:] = q0
     m.dof_damping[:] += 0.05 * spring
@@ -192,14 +191,14 @@ def test_static_push_force_equals_the_rigid_multiplier(name: str, friction: floa
     for _ in range(round(2.0 / m.opt.timestep)):
         mujoco.mj_step(m, d)
     mujoco.mj_forward(m, d)
-    lam_mj, count = plant.normal_force()
+    lam_mj, count = plant.normal_force(data.mj)
     q, qd = d.qpos.copy(), d.qvel.copy()
     P = rigid.Model(robot.params, plane.params, 1e-3, 1, 0.0, 0.0, True, rigid.STOP,
                     np.full(robot.n, np.inf))
     # the multiplier of the rigid plant at a state for a held torque
     lam_rigid = float(rigid.init(P, q, qd, rigid.IN_CONTACT, tau0 - spring * (q - q0)).lam[0])
     lam_nominal = float(rigid.init(P, q0, np.zeros(robot.n), rigid.IN_CONTACT, tau0).lam[0])
-    penetration = -plane.value(plant.tip_position())
+    penetration = -plane.value(plant.tip_position(data.mj))
     print(f"\n{name}, μ = {friction}: MuJoCo λ = {lam_mj:.6f} N, rigid λ at MuJoCo's state = "
           f"{lam_rigid:.6f} N, requested {lam_nominal:.6f} N; penetration {penetration:.3e} m "
           f"(λ/k = {lam_mj / stiffness:.3e} m), |q̇| = {np.abs(qd).max():.1e} rad/s")
@@ -218,23 +217,23 @@ def test_logged_force_is_mujocos_measured_force() -> None:
     status, log = loop.simulate(built, "mujoco")
     k = len(log.t)
     assert status == Status.OK and k == built.n_samples
-    plant, _ = mp.make(built)
+    plant, data = mp.make(built)
     s_state = built.sensor_state
     n = built.robot.n
     W = controller_work(n, built.controller_state.xhat.shape[0] - 2)
     B = controller_buffers(built.controller_state)
     pure_step = functional.pure(controller_step_into)
     for j in range(k):
-        s_state, y = sense(built.sensor, s_state, plant.data.qpos.copy(), built.noise[j])
+        s_state, y = sense(built.sensor, s_state, data.mj.qpos.copy(), built.noise[j])
         _, (W, B, _, _) = pure_step(built.controller, W, B, j * sc.controller.T, y)
         np.testing.assert_array_equal(log.y[j], y)
         np.testing.assert_array_equal(log.tau[j], B.tau)
-        plant.data.ctrl[:] = B.tau
+        data.mj.ctrl[:] = B.tau
         for step in range(plant.substeps):
-            mujoco.mj_step(plant.model, plant.data)
+            mujoco.mj_step(plant.model, data.mj)
             if step == 0:
                 # independent of mj_contactForce: the solver's normal row of each contact
-                d = plant.data
+                d = data.mj
                 normal = sum(d.efc_force[d.contact[i].efc_address] for i in range(d.ncon))
                 assert log.lam[j] == pytest.approx(normal, rel=1e-9, abs=1e-12)
     result = run_scenario(sc)
@@ -434,21 +433,21 @@ def _pressed_touch(force: float = 1.0):
 
 
 def test_brakes_hold_the_mujoco_pose_and_still_read_the_force() -> None:
-    _, _, plant, tau = _pressed_touch(1.0)
-    data, truth = mp.Data(), allocate_truth(3)
+    _, _, (plant, data), tau = _pressed_touch(1.0)
+    truth = allocate_truth(3)
     spin = tau + np.array([0.05, -0.05, 0.05])
     for _ in range(30):  # pressing and sliding: the arm moves
         assert mp.advance(plant, data, _input(spin), truth) == Status.OK
-    q_lock = plant.data.qpos.copy()
-    assert np.abs(plant.data.qvel).max() > 1e-3
+    q_lock = data.mj.qpos.copy()
+    assert np.abs(data.mj.qvel).max() > 1e-3
     for _ in range(20):
         assert mp.advance(plant, data, _input(spin, brake=1), truth) == Status.OK
-        np.testing.assert_array_equal(plant.data.qpos, q_lock)
-        np.testing.assert_array_equal(plant.data.qvel, 0.0)
+        np.testing.assert_array_equal(data.mj.qpos, q_lock)
+        np.testing.assert_array_equal(data.mj.qvel, 0.0)
         assert truth.lam[0] > 0.5  # still pressed: the force is evaluated
         assert truth.impulse[0] == pytest.approx(truth.lam[0] * 1e-3)
     assert mp.advance(plant, data, _input(spin), truth) == Status.OK  # released
-    assert np.abs(plant.data.qpos - q_lock).max() > 1e-7
+    assert np.abs(data.mj.qpos - q_lock).max() > 1e-7
 
 
 def _tip_jacobian_fd(robot, q, h=1e-6):
@@ -468,18 +467,18 @@ def test_external_force_moves_both_plants_alike_in_free_space() -> None:
                               robot.torque_limits)
     ends = {}
     for force in (np.zeros(3), f):
-        plant = touch_plant(far, q0, friction=0.0)
-        data, truth = mp.Data(), allocate_truth(3)
+        plant, data = touch_plant(far, q0, friction=0.0)
+        truth = allocate_truth(3)
         state = rigid.init(rigid_model, q0, np.zeros(3), rigid.FREE_MOTION, tau)
         for k in range(200):
-            q_k = plant.data.qpos.copy()
+            q_k = data.mj.qpos.copy()
             assert mp.advance(plant, data, _input(tau, f_ext=force), truth) == Status.OK
             if k == 0:
-                np.testing.assert_allclose(plant.data.qfrc_applied,
+                np.testing.assert_allclose(data.mj.qfrc_applied,
                                            _tip_jacobian_fd(robot, q_k).T @ force, atol=1e-9)
             assert rigid.advance(rigid_model, state, _input(tau, f_ext=force),
                                  truth) == Status.OK
-        ends[bool(force.any())] = (robot.tip_position(plant.data.qpos),
+        ends[bool(force.any())] = (robot.tip_position(data.mj.qpos),
                                    robot.tip_position(state.q))
     (mj0, rg0), (mj1, rg1) = ends[False], ends[True]
     moved = np.linalg.norm(mj1 - mj0)

@@ -30,7 +30,6 @@ from palpate.robots import chain, load
 from palpate.robots.model import RobotModel
 from palpate.scenarios import load_scenario
 from palpate.scenarios.build import build, perturbed_model
-from palpate.scenarios.schema import MujocoSpec
 from palpate.sim import drive
 from palpate.sim import mujoco_plant as mp
 from palpate.sim.inputs import allocate_input
@@ -145,16 +144,16 @@ def test_spatial_arm_plant_reports_its_task_coordinates(panda_xyz: RobotModel) -
     q0 = panda_xyz.home
     tip = panda_xyz.tip_position(q0)
     plane = Plane((0.0, 0.6, 0.8), tip)
-    plant = mp.make_plant(panda_xyz, plane, MujocoSpec(), 1e-3, q0)
+    plant, data = mp.make_plant(panda_xyz, plane, mp.MujocoSpec(), 1e-3, q0)
     truth = allocate_truth(panda_xyz.n, mp.task_dim(panda_xyz.params))
-    mp.truth_into(plant, mp.Data(), truth)
+    mp.truth_into(plant, data, truth)
     assert truth.x.shape == truth.normal.shape == (3,) and truth.q.shape == (7,)
     np.testing.assert_array_equal(truth.q, q0)
     np.testing.assert_array_equal(truth.x, tip)
     np.testing.assert_allclose(truth.normal, [0.0, 0.6, 0.8], atol=1e-15)
     assert abs(truth.phi[0]) < 1e-12
     M = np.zeros((7, 7))
-    mujoco.mj_fullM(plant.model, plant.data, M)
+    mujoco.mj_fullM(plant.model, data.mj, M)
     assert rel(M, panda_xyz.mass_matrix(q0)) <= TOL
 
 
@@ -170,9 +169,9 @@ def test_spatial_arm_static_push_is_the_statics_of_mujocos_state(panda_xyz: Robo
     tip = robot.tip_position(q0)
     surface = (Plane((0.0, 0.0, 1.0), tip) if kind == "plane"
                else Sphere(tip - np.array([0.0, 0.0, 0.1]), 0.1))
-    knobs = MujocoSpec()
-    plant = mp.make_plant(robot, surface, knobs, 1e-3, q0)
-    m, d = plant.model, plant.data
+    knobs = mp.MujocoSpec()
+    plant, data = mp.make_plant(robot, surface, knobs, 1e-3, q0)
+    m, d = plant.model, data.mj
     m.jnt_stiffness[:] = spring
     m.qpos_spring[:] = q0
     m.dof_damping[:] += 0.05 * spring
@@ -182,12 +181,12 @@ def test_spatial_arm_static_push_is_the_statics_of_mujocos_state(panda_xyz: Robo
     for _ in range(round(2.0 / m.opt.timestep)):
         mujoco.mj_step(m, d)
     mujoco.mj_forward(m, d)
-    lam, count = plant.normal_force()
+    lam, count = plant.normal_force(data.mj)
     q = d.qpos.copy()
     Jv = robot.geometric_jacobian(q)[:3]
     f = np.linalg.lstsq(Jv.T, robot.gravity(q) - (tau0 - spring * (q - q0)), rcond=None)[0]
     normal = normal_at(surface, robot.tip_position(q))
-    penetration = -float(surface.value(plant.tip_position()))
+    penetration = -float(surface.value(plant.tip_position(data.mj)))
     print(f"\npanda on a {kind}: MuJoCo λ = {lam:.5f} N, statics nᵀf = {normal @ f:.5f} N "
           f"(tangential {np.linalg.norm(f - (normal @ f) * normal):.3f} N), penetration "
           f"{penetration:.4e} m, λ/k = {lam / knobs.stiffness:.4e} m, "

@@ -637,7 +637,7 @@ def _plain_loop(built):
 def test_the_compiled_loop_equals_the_plain_loop(overrides):
     built = build(load_scenario("paper-simulation", overrides))
     K, n = built.n_samples, built.robot.n
-    assert built.plant.substeps == built.scenario.plant.substeps
+    assert rigid.make(built)[0].substeps == built.scenario.plant.substeps
     ref, ref_data, ref_B = _plain_loop(built)
     status, log = loop.simulate(built, "rigid")
     assert (status, len(log.t)) == (Status.OK, K)
@@ -650,7 +650,7 @@ def test_the_compiled_loop_equals_the_plain_loop(overrides):
     model, data = rigid.make(built)
     direct = loop.allocate_log(K, n)
     args = loop.loop_arguments(built, model, data, direct)
-    B = args[9]
+    B = args.ctrl.data.buffers
     assert isinstance(B, ctl.ControllerBuffers)
     out = loop.run_samples(*args)
     assert out == (Status.OK, K)

@@ -61,7 +61,7 @@ import pinocchio as pin
 from scipy import linalg, signal
 
 import palpate
-from palpate import loop
+from palpate import loop, sim
 from palpate.control import controller, observer, phases, planner
 from palpate.errors import InputError
 from palpate.robots import RobotModel, chain
@@ -679,15 +679,10 @@ def _barrier(pi: np.ndarray, scale: np.ndarray, n: int):
 # --- the plant's truth and the report -------------------------------------------------------
 def plant_truth(built: Built) -> tuple[ChainParams, np.ndarray]:
     """The plant's own dynamic parameters (ground truth, for the report only): the robot's
-    model, on MuJoCo with its unmodelled joint friction (``plant.mujoco.joint_viscous``
-    added to the damping, ``joint_coulomb`` the Coulomb friction)."""
-    params, n = built.robot.params, built.robot.n
-    if built.scenario.plant.type != "mujoco":
-        return params, np.zeros(n)
-    knobs = built.scenario.plant.mujoco
-    viscous = np.broadcast_to(np.asarray(knobs.joint_viscous, dtype=float), (n,))
-    coulomb = np.broadcast_to(np.asarray(knobs.joint_coulomb, dtype=float), (n,))
-    return params._replace(damping=params.damping + viscous), coulomb.copy()
+    model as the scenario's plant integrates it, and its joints' Coulomb friction
+    (:func:`palpate.sim.true_dynamics`; on MuJoCo ``plant.mujoco.joint_viscous`` is added
+    to the damping, ``joint_coulomb`` is the Coulomb friction)."""
+    return sim.true_dynamics(built)
 
 
 def _relative(error: np.ndarray, reference: np.ndarray) -> np.ndarray:
@@ -857,7 +852,8 @@ def identify(sc: Scenario, *, duration: float = DEFAULT_DURATION_S,
                          "or a smaller --amplitude")
     qd_hat, qdd_hat = observer_replay(built.controller, log.y, log.tau)
     samples = regression_samples(model, log, qd_hat, qdd_hat, sc.controller.T,
-                                 built.plant.torque_limit, with_coulomb)
+                                 loop.loop_params(built).torque_limit,
+                                 with_coulomb)
     nominal = built.controller.robot
     pi0 = parameter_vector(nominal, np.zeros(robot.n) if with_coulomb else None)
     result = fit(samples, base, pi0, robot.n)

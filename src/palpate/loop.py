@@ -40,15 +40,16 @@ import numpy as np
 
 from palpate import sim
 from palpate._jit import fused, inplace
-from palpate.control.controller import controller_buffers
-from palpate.control.registry import work_for
-from palpate.control.supervisor import stop_status, supervised_step_into, supervisor_buffers
-from palpate.sim.drive import drive_into, drive_work
-from palpate.sim.faults import fault_state, pull_into, reading_faults_into
-from palpate.sim.ftsensor import allocate_readings, aux_state, measure_into
-from palpate.sim.inputs import allocate_input
+from palpate.control import registry, supervisor
+from palpate.control.supervisor import stop_status, supervised_step_into
+from palpate.pair import Pair
+from palpate.sim import drive, faults, ftsensor, sensor
+from palpate.sim.drive import drive_into
+from palpate.sim.faults import pull_into, reading_faults_into
+from palpate.sim.ftsensor import Readings, allocate_readings, measure_into
+from palpate.sim.inputs import PlantInput, allocate_input, torque_limits
 from palpate.sim.sensor import sense_into
-from palpate.sim.truth import allocate_truth
+from palpate.sim.truth import Truth, allocate_truth
 from palpate.status import Status
 
 IK_FAIL_RESIDUAL = 1e-6
@@ -167,46 +168,77 @@ def health(L, tau, qd, ik_residual, saturated_for, n):
     return Status.OK, saturated_for
 
 
+class Signals(NamedTuple):
+    """The wires between the blocks, one sample's worth, written in place."""
+
+    truth: Truth  # the plant's ground truth at t_k (log, metrics and the extra sensors)
+    y: np.ndarray  # (n,) the reading y_k the controller gets (after the reading faults)
+    u: PlantInput  # the plant's input u_k
+    r: Readings  # the extra sensors' readings (a baseline's F/T, velocity, normal)
+
+
+class LoopArgs(NamedTuple):
+    """The arguments of :func:`run_samples`: the loop's own pair ``(LoopParams,
+    Signals)``, then one :class:`~palpate.pair.Pair` per block, then the log."""
+
+    L: Pair
+    plant: Pair
+    sensor: Pair
+    ctrl: Pair
+    sup: Pair
+    drive: Pair
+    faults: Pair
+    aux: Pair
+    log: Log
+
+
 @inplace
-def run_samples(L, plant, plant_data, truth, sensor, held, noise, ctrl, ctrl_work, B, y, log,
-                u, faults, fault_state, sup, SB, drive, drive_work, aux, aux_state, aux_noise, r):
+def run_samples(L, plant, sensor, ctrl, sup, drive, faults, aux, log):
     """The closed loop for ``len(log.t)`` samples; returns ``(status, samples_done)``.
+
+    Each block is a :class:`~palpate.pair.Pair` ``(params, data)`` made by its module
+    (:func:`loop_arguments`); ``L`` is the loop's own, its parameters and the
+    :class:`Signals` between the blocks.
 
     Per sample: the plant's truth at ``t_k``, the reading ``y_k`` (sensor, then the reading
     faults), the supervised controller's plant input ``u_k`` (``u.tau``, ``u.brake``; then
     ``u.f_ext`` from the external-pull faults; then ``u.tau`` through the robot's torque
     interface, :func:`palpate.sim.drive.drive_into`, at the reading the controller used),
     the health check, the plant's advance to ``t_{k+1}`` with ``u_k`` held, the log row.
-    For a baseline controller with extra sensors (``aux`` an ``AuxParams``) their readings
-    ``r`` are made from the truth at ``t_k`` after the joint reading
-    (:mod:`palpate.sim.ftsensor`, noise ``aux_noise[k]``).
+    For a baseline controller with extra sensors (``aux.params`` an ``AuxParams``) their
+    readings ``r`` are made from the truth at ``t_k`` after the joint reading
+    (:mod:`palpate.sim.ftsensor`, noise ``aux.data.noise[k]``).
     The first status other than OK ends the run (its sample is logged), and so does the
     sample where the supervisor's safe stop engaged the brakes. Once a safe stop began, the
     run ends with its reason (:func:`stop_status`).
 
-    The plant input, the faults, the supervisor, the drive and the extra sensors come last
-    in the arguments. Inserted before the others they once cost up to 1 µs/step, with the
-    same machine code otherwise: the plant's and the controller's calls copied every
-    argument on the stack. Those calls are now inlined (:data:`palpate._jit.linked`), so
-    the order no longer matters for speed, and it is kept as it is.
+    The blocks' kernels are inlined (:data:`palpate._jit.linked`), so unpacking the pairs
+    costs nothing: the compiled loop reads the same fields as when each was an argument.
     """
+    P = L.params
+    truth, y, u, r = L.data.truth, L.data.y, L.data.u, L.data.r
+    model, plant_data = plant.params, plant.data
+    held, noise = sensor.data.held, sensor.data.noise
+    W, B = ctrl.data.work, ctrl.data.buffers
+    SB = sup.data
     n = y.shape[0]
-    faulty = faults.kind.shape[0] > 0  # (interpreted, for MuJoCo: no kernel calls without)
+    faulty = faults.params.kind.shape[0] > 0  # (interpreted, for MuJoCo: no kernel calls)
     saturated_for = 0.0
     for k in range(log.t.shape[0]):
-        t = k * L.T
-        sim.truth_into(plant, plant_data, truth)
-        sense_into(sensor, held, truth.q, noise[k], y, n)
-        measure_into(aux, aux_state, sensor, truth, noise[k], aux_noise, k, r, n)
+        t = k * P.T
+        sim.truth_into(model, plant_data, truth)
+        sense_into(sensor.params, held, truth.q, noise[k], y, n)
+        measure_into(aux.params, aux.data.state, sensor.params, truth, noise[k],
+                     aux.data.noise, k, r, n)
         if faulty:
-            reading_faults_into(faults, fault_state, k, truth, y, n)
-        braked = supervised_step_into(ctrl, ctrl_work, B, sup, SB, t, y, u, r)
+            reading_faults_into(faults.params, faults.data, k, truth, y, n)
+        braked = supervised_step_into(ctrl.params, W, B, sup.params, SB, t, y, u, r)
         if faulty:
-            pull_into(faults, k, u.f_ext)
-        drive_into(drive, drive_work, SB.y_valid, truth.q, u, n)  # nothing for a direct drive
-        status, saturated_for = health(L, u.tau, truth.qd, B.ik_residual[0], saturated_for, n)
+            pull_into(faults.params, k, u.f_ext)
+        drive_into(drive.params, drive.data, SB.y_valid, truth.q, u, n)  # nothing if direct
+        status, saturated_for = health(P, u.tau, truth.qd, B.ik_residual[0], saturated_for, n)
         if status == Status.OK:
-            status = sim.advance(plant, plant_data, u, truth)
+            status = sim.advance(model, plant_data, u, truth)
         record(log, k, t, truth, y, B, SB, u, n)
         if status != Status.OK or braked != Status.OK:
             return stop_status(SB, status), k + 1
@@ -215,10 +247,11 @@ def run_samples(L, plant, plant_data, truth, sensor, held, noise, ctrl, ctrl_wor
 
 def loop_params(built) -> LoopParams:
     """The :class:`LoopParams` of a built scenario."""
-    return LoopParams(T=float(built.scenario.controller.T),
-                      torque_limit=built.plant.torque_limit,
+    sc = built.scenario
+    return LoopParams(T=float(sc.controller.T),
+                      torque_limit=torque_limits(built.robot, sc.plant.saturate),
                       velocity_limit=built.robot.velocity_limits,
-                      max_saturation_s=float(built.scenario.plant.max_saturation_s))
+                      max_saturation_s=float(sc.plant.max_saturation_s))
 
 
 def simulate(built, plant: str, runner=None, parallel_compile: bool = False
@@ -245,7 +278,7 @@ def simulate(built, plant: str, runner=None, parallel_compile: bool = False
     return Status(status), truncate(log, done)
 
 
-def compile_on_two_cores(plant_module, args: tuple) -> bool:
+def compile_on_two_cores(plant_module, args: LoopArgs) -> bool:
     """On a cold cache, compile the plant's, the drive's and the supervisor's kernels in a
     forked child while this process compiles the controller's step
     (:func:`palpate._compile_split.compile_beside`), so that :func:`run_samples` then
@@ -256,34 +289,28 @@ def compile_on_two_cores(plant_module, args: tuple) -> bool:
     from palpate.control import registry, supervisor
     from palpate.sim import drive
 
-    (_, model, data, truth, _, _, _, ctrl, ctrl_work, B, y, _, u, _, _, sup, SB, drive_params,
-     drive_scratch, *_, r) = args
     if is_compiled_or_cached(run_samples, args):
         return False
+    (truth, y, u, r), (model, data) = args.L.data, args.plant
+    ctrl, (work, B) = args.ctrl
     entry = registry.CONTROLLERS[type(ctrl)]
-    step_args = (ctrl, ctrl_work, B, 0.0, y, r) if entry.readings else (
-        ctrl, ctrl_work, B, 0.0, y)
+    step_args = (ctrl, work, B, 0.0, y, r) if entry.readings else (ctrl, work, B, 0.0, y)
     # the child's share: about as long as the controller's step (measured, docs/design.md)
     beside = [(plant_module.truth_into, (model, data, truth)),
               (plant_module.advance, (model, data, u, truth)),
-              *drive.kernels(drive_params, drive_scratch, y, truth.q, u),
-              *supervisor.kernels(sup, SB, B, registry.core(ctrl_work).N, y, u)]
+              *drive.kernels(*args.drive, y, truth.q, u),
+              *supervisor.kernels(*args.sup, B, registry.core(work).N, y, u)]
     return compile_beside(beside, [(entry.step, step_args)])
 
 
-def loop_arguments(built, model, data, log: Log) -> tuple:
+def loop_arguments(built, model, data, log: Log) -> LoopArgs:
     """The arguments of :func:`run_samples` for a built scenario on a plant's ``(model,
-    data)``, every buffer fresh: the loop parameters, the plant, a truth, the sensor and
-    its held reading, the noise, the controller, the reading and log buffers, then a zero
-    plant input (brakes released, no external force), the faults and their state, the
-    supervisor with its buffers, the drive with its scratch, and the extra sensors with
-    their state, noise and readings."""
-    n = built.robot.n
-    state = built.controller_state
-    return (loop_params(built), model, data, allocate_truth(n, built.robot.m), built.sensor,
-            built.sensor_state.held.copy(), built.noise, built.controller,
-            work_for(built.controller, n, state.xhat.shape[0] - 2), controller_buffers(state),
-            np.empty(n), log, allocate_input(n), built.faults,
-            fault_state(built.faults, built.sensor_state.held), built.supervisor,
-            supervisor_buffers(built.supervisor, state), built.drive, drive_work(n), built.aux,
-            aux_state(n), built.aux_noise, allocate_readings(n, built.robot.m))
+    data)``, every buffer fresh: the loop's parameters with a fresh truth, reading, zero
+    plant input (brakes released, no external force) and readings, then each block's pair
+    as its module makes it, and the log."""
+    n, m = built.robot.n, built.robot.m
+    signals = Signals(allocate_truth(n, m), np.empty(n), allocate_input(n),
+                      allocate_readings(n, m))
+    return LoopArgs(Pair(loop_params(built), signals), Pair(model, data), sensor.make(built),
+                    registry.make(built), supervisor.make(built), drive.make(built),
+                    faults.make(built), ftsensor.make(built), log)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 import palpate
+from palpate import sim
 from palpate.control import phases
 from palpate.robots import chain
 from palpate.status import Status
@@ -149,14 +150,15 @@ def first_impact(log, plant: str) -> int | None:
     log : palpate.loop.Log
         The run's log.
     plant : str
-        The plant's name: ``"rigid"`` reads the impulse of the impact map, any other plant
-        the force (the first ``λ_k > 0`` with ``λ_{k−1} ≤ 0``).
+        The plant's name: an impulsive plant (:func:`palpate.sim.impulsive`, the rigid one)
+        reads the impulse of the impact map, any other plant the force (the first
+        ``λ_k > 0`` with ``λ_{k−1} ≤ 0``).
 
     Returns
     -------
     int or None
     """
-    if plant == "rigid":
+    if sim.impulsive(plant):
         hits = np.flatnonzero(log.impulse > 0.0)
     else:
         lam = log.lam
@@ -171,7 +173,7 @@ def _impact_metrics(log, plant: str) -> tuple[float | None, float | None]:
         return None, None
     window = (log.t >= log.t[k]) & (log.t <= log.t[k] + IMPACT_WINDOW_S)
     peak = float(np.max(log.lam[window]))
-    return (float(log.impulse[k]) if plant == "rigid" else None), peak
+    return (float(log.impulse[k]) if sim.impulsive(plant) else None), peak
 
 
 def tool_axes(built, q: np.ndarray) -> np.ndarray:
@@ -250,11 +252,5 @@ def compute_metrics(result, *, wall_time_s: float, plant: str) -> dict:
                                                     else float("nan"))
     if sc.observer.friction and len(log.t):  # the friction-aware observer's μ̂ at the end
         metrics["final_friction_estimate"] = float(log.mu_hat[-1])
-    if plant == "mujoco":
-        mj = sc.plant.mujoco
-        metrics["friction_coefficient"] = mj.friction
-        metrics["model_error"] = sc.model_error.scale
-        # soft contact: how deep the tool point sits below φ = 0 (after the settling time)
-        metrics["mean_penetration_m"] = (float(np.mean(np.maximum(-log.phi[after], 0.0)))
-                                         if after.any() else float("nan"))
+    metrics.update(sim.extra_metrics(plant, built, log, after))
     return {k: (_finite_or_none(v) if isinstance(v, float) else v) for k, v in metrics.items()}

@@ -29,7 +29,12 @@ from palpate.control.baselines import (
     momentum_step_into,
     oracle_step_into,
 )
-from palpate.control.controller import ControllerParams, controller_step_into, controller_work
+from palpate.control.controller import (
+    ControllerParams,
+    controller_buffers,
+    controller_step_into,
+    controller_work,
+)
 from palpate.control.friction import (
     FrictionParams,
     SpatialFrictionParams,
@@ -38,6 +43,7 @@ from palpate.control.friction import (
     spatial_friction_step_into,
 )
 from palpate.control.spatial import SpatialParams, spatial_step_into, spatial_work
+from palpate.pair import Pair
 
 
 class Entry(NamedTuple):
@@ -107,3 +113,18 @@ def _core_compiled(X):
     if "core" in getattr(X, "fields", ()):
         return lambda X: X.core
     return lambda X: X
+
+
+class ControllerData(NamedTuple):
+    """The controller's data in the closed loop: its work and its buffers (its state)."""
+
+    work: tuple  # the registered controller's work (scratch)
+    buffers: tuple  # ControllerBuffers, the state it updates
+
+
+def make(built) -> Pair:
+    """The controller of a built scenario, ``(its registered params, ControllerData)``,
+    its buffers at the built start state."""
+    P, state = built.controller, built.controller_state
+    return Pair(P, ControllerData(work_for(P, built.robot.n, state.xhat.shape[0] - 2),
+                                  controller_buffers(state)))

@@ -103,6 +103,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from palpate._jit import fused, linked
 from palpate.control import phases, registry
 from palpate.control.controller import ControllerState
+from palpate.pair import Pair
 from palpate.status import Status
 
 __all__ = ["SupervisorBuffers", "SupervisorParams", "SupervisorSpec", "reset_buffers",
@@ -214,6 +215,12 @@ def supervisor_buffers(S: SupervisorParams, state: ControllerState) -> Superviso
                            np.zeros(n, dtype=np.int64), one(), one(), one(), one())
     reset_buffers(SB, S, state)
     return SB
+
+
+def make(built) -> Pair:
+    """The supervisor of a built scenario, ``(SupervisorParams, SupervisorBuffers)``,
+    around the controller's start state."""
+    return Pair(built.supervisor, supervisor_buffers(built.supervisor, built.controller_state))
 
 
 def reset_buffers(SB: SupervisorBuffers, S: SupervisorParams, state: ControllerState) -> None:

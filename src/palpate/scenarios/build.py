@@ -17,7 +17,7 @@ from palpate.robots import RobotModel, chain, from_urdf, load, pose
 from palpate.robots.chain import ChainParams
 from palpate.robots.modelfile import read_model_file
 from palpate.scenarios.schema import Scenario
-from palpate.sim import ftsensor, plant_module, rigid, sensor
+from palpate.sim import ftsensor, plant_module, sensor
 from palpate.sim.contact import surface_terms
 from palpate.sim.drive import DriveParams, drive_params
 from palpate.sim.faults import FaultParams, fault_params
@@ -36,7 +36,6 @@ class Built:
     scenario: Scenario
     robot: RobotModel
     surface: surfaces.Surface
-    plant: rigid.Model  # the rigid plant's model (other plants derive theirs from it)
     sensor: sensor.SensorParams
     controller: (ControllerParams | spatial.SpatialParams | baselines.OracleParams
                  | baselines.MomentumParams | baselines.AdmittanceParams)  # registered params
@@ -705,14 +704,6 @@ def build(sc: Scenario) -> Built:
         raise InputError("sensor.adapter = 'openhaptics' needs a 3-joint robot")
     sens = sensor.SensorParams(_per_joint("sensor.resolution", sc.sensor.resolution, n),
                                int(sc.sensor.delay), adapter)
-    limits = robot.torque_limits if sc.plant.saturate else np.full(n, np.inf)
-    alpha, beta = sc.plant.baumgarte
-    plant = rigid.Model(
-        robot=robot.params, surface=surface.params, dt=sc.controller.T / sc.plant.substeps,
-        substeps=int(sc.plant.substeps), alpha=float(alpha), beta=float(beta),
-        project=sc.plant.project,
-        on_separation=rigid.STOP if sc.plant.on_separation == "stop" else rigid.FREE,
-        torque_limit=np.asarray(limits, dtype=float))
     # the controller starts from what its encoders read, not from the true pose
     y0 = sensor.from_driver(adapter, sensor.quantize(sensor.to_driver(adapter, q0),
                                                      sens.resolution))
@@ -722,7 +713,7 @@ def build(sc: Scenario) -> Built:
     controller = _baseline_controller(sc, robot, controller, y0, J_hat0)
     aux, aux_noise = _aux_sensors(sc, robot, controller, n_samples)
     return Built(
-        scenario=sc, robot=robot, surface=surface, plant=plant, sensor=sens,
+        scenario=sc, robot=robot, surface=surface, sensor=sens,
         controller=controller, supervisor=supervisor, sensor_state=sensor_state,
         controller_state=initial_state(ctrl, y0, J_hat0, start_phase, ctrl.phases.direction,
                                        start_pose, 0.0 if sc.observer.friction else np.nan),

@@ -14,31 +14,33 @@ values, the start pose, the planned path) are in :mod:`palpate.scenarios.build`.
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 from pydantic import (
-    BaseModel,
-    ConfigDict,
-    Discriminator,
     Field,
-    Tag,
+    create_model,
     field_validator,
     model_validator,
 )
 
+from palpate import sim
 from palpate.control.phases import ContactSpec
 from palpate.control.supervisor import SupervisorSpec
 from palpate.sim.faults import FaultSpec, check_windows
+from palpate.specs import (  # noqa: F401 (MAX_SUBSTEPS, UNION_TAGS: part of this API)
+    MAX_SUBSTEPS,
+    UNION_TAGS,
+    NonNegativeFloat,
+    PositiveFloat,
+    Strict,
+)
+from palpate.specs import number_or_list as _number_or_list
 from palpate.surfaces.kinds.cylinder import CircleSpec
 from palpate.surfaces.registry import SurfaceSpec
 
 MAX_SAMPLES = 10**8
 """Most control samples in a run (``task.duration / controller.T``): the run allocates its
 noise and log arrays for every sample up front."""
-
-MAX_SUBSTEPS = 1000
-"""Most plant steps per control sample (``plant.substeps``; on MuJoCo
-``controller.T / plant.mujoco.timestep``)."""
 
 MAX_SEED = 2**63 - 1
 """Largest ``seed``: a signed 64-bit integer, as NetCDF attributes and table columns store it
@@ -47,30 +49,7 @@ MAX_SEED = 2**63 - 1
 MAX_OBSERVER_ORDER = 10
 """Highest Taylor order ``observer.p`` of the GPI observer (the paper uses 2)."""
 
-PositiveFloat = Annotated[float, Field(gt=0)]
-NonNegativeFloat = Annotated[float, Field(ge=0)]
-
-UNION_TAGS = ("number", "list")
-"""The tags of :func:`_number_or_list` unions (pydantic puts them in an error's location)."""
-
-
-def _shape_of(value: Any) -> str:
-    return "list" if isinstance(value, list | tuple) else "number"
-
-
-def _number_or_list(number: Any) -> Any:
-    """``number | tuple[number, ...]`` validated as the one the input looks like, so that a
-    bad value gets one error (for its own shape), not one per member of the union."""
-    return Annotated[Annotated[number, Tag("number")] | Annotated[tuple[number, ...], Tag("list")],
-                     Discriminator(_shape_of)]
-
 Segment = tuple[float, float, float, float]
-
-
-class Strict(BaseModel):
-    """Base: unknown keys are errors, numbers must be finite, instances are frozen."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class RobotSpec(Strict):
@@ -258,30 +237,11 @@ class BaselineSpec(Strict):
     admittance_min_force_N: NonNegativeFloat | None = None
 
 
-class MujocoSpec(Strict):
-    """Realism knobs of the MuJoCo plant (used when ``plant.type = "mujoco"``)."""
-
-    friction: Annotated[float, Field(ge=0)] = 0.2
-    stiffness: PositiveFloat = 3.0e4
-    damping_ratio: PositiveFloat = 1.0
-    # [N m], [N m s/rad]: one value per joint, or one for all (any joint count)
-    joint_coulomb: _number_or_list(NonNegativeFloat) = 0.0
-    joint_viscous: _number_or_list(NonNegativeFloat) = 0.0
-    timestep: PositiveFloat = 2.5e-4
-    # solreffriction time constant [s]: the friction's damping lifts a sliding tool by
-    # ≈ μ b_f v_t d m̂ / ((1 − d) λ) of its penetration (sim.mujoco_plant); heavy, fast arms
-    # need a longer one than the Touch's 0.2 s (docs/spatial.md)
-    friction_timeconst_s: Annotated[float, Field(gt=0, le=10.0)] = 0.2
-
-
-class PlantSpec(Strict):
-    """The simulated plant."""
+class PlantBase(Strict):
+    """The keys of ``[plant]`` that every plant reads (with the loop and the drive)."""
 
     # a name of the plant registry (palpate.sim.PLANTS), checked when the scenario is built
     type: str = "rigid"
-    substeps: Annotated[int, Field(ge=1, le=MAX_SUBSTEPS)] = 1
-    baumgarte: tuple[float, float] = (20.0, 20.0)
-    project: bool = True
     # "free": the tool may leave the surface and come back (palpate's default; the paper's
     # scenarios set "stop": the paper assumes contact throughout)
     on_separation: Literal["stop", "free"] = "free"
@@ -289,7 +249,18 @@ class PlantSpec(Strict):
     max_saturation_s: PositiveFloat = 0.5
     # the robot's torque interface (palpate.sim.drive): "franka" compensates gravity itself
     drive: Literal["direct", "franka"] = "direct"
-    mujoco: MujocoSpec = Field(default_factory=MujocoSpec)
+
+
+def plant_spec() -> type[PlantBase]:
+    """The model of ``[plant]``: the shared keys of :class:`PlantBase` and the knobs of
+    every plant registered in :data:`palpate.sim.PLANTS` (:func:`palpate.sim.knob_fields`),
+    as :data:`palpate.surfaces.registry.SurfaceSpec` is derived from the surface kinds."""
+    return create_model("PlantSpec", __base__=PlantBase, __module__=__name__,
+                        __doc__="The simulated plant (see :func:`plant_spec`).",
+                        **sim.knob_fields())
+
+
+PlantSpec = plant_spec()
 
 
 class SensorSpec(Strict):
@@ -369,12 +340,6 @@ class Scenario(Strict):
                         f"task.force: segment {list(seg)} reaches 0 N; allowed with "
                         "controller.startup = 'paper': > 0 N on the whole profile (the paper "
                         "assumes contact throughout; 'robust' plans contact phases from λ_d)")
-        if self.plant.type == "mujoco":
-            steps = T / self.plant.mujoco.timestep
-            if not steps <= MAX_SUBSTEPS:
-                raise ValueError(
-                    f"controller.T / plant.mujoco.timestep = {T:g} s / "
-                    f"{self.plant.mujoco.timestep:g} s = {steps:.4g} steps per sample; "
-                    f"allowed: 1 to {MAX_SUBSTEPS}")
+        sim.check_period(self.plant, T)
         check_windows(self.faults, T, n)
         return self

@@ -37,6 +37,7 @@ import numpy as np
 from numba.core.extending import overload
 
 from palpate._jit import linked
+from palpate.pair import Pair
 from palpate.robots.chain import (
     ChainParams,
     ChainWork,
@@ -193,3 +194,8 @@ def _drive_into_compiled(D, DW, y, q, u, n):
         franka_into(D, DW, y, q, u, n)
 
     return franka
+
+
+def make(built) -> Pair:
+    """The torque interface of a built scenario, ``(drive params, DriveWork)``."""
+    return Pair(built.drive, drive_work(built.robot.n))

@@ -49,6 +49,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from palpate._jit import fused
 from palpate.errors import InputError
+from palpate.pair import Pair
 
 DROPOUT = 0
 NAN = 1
@@ -317,3 +318,9 @@ def pull_into(F, k, f_ext):
         if F.kind[i] == EXTERNAL_PULL and F.start[i] <= k < F.stop[i]:
             for c in range(3):
                 f_ext[c] = f_ext[c] + F.force[i, c]
+
+
+def make(built) -> Pair:
+    """The faults of a built scenario, ``(FaultParams, FaultState)``, from its start
+    reading."""
+    return Pair(built.faults, fault_state(built.faults, built.sensor_state.held))

@@ -35,6 +35,7 @@ import numpy as np
 from numba.core.extending import overload
 
 from palpate._jit import inplace
+from palpate.pair import Pair
 from palpate.sim.sensor import _reading_into
 
 FORCE_STD_N = {"geomagic-touch": 0.05, "crs-a465-planar": 0.2}
@@ -65,6 +66,13 @@ class AuxState(NamedTuple):
     err: np.ndarray  # (n,) the encoders' reading error of the last sample [rad]
     raw: np.ndarray  # (n,) scratch: this sample's undelayed reading
     started: np.ndarray  # (1,) int64: 1 once a sample was measured
+
+
+class AuxData(NamedTuple):
+    """The extra sensors' data in the closed loop: their state and the F/T noise."""
+
+    state: AuxState
+    noise: np.ndarray  # (K, m) the F/T sensor's noise samples ((0, m) when disabled)
 
 
 class Readings(NamedTuple):
@@ -150,3 +158,8 @@ def _measure_compiled(A, S, sensor, truth, q_noise, f_noise, k, r, n):
             pass
 
     return impl
+
+
+def make(built) -> Pair:
+    """The extra sensors of a built scenario, ``(AuxParams | NoAux, AuxData)``."""
+    return Pair(built.aux, AuxData(aux_state(built.robot.n), built.aux_noise))

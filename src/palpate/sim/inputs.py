@@ -24,3 +24,10 @@ class PlantInput(NamedTuple):
 def allocate_input(n: int) -> PlantInput:
     """A zero :class:`PlantInput` (brakes released, no external force) for ``n`` joints."""
     return PlantInput(np.zeros(n), np.zeros(1, dtype=np.int64), np.zeros(3))
+
+
+def torque_limits(robot, saturate: bool) -> np.ndarray:
+    """The motors' saturation ``±τ_max`` of ``robot`` (a :class:`palpate.robots.RobotModel`)
+    with ``plant.saturate``, none (inf) without."""
+    limits = robot.torque_limits if saturate else np.full(robot.n, np.inf)
+    return np.asarray(limits, dtype=float)

@@ -88,22 +88,73 @@ Separation (``plant.on_separation``)
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from functools import cache
+from typing import TYPE_CHECKING, Annotated
 
-import mujoco
 import numpy as np
+from pydantic import Field
 
 from palpate.errors import InputError
 from palpate.robots import chain
 from palpate.robots.chain import ChainParams
 from palpate.sim.rigid import FREE, STOP
+from palpate.specs import MAX_SUBSTEPS, NonNegativeFloat, PositiveFloat, Strict, number_or_list
 from palpate.status import Status
 from palpate.surfaces import Surface, SurfaceParams, surface_eval
 
 if TYPE_CHECKING:
+    import mujoco
+
     from palpate.robots.model import RobotModel
     from palpate.scenarios.build import Built
-    from palpate.scenarios.schema import MujocoSpec
+
+class _Lazy:
+    """``mujoco``, imported at its first use: the scenario schema reads this module's
+    :class:`MujocoSpec` (every ``palpate`` command), and ``import mujoco`` takes 0.3-0.7 s."""
+
+    def __getattr__(self, name: str):
+        import mujoco as module
+
+        globals()["mujoco"] = module
+        return getattr(module, name)
+
+
+if not TYPE_CHECKING:
+    mujoco = _Lazy()
+
+
+class MujocoSpec(Strict):
+    """Realism knobs of the MuJoCo plant (``[plant.mujoco]``, read when ``plant.type =
+    "mujoco"``; see the module docstring)."""
+
+    friction: Annotated[float, Field(ge=0)] = 0.2
+    stiffness: PositiveFloat = 3.0e4
+    damping_ratio: PositiveFloat = 1.0
+    # [N m], [N m s/rad]: one value per joint, or one for all (any joint count)
+    joint_coulomb: number_or_list(NonNegativeFloat) = 0.0
+    joint_viscous: number_or_list(NonNegativeFloat) = 0.0
+    timestep: PositiveFloat = 2.5e-4
+    # solreffriction time constant [s]: the friction's damping lifts a sliding tool by
+    # ≈ μ b_f v_t d m̂ / ((1 − d) λ) of its penetration (sim.mujoco_plant); heavy, fast arms
+    # need a longer one than the Touch's 0.2 s (docs/spatial.md)
+    friction_timeconst_s: Annotated[float, Field(gt=0, le=10.0)] = 0.2
+
+
+Knobs = MujocoSpec  # the plant API's name for its keys
+KNOBS_TABLE = "mujoco"  # they are the table [plant.mujoco]
+IMPULSIVE = False  # soft contact: an impact shows as a force peak, not an impulse
+
+
+def check_period(spec, T: float) -> None:
+    """A scenario's ``[plant]`` ``spec`` at the sample period ``T``: at most
+    :data:`palpate.specs.MAX_SUBSTEPS` MuJoCo steps per sample (``ValueError`` otherwise)."""
+    steps = T / spec.mujoco.timestep
+    if not steps <= MAX_SUBSTEPS:
+        raise ValueError(
+            f"controller.T / plant.mujoco.timestep = {T:g} s / "
+            f"{spec.mujoco.timestep:g} s = {steps:.4g} steps per sample; "
+            f"allowed: 1 to {MAX_SUBSTEPS}")
+
 
 TIP_RADIUS_M = 0.002  # tool sphere radius [m]
 IMPEDANCE = 0.95  # constant solimp impedance d (0 < d < 1)
@@ -235,11 +286,12 @@ def add_surface(spec: mujoco.MjSpec, surface: Surface, rho: float, reach: float)
 # --- the plant ----------------------------------------------------------------------------
 @dataclass
 class MujocoPlant:
-    """A compiled MuJoCo model of robot + surface, with the ids the loop needs.
+    """A compiled MuJoCo model of robot + surface, with the ids the loop needs (the plant's
+    frozen part: its ``mjData`` is in :class:`Data`).
 
     Attributes
     ----------
-    model, data : mujoco.MjModel, mujoco.MjData
+    model : mujoco.MjModel
         The physics (ground truth; never given to the controller).
     n : int
         Number of robot joints (``qpos[:n]``).
@@ -252,7 +304,6 @@ class MujocoPlant:
     """
 
     model: mujoco.MjModel
-    data: mujoco.MjData
     n: int
     substeps: int
     contact: ContactSetting
@@ -263,8 +314,9 @@ class MujocoPlant:
     surface: SurfaceParams  # the true surface, for the logged φ and normal
     on_separation: int = STOP  # palpate.sim.rigid.STOP or FREE (see the module docstring)
 
-    def normal_force(self) -> tuple[float, int]:
-        """Normal force of the tool on the surface and the number of tool–surface contacts.
+    def normal_force(self, d: mujoco.MjData) -> tuple[float, int]:
+        """Normal force of the tool on the surface and the number of tool–surface contacts
+        in ``d`` (this model's ``mjData``).
 
         Returns
         -------
@@ -275,7 +327,6 @@ class MujocoPlant:
         count : int
             Number of those contacts.
         """
-        d = self.data
         lam = 0.0
         count = 0
         buf = np.zeros(6)
@@ -288,9 +339,20 @@ class MujocoPlant:
                 count += 1
         return lam, count
 
-    def tip_position(self) -> np.ndarray:
-        """World position of the ``tip`` site from the last forward pass."""
-        return self.data.site_xpos[self.tip_site].copy()
+    def tip_position(self, d: mujoco.MjData) -> np.ndarray:
+        """World position of the ``tip`` site in ``d`` from the last forward pass."""
+        return d.site_xpos[self.tip_site].copy()
+
+
+@dataclass
+class Data:
+    """The MuJoCo plant's state: ``mjData`` and what it carries between samples."""
+
+    mj: mujoco.MjData  # the physics state (ground truth; never given to the controller)
+    without_contact_s: float = 0.0  # time since the last tool–surface contact
+    touched: bool = False  # the tool has touched the surface at least once
+    jacp: np.ndarray | None = None  # (3, nv) scratch: the tip site's linear Jacobian
+    applied: bool = False  # qfrc_applied holds an external force
 
 
 def steps_per_sample(T: float, timestep: float) -> int:
@@ -332,7 +394,8 @@ def _per_joint(name: str, value: float | tuple[float, ...], n: int) -> np.ndarra
 
 def make_plant(robot: RobotModel, surface: Surface, knobs: MujocoSpec, T: float,
                q0: np.ndarray, saturate: bool = True,
-               tip_radius: float = TIP_RADIUS_M, on_separation: int = STOP) -> MujocoPlant:
+               tip_radius: float = TIP_RADIUS_M, on_separation: int = STOP
+               ) -> tuple[MujocoPlant, Data]:
     """Assemble and compile robot + surface, set the contact, start at rest at ``q0``.
 
     Parameters
@@ -357,8 +420,8 @@ def make_plant(robot: RobotModel, surface: Surface, knobs: MujocoSpec, T: float,
 
     Returns
     -------
-    MujocoPlant
-        With ``qpos = q0``, ``qvel = 0`` and kinematics computed.
+    (MujocoPlant, Data)
+        The model, and its data with ``qpos = q0``, ``qvel = 0`` and kinematics computed.
     """
     n = robot.n
     substeps = steps_per_sample(T, knobs.timestep)
@@ -407,34 +470,48 @@ def make_plant(robot: RobotModel, surface: Surface, knobs: MujocoSpec, T: float,
     data.qpos[:n] = q0
     data.qvel[:] = 0.0
     mujoco.mj_forward(model, data)
-    return MujocoPlant(
-        model=model, data=data, n=n, substeps=substeps, contact=setting,
+    plant = MujocoPlant(
+        model=model, n=n, substeps=substeps, contact=setting,
         tip_site=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, TIP_SITE),
         tip_geom=tip_geom,
         surface_geom=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, SURFACE_GEOM),
         robot=robot.params, surface=surface.params, on_separation=int(on_separation))
+    return plant, Data(data, jacp=np.zeros((3, model.nv)))
 
 
 Model = MujocoPlant  # the plant API's name for the frozen part (see palpate.sim)
 
 
-@dataclass
-class Data:
-    """What the MuJoCo plant carries between samples besides ``mjData``."""
-
-    without_contact_s: float = 0.0  # time since the last tool–surface contact
-    touched: bool = False  # the tool has touched the surface at least once
-    jacp: np.ndarray | None = None  # (3, nv) scratch: the tip site's linear Jacobian
-    applied: bool = False  # qfrc_applied holds an external force
-
-
 def make(built: Built) -> tuple[MujocoPlant, Data]:
     """The MuJoCo plant of a built scenario, at rest at its start pose."""
     sc = built.scenario
-    plant = make_plant(built.robot, built.surface, sc.plant.mujoco, sc.controller.T,
-                       built.q0, saturate=sc.plant.saturate,
-                       on_separation=STOP if sc.plant.on_separation == "stop" else FREE)
-    return plant, Data(jacp=np.zeros((3, plant.model.nv)))
+    return make_plant(built.robot, built.surface, sc.plant.mujoco, sc.controller.T,
+                      built.q0, saturate=sc.plant.saturate,
+                      on_separation=STOP if sc.plant.on_separation == "stop" else FREE)
+
+
+def _per_joint_knob(built: Built, name: str) -> np.ndarray:
+    return _per_joint(name, getattr(built.scenario.plant.mujoco, name), built.robot.n)
+
+
+def true_dynamics(built: Built) -> tuple[ChainParams, np.ndarray]:
+    """The robot this plant steps (ground truth, for reports only): the robot's model with
+    the unmodelled joint friction, ``joint_viscous`` added to the damping, and the joints'
+    Coulomb friction ``joint_coulomb`` [N m]."""
+    params = built.robot.params
+    return (params._replace(damping=params.damping + _per_joint_knob(built, "joint_viscous")),
+            _per_joint_knob(built, "joint_coulomb"))
+
+
+def extra_metrics(built: Built, log, after: np.ndarray) -> dict:
+    """The metrics of a run on this plant besides the shared ones: the contact's friction
+    coefficient, the model error, and how deep the tool point sits below φ = 0 after the
+    settling time (a soft contact's mean penetration)."""
+    sc = built.scenario
+    return {"friction_coefficient": sc.plant.mujoco.friction,
+            "model_error": sc.model_error.scale,
+            "mean_penetration_m": (float(np.mean(np.maximum(-log.phi[after], 0.0)))
+                                   if after.any() else float("nan"))}
 
 
 def task_dim(robot: ChainParams) -> int:
@@ -470,16 +547,16 @@ def truth_into(plant: MujocoPlant, data: Data, truth) -> None:
     ``q``, ``q̇``, the surface's own φ and normal at the ``tip`` site, the task coordinates
     (``m`` of them, :func:`task_coordinates_into`) and, provisionally, the contact force of
     the last step (:func:`advance` replaces it by the force of the sample's first step)."""
-    n = plant.n
-    mujoco.mj_kinematics(plant.model, plant.data)  # the tip site at q_k, not at the last step
-    truth.q[:] = plant.data.qpos[:n]
-    truth.qd[:] = plant.data.qvel[:n]
-    phi, normal3, _ = surface_eval(plant.surface, plant.tip_position())
+    n, d = plant.n, data.mj
+    mujoco.mj_kinematics(plant.model, d)  # the tip site at q_k, not at the last step
+    truth.q[:] = d.qpos[:n]
+    truth.qd[:] = d.qvel[:n]
+    phi, normal3, _ = surface_eval(plant.surface, plant.tip_position(d))
     truth.phi[0] = phi
     rows = plant.robot.task_rows
     truth.normal[:] = [normal3[c] if c < 3 else 0.0 for c in rows]
     task_coordinates_into(plant.robot, truth.q, truth.x)
-    truth.lam[0] = plant.normal_force()[0]
+    truth.lam[0] = plant.normal_force(d)[0]
     truth.impulse[0] = 0.0  # nothing applied yet at t_k: advance writes the sample's
 
 
@@ -498,7 +575,7 @@ def advance(plant: MujocoPlant, data: Data, u, truth) -> Status:
     tool–surface contact for more than :data:`LOST_CONTACT_S` after the first touch is
     ``LOST_CONTACT``; a state MuJoCo flags as bad is ``NOT_FINITE``.
     """
-    model, d, n = plant.model, plant.data, plant.n
+    model, d, n = plant.model, data.mj, plant.n
     tau = u.tau
     d.ctrl[:n] = tau if np.all(np.isfinite(tau)) else 0.0
     dt = model.opt.timestep
@@ -507,7 +584,7 @@ def advance(plant: MujocoPlant, data: Data, u, truth) -> Status:
         d.qfrc_applied[:] = 0.0  # the locked joints take every load
         data.applied = False
         mujoco.mj_forward(model, d)
-        lam, count = plant.normal_force()
+        lam, count = plant.normal_force(d)
         truth.lam[0] = lam
         truth.impulse[0] = lam * dt * plant.substeps
         data.touched = data.touched or count > 0
@@ -529,7 +606,7 @@ def advance(plant: MujocoPlant, data: Data, u, truth) -> Status:
     impulse = 0.0
     for j in range(plant.substeps):
         mujoco.mj_step(model, d)
-        lam, count = plant.normal_force()  # of the forward pass at the step's start
+        lam, count = plant.normal_force(d)  # of the forward pass at the step's start
         impulse += lam * dt
         if count:
             data.without_contact_s = 0.0
@@ -548,10 +625,12 @@ def advance(plant: MujocoPlant, data: Data, u, truth) -> Status:
     return Status.OK
 
 
-_BAD_STATE = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
-              mujoco.mjtWarning.mjWARN_BADQACC)
+@cache
+def _bad_state() -> tuple[int, ...]:
+    w = mujoco.mjtWarning
+    return int(w.mjWARN_BADQPOS), int(w.mjWARN_BADQVEL), int(w.mjWARN_BADQACC)
 
 
 def diverged(data: mujoco.MjData) -> bool:
     """True when MuJoCo flagged a non-finite or huge state (and reset it)."""
-    return any(data.warning[int(w)].number > 0 for w in _BAD_STATE)
+    return any(data.warning[w].number > 0 for w in _bad_state())

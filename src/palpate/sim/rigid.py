@@ -2,7 +2,9 @@
 
 The plant API (every plant module has it, see :mod:`palpate.sim`):
 
-* :class:`Model` — frozen parameters; :func:`make` builds them from a built scenario;
+* :class:`Model` — frozen parameters; :func:`make` builds them from a built scenario's
+  robot, surface, start pose, sample period and this plant's knobs (:class:`Knobs`, the
+  rigid plant's keys of ``[plant]``);
 * :class:`Data` — the state and every buffer, updated in place (MuJoCo's ``mjData``);
   :func:`init` allocates and evaluates it at a start state;
 * :func:`advance` ``(model, data, u, truth) -> status`` — one control sample with the
@@ -46,9 +48,10 @@ the start of a run shares, and so does a locked sample).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Annotated, NamedTuple
 
 import numpy as np
+from pydantic import Field
 
 from palpate import reference
 from palpate._jit import fused, inplace, linked
@@ -62,7 +65,9 @@ from palpate.sim.contact import (
     surface_terms,
     surface_velocity,
 )
+from palpate.sim.inputs import torque_limits
 from palpate.small import copy_vector, dot, ldl_solve_inplace
+from palpate.specs import MAX_SUBSTEPS, Strict
 from palpate.status import Status
 from palpate.surfaces import SurfaceParams
 
@@ -124,6 +129,30 @@ class Data(NamedTuple):
     sum_a: np.ndarray  # (n,) RK4: a1 + 2 a2 + 2 a3 + a4 so far
 
 
+class Knobs(Strict):
+    """The rigid plant's own keys: they sit in ``[plant]`` itself (:data:`KNOBS_TABLE`)."""
+
+    substeps: Annotated[int, Field(ge=1, le=MAX_SUBSTEPS)] = 1
+    baumgarte: tuple[float, float] = (20.0, 20.0)
+    project: bool = True
+
+
+KNOBS_TABLE = None  # the knobs' table under [plant]; None: [plant] itself
+IMPULSIVE = True  # an impact is the impact map's impulse (truth.impulse), not a force peak
+
+
+def model_of(built) -> Model:
+    """The rigid plant's :class:`Model` for a built scenario: its true robot and surface,
+    the sample period and the knobs of ``[plant]``."""
+    spec, T = built.scenario.plant, float(built.scenario.controller.T)
+    alpha, beta = spec.baumgarte
+    return Model(robot=built.robot.params, surface=built.surface.params,
+                 dt=T / spec.substeps, substeps=int(spec.substeps), alpha=float(alpha),
+                 beta=float(beta), project=spec.project,
+                 on_separation=STOP if spec.on_separation == "stop" else FREE,
+                 torque_limit=torque_limits(built.robot, spec.saturate))
+
+
 def make(built) -> tuple[Model, Data]:
     """The plant of a built scenario (:class:`palpate.scenarios.build.Built`), at rest at
     its start pose, holding the controller's first command.
@@ -131,11 +160,17 @@ def make(built) -> tuple[Model, Data]:
     The start mode follows the start pose: free motion when ``φ(q0) > START_CONTACT_M``
     (a start off the surface, ``task.start_distance``), in contact otherwise.
     """
-    model = built.plant
+    model = model_of(built)
     n = len(built.q0)
     phi = surface_terms(model.robot, model.surface, built.q0, np.zeros(n))[0]
     mode = FREE_MOTION if phi > START_CONTACT_M else IN_CONTACT
     return model, init(model, built.q0, np.zeros(n), mode, built.controller_state.tau)
+
+
+def true_dynamics(built) -> tuple[ChainParams, np.ndarray]:
+    """The robot this plant integrates (ground truth, for reports only) and its joints'
+    Coulomb friction [N m] (none)."""
+    return built.robot.params, np.zeros(built.robot.n)
 
 
 def init(model: Model, q: np.ndarray, qd: np.ndarray, contact: int,

@@ -21,6 +21,7 @@ from typing import NamedTuple
 import numpy as np
 
 from palpate._jit import fused
+from palpate.pair import Pair
 
 IDENTITY = 0
 OPENHAPTICS = 1
@@ -38,6 +39,13 @@ class SensorState(NamedTuple):
     """The reading held for the delay."""
 
     held: np.ndarray
+
+
+class SensorData(NamedTuple):
+    """The sensor's data in the closed loop: its held reading and the run's noise."""
+
+    held: np.ndarray  # (n,) the reading held for the delay, updated in place
+    noise: np.ndarray  # (K, n) the measurement noise of every sample, drawn beforehand
 
 
 def to_driver(adapter, q):
@@ -113,3 +121,9 @@ def sense(P, state, q_true, noise):
 def ideal_sensor(n: int) -> SensorParams:
     """A sensor that returns the exact joint positions."""
     return SensorParams(np.zeros(n), 0, IDENTITY)
+
+
+def make(built) -> Pair:
+    """The sensor of a built scenario, ``(SensorParams, SensorData)``: its held reading
+    starts at the start reading."""
+    return Pair(built.sensor, SensorData(built.sensor_state.held.copy(), built.noise))
