@@ -108,6 +108,7 @@ if TYPE_CHECKING:
     from palpate.robots.model import RobotModel
     from palpate.scenarios.build import Built
 
+
 class _Lazy:
     """``mujoco``, imported at its first use: the scenario schema reads this module's
     :class:`MujocoSpec` (every ``palpate`` command), and ``import mujoco`` takes 0.3-0.7 s."""
