@@ -53,7 +53,8 @@ def runner(plant: str, on_compile: Callable[[bool], None], parallel_compile: boo
         return None
     module = sim.plant_module(plant)
 
-    def run(*args):
+    def run(*fields):
+        args = loop.LoopArgs(*fields)  # simulate unpacks them; the two-core split reads names
         if not is_compiled_or_cached(loop.run_samples, args):
             on_compile(True)
             try:
@@ -65,7 +66,7 @@ def runner(plant: str, on_compile: Callable[[bool], None], parallel_compile: boo
     return run
 
 
-def _compile(module: ModuleType, args: tuple, parallel_compile: bool) -> None:
+def _compile(module: ModuleType, args: loop.LoopArgs, parallel_compile: bool) -> None:
     """Compile the loop for ``args``, as its first call would."""
     if parallel_compile:
         loop.compile_on_two_cores(module, args)
