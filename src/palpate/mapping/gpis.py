@@ -91,6 +91,7 @@ class ImplicitSurface:
     alpha: np.ndarray  # (4N,) (K + R)⁻¹ (observations − prior mean)
     L: np.ndarray  # lower Cholesky factor of K + R
     nugget: float = 0.0  # white noise on the values, fitted [m]
+    discrepancy: float = 0.0  # the fit's RMS misfit at its own samples [m] (σ_d below)
 
     def _cross(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         k, d = _blocks(x, self.X, self.ell, self.s2)
@@ -132,7 +133,12 @@ class ImplicitSurface:
         return self.n0[None] + g
 
     def std(self, x: np.ndarray, chunk: int = 1024) -> np.ndarray:
-        """σ(x), the posterior standard deviation of ``f`` at ``x`` (M, 3)."""
+        """σ(x) of ``f`` at ``x`` (M, 3): the posterior standard deviation and the model
+        discrepancy in quadrature, ``√(σ_GP² + σ_d²)`` (:func:`model_discrepancy`)."""
+        return np.sqrt(self.posterior_std(x, chunk)**2 + self.discrepancy**2)
+
+    def posterior_std(self, x: np.ndarray, chunk: int = 1024) -> np.ndarray:
+        """σ_GP(x), the Gaussian process's posterior standard deviation of ``f`` alone."""
         x = np.atleast_2d(x)
         out = np.empty(len(x))
         for a in range(0, len(x), chunk):
@@ -141,6 +147,20 @@ class ImplicitSurface:
             out[a:a + chunk] = np.sqrt(np.clip(self.s2 - np.einsum("ij,ij->j", v, v),
                                                0.0, None))
         return out
+
+
+def model_discrepancy(fit: ImplicitSurface, points: np.ndarray) -> float:
+    """σ_d: the RMS of the fit's own misfit at its samples, ``μ(p_i)/‖∇μ(p_i)‖`` [m].
+
+    The posterior σ_GP treats the samples' errors as the error model says (independent
+    values, normals correlated over 1/γ), so it shrinks like 1/√N along the path. Where
+    the samples disagree with each other in a way the model does not hold (a friction
+    tilt of the normals constant over a whole line, the soft contact's varying depth),
+    the fit cannot pass through its own points, and what it leaves there is an error of
+    the fit that more samples of the same kind do not average out: it is added to σ in
+    quadrature everywhere. From the map's own samples only (no ground truth)."""
+    r = fit.mean(points) / np.linalg.norm(fit.gradient(points), axis=1)
+    return float(np.sqrt(np.mean(r**2)))
 
 
 def _observations(cmap, idx, p0, n0) -> np.ndarray:
@@ -211,4 +231,6 @@ def fit(cmap, ell: float | None = None, s: float | None = None, nugget: float = 
     p0, n0 = prior_plane(cmap)
     if ell is None or s is None:
         ell, s, nugget = fit_hyperparameters(cmap, p0, n0)
-    return _fit_on(cmap, np.arange(len(cmap)), ell, s, nugget, p0, n0)
+    surface = _fit_on(cmap, np.arange(len(cmap)), ell, s, nugget, p0, n0)
+    surface.discrepancy = model_discrepancy(surface, cmap.points)
+    return surface
