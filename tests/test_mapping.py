@@ -194,3 +194,24 @@ def test_run_map_end_to_end_on_a_short_spatial_run(tmp_path, capsys):
 def test_map_of_a_folder_without_a_run_is_an_input_error(tmp_path, capsys):
     assert cli.main(["map", str(tmp_path)]) == 2
     assert "timeseries.nc" in capsys.readouterr().err
+
+
+def test_discrepancy_is_the_fits_misfit_at_its_samples_and_widens_the_band():
+    # points that disagree with their normals (every other one 20 µm low on a plane whose
+    # normals say flat): the fit cannot pass through them, its misfit enters σ
+    plane = Plane(normal=(0.0, 0.0, 1.0), point=(0.0, 0.0, 0.43))
+    cmap = synthetic_map(plane, zigzag(0.43, rows=1), point_std=1e-6)
+    cmap.points[::2, 2] -= 2e-5
+    fit = gpis.fit(cmap, ell=0.1, s=0.01)
+    r = fit.mean(cmap.points) / np.linalg.norm(fit.gradient(cmap.points), axis=1)
+    assert fit.discrepancy == pytest.approx(np.sqrt(np.mean(r**2)))
+    assert 5e-6 < fit.discrepancy < 1.5e-5
+    x = cmap.points[5:8]
+    assert np.allclose(fit.std(x)**2, fit.posterior_std(x)**2 + fit.discrepancy**2)
+
+
+def test_run_map_on_the_planar_arm_is_refused_before_the_run(tmp_path, capsys):
+    out = tmp_path / "crs"
+    assert cli.main(["run", "approach-and-slide", "--map", "--out", str(out)]) == 2
+    assert "position task coordinates" in capsys.readouterr().err
+    assert not out.exists()

@@ -44,6 +44,10 @@ def cmd_run(args) -> int:
     if args.plant:
         overrides.append(f'plant.type="{args.plant}"')
     sc = load_scenario(args.scenario, overrides)
+    if args.map:  # before the run: a robot the map cannot take is refused up front
+        from palpate.mapping.samples import check_mappable
+
+        check_mappable(sc)
     out = free_dir(Path(args.out) if args.out else Path("palpate-out") / sc.name)
     with StatusLine(f"running {sc.name} on the {sc.plant.type} plant") as status:
         result = run_scenario(sc, parallel_compile=True, on_compile=status.compiling)

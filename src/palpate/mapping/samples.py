@@ -155,6 +155,24 @@ def _tangent_projector(n: np.ndarray) -> np.ndarray:
     return np.eye(3)[None] - n[:, :, None] * n[:, None, :]
 
 
+def position_rows(robot) -> list[int]:
+    """The task rows of the tool's x, y, z; an InputError unless the robot has all three
+    (the planar arm's surface is a curve in its plane, which the 3-D map does not fit)."""
+    rows = [r for r, c in enumerate(robot.params.task_rows) if c < 3]
+    if len(rows) != 3:
+        raise InputError(f"palpate map: robot {robot.name!r} has {len(rows)} position task "
+                         "coordinates; the map needs 3 (a spatial task x, y, z; a planar "
+                         "arm's surface is a curve, not mapped)")
+    return rows
+
+
+def check_mappable(scenario) -> None:
+    """Refuse ``palpate run --map`` before the run for a robot the map cannot take."""
+    from palpate.scenarios.build import load_robot
+
+    position_rows(load_robot(scenario.robot))
+
+
 def build_map(built, sig: RunSignals, options: MapOptions | None = None) -> ContactMap:
     """The contact map of a run from the controller's signals.
 
@@ -174,10 +192,7 @@ def build_map(built, sig: RunSignals, options: MapOptions | None = None) -> Cont
     """
     opt = options or MapOptions()
     robot = built.robot
-    rows = [r for r, c in enumerate(robot.params.task_rows) if c < 3]
-    if len(rows) != 3:
-        raise InputError(f"palpate map: robot {robot.name!r} has {len(rows)} position task "
-                         "coordinates; the map needs 3 (a spatial task x, y, z)")
+    rows = position_rows(robot)
     core = built.core
     mask = contact_mask(sig, float(core.phases.detect))
     idx = np.flatnonzero(mask)
