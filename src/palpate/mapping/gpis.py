@@ -92,6 +92,7 @@ class ImplicitSurface:
     L: np.ndarray  # lower Cholesky factor of K + R
     nugget: float = 0.0  # white noise on the values, fitted [m]
     discrepancy: float = 0.0  # the fit's RMS misfit at its own samples [m] (σ_d below)
+    curvature: float = 0.0  # the path's median curvature [1/m] (σ_κ below)
 
     def _cross(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         k, d = _blocks(x, self.X, self.ell, self.s2)
@@ -134,8 +135,11 @@ class ImplicitSurface:
 
     def std(self, x: np.ndarray, chunk: int = 1024) -> np.ndarray:
         """σ(x) of ``f`` at ``x`` (M, 3): the posterior standard deviation and the model
-        discrepancy in quadrature, ``√(σ_GP² + σ_d²)`` (:func:`model_discrepancy`)."""
-        return np.sqrt(self.posterior_std(x, chunk)**2 + self.discrepancy**2)
+        discrepancies in quadrature, ``√(σ_GP² + σ_d² + σ_κ(x)²)``
+        (:func:`model_discrepancy`, :func:`curvature_remainder`)."""
+        x = np.atleast_2d(x)
+        return np.sqrt(self.posterior_std(x, chunk)**2 + self.discrepancy**2
+                       + curvature_remainder(self, x)**2)
 
     def posterior_std(self, x: np.ndarray, chunk: int = 1024) -> np.ndarray:
         """σ_GP(x), the Gaussian process's posterior standard deviation of ``f`` alone."""
@@ -147,6 +151,32 @@ class ImplicitSurface:
             out[a:a + chunk] = np.sqrt(np.clip(self.s2 - np.einsum("ij,ij->j", v, v),
                                                0.0, None))
         return out
+
+
+def path_curvature(cmap) -> float:
+    """Median ``‖n̂_{i+1} − n̂_i‖ / ‖p_{i+1} − p_i‖`` along the map's path [1/m]: how fast
+    the estimated normals turn per metre (the median keeps the turns between passes and
+    the estimator's start-up out)."""
+    dn = np.linalg.norm(np.diff(cmap.normals, axis=0), axis=1)
+    ds = np.linalg.norm(np.diff(cmap.points, axis=0), axis=1)
+    ok = ds > 1e-4
+    return float(np.median(dn[ok] / ds[ok])) if np.any(ok) else 0.0
+
+
+def curvature_remainder(fit: ImplicitSurface, x: np.ndarray) -> np.ndarray:
+    """σ_κ(x) = ``κ d(x)² / 4``, ``d`` the distance to the nearest sample [m].
+
+    Beside a pass, the samples fix the surface's value and slope but not how it bends
+    across the pass; the smooth prior fills in a curvature from the one along the path
+    and is too sure of it (on the rigid sphere the errors 2-5 mm beside the path were
+    3.5 σ_GP). The second-order remainder ``κ d²/2`` of a surface curved like the path
+    (``κ`` = :func:`path_curvature`) is taken as the 2σ bound."""
+    if fit.curvature <= 0.0:
+        return np.zeros(len(x))
+    from scipy.spatial import cKDTree
+
+    d = cKDTree(fit.X).query(x)[0]
+    return 0.25 * fit.curvature * d**2
 
 
 def model_discrepancy(fit: ImplicitSurface, points: np.ndarray) -> float:
@@ -233,4 +263,5 @@ def fit(cmap, ell: float | None = None, s: float | None = None, nugget: float = 
         ell, s, nugget = fit_hyperparameters(cmap, p0, n0)
     surface = _fit_on(cmap, np.arange(len(cmap)), ell, s, nugget, p0, n0)
     surface.discrepancy = model_discrepancy(surface, cmap.points)
+    surface.curvature = path_curvature(cmap)
     return surface

@@ -110,7 +110,8 @@ def _make_map(built, sig, true_path, options) -> MapResult:
     metrics = evaluate.map_metrics(built.surface, fit, truth)
     metrics.update({"map_time_s": elapsed, "map_samples": len(cmap),
                     "map_length_scale_m": fit.ell, "map_prior_scale_m": float(np.sqrt(fit.s2)),
-                    "map_nugget_m": fit.nugget, "map_discrepancy_m": fit.discrepancy})
+                    "map_nugget_m": fit.nugget, "map_discrepancy_m": fit.discrepancy,
+                    "map_path_curvature_per_m": fit.curvature})
     return MapResult(cmap, fit, vertices, faces, truth, metrics, built.surface)
 
 
