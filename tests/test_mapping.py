@@ -9,13 +9,15 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from palpate import cli
+from palpate.errors import InputError
 from palpate.mapping import evaluate, gpis, mesh, pipeline
-from palpate.mapping.samples import ContactMap, thin_by_arc_length
+from palpate.mapping.samples import ContactMap, position_rows, thin_by_arc_length
 from palpate.surfaces import Plane, Sphere
 
 
@@ -210,8 +212,22 @@ def test_discrepancy_is_the_fits_misfit_at_its_samples_and_widens_the_band():
     assert np.allclose(fit.std(x)**2, fit.posterior_std(x)**2 + fit.discrepancy**2)
 
 
-def test_run_map_on_the_planar_arm_is_refused_before_the_run(tmp_path, capsys):
+def test_run_map_on_the_planar_arm_maps_its_curve(tmp_path, capsys):
+    # the planar arm's surface is a curve in its plane: embedded at z = 0, evaluated
+    # along the curve only
     out = tmp_path / "crs"
-    assert cli.main(["run", "approach-and-slide", "--map", "--out", str(out)]) == 2
-    assert "position task coordinates" in capsys.readouterr().err
-    assert not out.exists()
+    assert cli.main(["run", "approach-and-slide", "--map", "--out", str(out), "--no-figures",
+                     "--set", "task.duration=12", "--set", "settle_time_s=1",
+                     "--set", "model_error.scale=0"]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["map_samples"] >= 3
+    assert metrics["map_rms_distance_m"] < 5e-4
+    assert metrics["rms_map_normal_angle_error_deg"] < 2.0
+    assert metrics["map_eval_points"] > 0
+    assert "surface.ply" in {p.name for p in out.iterdir()}
+
+
+def test_map_refuses_a_robot_without_x_and_y():
+    robot = SimpleNamespace(name="yz-arm", params=SimpleNamespace(task_rows=np.array([1, 2])))
+    with pytest.raises(InputError, match="position task coordinates"):
+        position_rows(robot)

@@ -34,8 +34,11 @@ def _tangent_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def touched_area(surface, path: np.ndarray, radius: float = TOUCH_RADIUS_M,
-                 spacing: float = EVAL_SPACING_M) -> np.ndarray:
-    """True-surface points within ``radius`` of the true contact path ``path`` (K, 3)."""
+                 spacing: float = EVAL_SPACING_M, plane_normal=None) -> np.ndarray:
+    """True-surface points within ``radius`` of the true contact path ``path`` (K, 3).
+
+    With ``plane_normal`` (a planar arm's, ẑ) the surface is the curve the arm's plane
+    cuts from it: the grid is then the line along the in-plane tangent only."""
     from palpate.mapping.samples import thin_by_arc_length
 
     if len(path) == 0:
@@ -46,9 +49,17 @@ def touched_area(surface, path: np.ndarray, radius: float = TOUCH_RADIUS_M,
     U, V = np.meshgrid(s, s)
     disc = np.hypot(U, V) <= radius + 1e-12
     u, v = U[disc], V[disc]
+    if plane_normal is not None:
+        u = np.arange(-radius, radius + 0.5 * spacing, spacing)
+        v = np.zeros_like(u)
     candidates = []
     for p in seeds:
-        e1, e2 = _tangent_basis(surface.normal(p))
+        n = surface.normal(p)
+        if plane_normal is None:
+            e1, e2 = _tangent_basis(n)
+        else:
+            e1 = np.cross(np.asarray(plane_normal, dtype=float), n)
+            e1, e2 = e1 / np.linalg.norm(e1), np.zeros(3)
         candidates.append(p + u[:, None] * e1 + v[:, None] * e2)
     C = np.concatenate(candidates)
     _, first = np.unique(np.round(C / spacing).astype(np.int64), axis=0, return_index=True)

@@ -17,7 +17,7 @@ import numpy as np
 
 from palpate.errors import InputError
 from palpate.mapping import evaluate, gpis, mesh
-from palpate.mapping.samples import ContactMap, MapOptions, RunSignals, build_map
+from palpate.mapping.samples import ContactMap, MapOptions, RunSignals, build_map, position_rows
 
 REQUIRED = ("y", "J_hat", "lam_hat", "lam_d", "x", "lam")
 
@@ -79,9 +79,10 @@ def load_run(folder: Path):
 
 def true_contact_path(built, x: np.ndarray, lam: np.ndarray) -> np.ndarray:
     """The true tool points in contact (λ > 0): ground truth, for the metrics only."""
-    rows = [r for r, c in enumerate(built.robot.params.task_rows) if c < 3]
+    from palpate.mapping.samples import embed_positions
+
     with np.errstate(invalid="ignore"):
-        return x[lam > 0.0][:, rows]
+        return embed_positions(built.robot, x[lam > 0.0])
 
 
 def make_map(built, sig: RunSignals, true_path: np.ndarray,
@@ -106,7 +107,9 @@ def _make_map(built, sig, true_path, options) -> MapResult:
     except ValueError:  # no zero crossing in the box: no mesh
         vertices, faces = np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
     elapsed = time.perf_counter() - start
-    truth = evaluate.touched_area(built.surface, true_path)
+    planar = len(position_rows(built.robot)) == 2  # the arm's plane is xy: z = 0
+    truth = evaluate.touched_area(built.surface, true_path,
+                                  plane_normal=(0.0, 0.0, 1.0) if planar else None)
     metrics = evaluate.map_metrics(built.surface, fit, truth)
     metrics.update({"map_time_s": elapsed, "map_samples": len(cmap),
                     "map_length_scale_m": fit.ell, "map_prior_scale_m": float(np.sqrt(fit.s2)),

@@ -156,14 +156,25 @@ def _tangent_projector(n: np.ndarray) -> np.ndarray:
 
 
 def position_rows(robot) -> list[int]:
-    """The task rows of the tool's x, y, z; an InputError unless the robot has all three
-    (the planar arm's surface is a curve in its plane, which the 3-D map does not fit)."""
+    """The task rows of the tool's position coordinates: x, y, z (a spatial arm) or x, y
+    (a planar arm in the xy plane, whose surface is a curve: the map embeds it at z = 0,
+    the plane the arm moves in, with normals in that plane). An InputError otherwise."""
     rows = [r for r, c in enumerate(robot.params.task_rows) if c < 3]
-    if len(rows) != 3:
-        raise InputError(f"palpate map: robot {robot.name!r} has {len(rows)} position task "
-                         "coordinates; the map needs 3 (a spatial task x, y, z; a planar "
-                         "arm's surface is a curve, not mapped)")
+    coords = sorted(int(robot.params.task_rows[r]) for r in rows)
+    if coords not in ([0, 1, 2], [0, 1]):
+        raise InputError(f"palpate map: robot {robot.name!r} has the position task "
+                         f"coordinates {coords} (0 = x, 1 = y, 2 = z); the map needs x, y, z "
+                         "or, for a planar arm, x, y")
     return rows
+
+
+def embed_positions(robot, A: np.ndarray) -> np.ndarray:
+    """The position rows of task-space rows ``A`` (K, m) as base-frame vectors (K, 3):
+    a planar arm's x, y with z = 0."""
+    out = np.zeros((len(A), 3))
+    for r in position_rows(robot):
+        out[:, int(robot.params.task_rows[r])] = A[:, r]
+    return out
 
 
 def check_mappable(scenario) -> None:
@@ -192,7 +203,6 @@ def build_map(built, sig: RunSignals, options: MapOptions | None = None) -> Cont
     """
     opt = options or MapOptions()
     robot = built.robot
-    rows = position_rows(robot)
     core = built.core
     mask = contact_mask(sig, float(core.phases.detect))
     idx = np.flatnonzero(mask)
@@ -202,7 +212,7 @@ def build_map(built, sig: RunSignals, options: MapOptions | None = None) -> Cont
     T = float(built.scenario.controller.T)
     path = _contact_path(robot, sig.y[idx], opt.spacing_m)
     # rate of Ĵ and speed per contact sample, by central differences within the contact set
-    J = sig.J_hat[:, rows]
+    J = embed_positions(robot, sig.J_hat)
     J = J / np.linalg.norm(J, axis=1, keepdims=True)
     keep = idx[thin_by_arc_length(path, opt.spacing_m)]
     pos = np.searchsorted(idx, keep)
@@ -266,10 +276,9 @@ def _point_cov(built, y: np.ndarray, velocity: np.ndarray, opt: MapOptions) -> n
     res = np.broadcast_to(np.asarray(sc.sensor.resolution, dtype=float), (n,))
     noise = np.broadcast_to(np.asarray(sc.sensor.noise_std, dtype=float), (n,))
     sigma_y = np.diag(res**2 / 12.0 + noise**2)
-    rows = [r for r, c in enumerate(robot.params.task_rows) if c < 3]
     cov = np.empty((len(y), 3, 3))
     for i, q in enumerate(y):
-        Jp = robot.jacobian(q)[rows]
+        Jp = robot.geometric_jacobian(q)[:3]  # the tool point's, in the base frame
         cov[i] = Jp @ sigma_y @ Jp.T
     lag = float(sc.sensor.delay) * float(sc.controller.T)
     cov += (lag**2) * velocity[:, :, None] * velocity[:, None, :]
