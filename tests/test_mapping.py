@@ -9,13 +9,15 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from palpate import cli
+from palpate.errors import InputError
 from palpate.mapping import evaluate, gpis, mesh, pipeline
-from palpate.mapping.samples import ContactMap, thin_by_arc_length
+from palpate.mapping.samples import ContactMap, position_rows, thin_by_arc_length
 from palpate.surfaces import Plane, Sphere
 
 
@@ -194,3 +196,38 @@ def test_run_map_end_to_end_on_a_short_spatial_run(tmp_path, capsys):
 def test_map_of_a_folder_without_a_run_is_an_input_error(tmp_path, capsys):
     assert cli.main(["map", str(tmp_path)]) == 2
     assert "timeseries.nc" in capsys.readouterr().err
+
+
+def test_discrepancy_is_the_fits_misfit_at_its_samples_and_widens_the_band():
+    # points that disagree with their normals (every other one 20 µm low on a plane whose
+    # normals say flat): the fit cannot pass through them, its misfit enters σ
+    plane = Plane(normal=(0.0, 0.0, 1.0), point=(0.0, 0.0, 0.43))
+    cmap = synthetic_map(plane, zigzag(0.43, rows=1), point_std=1e-6)
+    cmap.points[::2, 2] -= 2e-5
+    fit = gpis.fit(cmap, ell=0.1, s=0.01)
+    r = fit.mean(cmap.points) / np.linalg.norm(fit.gradient(cmap.points), axis=1)
+    assert fit.discrepancy == pytest.approx(np.sqrt(np.mean(r**2)))
+    assert 5e-6 < fit.discrepancy < 1.5e-5
+    x = cmap.points[5:8]
+    assert np.allclose(fit.std(x)**2, fit.posterior_std(x)**2 + fit.discrepancy**2)
+
+
+def test_run_map_on_the_planar_arm_maps_its_curve(tmp_path, capsys):
+    # the planar arm's surface is a curve in its plane: embedded at z = 0, evaluated
+    # along the curve only
+    out = tmp_path / "crs"
+    assert cli.main(["run", "approach-and-slide", "--map", "--out", str(out), "--no-figures",
+                     "--set", "task.duration=12", "--set", "settle_time_s=1",
+                     "--set", "model_error.scale=0"]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["map_samples"] >= 3
+    assert metrics["map_rms_distance_m"] < 5e-4
+    assert metrics["rms_map_normal_angle_error_deg"] < 2.0
+    assert metrics["map_eval_points"] > 0
+    assert "surface.ply" in {p.name for p in out.iterdir()}
+
+
+def test_map_refuses_a_robot_without_x_and_y():
+    robot = SimpleNamespace(name="yz-arm", params=SimpleNamespace(task_rows=np.array([1, 2])))
+    with pytest.raises(InputError, match="position task coordinates"):
+        position_rows(robot)
