@@ -36,6 +36,7 @@ class Status(IntEnum):
     SAFE_STOP_VELOCITY = 9
     SAFE_STOP_SENSOR = 10
     SAFE_STOP_STUCK_ENCODER = 11
+    SAFE_STOP_RUNAWAY = 12
 
     @property
     def message(self) -> str:
@@ -66,8 +67,8 @@ class Status(IntEnum):
         Returns
         -------
         str or None
-            ``"torque"``, ``"force"``, ``"joint_limit"``, ``"velocity"``, ``"sensor"`` or
-            ``"stuck_encoder"``; None for a status that is not a safe stop.
+            ``"torque"``, ``"force"``, ``"joint_limit"``, ``"velocity"``, ``"sensor"``,
+            ``"stuck_encoder"`` or ``"runaway"``; None for a status that is not a safe stop.
         """
         return self.name.removeprefix(_SAFE_STOP).lower() if self.is_safe_stop else None
 
@@ -93,4 +94,10 @@ _MESSAGES: dict[Status, str] = {
                               "spike) for longer than supervisor.watchdog_s"),
     Status.SAFE_STOP_STUCK_ENCODER: ("safe stop: a joint's encoder stood still while its "
                                      "reference moved (stuck encoder or blocked joint)"),
+    Status.SAFE_STOP_RUNAWAY: ("safe stop: the joint readings ran away, each farther past "
+                               "the jump gate than the last, for longer than "
+                               "supervisor.watchdog_s: the arm moves faster than the "
+                               "controller's model allows (a runaway or a model mismatch, "
+                               "e.g. rotor inertia missing from the model), not a sensor "
+                               "fault"),
 }

@@ -13,10 +13,11 @@ from __future__ import annotations
 
 import numpy as np
 from numba import types
+from numba.core.extending import overload
 from numba.experimental import structref
 
 from palpate._jit import allocating, linked
-from palpate.control import registry
+from palpate.control import phases, registry
 from palpate.control.controller import (
     ControllerBuffers,
     ControllerParams,
@@ -27,6 +28,7 @@ from palpate.control.controller import (
     state_of,
 )
 from palpate.control.registry import reads_sensors, work_for
+from palpate.control.start import StartFromReading
 from palpate.control.supervisor import (
     SupervisorBuffers,
     SupervisorParams,
@@ -35,12 +37,24 @@ from palpate.control.supervisor import (
     supervisor_buffers,
 )
 from palpate.errors import InputError
+from palpate.robots.chain import gravity_into
 from palpate.scenarios import Scenario, load_scenario
 from palpate.scenarios.build import build
+from palpate.sim.drive import DirectDrive, DriveParams, drive_work
 from palpate.sim.ftsensor import Readings, allocate_readings
 from palpate.sim.inputs import PlantInput, allocate_input
 from palpate.small import copy_vector
 from palpate.status import Status
+
+IK_FAIL_RESIDUAL = 1e-6
+"""The reference's inverse kinematics residual [m] from which a step is ``IK_FAILED`` (the
+closed loop's limit, :data:`palpate.loop.IK_FAIL_RESIDUAL`)."""
+
+_OK = int(Status.OK)
+_IK_FAILED = int(Status.IK_FAILED)
+_LOST_CONTACT = int(Status.LOST_CONTACT)
+_STATUSES = tuple(Status(code) for code in range(max(Status) + 1))
+_PHASE_SHIFT = 32  # the step's code: status + _PHASE_SHIFT x phase (max(Status) < 32)
 
 
 @structref.register
@@ -57,28 +71,32 @@ class _Handle(structref.StructRefProxy):
     """
 
 
-structref.define_proxy(_Handle, _HandleType,
-                       ["params", "work", "buffers", "supervisor", "sup_buffers", "input",
-                        "readings"])
+_FIELDS = ["params", "work", "buffers", "supervisor", "sup_buffers", "input", "readings",
+           "drive", "drive_work", "force"]
+structref.define_proxy(_Handle, _HandleType, _FIELDS)
 
 
 @allocating
-def _new_handle(params, work, buffers, supervisor, sup_buffers, plant_input, readings):
-    return _Handle(params, work, buffers, supervisor, sup_buffers, plant_input, readings)
+def _new_handle(params, work, buffers, supervisor, sup_buffers, plant_input, readings, drive,
+                drive_work, force):
+    return _Handle(params, work, buffers, supervisor, sup_buffers, plant_input, readings,
+                   drive, drive_work, force)
 
 
 @allocating
 def _handle_step(handle, t, y, tau_out):
     """:func:`_supervised_step` on the fields of a :class:`_Handle` (the call path of
-    :meth:`Controller.step`); returns the supervised step's status code."""
+    :meth:`Controller.step`); returns the step's status code (:func:`_step_status`)."""
     return _supervised_step(handle.params, handle.work, handle.buffers, handle.supervisor,
-                            handle.sup_buffers, handle.input, handle.readings, t, y, tau_out)
+                            handle.sup_buffers, handle.input, handle.readings, handle.drive,
+                            handle.drive_work, handle.force, t, y, tau_out)
 
 
 @linked
-def _supervised_step(P, W, B, S, SB, u, r, t, y, tau_out):
-    """:func:`supervised_step_into`, the command copied to ``tau_out``; returns the
-    supervised step's status code.
+def _supervised_step(P, W, B, S, SB, u, r, D, DW, force, t, y, tau_out):
+    """:func:`supervised_step_into`, the command copied to ``tau_out`` in the robot's torque
+    interface ``D`` (:func:`_to_interface`) and the force vector ``λ̂ Ĵ_φx`` to ``force``;
+    returns the step's status code (:func:`_step_status`).
 
     A kernel without reference counting, inlined by LLVM into :func:`_handle_step`: fused
     there instead, inside a function that counts references, the step counted every array
@@ -86,9 +104,101 @@ def _supervised_step(P, W, B, S, SB, u, r, t, y, tau_out):
     readings of paper-simulation; perf showed a third of the time in ``NRT_incref`` and
     ``NRT_decref``).
     """
-    code = supervised_step_into(P, W, B, S, SB, t, y, u, r)
-    copy_vector(u.tau, tau_out, len(registry.core(P).robot.joint_ids))
-    return code
+    supervised_step_into(P, W, B, S, SB, t, y, u, r)
+    n = len(registry.core(P).robot.joint_ids)
+    copy_vector(u.tau, tau_out, n)
+    _to_interface(D, DW, SB.y_valid, u, tau_out, n)
+    lam = B.lam_hat[0]
+    for i in range(force.shape[0]):
+        force[i] = lam * B.J_hat[i]
+    return _step_status(B, SB)
+
+
+@linked
+def _step_status(B, SB):
+    """How the step ended, and the contact phase: ``status + PHASE_SHIFT x phase``.
+
+    The status is the safe stop's reason from its first sample on, else ``IK_FAILED`` when
+    the reference's inverse kinematics did not converge, else ``LOST_CONTACT`` while the
+    contact phases seek the surface again after an unplanned lift-off (``REAPPROACH``),
+    else ``OK``. One integer for both: the Python side compares it with the last one and
+    updates :class:`Readout` only when it changed."""
+    phase = B.phase.phase[0]
+    code = _OK
+    if SB.reason[0] != _OK:
+        code = SB.reason[0]
+    elif not B.ik_residual[0] < IK_FAIL_RESIDUAL:
+        code = _IK_FAILED
+    elif phase == phases.REAPPROACH:
+        code = _LOST_CONTACT
+    return code + _PHASE_SHIFT * phase
+
+
+def _to_interface(D, DW, y, u, tau_out, n):
+    """The command ``tau_out`` in the robot's torque interface, in place: as it is for a
+    direct drive; ``τ − ĝ(y)`` for Franka's (the controller's model ``D.driver`` at the
+    reading ``y`` it used: the robot adds its own gravity), nothing while braked (zero).
+    In compiled code the overload below picks by the drive's type: a direct drive compiles
+    to nothing."""
+
+
+@overload(_to_interface, inline="always")
+def _to_interface_compiled(D, DW, y, u, tau_out, n):
+    if getattr(D, "instance_class", None) is DirectDrive:
+        return lambda D, DW, y, u, tau_out, n: None
+
+    def franka(D, DW, y, u, tau_out, n):
+        if u.brake[0] == 1:
+            return
+        gravity_into(D.driver, y, DW.chain, DW.gravity)
+        for i in range(n):
+            tau_out[i] -= DW.gravity[i]
+
+    return franka
+
+
+class Readout:
+    """What a servo loop reads after a step, as views on the controller's buffers: reading
+    it copies nothing and calls no compiled code (plain attributes, tens of ns each).
+
+    The arrays are the buffers themselves (read-only views), updated in place by every
+    :meth:`Controller.step`: copy one to keep it. ``phase`` and ``status`` are set by the
+    step when they change (the compiled step returns both in its status code).
+
+    Attributes
+    ----------
+    force : ndarray (m,)
+        The estimated contact force on the tool, ``λ̂ Ĵ_φx`` in task coordinates (the
+        surface pushes along its outward normal; on a spatial arm the world frame) [N].
+    lam_hat : ndarray ()
+        The force estimate ``λ̂`` [N] as a 0-d view (``float(readout.lam_hat)``): the
+        signed ``Ĵ_φx f̂`` with the robust start-up, (23) with the paper's.
+    normal : ndarray (m,)
+        The unit normal estimate ``Ĵ_φx`` (24)-(26).
+    velocity : ndarray (n,)
+        The observer's joint velocity estimate ``q̂2`` [rad/s].
+    phase : str
+        The contact phase's name (``"warmup"``, ``"approach"``, ``"contact"``, ...;
+        :data:`palpate.control.phases.PHASE_NAMES`).
+    status : Status
+        The last step's :attr:`Controller.status`.
+    """
+
+    __slots__ = ("force", "lam_hat", "normal", "phase", "status", "velocity")
+
+    def __init__(self, B: ControllerBuffers, force: np.ndarray) -> None:
+        self.force = _read_only(force)
+        self.lam_hat = _read_only(B.lam_hat.reshape(()))
+        self.normal = _read_only(B.J_hat)
+        self.velocity = _read_only(B.xhat[1])
+        self.phase = phases.PHASE_NAMES[int(B.phase.phase[0])]
+        self.status = Status.OK
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    view = a.view()
+    view.flags.writeable = False
+    return view
 
 
 class Controller:
@@ -100,8 +210,23 @@ class Controller:
     kept between calls in preallocated :class:`ControllerBuffers` and
     :class:`~palpate.control.supervisor.SupervisorBuffers` updated in place (through a
     numba-held handle, see :class:`_Handle`) and the torque written into a preallocated
-    buffer (the returned array is that buffer). ``state`` and ``estimates`` return copies; the
-    parameters are used as given at construction.
+    buffer (the returned array is that buffer). ``state`` and ``estimates`` return copies,
+    :attr:`readout` views; the parameters are used as given at construction.
+
+    **Start.** The controller plans from :attr:`start_pose`. With
+    ``controller.start_from = "reading"`` (:attr:`start_from`, the robust start-up's
+    default) the first valid reading re-bases its state, so the arm may start anywhere
+    near it (:mod:`palpate.control.start`); with ``"plan"`` (the paper's start-up) the arm
+    must start at :attr:`start_pose`.
+
+    **Compiled before the loop.** The step is compiled (or loaded from palpate's cache)
+    at construction, and one step is run on copies of the buffers (:meth:`warmup`), so
+    the first :meth:`step` of the loop runs at its usual speed.
+
+    **Torque interface.** :meth:`step` returns what the robot's torque interface takes
+    (:attr:`drive`, the scenario's ``plant.drive``): the joint torque ``τ`` for
+    ``"direct"``; ``τ − ĝ(q)`` for ``"franka"`` (Franka's FCI adds gravity itself), ``ĝ``
+    of the controller's model at the reading it used. :attr:`plant_input` holds ``τ``.
 
     How a servo loop must react, every sample: send ``tau`` to the drives, and when
     :attr:`brake` is True engage the robot's brakes (and cut the drives' power, as the
@@ -111,7 +236,9 @@ class Controller:
     latched, and a new ``Controller`` is the restart, after someone found the cause. A
     reading that did not arrive is passed as ``None`` (or with NaN entries): a single one is
     bridged with the last valid reading, a run of them longer than
-    ``supervisor.watchdog_s`` stops.
+    ``supervisor.watchdog_s`` stops. :attr:`status` says how each step ended (a safe stop,
+    an inverse kinematics failure, a lost contact) and :attr:`message` why, with the
+    joint and the value.
 
     A baseline that reads extra sensors (``controller.kind`` ``"oracle"`` or
     ``"admittance"``, :mod:`palpate.control.baselines`) needs their
@@ -123,39 +250,104 @@ class Controller:
     ----------
     config : Scenario or str
         A scenario (or a built-in name / TOML path) whose controller, supervisor, robot
-        model, task and initial normal guess are used; the state starts at the scenario's
-        start pose.
+        model, task, initial normal guess and torque interface (``plant.drive``) are used;
+        the state starts at the scenario's start pose.
+    warmup : bool
+        Compile and run one step on copies at construction (:meth:`warmup`).
     """
 
-    def __init__(self, config):
+    def __init__(self, config, warmup: bool = True):
         scenario = config if isinstance(config, Scenario) else load_scenario(str(config))
         built = build(scenario)
-        self._init(built.controller, built.controller_state, built.supervisor)
+        self._init(built.controller, built.controller_state, built.supervisor, built.drive,
+                   built.q0, built.robot.joint_names, scenario.plant.drive, warmup)
 
     @classmethod
     def from_params(cls, params: ControllerParams, state: ControllerState,
-                    supervisor: SupervisorParams) -> Controller:
-        """A controller from already-built parameters, state and supervisor parameters."""
+                    supervisor: SupervisorParams, drive: DriveParams | None = None,
+                    warmup: bool = True) -> Controller:
+        """A controller from already-built parameters, state, supervisor parameters and
+        torque interface (:mod:`palpate.sim.drive`; None: direct)."""
         self = cls.__new__(cls)
-        self._init(params, state, supervisor)
+        n = state.tau.shape[0]
+        name = "direct" if drive is None or isinstance(drive, DirectDrive) else "franka"
+        self._init(params, state, supervisor, DirectDrive(0) if drive is None else drive,
+                   state.xhat[0], tuple(f"joint {i}" for i in range(n)), name, warmup)
         return self
 
     def _init(self, params: ControllerParams, state: ControllerState,
-              supervisor: SupervisorParams) -> None:
+              supervisor: SupervisorParams, drive: DriveParams, start_pose: np.ndarray,
+              joint_names: tuple[str, ...], drive_name: str, warmup: bool) -> None:
         self.params = params
         self.supervisor = supervisor
         n = state.tau.shape[0]
+        m = state.J_hat.shape[0]
+        self._T = float(registry.core(params).T)
+        self._start_pose = np.array(start_pose, dtype=float)
+        self.joint_names = tuple(joint_names)
+        self.drive = drive_name
+        self._drive = drive
+        self._state0 = state
         self._buffers: ControllerBuffers = controller_buffers(state)
         self._sup_buffers: SupervisorBuffers = supervisor_buffers(supervisor, state)
         self._input: PlantInput = allocate_input(n)
-        self._readings: Readings = allocate_readings(n, state.J_hat.shape[0])
+        self._readings: Readings = allocate_readings(n, m)
         self._needs_readings = reads_sensors(params)
-        work = work_for(params, n, state.xhat.shape[0] - 2)
-        self._handle = _new_handle(params, work, self._buffers, supervisor, self._sup_buffers,
-                                   self._input, self._readings)
+        self._force = np.zeros(m)
+        self._handle = self._new_handle(self._buffers, self._sup_buffers, self._input,
+                                        self._readings, self._force)
         self._stepped = False
         self._missing = np.full(n, np.nan)
         self.tau = np.zeros(n)
+        self.readout = Readout(self._buffers, self._force)
+        self._code = _PHASE_SHIFT * int(self._buffers.phase.phase[0])
+        self._message = Status.OK.message
+        if warmup:
+            self.warmup()
+
+    def _new_handle(self, buffers, sup_buffers, plant_input, readings, force) -> _Handle:
+        n = plant_input.tau.shape[0]
+        work = work_for(self.params, n, buffers.xhat.shape[0] - 2)
+        return _new_handle(self.params, work, buffers, self.supervisor, sup_buffers,
+                           plant_input, readings, self._drive, drive_work(n), force)
+
+    def warmup(self) -> float:
+        """Compile the step (or load it from palpate's cache) and run it once on copies of
+        the buffers: the controller's own state is untouched, and the loop's first
+        :meth:`step` runs at its usual speed.
+
+        Returns
+        -------
+        float
+            The seconds it took (the compilation's, on a cold cache).
+        """
+        import time
+
+        start = time.perf_counter()
+        B = controller_buffers(state_of(self._buffers))
+        SB = SupervisorBuffers(*(a.copy() for a in self._sup_buffers))
+        u = PlantInput(*(a.copy() for a in self._input))
+        r = Readings(*(a.copy() for a in self._readings))
+        handle = self._new_handle(B, SB, u, r, self._force.copy())
+        tau = np.zeros_like(self.tau)
+        y = np.ascontiguousarray(self._buffers.xhat[0], dtype=np.float64).copy()
+        for k in range(2):
+            _handle_step(handle, k * self._T, y, tau)
+        _handle_step(handle, 2 * self._T, self._missing, tau)
+        return time.perf_counter() - start
+
+    @property
+    def start_pose(self) -> np.ndarray:
+        """The joint positions the controller plans from (``q0`` of the scenario; a copy).
+        With :attr:`start_from` ``"plan"`` the arm must start there."""
+        return self._start_pose.copy()
+
+    @property
+    def start_from(self) -> str:
+        """``"reading"``: the first valid reading re-bases the plan and the warm-up
+        (``controller.start_from``, :mod:`palpate.control.start`); ``"plan"``: the state
+        is the one built at :attr:`start_pose`."""
+        return "reading" if isinstance(self.supervisor.start, StartFromReading) else "plan"
 
     @property
     def state(self) -> ControllerState:
@@ -171,13 +363,16 @@ class Controller:
         for part in ("phase", "pose", "friction"):
             for target, source in zip(getattr(B, part), getattr(state, part), strict=True):
                 target[...] = source
-        # the reading checks restart at the new state; a safe stop stays latched
+        # the reading checks restart at the new state, which is not re-based on the next
+        # reading; a safe stop stays latched
         reset_buffers(self._sup_buffers, self.supervisor, state)
+        self._sup_buffers.started[0] = 1
 
     @property
     def plant_input(self) -> PlantInput:
-        """The last step's :class:`~palpate.sim.inputs.PlantInput` (``tau`` and ``brake``;
-        the buffers themselves), the form a palpate plant's ``advance`` takes."""
+        """The last step's :class:`~palpate.sim.inputs.PlantInput` (``tau``, the joint
+        torque whatever :attr:`drive`, and ``brake``; the buffers themselves), the form a
+        palpate plant's ``advance`` takes."""
         return self._input
 
     @property
@@ -193,6 +388,21 @@ class Controller:
         return Status(code) if code else None
 
     @property
+    def status(self) -> Status:
+        """How the last step ended: the safe stop's ``SAFE_STOP_*`` from its first sample
+        on (latched), else ``IK_FAILED`` (the reference's inverse kinematics did not
+        converge: the target is out of reach or singular), else ``LOST_CONTACT`` (the
+        contact phases lost the surface and seek it again; not detected with the paper's
+        start-up, which has no phases), else ``OK``. :attr:`message` says why."""
+        return self.readout.status
+
+    @property
+    def message(self) -> str:
+        """What made the last change of :attr:`status`, with the time, the joint and the
+        value (``"ok"`` while it has been OK throughout)."""
+        return self._message
+
+    @property
     def estimates(self) -> Estimates | None:
         """A copy of the :class:`Estimates` of the last step (None before the first)."""
         if not self._stepped:
@@ -203,7 +413,8 @@ class Controller:
              readings: Readings | None = None) -> np.ndarray:
         """Advance one sample with the joint positions read at ``t`` (None: no reading
         arrived) and, for a baseline that reads them, the extra sensors' ``readings``;
-        returns ``τ`` (see the class docstring for :attr:`brake`)."""
+        returns the command in the robot's torque interface (:attr:`drive`; see the class
+        docstring for :attr:`brake`)."""
         if readings is not None:
             self._set_readings(readings)
         elif self._needs_readings:
@@ -217,9 +428,21 @@ class Controller:
             if q.shape != self.tau.shape:
                 # the compiled step does not check bounds
                 raise InputError(f"q_measured must have shape {self.tau.shape}, got {q.shape}")
-        _handle_step(self._handle, float(t), q, self.tau)
+        code = _handle_step(self._handle, float(t), q, self.tau)
         self._stepped = True
+        if code != self._code:
+            self._changed(code, t, q)
         return self.tau
+
+    def _changed(self, code: int, t: float, q: np.ndarray) -> None:
+        """Record a change of :attr:`status` or of the phase, and the status's message (off
+        the common path)."""
+        self._code = code
+        phase, status = divmod(code, _PHASE_SHIFT)
+        self.readout.phase = phases.PHASE_NAMES[phase]
+        if _STATUSES[status] != self.readout.status:
+            self.readout.status = _STATUSES[status]
+            self._message = _describe(self, _STATUSES[status], float(t), q)
 
     def _set_readings(self, readings: Readings) -> None:
         """Copy ``readings`` into the handle's buffers, checking their shapes."""
@@ -229,3 +452,46 @@ class Controller:
                 raise InputError(f"readings.{name} must have shape {target.shape}, got "
                                  f"{value.shape}")
             target[...] = value
+
+
+def _describe(ctrl: Controller, status: Status, t: float, q: np.ndarray) -> str:
+    """:attr:`Controller.message` for ``status`` reached at ``t`` with the reading ``q``:
+    the status's message, and the joint and the value that made it."""
+    if status == Status.OK:
+        return f"t = {t:.4f} s: ok again"
+    S, SB, B = ctrl.supervisor, ctrl._sup_buffers, ctrl._buffers
+    j = int(SB.culprit[0])
+    joint = ctrl.joint_names[j] if 0 <= j < len(ctrl.joint_names) else "?"
+    v = float(SB.value[0])
+    detail = {
+        Status.SAFE_STOP_VELOCITY: lambda: (
+            f"joint {joint}: estimated velocity {v:.4g} rad/s, limit "
+            f"{S.velocity_limit[j]:.4g} rad/s"),
+        Status.SAFE_STOP_TORQUE: lambda: (
+            f"joint {joint}: command {v:.4g} N m, limit {S.torque_limit[j]:.4g} N m"),
+        Status.SAFE_STOP_FORCE: lambda: f"λ̂ = {v:.4g} N, limit {S.max_force:.4g} N",
+        Status.SAFE_STOP_JOINT_LIMIT: lambda: (
+            f"joint {joint}: reading {v:.4f} rad, supervised limits "
+            f"[{S.position_low[j]:.4f}, {S.position_high[j]:.4f}] rad"),
+        Status.SAFE_STOP_SENSOR: lambda: (
+            f"{int(SB.invalid[0])} invalid readings in a row (last: {_reading(q)}); the "
+            f"largest jump, joint {joint}, {v:.3g} x the gate's per-sample motion"),
+        Status.SAFE_STOP_RUNAWAY: lambda: (
+            f"joint {joint} read {v:.3g} x the gate's per-sample motion (supervisor "
+            f"jump_speed_factor x velocity limit x T) away from its last valid reading, "
+            f"farther at each of the last {int(SB.diverging[0])} samples"),
+        Status.SAFE_STOP_STUCK_ENCODER: lambda: (
+            f"joint {joint}: encoder count unchanged for {int(v)} samples"),
+        Status.IK_FAILED: lambda: (
+            f"residual {float(B.ik_residual[0]):.3g} m (limit {IK_FAIL_RESIDUAL:g} m) for "
+            f"the task reference x_d = {np.round(B.x_d, 5).tolist()}"),
+        Status.LOST_CONTACT: lambda: (
+            f"λ̂ = {float(B.lam_hat[0]):.3g} N; re-approaching along "
+            f"{np.round(B.phase.line_dir, 4).tolist()}"),
+    }.get(status)
+    text = f"t = {t:.4f} s: {status.message}"
+    return f"{text} ({detail()})" if detail is not None else text
+
+
+def _reading(q: np.ndarray) -> str:
+    return "missing" if not np.all(np.isfinite(q)) else str(np.round(q, 5).tolist())

@@ -98,15 +98,17 @@ from __future__ import annotations
 from typing import Annotated, NamedTuple
 
 import numpy as np
+from numba.core.extending import overload
 from pydantic import BaseModel, ConfigDict, Field
 
 from palpate._jit import fused, linked
 from palpate.control import phases, registry
 from palpate.control.controller import ControllerState
+from palpate.control.start import StartFromPlan, StartParams, rebase_into, start_from
 from palpate.status import Status
 
 __all__ = ["SupervisorBuffers", "SupervisorParams", "SupervisorSpec", "reset_buffers",
-           "stop_status", "supervised_step_into", "supervisor_buffers"]
+           "start_from", "stop_status", "supervised_step_into", "supervisor_buffers"]
 
 FORCE_LIMIT_FACTOR = 5.0
 """The default force limit, as a multiple of the task's largest desired force (the cold
@@ -120,6 +122,7 @@ _JOINT_LIMIT = int(Status.SAFE_STOP_JOINT_LIMIT)
 _VELOCITY = int(Status.SAFE_STOP_VELOCITY)
 _SENSOR = int(Status.SAFE_STOP_SENSOR)
 _STUCK = int(Status.SAFE_STOP_STUCK_ENCODER)
+_RUNAWAY = int(Status.SAFE_STOP_RUNAWAY)
 
 _Positive = Annotated[float, Field(gt=0)]
 _NonNegative = Annotated[float, Field(ge=0)]
@@ -185,6 +188,7 @@ class SupervisorParams(NamedTuple):
     stop_damping: np.ndarray  # (n,) K_d [N m s/rad]
     standstill_speed: float  # [rad/s]
     stop_samples: int  # longest damped stop before the brakes [samples]
+    start: StartParams = StartFromPlan(0)  # the state at the plan's q0 or the first reading
 
 
 class SupervisorBuffers(NamedTuple):
@@ -200,6 +204,12 @@ class SupervisorBuffers(NamedTuple):
     reason: np.ndarray  # (1,) int64: 0, or the SAFE_STOP_* code from the first violation on
     stopping: np.ndarray  # (1,) int64: samples of the damped stop so far
     braked: np.ndarray  # (1,) int64: 1 once the brakes are engaged (latched)
+    started: np.ndarray  # (1,) int64: 1 once the first valid reading was accepted
+    deviation: np.ndarray  # (1,) the held reading's largest jump, in jump_per_sample units
+    diverging: np.ndarray  # (1,) int64: held readings in a row, each farther than the last
+    jumped: np.ndarray  # (1,) int64: the joint of that largest jump
+    culprit: np.ndarray  # (1,) int64: the joint that made the stop (-1: none, or all)
+    value: np.ndarray  # (1,) the value that made it (the unit of the check)
 
 
 def supervisor_buffers(S: SupervisorParams, state: ControllerState) -> SupervisorBuffers:
@@ -211,7 +221,9 @@ def supervisor_buffers(S: SupervisorParams, state: ControllerState) -> Superviso
     n = state.tau.shape[0]
     one = lambda: np.zeros(1, dtype=np.int64)  # noqa: E731
     SB = SupervisorBuffers(np.zeros(n), one(), one(), np.zeros(n), np.zeros(n),
-                           np.zeros(n, dtype=np.int64), one(), one(), one(), one())
+                           np.zeros(n, dtype=np.int64), one(), one(), one(), one(), one(),
+                           np.zeros(1), one(), one(), np.full(1, -1, dtype=np.int64),
+                           np.zeros(1))
     reset_buffers(SB, S, state)
     return SB
 
@@ -221,8 +233,9 @@ def reset_buffers(SB: SupervisorBuffers, S: SupervisorParams, state: ControllerS
     SB.y_valid[:] = state.xhat[0]
     SB.encoder[:] = S.encoder_map @ state.xhat[0]
     SB.reference[:] = S.encoder_map @ state.q_d
-    for counter in (SB.held, SB.invalid, SB.frozen, SB.saturated):
+    for counter in (SB.held, SB.invalid, SB.frozen, SB.saturated, SB.diverging):
         counter[:] = 0
+    SB.deviation[:] = 0.0
 
 
 @linked
@@ -242,19 +255,49 @@ def _accept_into(S, SB, y, n):
             SB.y_valid[i] = y[i]
         SB.held[0] = 0
         SB.invalid[0] = 0
+        SB.diverging[0] = 0
+        SB.deviation[0] = 0.0
     else:
         SB.held[0] = 1
         SB.invalid[0] += 1
+        _diverge(S, SB, y, n)
     return valid
 
 
 @fused
+def _diverge(S, SB, y, n):
+    """After a held reading: whether it jumped farther from the last valid reading than the
+    held reading before it (``SB.diverging`` counts such readings in a row).
+
+    A spike, a noisy or a frozen encoder and a missing reading (NaN) come and go or stand
+    still; readings that move farther away sample after sample, beyond the speed the gate
+    allows, are a motion: the arm runs away, faster than the controller's model lets it
+    (a model mismatch: the plant's rotor inertia missing from the model makes the arm
+    several times lighter than the controller believes), and the watchdog reports
+    ``SAFE_STOP_RUNAWAY`` instead of a sensor fault."""
+    worst = 0.0
+    joint = -1
+    for i in range(n):
+        jump = abs(y[i] - SB.y_valid[i]) / S.jump_per_sample[i]
+        if jump > worst:  # False for a NaN: a missing reading is no motion
+            worst = jump
+            joint = i
+    if joint >= 0 and worst > SB.deviation[0] and (SB.diverging[0] == 0
+                                                   or joint == SB.jumped[0]):
+        SB.diverging[0] += 1
+    else:
+        SB.diverging[0] = 0
+    SB.deviation[0] = worst
+    SB.jumped[0] = joint
+
+
+@fused
 def _stuck(S, SB, q_d, valid, approaching, n):
-    """Advance the stuck-encoder check by one sample; True when an encoder is stuck (see
+    """Advance the stuck-encoder check by one sample; the stuck encoder's index, else -1 (see
     the module docstring). While the controller approaches the surface a held joint is the
     contact it looks for: the check restarts at every sample."""
     M = S.encoder_map
-    stuck = False
+    stuck = -1
     for j in range(n):
         e = 0.0
         d = 0.0
@@ -269,44 +312,58 @@ def _stuck(S, SB, q_d, valid, approaching, n):
                 SB.encoder[j] = e
                 SB.reference[j] = d
         if SB.frozen[j] >= S.stuck_samples and abs(d - SB.reference[j]) > S.stuck_travel[j]:
-            stuck = True
+            stuck = j
     return stuck
 
 
 @fused
 def _violation(S, B, SB, valid, n):
-    """The reason of this sample's first violation in the order of precedence, or 0. Every
-    counter advances first, whichever check holds."""
+    """The reason of this sample's first violation in the order of precedence, or 0; the
+    joint and the value that made it go to ``SB.culprit`` and ``SB.value``. Every counter
+    advances first, whichever check holds."""
     sensor = SB.invalid[0] > S.watchdog_samples
     phase = B.phase.phase[0]
     stuck = _stuck(S, SB, B.q_d, valid, phase == phases.APPROACH or phase == phases.REAPPROACH,
                    n)
-    finite = True
-    at_limit = False
-    fast = False
-    outside = False
+    not_finite = -1
+    at_limit = -1
+    fast = -1
+    outside = -1
     for i in range(n):
         tau = B.tau[i]
         if not np.isfinite(tau):
-            finite = False
+            not_finite = i
         elif abs(tau) >= S.torque_limit[i]:
-            at_limit = True
+            at_limit = i
         if not abs(B.xhat[1, i]) <= S.velocity_limit[i]:
-            fast = True
+            fast = i
         if S.joint_limits and not (S.position_low[i] <= SB.y_valid[i] <= S.position_high[i]):
-            outside = True
-    SB.saturated[0] = SB.saturated[0] + 1 if at_limit else 0
+            outside = i
+    SB.saturated[0] = SB.saturated[0] + 1 if at_limit >= 0 else 0
     if sensor:
-        return _SENSOR
-    if stuck:
+        SB.culprit[0] = SB.jumped[0]
+        SB.value[0] = SB.deviation[0]
+        # every held reading of the run farther away than the last: a motion, not a fault
+        return _RUNAWAY if SB.diverging[0] == SB.invalid[0] else _SENSOR
+    if stuck >= 0:
+        SB.culprit[0] = stuck
+        SB.value[0] = SB.frozen[stuck]
         return _STUCK
-    if not finite or SB.saturated[0] > S.saturation_samples:
+    if not_finite >= 0 or SB.saturated[0] > S.saturation_samples:
+        joint = not_finite if not_finite >= 0 else at_limit
+        SB.culprit[0] = joint
+        SB.value[0] = B.tau[joint]
         return _TORQUE
-    if fast:
+    if fast >= 0:
+        SB.culprit[0] = fast
+        SB.value[0] = B.xhat[1, fast]
         return _VELOCITY
     if not abs(B.lam_hat[0]) <= S.max_force:
+        SB.value[0] = B.lam_hat[0]
         return _FORCE
-    if outside:
+    if outside >= 0:
+        SB.culprit[0] = outside
+        SB.value[0] = SB.y_valid[outside]
         return _JOINT_LIMIT
     return _OK
 
@@ -323,8 +380,8 @@ def _safe_stop_into(S, N, B, SB, valid, u, n):
         # no damping without a valid velocity estimate: not after a sensor or a stuck
         # encoder stop, nor on an invalid reading
         reason = SB.reason[0]
-        damp = (valid and reason != _SENSOR and reason != _STUCK and not slow
-                and SB.stopping[0] < S.stop_samples)
+        damp = (valid and reason != _SENSOR and reason != _STUCK and reason != _RUNAWAY
+                and not slow and SB.stopping[0] < S.stop_samples)
         if damp:
             for i in range(n):
                 tau = N[i] - S.stop_damping[i] * B.xhat[1, i]
@@ -385,9 +442,52 @@ def supervised_step_into(P, W, B, S, SB, t, y, u, r):
     ``Controller.step`` (and that kernel no longer counts them either).
     """
     n = len(registry.core(P).robot.joint_ids)
+    start_into(S.start, P, W, B, S, SB, y, n)
     valid = _accept_into(S, SB, y, n)
     registry.step_into(P, W, B, t, SB.y_valid, r)
     return _command_into(S, SB, B, registry.core(W).N, valid, u, n)
+
+
+def start_into(St, P, W, B, S, SB, y, n):
+    """Before the first valid reading's step with ``controller.start_from = "reading"``:
+    the controller's state re-based on it (:func:`palpate.control.start.rebase_into`) and
+    the reading checks restarted there. A start from the plan compiles to nothing (the
+    overload below picks by the type of ``St``)."""
+    if St.kind == 1 and SB.started[0] == 0:
+        _started_into(P, W, B, S, SB, y, n)
+
+
+@linked
+def _started_into(P, W, B, S, SB, y, n):
+    """:func:`start_into`'s re-base, on the first reading whose entries are all finite (a
+    missing one waits for the next)."""
+    for i in range(n):
+        if not np.isfinite(y[i]):
+            return
+    rebase_into(P, W, B, y, n)
+    M = S.encoder_map
+    for j in range(n):
+        SB.y_valid[j] = y[j]
+        e = 0.0
+        for i in range(n):
+            e += M[j, i] * y[i]
+        SB.encoder[j] = e
+        SB.reference[j] = e  # q_d = y
+        SB.frozen[j] = 0
+    SB.invalid[0] = 0
+    SB.started[0] = 1
+
+
+@overload(start_into, inline="always")
+def _start_into_compiled(St, P, W, B, S, SB, y, n):
+    if getattr(St, "instance_class", None) is StartFromPlan:
+        return lambda St, P, W, B, S, SB, y, n: None
+
+    def from_reading(St, P, W, B, S, SB, y, n):
+        if SB.started[0] == 0:
+            _started_into(P, W, B, S, SB, y, n)
+
+    return from_reading
 
 
 @fused

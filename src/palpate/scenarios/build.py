@@ -11,7 +11,7 @@ from palpate.control import baselines, estimators, friction, phases, planner, sp
 from palpate.control.controller import ControllerParams, ControllerState, initial_state
 from palpate.control.observer import gains_from_poles
 from palpate.control.registry import reads_sensors
-from palpate.control.supervisor import FORCE_LIMIT_FACTOR, SupervisorParams
+from palpate.control.supervisor import FORCE_LIMIT_FACTOR, SupervisorParams, start_from
 from palpate.errors import InputError
 from palpate.robots import RobotModel, chain, from_urdf, load, pose
 from palpate.robots.chain import ChainParams
@@ -47,6 +47,7 @@ class Built:
     n_samples: int
     x0: np.ndarray  # start pose in task coordinates (off the surface by task.start_distance)
     q0: np.ndarray  # start joint positions, the inverse kinematics of x0
+    q_start: np.ndarray  # where the plant starts: q0 + plant.start_offset_rad
     model_factors: np.ndarray  # controller model scale factor per parameter group
     faults: FaultParams  # the injected faults, as frozen arrays (sim.faults)
     drive: DriveParams  # the robot's torque interface (sim.drive)
@@ -547,17 +548,32 @@ def supervisor_params(sc: Scenario, robot: RobotModel, sens: sensor.SensorParams
         velocity_limit=spec.velocity_factor * np.asarray(robot.velocity_limits, dtype=float),
         joint_limits=spec.joint_limits, position_low=limits[:, 0] + margin,
         position_high=limits[:, 1] - margin, stop_damping=np.asarray(damping, dtype=float),
-        standstill_speed=spec.standstill_speed_rad_s, stop_samples=_samples(spec.max_stop_s, T))
+        standstill_speed=spec.standstill_speed_rad_s, stop_samples=_samples(spec.max_stop_s, T),
+        start=start_from(sc.controller.rebased))
 
 
-def _check_start_limits(S: SupervisorParams, robot: RobotModel, y0: np.ndarray) -> None:
+def _offset_start(sc: Scenario, robot: RobotModel, surface, q0: np.ndarray) -> np.ndarray:
+    """The plant's start, ``q0 + plant.start_offset_rad``; a start inside the surface
+    (``φ < 0``) is the field's error."""
+    offset = _per_joint("plant.start_offset_rad", sc.plant.start_offset_rad, robot.n)
+    q = q0 + offset
+    phi, _ = _surface_at(robot, surface, q)
+    if not float(phi) >= -START_TOLERANCE_M:
+        raise InputError(f"plant.start_offset_rad = {offset.tolist()}: puts the tool "
+                         f"{-float(phi):.3g} m inside the surface; allowed: offsets that "
+                         "leave the tool on or outside it (phi >= 0)")
+    return q
+
+
+def _check_start_limits(S: SupervisorParams, robot: RobotModel, y0: np.ndarray,
+                        field: str = "task.start") -> None:
     """A start reading outside the supervised position limits would stop at once."""
     if not S.joint_limits:
         return
     for i, name in enumerate(robot.joint_names):
         if not S.position_low[i] <= y0[i] <= S.position_high[i]:
             raise InputError(
-                f"task.start: joint {name} starts at {y0[i]:.4f} rad, outside its supervised "
+                f"{field}: joint {name} starts at {y0[i]:.4f} rad, outside its supervised "
                 f"limits [{S.position_low[i]:.4f}, {S.position_high[i]:.4f}] rad (the robot's "
                 "position limits less supervisor.joint_limit_margin_rad); allowed: a start "
                 "inside them, or supervisor.joint_limits = false")
@@ -719,6 +735,11 @@ def build(sc: Scenario) -> Built:
     sensor_state = sensor.SensorState(y0.copy())
     supervisor = supervisor_params(sc, robot, sens, ctrl, q0)
     _check_start_limits(supervisor, robot, y0)
+    q_start = _offset_start(sc, robot, surface, q0)
+    if sc.plant.start_offset_rad != 0.0:
+        sensor_state = sensor.SensorState(sensor.from_driver(adapter, sensor.quantize(
+            sensor.to_driver(adapter, q_start), sens.resolution)))
+        _check_start_limits(supervisor, robot, sensor_state.held, "plant.start_offset_rad")
     controller = _baseline_controller(sc, robot, controller, y0, J_hat0)
     aux, aux_noise = _aux_sensors(sc, robot, controller, n_samples)
     return Built(
@@ -726,7 +747,7 @@ def build(sc: Scenario) -> Built:
         controller=controller, supervisor=supervisor, sensor_state=sensor_state,
         controller_state=initial_state(ctrl, y0, J_hat0, start_phase, ctrl.phases.direction,
                                        start_pose, 0.0 if sc.observer.friction else np.nan),
-        noise=noise, n_samples=n_samples, x0=x0, q0=q0, model_factors=factors,
+        noise=noise, n_samples=n_samples, x0=x0, q0=q0, q_start=q_start, model_factors=factors,
         faults=fault_params(sc.faults, sc.controller.T, n_samples, n), x_surface=x_surface,
         drive=drive_params(sc.plant.drive, ctrl.robot, robot.params), aux=aux,
         aux_noise=aux_noise)

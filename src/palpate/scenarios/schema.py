@@ -225,11 +225,22 @@ class ControllerSpec(Strict):
     gravity_compensation: bool | None = None
     # "paper": contact at t0, cold observer, one phase; "robust": palpate's contact phases
     startup: Literal["paper", "robust"] = "robust"
+    # where the plan and the warm-up start: "reading" re-bases them on the first valid
+    # joint reading (a start off the planned pose is safe), "plan" at the planned start
+    # pose q0; None: "reading" with the robust start-up, "plan" with the paper's
+    start_from: Literal["reading", "plan"] | None = None
     # a model file (palpate identify's model.json): the controller's model instead of the
     # robot's nominal one perturbed by model_error
     model_file: str | None = None
     # the paper's controller, or a baseline of palpate.control.baselines ([baseline] table)
     kind: Literal["paper", "oracle", "momentum", "admittance"] = "paper"
+
+    @property
+    def rebased(self) -> bool:
+        """Whether the controller re-bases its start on the first reading (``start_from``)."""
+        if self.start_from is None:
+            return self.startup == "robust"
+        return self.start_from == "reading"
 
     @property
     def signed(self) -> bool:
@@ -289,6 +300,9 @@ class PlantSpec(Strict):
     max_saturation_s: PositiveFloat = 0.5
     # the robot's torque interface (palpate.sim.drive): "franka" compensates gravity itself
     drive: Literal["direct", "franka"] = "direct"
+    # the plant starts this far from the planned start pose q0 [rad], one value per joint
+    # or one for all; the controller is not told (controller.start_from)
+    start_offset_rad: _number_or_list(float) = 0.0
     mujoco: MujocoSpec = Field(default_factory=MujocoSpec)
 
 

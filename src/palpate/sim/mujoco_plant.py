@@ -432,7 +432,7 @@ def make(built: Built) -> tuple[MujocoPlant, Data]:
     """The MuJoCo plant of a built scenario, at rest at its start pose."""
     sc = built.scenario
     plant = make_plant(built.robot, built.surface, sc.plant.mujoco, sc.controller.T,
-                       built.q0, saturate=sc.plant.saturate,
+                       built.q_start, saturate=sc.plant.saturate,
                        on_separation=STOP if sc.plant.on_separation == "stop" else FREE)
     return plant, Data(jacp=np.zeros((3, plant.model.nv)))
 

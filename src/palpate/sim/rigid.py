@@ -132,10 +132,10 @@ def make(built) -> tuple[Model, Data]:
     (a start off the surface, ``task.start_distance``), in contact otherwise.
     """
     model = built.plant
-    n = len(built.q0)
-    phi = surface_terms(model.robot, model.surface, built.q0, np.zeros(n))[0]
+    n = len(built.q_start)
+    phi = surface_terms(model.robot, model.surface, built.q_start, np.zeros(n))[0]
     mode = FREE_MOTION if phi > START_CONTACT_M else IN_CONTACT
-    return model, init(model, built.q0, np.zeros(n), mode, built.controller_state.tau)
+    return model, init(model, built.q_start, np.zeros(n), mode, built.controller_state.tau)
 
 
 def init(model: Model, q: np.ndarray, qd: np.ndarray, contact: int,
