@@ -272,7 +272,7 @@ class Controller:
         n = state.tau.shape[0]
         name = "direct" if drive is None or isinstance(drive, DirectDrive) else "franka"
         self._init(params, state, supervisor, DirectDrive(0) if drive is None else drive,
-                   state.xhat[0], tuple(f"joint {i}" for i in range(n)), name, warmup)
+                   state.xhat[0], tuple(f"{i}" for i in range(n)), name, warmup)
         return self
 
     def _init(self, params: ControllerParams, state: ControllerState,
@@ -461,27 +461,27 @@ def _describe(ctrl: Controller, status: Status, t: float, q: np.ndarray) -> str:
         return f"t = {t:.4f} s: ok again"
     S, SB, B = ctrl.supervisor, ctrl._sup_buffers, ctrl._buffers
     j = int(SB.culprit[0])
-    joint = ctrl.joint_names[j] if 0 <= j < len(ctrl.joint_names) else "?"
+    joint = f"joint {ctrl.joint_names[j]}" if 0 <= j < len(ctrl.joint_names) else "a joint"
     v = float(SB.value[0])
     detail = {
         Status.SAFE_STOP_VELOCITY: lambda: (
-            f"joint {joint}: estimated velocity {v:.4g} rad/s, limit "
+            f"{joint}: estimated velocity {v:.4g} rad/s, limit "
             f"{S.velocity_limit[j]:.4g} rad/s"),
         Status.SAFE_STOP_TORQUE: lambda: (
-            f"joint {joint}: command {v:.4g} N m, limit {S.torque_limit[j]:.4g} N m"),
+            f"{joint}: command {v:.4g} N m, limit {S.torque_limit[j]:.4g} N m"),
         Status.SAFE_STOP_FORCE: lambda: f"λ̂ = {v:.4g} N, limit {S.max_force:.4g} N",
         Status.SAFE_STOP_JOINT_LIMIT: lambda: (
-            f"joint {joint}: reading {v:.4f} rad, supervised limits "
+            f"{joint}: reading {v:.4f} rad, supervised limits "
             f"[{S.position_low[j]:.4f}, {S.position_high[j]:.4f}] rad"),
         Status.SAFE_STOP_SENSOR: lambda: (
             f"{int(SB.invalid[0])} invalid readings in a row (last: {_reading(q)}); the "
-            f"largest jump, joint {joint}, {v:.3g} x the gate's per-sample motion"),
+            f"largest jump, {joint}, {v:.3g} x the gate's per-sample motion"),
         Status.SAFE_STOP_RUNAWAY: lambda: (
-            f"joint {joint} read {v:.3g} x the gate's per-sample motion (supervisor "
+            f"{joint} read {v:.3g} x the gate's per-sample motion (supervisor "
             f"jump_speed_factor x velocity limit x T) away from its last valid reading, "
             f"farther at each of the last {int(SB.diverging[0])} samples"),
         Status.SAFE_STOP_STUCK_ENCODER: lambda: (
-            f"joint {joint}: encoder count unchanged for {int(v)} samples"),
+            f"{joint}: encoder count unchanged for {int(v)} samples"),
         Status.IK_FAILED: lambda: (
             f"residual {float(B.ik_residual[0]):.3g} m (limit {IK_FAIL_RESIDUAL:g} m) for "
             f"the task reference x_d = {np.round(B.x_d, 5).tolist()}"),
