@@ -37,6 +37,20 @@ def test_bench_quick_writes_every_key(tmp_path):
     assert set(report["units"]) == set(results)
     assert report["meta"]["quick"] is True
     assert "speedup_vs_reference" in proc.stdout  # the printed table
+    meta = report["meta"]
+    assert meta["host"]["cores"] >= 1 and len(meta["load_after"]) == 3
+    assert "reference mj_step" in proc.stdout and meta["host"]["cpu_model"] in proc.stdout
+
+
+def test_the_report_carries_the_machine_its_load_and_a_speed_reference():
+    m = bench.machine()
+    assert m["cpu_model"] and m["cores"] >= m["usable_cores"] >= 1
+    us = bench.mj_step_reference_us(steps=200, repeats=3)
+    assert 0.1 < us < 1e4  # one step of a 4-joint arm and a box: microseconds
+    meta = {"host": m, "load_before": [1.0, 2.0, 3.0], "load_after": [1.5, 2.0, 3.0],
+            "mj_step_us_before": us, "mj_step_us_after": 2 * us}
+    line = bench.machine_line(meta)
+    assert m["cpu_model"] in line and "[1.5, 2.0, 3.0] after" in line and f"{us:.3g} µs" in line
 
 
 def test_measure_returns_one_time_per_repeat():

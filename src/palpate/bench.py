@@ -468,8 +468,87 @@ def bench_cold_start(cfg: BenchConfig, results: dict, notes: dict) -> None:
                            f"median of {cfg.cold_repeats}")
 
 
+# --- the machine ---------------------------------------------------------------------------
+REFERENCE_MJCF = """<mujoco model="palpate-bench-reference">
+  <option timestep="0.001"/>
+  <worldbody>
+    <geom type="plane" size="1 1 0.1"/>
+    <body pos="0 0 0.5">
+      <joint type="hinge" axis="0 0 1"/>
+      <geom type="capsule" fromto="0 0 0 0.2 0 0" size="0.03"/>
+      <body pos="0.2 0 0">
+        <joint type="hinge" axis="0 1 0"/>
+        <geom type="capsule" fromto="0 0 0 0.2 0 0" size="0.03"/>
+        <body pos="0.2 0 0">
+          <joint type="hinge" axis="0 1 0"/>
+          <geom type="capsule" fromto="0 0 0 0.2 0 0" size="0.03"/>
+          <body pos="0.2 0 0">
+            <joint type="hinge" axis="1 0 0"/>
+            <geom type="sphere" size="0.05"/>
+          </body>
+        </body>
+      </body>
+    </body>
+    <body pos="0.3 0.3 0.3">
+      <freejoint/>
+      <geom type="box" size="0.05 0.05 0.05"/>
+    </body>
+  </worldbody>
+</mujoco>"""
+"""The machine-speed reference: a fixed 4-joint arm and a falling box (contacts with the
+plane), whose ``mj_step`` time scales with the machine and its load as palpate's kernels
+do, so that two reports' numbers compare through it."""
+
+
+def mj_step_reference_us(steps: int = 2000, repeats: int = 5) -> float:
+    """Median time of one ``mj_step`` of :data:`REFERENCE_MJCF` [µs] (``steps`` from rest,
+    ``repeats`` times)."""
+    import mujoco
+
+    m = mujoco.MjModel.from_xml_string(REFERENCE_MJCF)
+    d = mujoco.MjData(m)
+
+    def run():
+        mujoco.mj_resetData(m, d)
+        mujoco.mj_step(m, d, nstep=steps)
+
+    return float(np.median(measure(run, warmup=1, repeats=repeats))) / steps * 1e6
+
+
+def machine() -> dict[str, Any]:
+    """The CPU model and the cores this process may use."""
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+    return {"cpu_model": model, "cores": os.cpu_count(), "usable_cores": usable}
+
+
+def _load() -> list[float] | None:
+    """The 1, 5 and 15 minute load averages (None where the OS has none)."""
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except (AttributeError, OSError):
+        return None
+
+
+def machine_line(meta: dict[str, Any]) -> str:
+    """The machine, its load and the speed reference, in one printed line."""
+    m = meta["host"]
+    return (f"machine: {m['cpu_model']}, {m['cores']} cores ({m['usable_cores']} usable); "
+            f"load (1, 5, 15 min) {meta['load_before']} before, {meta['load_after']} after; "
+            f"reference mj_step {meta['mj_step_us_before']:.3g} µs before, "
+            f"{meta['mj_step_us_after']:.3g} µs after")
+
+
 # --- driver ------------------------------------------------------------------------------
 UNITS = {
+    "machine.mj_step_us": "µs",
     "rollout.compiled_us_per_step": "µs",
     "rollout.compiled_wall_s_per_sim_s": "s/s",
     "rollout.reference_us_per_step": "µs",
@@ -522,10 +601,16 @@ def run_bench(quick: bool = False, *, status: Callable[[str], None] | None = Non
     results: dict[str, float] = {}
     notes: dict[str, str] = {}
     t0 = time.perf_counter()
+    load_before, mj_before = _load(), mj_step_reference_us()
     for section in SECTIONS:
         if status is not None:
             status(section.__name__.removeprefix("bench_").replace("_", " "))
         section(cfg, results, notes)
+    load_after, mj_after = _load(), mj_step_reference_us()
+    results["machine.mj_step_us"] = float(np.median([mj_before, mj_after]))
+    notes["machine"] = ("mj_step of bench.REFERENCE_MJCF (a 4-joint arm and a falling box), "
+                        "the mean of its times before and after the measurements: the "
+                        "machine-speed reference of this report's numbers")
     bad = {k: v for k, v in results.items() if not (math.isfinite(v) and v > 0)}
     if bad:
         raise RuntimeError(f"benchmark produced non-positive or non-finite values: {bad}")
@@ -537,6 +622,11 @@ def run_bench(quick: bool = False, *, status: Callable[[str], None] | None = Non
         "machine": platform.machine(),
         "processor": platform.processor() or platform.machine(),
         "cpus": os.cpu_count(),
+        "host": machine(),
+        "load_before": load_before,
+        "load_after": load_after,
+        "mj_step_us_before": mj_before,
+        "mj_step_us_after": mj_after,
         "quick": quick,
         "config": cfg.__dict__,
         "total_s": time.perf_counter() - t0,
@@ -563,6 +653,7 @@ def cmd_bench(args) -> int:
     Console().print(table)
     for key, text in report["notes"].items():
         print(f"  {key}: {text}")
+    print(machine_line(report["meta"]))
     if args.json:
         from palpate.run import write_json_atomic
 
