@@ -19,6 +19,23 @@ def test_realtime_servo_loop_example():
     assert abs(lam - 10.0) < 0.5, line
 
 
+def test_outside_mujoco_loop_example():
+    """The user's own MuJoCo UR5 (example-robot-data's URDF), started 0.3 rad off the start
+    pose on its last joint: warm-up, approach, touch, and 15 N held by the time the
+    zig-zag starts, in λ̂ and in MuJoCo's own contact force."""
+    proc = subprocess.run([sys.executable, str(EXAMPLES / "outside_mujoco_loop.py"),
+                           "--duration", "3.0", "--offset", "0.3"], capture_output=True,
+                          text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.strip().splitlines()
+    assert [line.split(": ")[-1] for line in lines[:2]] == ["approach", "contact"], lines
+    last = lines[-1]
+    assert "(OK)" in last, last
+    lam_hat = float(last.split("λ̂ = ")[1].split(" N")[0])
+    pushed = float(last.split("contact force = ")[1].split(" N")[0])
+    assert abs(lam_hat - 15.0) < 1.5 and abs(pushed - 15.0) < 1.5, last
+
+
 def test_contact_robustness_study_reduced(tmp_path):
     """CI's reduced form of the committed contact sweep: the first value of every grid, 2 s
     runs. That cell (−60° guess, λ_d = 2 N, the circle, in contact) is one the paper's
