@@ -13,7 +13,7 @@ from palpate.status import Status
 EXPECTED = {"OK": 0, "NOT_FINITE": 1, "LOST_CONTACT": 2, "IK_FAILED": 3, "SATURATED": 4,
             "RUNAWAY": 5, "SAFE_STOP_TORQUE": 6, "SAFE_STOP_FORCE": 7,
             "SAFE_STOP_JOINT_LIMIT": 8, "SAFE_STOP_VELOCITY": 9, "SAFE_STOP_SENSOR": 10,
-            "SAFE_STOP_STUCK_ENCODER": 11}
+            "SAFE_STOP_STUCK_ENCODER": 11, "SAFE_STOP_RUNAWAY": 12}
 
 
 def test_members_and_values_are_fixed():
@@ -27,7 +27,7 @@ def _compiled_status(code):
                    Status.SATURATED, Status.RUNAWAY, Status.SAFE_STOP_TORQUE,
                    Status.SAFE_STOP_FORCE, Status.SAFE_STOP_JOINT_LIMIT,
                    Status.SAFE_STOP_VELOCITY, Status.SAFE_STOP_SENSOR,
-                   Status.SAFE_STOP_STUCK_ENCODER):
+                   Status.SAFE_STOP_STUCK_ENCODER, Status.SAFE_STOP_RUNAWAY):
         if member == code:
             return member
     return Status.OK
@@ -53,15 +53,15 @@ def test_messages_are_distinct_and_ok_is_ok():
 def test_safe_stops_and_their_reasons():
     stops = [m for m in Status if m.is_safe_stop]
     assert [m.stop_reason for m in stops] == ["torque", "force", "joint_limit", "velocity",
-                                              "sensor", "stuck_encoder"]
+                                              "sensor", "stuck_encoder", "runaway"]
     assert all(m.message.startswith("safe stop: ") for m in stops)
     assert all(m.stop_reason is None and not m.message.startswith("safe stop")
                for m in Status if m not in stops)
 
 
 def test_unknown_code_is_rejected():
-    with pytest.raises(ValueError, match="12"):
-        Status(12)
+    with pytest.raises(ValueError, match="13"):
+        Status(13)
 
 
 def test_module_doctest():
