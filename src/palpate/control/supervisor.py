@@ -474,7 +474,9 @@ def _started_into(P, W, B, S, SB, y, n):
         SB.encoder[j] = e
         SB.reference[j] = e  # q_d = y
         SB.frozen[j] = 0
-    SB.invalid[0] = 0
+    for counter in (SB.held, SB.invalid, SB.saturated, SB.diverging):
+        counter[0] = 0
+    SB.deviation[0] = 0.0
     SB.started[0] = 1
 
 
