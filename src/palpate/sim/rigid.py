@@ -54,8 +54,8 @@ from palpate import reference
 from palpate._jit import fused, inplace, linked
 from palpate.robots import chain
 from palpate.robots.chain import ChainParams, ChainWork
+from palpate.sim import coulomb
 from palpate.sim.contact import (
-    constrained_acceleration,
     constraint_inertia_into,
     impact_from,
     surface_position_into,
@@ -88,6 +88,9 @@ class Model(NamedTuple):
     project: bool  # project onto the constraint after each substep
     on_separation: int  # STOP or FREE
     torque_limit: np.ndarray  # (n,) saturation [N m] (inf: none)
+    # Coulomb friction μ at the tool point (plant.friction; :mod:`palpate.sim.coulomb`);
+    # 0: frictionless, the kernels as they were
+    friction: float = 0.0
 
 
 class Data(NamedTuple):
@@ -122,6 +125,9 @@ class Data(NamedTuple):
     acc: np.ndarray  # (n,) RK4: stage acceleration
     sum_v: np.ndarray  # (n,) RK4: q̇ + 2 v2 + 2 v3 + v4 so far
     sum_a: np.ndarray  # (n,) RK4: a1 + 2 a2 + 2 a3 + a4 so far
+    # stick/slip state and scratch (Model.friction > 0), else coulomb.NoFriction: its type
+    # chooses the compiled contact solve (frictionless: today's code)
+    friction: coulomb.NoFriction | coulomb.CoulombWork = coulomb.NoFriction()
 
 
 def make(built) -> tuple[Model, Data]:
@@ -150,7 +156,8 @@ def init(model: Model, q: np.ndarray, qd: np.ndarray, contact: int,
         chain=chain.chain_work(n), H=np.zeros((n, n)), h=vec(), normal=np.zeros(3),
         hess=np.zeros((3, 3)), J_phi=vec(), phi=np.zeros(1), phidot=np.zeros(1),
         jdot_phi_qd=np.zeros(1), inertia=np.zeros(1), M=np.zeros((n, n)), g=vec(), a1=vec(),
-        qs=vec(), vs=vec(), acc=vec(), sum_v=vec(), sum_a=vec())
+        qs=vec(), vs=vec(), acc=vec(), sum_v=vec(), sum_a=vec(),
+        friction=coulomb.friction_work(model.friction, bool(model.robot.planar), n))
     load_torque(model, data, np.zeros(n) if tau is None else np.asarray(tau, dtype=float))
     evaluate_into(model, data)
     return data
@@ -198,6 +205,7 @@ def _velocity_terms(R, D, qd, contact):
         D.phidot[0], D.jdot_phi_qd[0] = surface_velocity(C.origins, C.axes, C.tip, C.Jv,
                                                          D.normal, D.hess, D.J_phi, qd,
                                                          len(R.joint_ids))
+        coulomb.velocity_hook(D.friction, R, D, qd, len(R.joint_ids))
 
 
 @fused
@@ -205,9 +213,7 @@ def _accelerations(P, D, contact, qdd):
     """``q̈`` of eq. (1) into ``qdd`` and λ (0 in free motion) from the terms in ``D``."""
     n = len(P.robot.joint_ids)
     if contact == IN_CONTACT:
-        return constrained_acceleration(D.M, D.g, D.inertia[0], D.h, D.tau, D.J_phi,
-                                        D.jdot_phi_qd[0], D.phi[0], D.phidot[0], P.alpha,
-                                        P.beta, qdd, n)
+        return coulomb.contact_acceleration(D.friction, P, D, qdd, n)
     for i in range(n):
         qdd[i] = D.tau[i] - D.h[i]
     ldl_solve_inplace(D.M, qdd, n)
@@ -230,7 +236,10 @@ def settle_into(P, D, contact, project):
                     or (contact == FREE_MOTION and phi <= 0.0)):
         _project(R, S, D)
         contact = IN_CONTACT
+    n = len(R.joint_ids)
+    coulomb.settle_velocity(D.friction, P, D, contact == IN_CONTACT, n)  # stick or slip
     _velocity_terms(R, D, D.qd, contact)
+    coulomb.settle_decide(D.friction, P, D, contact == IN_CONTACT, n)  # the cone
     D.contact[0] = contact
     D.lam[0] = _accelerations(P, D, contact, D.acc) if contact == IN_CONTACT else 0.0
     return contact
@@ -327,6 +336,8 @@ def advance(P, D, u, truth):
         for i in range(n):
             qd[i] = 0.0
     contact = D.contact[0]
+    # a stick that the new force breaks slides from this sample on (not one sample late)
+    coulomb.settle_decide(D.friction, P, D, contact == IN_CONTACT and not locked, n)
     impulse = 0.0
     for _ in range(substeps):
         lam = _accelerations(P, D, contact, D.a1)

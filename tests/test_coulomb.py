@@ -1,0 +1,208 @@
+"""Coulomb friction with stick and slip in the rigid plant (sim/coulomb.py, issue 22).
+
+Closed-form cases on a point mass: a planar two-link arm whose only mass sits at the tool
+point (massless links, no rotor inertia, no damping), so that the tool point obeys
+``m p̈ = m g + λ n + f_t`` exactly, whatever the joints do: a block on an incline.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from palpate import surfaces
+from palpate.robots import chain, load
+from palpate.robots.chain import ChainParams
+from palpate.sim import coulomb, rigid
+from palpate.sim.contact import surface_terms
+from palpate.sim.inputs import PlantInput
+from palpate.sim.truth import allocate_truth
+from palpate.status import Status
+
+G = 9.81
+MASS = 2.0
+LINK = 0.5
+Q0 = np.array([-0.4, 1.3])  # the elbow well away from its singularity
+
+
+def _point_mass_arm() -> ChainParams:
+    """Two revolute joints about z, links of LINK along x, MASS at the tool point only."""
+    n = 2
+    return chain.specialized(ChainParams(
+        joint_xyz=np.array([[0.0, 0.0, 0.0], [LINK, 0.0, 0.0]]),
+        joint_rot=np.tile(np.eye(3), (n, 1, 1)), joint_axis=np.tile([0.0, 0.0, 1.0], (n, 1)),
+        mass=np.array([0.0, MASS]), com=np.array([[0.0, 0.0, 0.0], [LINK, 0.0, 0.0]]),
+        inertia=np.zeros((n, 3, 3)), armature=np.zeros(n), damping=np.zeros(n),
+        gravity=np.array([0.0, -G, 0.0]), tip_xyz=np.array([LINK, 0.0, 0.0]),
+        tip_rot=np.eye(3), task_rows=np.array([0, 1]), angle_offset=np.zeros(n),
+        angle_sign=np.zeros((n, n)), joint_ids=chain.joint_ids_of(n)))
+
+
+def _tip(params, q):
+    W = chain.chain_work(len(q))
+    chain.frames_into(params, q, W)
+    return W.tip.copy()
+
+
+def _incline(params, theta):
+    """A plane through the tool point at Q0, tilted by ``theta``; its downhill unit vector."""
+    normal = (-math.sin(theta), math.cos(theta), 0.0)
+    downhill = np.array([-math.cos(theta), -math.sin(theta), 0.0])
+    return surfaces.Plane(normal=normal, point=tuple(_tip(params, Q0))), downhill
+
+
+def _plant(params, surface, mu, dt=1e-3, substeps=1):
+    n = len(params.joint_ids)
+    return rigid.Model(params, surface.params, dt, substeps, 20.0, 20.0, True, rigid.STOP,
+                       np.full(n, np.inf), friction=mu)
+
+
+def _run(plant, data, seconds, tau=None, f_ext=lambda t: (0.0, 0.0, 0.0)):
+    """Advance ``seconds`` of control samples; yields ``(t, data)`` after each."""
+    n = len(data.q)
+    truth = allocate_truth(n)
+    tau = np.zeros(n) if tau is None else tau
+    T = plant.dt * plant.substeps
+    for k in range(round(seconds / T)):
+        u = PlantInput(np.asarray(tau, dtype=float), np.zeros(1, dtype=np.int64),
+                       np.asarray(f_ext(k * T), dtype=float))
+        assert rigid.advance(plant, data, u, truth) == Status.OK
+        yield (k + 1) * T, data
+
+
+def _tip_velocity(params, data):
+    W = chain.chain_work(len(data.q))
+    chain.frames_into(params, data.q, W)
+    chain.tip_jacobian_into(params, W)
+    return W.Jv @ data.qd
+
+
+def test_zero_friction_is_the_frictionless_plant():
+    params = _point_mass_arm()
+    surface, _ = _incline(params, 0.3)
+    data = rigid.init(_plant(params, surface, 0.0), Q0, np.zeros(2), rigid.IN_CONTACT)
+    assert isinstance(data.friction, coulomb.NoFriction)
+
+
+@pytest.mark.parametrize("mu", [0.2, 0.5])
+def test_incline_sticks_below_atan_mu(mu):
+    params = _point_mass_arm()
+    theta = 0.9 * math.atan(mu)
+    surface, _ = _incline(params, theta)
+    plant = _plant(params, surface, mu)
+    data = rigid.init(plant, Q0, np.zeros(2), rigid.IN_CONTACT)
+    for _ in _run(plant, data, 0.5):
+        pass
+    assert np.linalg.norm(_tip(params, data.q) - _tip(params, Q0)) < 1e-10
+    assert np.linalg.norm(_tip_velocity(params, data)) < 1e-10
+    assert data.friction.mode[0] == coulomb.STICK
+    assert data.lam[0] == pytest.approx(MASS * G * math.cos(theta), rel=1e-9)
+    # the stick holds exactly the downhill weight: ‖f_t‖ = m g sin θ ≤ μ λ
+    assert np.linalg.norm(data.friction.force) == pytest.approx(MASS * G * math.sin(theta),
+                                                                rel=1e-9)
+
+
+@pytest.mark.parametrize(("mu", "theta"), [(0.2, 0.4), (0.5, 0.6), (0.0, 0.3)])
+def test_incline_slides_with_g_sin_minus_mu_cos_above_atan_mu(mu, theta):
+    """From rest, ``s(t) = ½ g (sin θ − μ cos θ) t²`` down the incline; friction's work is
+    ``−μ λ s`` exactly, the energy balance to round-off."""
+    params = _point_mass_arm()
+    surface, downhill = _incline(params, theta)
+    plant = _plant(params, surface, mu)
+    data = rigid.init(plant, Q0, np.zeros(2), rigid.IN_CONTACT)
+    E0 = rigid.total_energy(params, data)
+    a = G * (math.sin(theta) - mu * math.cos(theta))
+    for t, _ in _run(plant, data, 0.3):
+        s = (_tip(params, data.q) - _tip(params, Q0)) @ downhill
+        assert s == pytest.approx(0.5 * a * t * t, rel=1e-6, abs=1e-12)
+    assert _tip_velocity(params, data) @ downhill == pytest.approx(a * 0.3, rel=1e-6)
+    assert data.lam[0] == pytest.approx(MASS * G * math.cos(theta), rel=1e-9)
+    friction_work = -mu * MASS * G * math.cos(theta) * s
+    assert rigid.total_energy(params, data) - E0 == pytest.approx(friction_work, abs=1e-9)
+
+
+def test_a_slide_uphill_stops_and_sticks_without_chatter():
+    """Launched uphill on an incline below atan μ: it decelerates at g(sin θ + μ cos θ),
+    stops within one sample of the closed-form time and then stays stuck (no chatter)."""
+    mu, theta = 0.4, 0.2
+    params = _point_mass_arm()
+    surface, downhill = _incline(params, theta)
+    plant = _plant(params, surface, mu)
+    # the joint velocity giving the tool point 0.3 m/s uphill
+    W = chain.chain_work(2)
+    chain.frames_into(params, Q0, W)
+    chain.tip_jacobian_into(params, W)
+    qd0 = np.linalg.solve(W.Jv[:2], -0.3 * downhill[:2])
+    data = rigid.init(plant, Q0, qd0, rigid.IN_CONTACT)
+    E0 = rigid.total_energy(params, data)
+    t_stop = 0.3 / (G * (math.sin(theta) + mu * math.cos(theta)))
+    modes = []
+    for t, _ in _run(plant, data, 0.4):
+        modes.append(int(data.friction.mode[0]))
+        if t > t_stop + 1e-3:
+            assert np.linalg.norm(_tip_velocity(params, data)) < 1e-9
+    switches = int(np.count_nonzero(np.diff(modes)))
+    assert switches == 1  # one slip → stick switch, none after
+    stop_sample = modes.index(coulomb.STICK)
+    assert abs((stop_sample + 1) * plant.dt - t_stop) <= plant.dt
+    # no energy created: E − E0 = −(m v0² / 2) + m g Δh ≤ 0
+    assert rigid.total_energy(params, data) - E0 < 0.0
+
+
+def test_a_push_starts_sliding_at_mu_lambda():
+    """A tangential push ramped at 10 N/s on a level surface: the point starts to move
+    when the push passes μ λ = μ m g (within one sample of the ramp)."""
+    mu = 0.3
+    params = _point_mass_arm()
+    surface, downhill = _incline(params, 0.0)
+    plant = _plant(params, surface, mu)
+    data = rigid.init(plant, Q0, np.zeros(2), rigid.IN_CONTACT)
+    rate = 10.0  # [N/s]
+    onset = None
+    for t, _ in _run(plant, data, 1.0, f_ext=lambda t: tuple(-rate * t * downhill)):
+        if onset is None and np.linalg.norm(_tip_velocity(params, data)) > 1e-9:
+            onset = t
+    push_at_onset = rate * (onset - plant.dt)  # the push held over the first sliding sample
+    assert push_at_onset == pytest.approx(mu * MASS * G, abs=rate * plant.dt)
+
+
+def _touch_on_plane():
+    robot = load("geomagic-touch")
+    surface = surfaces.Plane(normal=(0.3, 0.2, 1.0), point=(0.2, 0, 0.07))
+    q_guess = np.array([0.1, 0.35, -1.25])
+    x = robot.forward_kinematics(q_guess)
+    x[:3] = surface.project(robot.tip_position(q_guess))
+    return robot, surface, robot.inverse_kinematics(x, q_guess)
+
+
+@pytest.mark.parametrize(("push", "sticks"), [(0.5, True), (1.5, False)])
+def test_spatial_arm_sticks_inside_the_cone_and_slides_outside(push, sticks):
+    """A Touch pressing 4 N on a tilted plane with a tangential push ``push × μ λ``: held
+    (the point does not move) inside the cone, slides outside; the energy balance
+    ``E − E0 − τ·(q − q0) ≤ 0`` (friction and projections only remove energy)."""
+    mu, force = 0.3, 4.0
+    robot, surface, q = _touch_on_plane()
+    params = robot.params._replace(damping=np.zeros(3))
+    _, normal, J_phi, _, _ = surface_terms(params, surface.params, q, np.zeros(3))
+    tangent = np.cross(normal, [0.0, 1.0, 0.0])
+    tangent /= np.linalg.norm(tangent)
+    W = chain.chain_work(3)
+    chain.frames_into(params, q, W)
+    chain.tip_jacobian_into(params, W)
+    tau = robot.gravity(q) - J_phi * force + W.Jv.T @ (push * mu * force * tangent)
+    plant = _plant(params, surface, mu, dt=5e-4, substeps=2)
+    data = rigid.init(plant, q, np.zeros(3), rigid.IN_CONTACT, tau)
+    E0 = rigid.total_energy(params, data)
+    for _ in _run(plant, data, 0.2, tau=tau):
+        balance = rigid.total_energy(params, data) - E0 - tau @ (data.q - q)
+        assert balance < 1e-9
+    moved = np.linalg.norm(robot.tip_position(data.q) - robot.tip_position(q))
+    if sticks:
+        assert moved < 1e-10
+        assert data.friction.mode[0] == coulomb.STICK
+    else:
+        assert moved > 1e-3
+        assert data.friction.mode[0] == coulomb.SLIP
+        assert balance < -1e-4  # friction did work against the slide
