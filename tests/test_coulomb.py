@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 
+from helpers import installed
 from palpate import surfaces
 from palpate.robots import chain, load
 from palpate.robots.chain import ChainParams
@@ -206,3 +207,56 @@ def test_spatial_arm_sticks_inside_the_cone_and_slides_outside(push, sticks):
         assert moved > 1e-3
         assert data.friction.mode[0] == coulomb.SLIP
         assert balance < -1e-4  # friction did work against the slide
+
+
+# --- against MuJoCo's friction (its no-slip solver for a hard stick) ----------------------
+TOUCH_START = np.array([0.2, 0.0, 0.06])
+
+
+def _touch_push_run(plant_kind, push, noslip=0, seconds=0.3):
+    """The Touch pressing 2 N on the plane z = 0.06 (gravity compensated, the press law
+    recomputed at every sample) with a tangential push ``push × μ λ`` along x on the tool
+    (``u.f_ext``); returns the tool point's displacement after ``seconds``."""
+    from palpate.scenarios.schema import MujocoSpec
+    from palpate.sim import mujoco_plant as mp
+
+    mu, force = 0.3, 2.0
+    robot = load("geomagic-touch")
+    plane = surfaces.Plane((0, 0, 1), tuple(TOUCH_START))
+    q0 = robot.inverse_kinematics(TOUCH_START, robot.home)
+
+    def law(q):
+        _, _, J_phi, _, _ = surface_terms(robot.params, plane.params, q, np.zeros(3))
+        return robot.gravity(q) - J_phi * force
+
+    f = np.array([push * mu * force, 0.0, 0.0])
+    truth = allocate_truth(3)
+    if plant_kind == "mujoco":
+        plant = mp.make_plant(robot, plane, MujocoSpec(friction=mu, noslip_iterations=noslip),
+                              1e-3, q0)
+        data, advance, q = mp.Data(jacp=np.zeros((3, plant.model.nv))), mp.advance, \
+            plant.data.qpos
+    else:
+        plant = rigid.Model(robot.params, plane.params, 5e-4, 2, 20.0, 20.0, True, rigid.FREE,
+                            robot.torque_limits, friction=mu)
+        data = rigid.init(plant, q0, np.zeros(3), rigid.IN_CONTACT, law(q0))
+        advance, q = rigid.advance, data.q
+    for _ in range(round(seconds / 1e-3)):
+        u = PlantInput(law(q.copy()), np.zeros(1, dtype=np.int64), f)
+        assert advance(plant, data, u, truth) == Status.OK
+    return robot.tip_position(q) - TOUCH_START
+
+
+@pytest.mark.skipif(not installed("mujoco"), reason="mujoco is not installed")
+def test_stick_and_slip_agree_with_mujoco_and_its_no_slip_solver():
+    """Inside the cone (push 0.5 μλ) the rigid plant holds the point exactly, MuJoCo with
+    ``noslip_iterations = 10`` within 2 µm (without it, its soft friction creeps by tens of
+    µm: measured 115 µm in 0.3 s); outside (2 μλ) both slide the same 59 mm to 3 %
+    (measured 59.2 against 58.8 mm)."""
+    stuck = _touch_push_run("rigid", 0.5)
+    assert np.linalg.norm(stuck[:2]) < 1e-9
+    assert np.linalg.norm(_touch_push_run("mujoco", 0.5, noslip=10)[:2]) < 2e-6
+    assert np.linalg.norm(_touch_push_run("mujoco", 0.5, noslip=0)[:2]) > 2e-5
+    slid = _touch_push_run("rigid", 2.0)[0]
+    assert slid > 0.03
+    assert _touch_push_run("mujoco", 2.0, noslip=10)[0] == pytest.approx(slid, rel=0.03)

@@ -137,6 +137,51 @@ def phase_metrics(log, T: float, detect_N: float, enabled: bool) -> dict:
     }
 
 
+SLIDING_SPEED = 5e-3
+"""[m/s] true tool speed above which a sample in contact counts as sliding."""
+REST_SPEED = 1e-3
+"""[m/s] true tool speed below which a sample in contact counts as at rest ..."""
+REST_MIN_S = 0.1
+"""[s] ... when it stays so this long (``normal_angle_drift_at_rest_deg``)."""
+
+
+def tool_speed(x: np.ndarray, position_rows: list[int], T: float) -> np.ndarray:
+    """The true tool point's speed [m/s] per sample, from the logged task coordinates'
+    position rows (central differences inside, one-sided at the ends)."""
+    if len(x) < 2:
+        return np.zeros(len(x))
+    return np.linalg.norm(np.gradient(x[:, position_rows], T, axis=0), axis=1)
+
+
+def friction_angle_metrics(angle: np.ndarray, speed: np.ndarray, touching: np.ndarray,
+                           after: np.ndarray, T: float) -> dict:
+    """The normal estimate's error while sliding and at rest (issue 22; ground truth).
+
+    * ``rms_normal_angle_error_sliding_deg``: RMS of the normal angle error over the
+      samples after the settling time in contact with tool speed > :data:`SLIDING_SPEED`;
+    * ``max_normal_angle_error_at_rest_deg``: its largest value at rest (after the settling
+      time, in contact, speed < :data:`REST_SPEED` for :data:`REST_MIN_S` or longer);
+    * ``normal_angle_drift_at_rest_deg``: the largest increase over the error at the moment
+      the tool came to rest (the first sample of each such rest), 0 when it only decreased.
+
+    None where no sample qualifies.
+    """
+    sliding = after & touching & (speed > SLIDING_SPEED)
+    resting = after & touching & (speed < REST_SPEED)
+    worst = drift = None
+    for start, stop in _runs(resting):
+        if (stop - start) * T < REST_MIN_S - 0.5 * T:
+            continue
+        seg = angle[start:stop]
+        worst = max(worst or 0.0, float(seg.max()))
+        drift = max(drift or 0.0, float(seg.max() - seg[0]))
+    return {
+        "rms_normal_angle_error_sliding_deg": _rms(angle[sliding]),
+        "max_normal_angle_error_at_rest_deg": worst,
+        "normal_angle_drift_at_rest_deg": drift,
+    }
+
+
 def _finite_or_none(value: float):
     return value if np.isfinite(value) else None
 
@@ -241,6 +286,9 @@ def compute_metrics(result, *, wall_time_s: float, plant: str) -> dict:
         "seed": sc.seed,
         "palpate_version": palpate.__version__,
     }
+    metrics.update(friction_angle_metrics(
+        angle, tool_speed(log.x, position_rows, sc.controller.T), log.lam > 0.0, after,
+        sc.controller.T))
     Q = built.core.phases
     metrics.update(phase_metrics(log, sc.controller.T, Q.detect, bool(Q.enabled)))
     if built.robot.spatial and len(log.t):

@@ -712,7 +712,8 @@ def build(sc: Scenario) -> Built:
         substeps=int(sc.plant.substeps), alpha=float(alpha), beta=float(beta),
         project=sc.plant.project,
         on_separation=rigid.STOP if sc.plant.on_separation == "stop" else rigid.FREE,
-        torque_limit=np.asarray(limits, dtype=float))
+        torque_limit=np.asarray(limits, dtype=float),
+        friction=sc.plant.coulomb() if sc.plant.type == "rigid" else 0.0)
     # the controller starts from what its encoders read, not from the true pose
     y0 = sensor.from_driver(adapter, sensor.quantize(sensor.to_driver(adapter, q0),
                                                      sens.resolution))

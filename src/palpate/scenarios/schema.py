@@ -272,6 +272,9 @@ class MujocoSpec(Strict):
     # ≈ μ b_f v_t d m̂ / ((1 − d) λ) of its penetration (sim.mujoco_plant); heavy, fast arms
     # need a longer one than the Touch's 0.2 s (docs/spatial.md)
     friction_timeconst_s: Annotated[float, Field(gt=0, le=10.0)] = 0.2
+    # MuJoCo's no-slip solver iterations (model.opt.noslip_iterations): 0 keeps its soft,
+    # regularized friction; some 10 make a stick hard (no creep)
+    noslip_iterations: Annotated[int, Field(ge=0, le=1000)] = 0
 
 
 class PlantSpec(Strict):
@@ -290,6 +293,22 @@ class PlantSpec(Strict):
     # the robot's torque interface (palpate.sim.drive): "franka" compensates gravity itself
     drive: Literal["direct", "franka"] = "direct"
     mujoco: MujocoSpec = Field(default_factory=MujocoSpec)
+    # Coulomb friction μ at the tool (sim/coulomb.py on the rigid plant); None: the plant's
+    # own default (0 on the rigid plant, plant.mujoco.friction on MuJoCo)
+    friction: Annotated[float, Field(ge=0, le=10.0)] | None = None
+
+    @model_validator(mode="after")
+    def _one_friction_key(self):
+        if self.friction is not None and "friction" in self.mujoco.model_fields_set:
+            raise ValueError("plant.friction and plant.mujoco.friction both set; allowed: "
+                             "one of them (plant.friction sets MuJoCo's too)")
+        return self
+
+    def coulomb(self) -> float:
+        """The tool's Coulomb μ on this plant (``friction``, else the plant's default)."""
+        if self.friction is not None:
+            return float(self.friction)
+        return float(self.mujoco.friction) if self.type == "mujoco" else 0.0
 
 
 class SensorSpec(Strict):

@@ -369,6 +369,7 @@ def make_plant(robot: RobotModel, surface: Surface, knobs: MujocoSpec, T: float,
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.solver = mujoco.mjtSolver.mjSOL_NEWTON
+    spec.option.noslip_iterations = int(knobs.noslip_iterations)
     spec.option.tolerance = SOLVER_TOLERANCE
     spec.option.iterations = SOLVER_ITERATIONS
     spec.option.impratio = IMPRATIO
@@ -431,7 +432,8 @@ class Data:
 def make(built: Built) -> tuple[MujocoPlant, Data]:
     """The MuJoCo plant of a built scenario, at rest at its start pose."""
     sc = built.scenario
-    plant = make_plant(built.robot, built.surface, sc.plant.mujoco, sc.controller.T,
+    knobs = sc.plant.mujoco.model_copy(update={"friction": sc.plant.coulomb()})
+    plant = make_plant(built.robot, built.surface, knobs, sc.controller.T,
                        built.q0, saturate=sc.plant.saturate,
                        on_separation=STOP if sc.plant.on_separation == "stop" else FREE)
     return plant, Data(jacp=np.zeros((3, plant.model.nv)))
