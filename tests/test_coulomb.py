@@ -260,3 +260,38 @@ def test_stick_and_slip_agree_with_mujoco_and_its_no_slip_solver():
     slid = _touch_push_run("rigid", 2.0)[0]
     assert slid > 0.03
     assert _touch_push_run("mujoco", 2.0, noslip=10)[0] == pytest.approx(slid, rel=0.03)
+
+
+# --- keys and metrics ----------------------------------------------------------------------
+
+
+def test_friction_keys():
+    from palpate.errors import InputError
+    from palpate.scenarios import load_scenario
+
+    sc = load_scenario("ur5-polish", ["plant.friction=0.3"])
+    assert sc.plant.coulomb() == 0.3
+    assert load_scenario("ur5-polish", ["plant.type='mujoco'"]).plant.coulomb() == 0.2
+    assert load_scenario("ur5-polish").plant.coulomb() == 0.0  # rigid: frictionless
+    with pytest.raises(InputError, match=r"plant\.friction and plant\.mujoco\.friction"):
+        load_scenario("ur5-polish", ["plant.friction=0.3", "plant.mujoco.friction=0.2"])
+    with pytest.raises(InputError, match="noslip_iterations"):
+        load_scenario("ur5-polish", ["plant.mujoco.noslip_iterations=-1"])
+
+
+def test_sliding_and_rest_metrics():
+    """A synthetic log: 1 s sliding at 10 mm/s with a 3° error, then 1 s at rest whose
+    error rises from 2° to 2.5°, 0.05 s sliding again at 2.5°."""
+    from palpate.metrics import friction_angle_metrics, tool_speed
+
+    T = 1e-3
+    t = np.arange(2100) * T
+    x = np.where(t < 1.0, 0.01 * t, 0.01)[:, None] * np.array([1.0, 0.0, 0.0])
+    x[2050:] += 0.01 * (t[2050:] - t[2050])[:, None] * np.array([0.0, 1.0, 0.0])
+    angle = np.where(t < 1.0, 3.0, 2.0 + 0.5 * np.clip(t - 1.0, 0.0, 1.0))
+    m = friction_angle_metrics(angle, tool_speed(x, [0, 1, 2], T), np.ones(len(t), bool),
+                               np.ones(len(t), bool), T)
+    assert m["rms_normal_angle_error_sliding_deg"] == pytest.approx(
+        math.sqrt((1000 * 3.0**2 + 50 * 2.5**2) / 1050), rel=1e-3)
+    assert m["max_normal_angle_error_at_rest_deg"] == pytest.approx(2.5, abs=1e-3)
+    assert m["normal_angle_drift_at_rest_deg"] == pytest.approx(0.5, abs=2e-3)

@@ -299,8 +299,7 @@ def compute_metrics(result, *, wall_time_s: float, plant: str) -> dict:
     if sc.observer.friction and len(log.t):  # the friction-aware observer's μ̂ at the end
         metrics["final_friction_estimate"] = float(log.mu_hat[-1])
     if plant == "mujoco":
-        mj = sc.plant.mujoco
-        metrics["friction_coefficient"] = mj.friction
+        metrics["friction_coefficient"] = sc.plant.coulomb()
         metrics["model_error"] = sc.model_error.scale
         # soft contact: how deep the tool point sits below φ = 0 (after the settling time)
         metrics["mean_penetration_m"] = (float(np.mean(np.maximum(-log.phi[after], 0.0)))
