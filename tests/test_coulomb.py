@@ -295,3 +295,21 @@ def test_sliding_and_rest_metrics():
         math.sqrt((1000 * 3.0**2 + 50 * 2.5**2) / 1050), rel=1e-3)
     assert m["max_normal_angle_error_at_rest_deg"] == pytest.approx(2.5, abs=1e-3)
     assert m["normal_angle_drift_at_rest_deg"] == pytest.approx(0.5, abs=2e-3)
+
+
+def test_the_normal_estimate_holds_at_rest():
+    """At rest the force the estimator reads is its part along the estimate: the rate of
+    (24) is zero and the signed force estimate unchanged; sliding, f̂ passes as it is."""
+    from palpate.control import estimators
+    from palpate.control.rest_hold import held, sliding_fraction
+
+    J_hat = np.array([0.0, 0.0, 1.0])
+    f_hat = np.array([0.8, -0.3, 4.0])  # a stuck tool's push inside the cone
+    at_rest = held(f_hat, J_hat, sliding_fraction(0.5e-3, 1e-3, 1.0))
+    rate = estimators.normal_rate(at_rest, 4.0, J_hat, 0.2, 0.01, estimators.PROJECTED)
+    np.testing.assert_allclose(rate, 0.0, atol=1e-15)
+    assert J_hat @ at_rest == pytest.approx(J_hat @ f_hat)
+    np.testing.assert_array_equal(held(f_hat, J_hat, sliding_fraction(3e-3, 1e-3, 1.0)),
+                                  f_hat)
+    half = held(f_hat, J_hat, sliding_fraction(1.5e-3, 1e-3, 1.0))
+    np.testing.assert_allclose(half, 0.5 * f_hat + 0.5 * at_rest)

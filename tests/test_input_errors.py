@@ -42,6 +42,9 @@ def test_input_error_is_a_value_error():
     ("sensor.resolution=[0.0, -1.0, 0.0]", r"sensor\.resolution\.1: .*greater than or equal"),
     ("plant.mujoco.joint_coulomb=[0.0, -0.1, 0.0]", r"plant\.mujoco\.joint_coulomb\.1: "),
     ("plant.mujoco.joint_viscous=[inf, 0.0, 0.0]", r"plant\.mujoco\.joint_viscous\.0: "),
+    ("plant.friction=-0.1", r"plant\.friction: Input should be greater than or equal to 0"),
+    ("plant.friction=nan", r"plant\.friction: Input should be a finite number"),
+    ("plant.mujoco.noslip_iterations=2000", r"plant\.mujoco\.noslip_iterations: .* less than"),
     ("seed=18446744073709551616", r"seed: Input should be less than or equal to "
                                   r"9223372036854775807"),
     ("seed=-1", r"seed: Input should be greater than or equal to 0"),

@@ -59,6 +59,7 @@ from palpate.control.controller import (
     task_reference_into,
 )
 from palpate.control.estimators import force_vector_into
+from palpate.control.rest_hold import hold_at_rest_into, sliding_fraction
 from palpate.control.spatial import (
     PoseParams,
     SpatialParams,
@@ -190,6 +191,11 @@ def friction_stage_into(K, F, Wc, B, t, m, n):
     learning = t >= F.learn_after and (not K.phases.enabled
                                        or B.phase.phase[0] == phases.CONTACT)
     contact_friction_into(F, B.friction, Wc.J, B.xhat[1], K.T, learning, Wc.f_hat, m, n)
+    # in contact at rest the static friction hides the normal: the estimate holds
+    # (rest_hold.py); free-space detection reads f̂ as it is
+    if not K.phases.enabled or B.phase.phase[0] == phases.CONTACT:
+        hold_at_rest_into(Wc.f_hat, B.J_hat, sliding_fraction(
+            np.sqrt(dot(B.friction.v, B.friction.v, m)), F.speed, RAMP), m)
 
 
 @fused
@@ -218,7 +224,7 @@ def sliding_weight(F, S, J, qd_hat, T, m, n):
             v += J[r, j] * qd_hat[j]
         S.v[r] += a * (F.position_rows[r] * v - S.v[r])
     speed = np.sqrt(dot(S.v, S.v, m))
-    w = min(1.0, max(0.0, (speed / F.speed - 1.0) / RAMP))
+    w = sliding_fraction(speed, F.speed, RAMP)
     if w > 0.0:
         for r in range(m):
             S.t_hat[r] = S.v[r] / speed

@@ -19,7 +19,8 @@ Contact (knobs ``plant.mujoco``)
     Friction: Coulomb ``μ = friction`` (``plant.friction`` when set: :func:`make`;
     elliptic cone, ``condim = 3``; ``condim = 1`` when ``μ = 0``), with
     ``noslip_iterations`` of MuJoCo's no-slip solver (0: none, its soft friction lets a
-    stuck tool creep; tests/test_coulomb.py measures both against the rigid plant). Normal compliance: MuJoCo's soft constraint with a constant impedance
+    stuck tool creep; tests/test_coulomb.py measures both against the rigid plant).
+    Normal compliance: MuJoCo's soft constraint with a constant impedance
     ``d`` (:data:`IMPEDANCE`, ``solimp = (d, d, …)``) and ``solref = (timeconst,
     dampratio)`` chosen so the *static* contact stiffness is ``k = stiffness`` [N/m]:
     in equilibrium MuJoCo's constraint gives ``R f = k_ref r`` with ``R = (1 − d)/d · Â``,
