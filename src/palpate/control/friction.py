@@ -60,7 +60,6 @@ from palpate.control.controller import (
 )
 from palpate.control.estimators import force_vector_into
 from palpate.control.rest_hold import (
-    MOTION_RATE,
     align_with_motion_into,
     hold_at_rest_into,
     sliding_fraction,
@@ -208,12 +207,12 @@ def friction_stage_into(K, F, Wc, B, t, m, n):
 @fused
 def motion_stage_into(K, F, B, m):
     """In contact while sliding: the normal estimate's component along the tool's
-    (low-passed) velocity taken out at ``MOTION_RATE``
+    (low-passed) velocity taken out at the velocity filter's rate
     (:func:`palpate.control.rest_hold.align_with_motion_into`)."""
     if not K.phases.enabled or B.phase.phase[0] == phases.CONTACT:
         S = B.friction
         w = sliding_fraction(np.sqrt(dot(S.v, S.v, m)), F.speed, RAMP)
-        align_with_motion_into(B.J_hat, S.v, w, min(1.0, K.T * MOTION_RATE), m)
+        align_with_motion_into(B.J_hat, S.v, w, min(1.0, K.T * F.velocity_rate), m)
 
 
 @fused

@@ -52,12 +52,6 @@ def held(f_hat: np.ndarray, J_hat: np.ndarray, w: float) -> np.ndarray:
     return out
 
 
-MAX_SINE = 0.3
-"""The motion is used only while within asin(0.3) = 17° of the estimated tangent plane."""
-MOTION_RATE = 2.0
-"""[1/s] the rate at which the component along the motion is taken out."""
-
-
 @fused
 def align_with_motion_into(J_hat, v, w, gain, m):
     """``Ĵ ← normalize(Ĵ − g (Ĵ·t̂) t̂)``, ``t̂ = v/‖v‖``, ``g = w · gain``: the estimate's
@@ -72,12 +66,7 @@ def align_with_motion_into(J_hat, v, w, gain, m):
     speed2 = dot(v, v, m)
     if w <= 0.0 or speed2 <= 0.0:
         return
-    along = dot(J_hat, v, m)
-    # a velocity far off the estimated tangent plane is not a slide (the approach's
-    # velocity into the surface, still in the low-pass after the touch): not used
-    if along * along > MAX_SINE * MAX_SINE * speed2:
-        return
-    g = w * gain * along / speed2
+    g = w * gain * dot(J_hat, v, m) / speed2
     for r in range(m):
         J_hat[r] = J_hat[r] - g * v[r]
     norm = np.sqrt(dot(J_hat, J_hat, m))
