@@ -59,11 +59,7 @@ from palpate.control.controller import (
     task_reference_into,
 )
 from palpate.control.estimators import force_vector_into
-from palpate.control.rest_hold import (
-    align_with_motion_into,
-    hold_at_rest_into,
-    sliding_fraction,
-)
+from palpate.control.rest_hold import hold_at_rest_into, sliding_fraction
 from palpate.control.spatial import (
     PoseParams,
     SpatialParams,
@@ -154,7 +150,6 @@ def friction_step_into(P, W, B, t, y):
     force_vector_into(Wc.H, Wc.J, B.xhat[2], Wc.M, Wc.f_hat, n)
     friction_stage_into(K, F, Wc, B, t, n, n)
     phase, event, lam_hat, lam_planned, t_task = estimate_into(K, Wc, B, t, n, n)
-    motion_stage_into(K, P.friction, B, n)
     task_reference_into(K, Wc, B, phase, event, t_task, n)
     ik_res = planner.joint_reference_into(robot, C, B.x_d, B.xd_d, B.q_d, B.qd_d, Wc.M,
                                           Wc.err, Wc.dq)
@@ -181,7 +176,6 @@ def spatial_friction_step_into(P, W, B, t, y):
     wrench_force_into(Wc.H, W.J6, B.xhat[2], W.G, W.L, W.e6, Wc.f_hat, n)
     friction_stage_into(K, P.friction, Wc, B, t, 3, n)
     phase, event, lam_hat, lam_planned, t_task = estimate_into(K, Wc, B, t, 3, n)
-    motion_stage_into(K, P.friction, B, 3)
     task_reference_into(K, Wc, B, phase, event, t_task, 3)
     orientation_reference_into(P.pose, B.pose, B.J_hat, K.T)
     ik_res = pose_reference_into(P.pose, robot, W, B, n)
@@ -202,17 +196,6 @@ def friction_stage_into(K, F, Wc, B, t, m, n):
     if not K.phases.enabled or B.phase.phase[0] == phases.CONTACT:
         hold_at_rest_into(Wc.f_hat, B.J_hat, sliding_fraction(
             np.sqrt(dot(B.friction.v, B.friction.v, m)), F.speed, RAMP), m)
-
-
-@fused
-def motion_stage_into(K, F, B, m):
-    """In contact while sliding: the normal estimate's component along the tool's
-    (low-passed) velocity taken out at the velocity filter's rate
-    (:func:`palpate.control.rest_hold.align_with_motion_into`)."""
-    if not K.phases.enabled or B.phase.phase[0] == phases.CONTACT:
-        S = B.friction
-        w = sliding_fraction(np.sqrt(dot(S.v, S.v, m)), F.speed, RAMP)
-        align_with_motion_into(B.J_hat, S.v, w, min(1.0, K.T * F.velocity_rate), m)
 
 
 @fused

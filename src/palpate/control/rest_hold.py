@@ -50,25 +50,3 @@ def held(f_hat: np.ndarray, J_hat: np.ndarray, w: float) -> np.ndarray:
     out = np.array(f_hat, dtype=float)
     hold_at_rest_into(out, np.asarray(J_hat, dtype=float), float(w), out.shape[0])
     return out
-
-
-@fused
-def align_with_motion_into(J_hat, v, w, gain, m):
-    """``Ĵ ← normalize(Ĵ − g (Ĵ·t̂) t̂)``, ``t̂ = v/‖v‖``, ``g = w · gain``: the estimate's
-    component along the tool's motion taken out at the rate ``gain`` per sample.
-
-    The tool velocity is tangent to the true surface (``J_φx ẋ = 0``), so a normal
-    estimate with a component along it is wrong by that much, whatever the force says: on
-    a curved surface the estimator (24) lags behind the turning normal along the motion
-    (γ sin(lag) = the rate at which the normal turns), and friction tilts ``f̂`` along it.
-    Nothing is done at rest (``w = 0``) or when ``v`` is zero.
-    """
-    speed2 = dot(v, v, m)
-    if w <= 0.0 or speed2 <= 0.0:
-        return
-    g = w * gain * dot(J_hat, v, m) / speed2
-    for r in range(m):
-        J_hat[r] = J_hat[r] - g * v[r]
-    norm = np.sqrt(dot(J_hat, J_hat, m))
-    for r in range(m):
-        J_hat[r] = J_hat[r] / norm
