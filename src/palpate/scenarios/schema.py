@@ -263,6 +263,23 @@ class PlantBase(Strict):
     # the plant starts this far from the planned start pose q0 [rad], one value per joint
     # or one for all; the controller is not told (controller.start_from)
     start_offset_rad: _number_or_list(float) = 0.0
+    # Coulomb friction μ at the tool (sim/coulomb.py on the rigid plant, the contact's μ on
+    # MuJoCo); None: the plant's own default (0 on the rigid plant, plant.mujoco.friction)
+    friction: Annotated[float, Field(ge=0, le=10.0)] | None = None
+
+    @model_validator(mode="after")
+    def _one_friction_key(self):
+        mujoco = getattr(self, "mujoco", None)
+        if self.friction is not None and mujoco is not None \
+                and "friction" in mujoco.model_fields_set:
+            raise ValueError("plant.friction and plant.mujoco.friction both set; allowed: "
+                             "one of them (plant.friction sets MuJoCo's too)")
+        return self
+
+    def coulomb(self) -> float:
+        """The tool's Coulomb μ on this plant (``friction``, else the plant's default:
+        :func:`palpate.sim.contact_friction`)."""
+        return sim.contact_friction(self)
 
 
 def plant_spec() -> type[PlantBase]:

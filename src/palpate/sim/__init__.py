@@ -89,6 +89,13 @@ def check_period(spec, T: float) -> None:
             check(spec, T)
 
 
+def contact_friction(spec) -> float:
+    """The Coulomb μ at the tool of the plant a ``[plant]`` ``spec`` names (its
+    ``friction`` key, else the plant's own default; 0 for a plant without friction)."""
+    rule = getattr(plant_module(spec.type), "contact_friction", None)
+    return 0.0 if rule is None else rule(spec)
+
+
 def impulsive(name: str) -> bool:
     """True when the plant ``name`` reports an impact as an impulse (see the module
     docstring), False when as a force peak."""

@@ -16,8 +16,11 @@ Geometry (φ > 0 in free space, outward normal)
     supported. Each kind's builder lives in its module (:mod:`palpate.surfaces.kinds`).
 
 Contact (knobs ``plant.mujoco``)
-    Friction: Coulomb ``μ = friction`` (elliptic cone, ``condim = 3``; ``condim = 1`` when
-    ``μ = 0``). Normal compliance: MuJoCo's soft constraint with a constant impedance
+    Friction: Coulomb ``μ = friction`` (``plant.friction`` when set: :func:`make`;
+    elliptic cone, ``condim = 3``; ``condim = 1`` when ``μ = 0``), with
+    ``noslip_iterations`` of MuJoCo's no-slip solver (0: none, its soft friction lets a
+    stuck tool creep; tests/test_coulomb.py measures both against the rigid plant).
+    Normal compliance: MuJoCo's soft constraint with a constant impedance
     ``d`` (:data:`IMPEDANCE`, ``solimp = (d, d, …)``) and ``solref = (timeconst,
     dampratio)`` chosen so the *static* contact stiffness is ``k = stiffness`` [N/m]:
     in equilibrium MuJoCo's constraint gives ``R f = k_ref r`` with ``R = (1 − d)/d · Â``,
@@ -139,11 +142,19 @@ class MujocoSpec(Strict):
     # ≈ μ b_f v_t d m̂ / ((1 − d) λ) of its penetration (sim.mujoco_plant); heavy, fast arms
     # need a longer one than the Touch's 0.2 s (docs/spatial.md)
     friction_timeconst_s: Annotated[float, Field(gt=0, le=10.0)] = 0.2
+    # MuJoCo's no-slip solver iterations (model.opt.noslip_iterations): 0 keeps its soft,
+    # regularized friction; some 10 make a stick hard (no creep)
+    noslip_iterations: Annotated[int, Field(ge=0, le=1000)] = 0
 
 
 Knobs = MujocoSpec  # the plant API's name for its keys
 KNOBS_TABLE = "mujoco"  # they are the table [plant.mujoco]
 IMPULSIVE = False  # soft contact: an impact shows as a force peak, not an impulse
+
+
+def contact_friction(spec) -> float:
+    """The contact's Coulomb μ: ``plant.friction`` if set, else ``plant.mujoco.friction``."""
+    return float(spec.mujoco.friction if spec.friction is None else spec.friction)
 
 
 def check_period(spec, T: float) -> None:
@@ -433,6 +444,7 @@ def make_plant(robot: RobotModel, surface: Surface, knobs: MujocoSpec, T: float,
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.solver = mujoco.mjtSolver.mjSOL_NEWTON
+    spec.option.noslip_iterations = int(knobs.noslip_iterations)
     spec.option.tolerance = SOLVER_TOLERANCE
     spec.option.iterations = SOLVER_ITERATIONS
     spec.option.impratio = IMPRATIO
@@ -486,9 +498,9 @@ Model = MujocoPlant  # the plant API's name for the frozen part (see palpate.sim
 def make(built: Built) -> tuple[MujocoPlant, Data]:
     """The MuJoCo plant of a built scenario, at rest at its start pose."""
     sc = built.scenario
-    return make_plant(built.robot, built.surface, sc.plant.mujoco, sc.controller.T,
-                      built.q_start, saturate=sc.plant.saturate,
-                      on_separation=STOP if sc.plant.on_separation == "stop" else FREE)
+    knobs = sc.plant.mujoco.model_copy(update={"friction": contact_friction(sc.plant)})
+    return make_plant(built.robot, built.surface, knobs, sc.controller.T, built.q_start,
+                      saturate=sc.plant.saturate, on_separation=STOP if sc.plant.on_separation == "stop" else FREE)
 
 
 def _per_joint_knob(built: Built, name: str) -> np.ndarray:
@@ -509,7 +521,7 @@ def extra_metrics(built: Built, log, after: np.ndarray) -> dict:
     coefficient, the model error, and how deep the tool point sits below φ = 0 after the
     settling time (a soft contact's mean penetration)."""
     sc = built.scenario
-    return {"friction_coefficient": sc.plant.mujoco.friction,
+    return {"friction_coefficient": contact_friction(sc.plant),
             "model_error": sc.model_error.scale,
             "mean_penetration_m": (float(np.mean(np.maximum(-log.phi[after], 0.0)))
                                    if after.any() else float("nan"))}
