@@ -500,7 +500,8 @@ def make(built: Built) -> tuple[MujocoPlant, Data]:
     sc = built.scenario
     knobs = sc.plant.mujoco.model_copy(update={"friction": contact_friction(sc.plant)})
     return make_plant(built.robot, built.surface, knobs, sc.controller.T, built.q_start,
-                      saturate=sc.plant.saturate, on_separation=STOP if sc.plant.on_separation == "stop" else FREE)
+                      saturate=sc.plant.saturate,
+                      on_separation=STOP if sc.plant.on_separation == "stop" else FREE)
 
 
 def _per_joint_knob(built: Built, name: str) -> np.ndarray:
