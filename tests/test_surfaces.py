@@ -46,6 +46,7 @@ from palpate.surfaces import (
     surface_grad_norm,
     surface_project,
 )
+from palpate.surfaces.base import CONTACT_FIELDS
 from palpate.surfaces.vm import vm_eval_raw
 
 FUNKY = (
@@ -703,9 +704,11 @@ def test_every_registered_type_parses_round_trips_and_evaluates(name: str) -> No
     assert Scenario.model_validate_json(scenario.model_dump_json()).surface == spec
     assert type(parse_spec(surface.spec())) is model
     assert from_spec(surface.spec()) == surface
-    # the spec's keys are the constructor's keywords, with the same defaults
+    # the spec's keys are the constructor's keywords, with the same defaults (and the
+    # contact law's keys, which every kind shares: palpate.sim.soft_contact)
     parameters = inspect.signature(model.surface_class).parameters
-    fields = {k: f for k, f in model.model_fields.items() if k != "type"}
+    fields = {k: f for k, f in model.model_fields.items()
+              if k != "type" and k not in CONTACT_FIELDS}
     assert list(fields) == list(parameters)
     for key, field in fields.items():
         default = parameters[key].default

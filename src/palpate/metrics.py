@@ -12,6 +12,11 @@ starts in contact and keeps it has none, and both keys are None):
 * ``impact_peak_force_N`` — the largest logged λ within :data:`IMPACT_WINDOW_S` of the
   first contact sample (rigid: the sample of the first impact; MuJoCo: the first sample
   with λ > 0 after one with λ ≤ 0).
+
+Soft surfaces (``surface.stiffness``, :mod:`palpate.sim.soft_contact`): the rigid plant
+family has no impact map there (its force is a spring's), so its first contact is read off
+the force and ``impact_impulse_Ns`` is None, as on MuJoCo. ``force_overshoot_rel``
+(:func:`force_overshoot`) is dimensionless.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ import numpy as np
 import palpate
 from palpate.control import phases
 from palpate.robots import chain
+from palpate.sim import soft_contact
 from palpate.status import Status
 
 LOSS_MIN_S = 0.010
@@ -71,7 +77,8 @@ def phase_metrics(log, T: float, detect_N: float, enabled: bool) -> dict:
     * ``acquisitions``: switches into ``contact`` (a start in contact with the paper's
       start-up counts as one at ``t₀``);
     * ``contact_losses``: unplanned separations (true λ = 0) longer than
-      :data:`LOSS_MIN_S` after the first acquisition; unplanned means they begin while the
+      :data:`LOSS_MIN_S` after the first true touch: the bounces between the touch and
+      its detection (the first acquisition), and after it those that begin while the
       controller is in ``contact`` and (with the phases) commands more than the detection
       threshold;
     * ``longest_contact_loss_s``: the longest of them (inf when still open at the end);
@@ -97,13 +104,15 @@ def phase_metrics(log, T: float, detect_N: float, enabled: bool) -> dict:
         entries = [0, *entries]
     first = entries[0] if entries else len(t)
     touching = log.lam > 0.0
+    touch = int(np.argmax(touching)) if np.any(touching) else len(t)
     losses = 0
     longest = 0.0
     for start, stop in _runs(~touching):
-        if start <= first or (stop - start) * T < LOSS_MIN_S - 0.5 * T:
+        if start <= touch or (stop - start) * T < LOSS_MIN_S - 0.5 * T:
             continue
-        planned = phase[start - 1] != phases.CONTACT or (
-            enabled and not log.lam_d[start - 1] > detect_N)
+        # before the detection a separation is a bounce (nothing planned one yet)
+        planned = start > first and (phase[start - 1] != phases.CONTACT or (
+            enabled and not log.lam_d[start - 1] > detect_N))
         if not planned:
             losses += 1
             # a separation still open at the end has not been recovered from
@@ -125,6 +134,7 @@ def phase_metrics(log, T: float, detect_N: float, enabled: bool) -> dict:
             rms_after = _rms((log.lam - log.lam_d)[later])
             rms_rel = rms_after / float(np.mean(log.lam_d[later]))
     return {
+        "force_overshoot_rel": force_overshoot(log, T, entries),
         "phase_transitions": transitions,
         "phase_time_s": time_in,
         "acquisitions": len(entries),
@@ -135,6 +145,26 @@ def phase_metrics(log, T: float, detect_N: float, enabled: bool) -> dict:
         "rms_force_error_after_settle_N": rms_after,
         "rms_force_error_after_settle_rel": rms_rel,
     }
+
+
+OVERSHOOT_WINDOW_S = 0.5
+"""``force_overshoot_rel``: the window after each detected touch [s]."""
+
+
+def force_overshoot(log, T: float, entries: list[int]) -> float | None:
+    """``force_overshoot_rel``: ``(max λ − λ_d)/λ_d`` in the :data:`OVERSHOOT_WINDOW_S`
+    after each detected touch (a switch into ``contact``; the start with the paper's
+    start-up), the largest over the run; ``λ_d`` is the largest desired force in the
+    window (a ramp's target). None without a touch with λ_d > 0 in its window."""
+    worst = None
+    span = round(OVERSHOOT_WINDOW_S / T)
+    for i in entries:
+        window = slice(i, min(i + span + 1, len(log.t)))
+        lam_d = float(np.max(log.lam_d[window]))
+        if lam_d > 0.0:
+            over = (float(np.max(log.lam[window])) - lam_d) / lam_d
+            worst = over if worst is None else max(worst, over)
+    return worst
 
 
 def _finite_or_none(value: float):
@@ -201,7 +231,9 @@ def compute_metrics(result, *, wall_time_s: float, plant: str) -> dict:
     angle = angle_between_deg(log.J_hat, log.normal) if len(log.t) else np.zeros(0)
     lost = bool(result.status == Status.LOST_CONTACT or (len(log.lam) and log.lam.min() < 0))
     after_angle = angle[after]
-    impulse, peak = _impact_metrics(log, plant)
+    # a soft surface has no impact map: its first impact is read off the force, as MuJoCo's
+    impulse, peak = _impact_metrics(
+        log, "soft" if soft_contact.is_soft(built.plant.contact) else plant)
     stops = log.stop[log.stop > 0]
     metrics = {
         "status": "ok" if result.ok else "stopped",

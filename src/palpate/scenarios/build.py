@@ -17,7 +17,7 @@ from palpate.robots import RobotModel, chain, from_urdf, load, pose
 from palpate.robots.chain import ChainParams
 from palpate.robots.modelfile import read_model_file
 from palpate.scenarios.schema import Scenario
-from palpate.sim import ftsensor, plant_module, rigid, sensor
+from palpate.sim import ftsensor, plant_module, rigid, sensor, soft_contact
 from palpate.sim.contact import surface_terms
 from palpate.sim.drive import DriveParams, drive_params
 from palpate.sim.faults import FaultParams, fault_params
@@ -707,12 +707,16 @@ def build(sc: Scenario) -> Built:
                                int(sc.sensor.delay), adapter)
     limits = robot.torque_limits if sc.plant.saturate else np.full(n, np.inf)
     alpha, beta = sc.plant.baumgarte
+    # the surface's contact law (rigid, or soft with the substeps its stiffness needs)
+    contact, substeps = soft_contact.contact_law(
+        sc.surface, robot.params, surface.params, q0, sc.controller.T, sc.plant.substeps,
+        max(max(seg[2], seg[3]) for seg in sc.task.force))
     plant = rigid.Model(
-        robot=robot.params, surface=surface.params, dt=sc.controller.T / sc.plant.substeps,
-        substeps=int(sc.plant.substeps), alpha=float(alpha), beta=float(beta),
-        project=sc.plant.project,
+        robot=robot.params, surface=surface.params, dt=sc.controller.T / substeps,
+        substeps=int(substeps), alpha=float(alpha), beta=float(beta),
+        project=sc.plant.project and not soft_contact.is_soft(contact),
         on_separation=rigid.STOP if sc.plant.on_separation == "stop" else rigid.FREE,
-        torque_limit=np.asarray(limits, dtype=float))
+        torque_limit=np.asarray(limits, dtype=float), contact=contact)
     # the controller starts from what its encoders read, not from the true pose
     y0 = sensor.from_driver(adapter, sensor.quantize(sensor.to_driver(adapter, q0),
                                                      sens.resolution))

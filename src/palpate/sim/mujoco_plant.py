@@ -96,6 +96,7 @@ import numpy as np
 from palpate.errors import InputError
 from palpate.robots import chain
 from palpate.robots.chain import ChainParams
+from palpate.sim import soft_contact
 from palpate.sim.rigid import FREE, STOP
 from palpate.status import Status
 from palpate.surfaces import Surface, SurfaceParams, surface_eval
@@ -431,7 +432,8 @@ class Data:
 def make(built: Built) -> tuple[MujocoPlant, Data]:
     """The MuJoCo plant of a built scenario, at rest at its start pose."""
     sc = built.scenario
-    plant = make_plant(built.robot, built.surface, sc.plant.mujoco, sc.controller.T,
+    knobs = soft_contact.mujoco_knobs(sc.surface, sc.plant.mujoco)  # a soft surface's k
+    plant = make_plant(built.robot, built.surface, knobs, sc.controller.T,
                        built.q0, saturate=sc.plant.saturate,
                        on_separation=STOP if sc.plant.on_separation == "stop" else FREE)
     return plant, Data(jacp=np.zeros((3, plant.model.nv)))

@@ -34,6 +34,14 @@ impact map ``q̇⁺ = q̇⁻ − H⁻¹J_φᵀ Λ`` with the impulse ``Λ = J_φ
 magnitude :func:`advance` reports in ``truth.impulse``. A run starts in free motion when
 the start pose is more than :data:`START_CONTACT_M` off the surface (:func:`make`).
 
+The contact law is the type of ``Model.contact`` (:mod:`palpate.sim.soft_contact`, chosen
+at compile time): :class:`~palpate.sim.soft_contact.RigidContact`, all of the above, with
+Newton's restitution ``e`` at the impact map (``e > 0``: the tool rebounds at ``−e`` times
+its normal velocity, ``Λ`` is ``(1 + e)`` times the inelastic one); or
+:class:`~palpate.sim.soft_contact.SoftContact`, a compliant surface: the mode stays
+``IN_CONTACT``, ``q̈`` is eq. (1) with the penalty force ``J_φᵀ λ(δ, δ̇)`` and nothing is
+projected (``Model.project`` False), the same RK4 at the substeps the stiffness needs.
+
 Speed: everything of eq. (1)-(2) that does not depend on τ (``H`` and its LDLᵀ factor, ``h``,
 the contact terms, ``H⁻¹J_φᵀ`` and ``J_φH⁻¹J_φᵀ``) is evaluated once per state and kept in
 :class:`Data`: the first RK4 stage of a substep, the separation check before it, the
@@ -54,8 +62,8 @@ from palpate import reference
 from palpate._jit import fused, inplace, linked
 from palpate.robots import chain
 from palpate.robots.chain import ChainParams, ChainWork
+from palpate.sim import soft_contact
 from palpate.sim.contact import (
-    constrained_acceleration,
     constraint_inertia_into,
     impact_from,
     surface_position_into,
@@ -88,6 +96,8 @@ class Model(NamedTuple):
     project: bool  # project onto the constraint after each substep
     on_separation: int  # STOP or FREE
     torque_limit: np.ndarray  # (n,) saturation [N m] (inf: none)
+    # the contact law, chosen at compile time by its type (palpate.sim.soft_contact)
+    contact: soft_contact.RigidContact | soft_contact.SoftContact = soft_contact.RIGID
 
 
 class Data(NamedTuple):
@@ -135,6 +145,8 @@ def make(built) -> tuple[Model, Data]:
     n = len(built.q0)
     phi = surface_terms(model.robot, model.surface, built.q0, np.zeros(n))[0]
     mode = FREE_MOTION if phi > START_CONTACT_M else IN_CONTACT
+    if soft_contact.is_soft(model.contact):
+        mode = IN_CONTACT  # soft: always, the force is 0 off the surface (soft_contact)
     return model, init(model, built.q0, np.zeros(n), mode, built.controller_state.tau)
 
 
@@ -204,10 +216,8 @@ def _velocity_terms(R, D, qd, contact):
 def _accelerations(P, D, contact, qdd):
     """``q̈`` of eq. (1) into ``qdd`` and λ (0 in free motion) from the terms in ``D``."""
     n = len(P.robot.joint_ids)
-    if contact == IN_CONTACT:
-        return constrained_acceleration(D.M, D.g, D.inertia[0], D.h, D.tau, D.J_phi,
-                                        D.jdot_phi_qd[0], D.phi[0], D.phidot[0], P.alpha,
-                                        P.beta, qdd, n)
+    if contact == IN_CONTACT:  # the constrained or the soft contact's (its type decides)
+        return soft_contact.contact_acceleration(P.contact, P, D, qdd, n)
     for i in range(n):
         qdd[i] = D.tau[i] - D.h[i]
     ldl_solve_inplace(D.M, qdd, n)
@@ -223,17 +233,29 @@ def settle_into(P, D, contact, project):
     projection back onto φ = 0, and in free motion, at φ ≤ 0, the re-contact (projection
     and inelastic impact); the velocity terms; the multiplier for the held torque into
     ``D.lam`` (0 in free motion).
+
+    With Newton's restitution ``e > 0`` (``P.contact``) a re-contact rebounds from the
+    pre-impact velocity in ``D.vs`` (:func:`palpate.sim.soft_contact.bounce_into`): the mode
+    is then free motion and the return value :data:`palpate.sim.soft_contact.BOUNCED`.
     """
     R, S = P.robot, P.surface
     phi = _position_terms(R, S, D, D.q)
+    bounced = False
     if project and ((contact == IN_CONTACT and P.project)
                     or (contact == FREE_MOTION and phi <= 0.0)):
+        arriving = contact == FREE_MOTION
         _project(R, S, D)
         contact = IN_CONTACT
+        e = soft_contact.restitution(P.contact)
+        if arriving and e > 0.0:
+            bounced = soft_contact.bounce_into(e, D.g, D.inertia[0], D.J_phi, D.vs, D.qd,
+                                               len(R.joint_ids))
+            if bounced:
+                contact = FREE_MOTION
     _velocity_terms(R, D, D.qd, contact)
     D.contact[0] = contact
     D.lam[0] = _accelerations(P, D, contact, D.acc) if contact == IN_CONTACT else 0.0
-    return contact
+    return soft_contact.BOUNCED if bounced else contact
 
 
 def evaluate_into(P: Model, D: Data) -> None:
@@ -365,10 +387,14 @@ def advance(P, D, u, truth):
         if before == FREE_MOTION:
             copy_vector(qd, vs, n)  # q̇⁻, for the impulse of a re-contact
         contact = settle_into(P, D, contact, True)
-        if before == FREE_MOTION and contact == IN_CONTACT:
+        if before == FREE_MOTION and contact != FREE_MOTION:
             # the impact map's Λ = J_φ q̇⁻ / (J_φ H⁻¹ J_φᵀ), at the projected state that
-            # settle_into left evaluated in D (the numbers the map itself used)
-            impulse += abs(dot(D.J_phi, vs, n)) / D.inertia[0]
+            # settle_into left evaluated in D (the numbers the map itself used), times
+            # 1 + e with Newton's restitution (a rebound leaves the tool in free motion)
+            impulse += abs(dot(D.J_phi, vs, n)) / D.inertia[0] * (
+                1.0 + soft_contact.restitution(P.contact))
+            if contact == soft_contact.BOUNCED:
+                contact = FREE_MOTION
     if locked:
         D.lam[0] = held_lam
     truth.impulse[0] = impulse

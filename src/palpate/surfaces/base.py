@@ -439,6 +439,11 @@ Vec3 = tuple[FiniteFloat, FiniteFloat, FiniteFloat]
 Length = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 """A finite length > 0 [m]."""
 
+CONTACT_FIELDS = ("stiffness", "contact_model", "contact_exponent", "damping_ratio", "damping",
+                  "restitution")
+"""The contact law's keys of every kind's spec (:mod:`palpate.sim.soft_contact`), which are
+no keyword of the shape."""
+
 
 class SpecModel(BaseModel):
     """Base of the kinds' spec models: a ``type`` tag plus the constructor's keywords.
@@ -453,6 +458,14 @@ class SpecModel(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     type: str
+    # the contact law (palpate.sim.soft_contact): no stiffness is rigid, as the paper's;
+    # a number [N/m] or an expression of x, y, z (the expression kind's syntax)
+    stiffness: Annotated[float, Field(gt=0, allow_inf_nan=False)] | str | None = None
+    contact_model: Literal["kelvin_voigt", "hunt_crossley"] | None = None
+    contact_exponent: Annotated[float, Field(ge=1.0, le=3.0)] = 1.5
+    damping_ratio: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None
+    damping: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None
+    restitution: Annotated[float, Field(ge=0, lt=1)] = 0.0
     surface_class: ClassVar[type[Surface]]
     """The shape class the spec's keywords construct."""
     example: ClassVar[dict[str, Any]]
@@ -462,8 +475,28 @@ class SpecModel(BaseModel):
 
     @model_validator(mode="after")
     def _construct(self) -> SpecModel:
+        self._check_contact()
         self.build()
         return self
+
+    def _check_contact(self) -> None:
+        """The contact keys agree: damping or its ratio, the soft keys only when soft, the
+        restitution only when rigid, an expression stiffness that parses."""
+        if self.damping is not None and self.damping_ratio is not None:
+            raise ValueError("surface.damping and surface.damping_ratio: give one of them, "
+                             "not both")
+        soft_keys = [k for k in ("contact_model", "damping_ratio", "damping")
+                     if getattr(self, k) is not None]
+        if self.stiffness is None and soft_keys:
+            raise ValueError(f"surface.{soft_keys[0]} needs surface.stiffness (a soft "
+                             "surface; without it the surface is rigid)")
+        if self.stiffness is not None and self.restitution > 0:
+            raise ValueError("surface.restitution: allowed only on a rigid surface (no "
+                             "surface.stiffness); a soft contact dissipates by its damping")
+        if isinstance(self.stiffness, str):
+            from palpate.sim.soft_contact import compile_stiffness
+
+            compile_stiffness(self.stiffness)  # InputError naming the field
 
     def keywords(self) -> dict[str, Any]:
         """The constructor keywords.
@@ -471,9 +504,10 @@ class SpecModel(BaseModel):
         Returns
         -------
         dict
-            Every field but ``type``, by name.
+            Every field but ``type`` and the contact law's (:data:`CONTACT_FIELDS`), by name.
         """
-        return {name: getattr(self, name) for name in type(self).model_fields if name != "type"}
+        return {name: getattr(self, name) for name in type(self).model_fields
+                if name != "type" and name not in CONTACT_FIELDS}
 
     def build(self) -> Surface:
         """The surface this spec describes.

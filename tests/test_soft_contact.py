@@ -1,0 +1,222 @@
+"""Soft surfaces and bouncing impacts on the rigid plant family (palpate.sim.soft_contact).
+
+The plant is driven sample by sample from Python (its compiled ``advance``), with a
+constant push ``τ0 = g(q0) − J_φᵀ λ0`` and weak joint springs about ``q0`` (a tip stiffness
+far below the contact's: a constant torque alone is no stable equilibrium under gravity),
+as in tests/test_mujoco.py's static push.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from palpate.robots import load
+from palpate.sim import rigid, soft_contact
+from palpate.sim.contact import surface_terms
+from palpate.sim.inputs import PlantInput
+from palpate.sim.truth import allocate_truth
+from palpate.status import Status
+from palpate.surfaces import Plane
+
+X0 = np.array([0.45, 0.1, -1.2])  # the CRS arm's tool point (x, y, angle), as test_mujoco's
+NORMAL = (0.3, 1.0, 0.0)
+SPRING = 5.0  # [N m/rad] per joint: a tip stiffness of tens of N/m
+T = 1e-3
+
+
+def _setup(offset: float = 0.0):
+    """The CRS arm, a plane through its tool point (moved ``offset`` along −n) and q0."""
+    robot = load("crs-a465-planar")
+    q0 = robot.inverse_kinematics(X0, robot.home)
+    n = np.asarray(NORMAL) / np.linalg.norm(NORMAL)
+    plane = Plane(NORMAL, robot.tip_position(q0) - offset * n)
+    return robot, plane, q0
+
+
+def _model(robot, plane, contact, substeps=1, on_separation=rigid.FREE):
+    soft = soft_contact.is_soft(contact)
+    return rigid.Model(robot.params, plane.params, T / substeps, substeps, 20.0, 20.0,
+                       not soft, on_separation, np.full(robot.n, np.inf), contact)
+
+
+def _kelvin_voigt(k: float, c: float) -> soft_contact.SoftContact:
+    return soft_contact.SoftContact(soft_contact.KELVIN_VOIGT, k, c, 1.0,
+                                    np.empty(0, np.int64), np.empty(0))
+
+
+def _hunt_crossley(k: float, alpha: float, e: float = 1.5) -> soft_contact.SoftContact:
+    return soft_contact.SoftContact(soft_contact.HUNT_CROSSLEY, k, alpha, e,
+                                    np.empty(0, np.int64), np.empty(0))
+
+
+def _push(robot, plane, q0, lam0):
+    J_phi = surface_terms(robot.params, plane.params, q0, np.zeros(robot.n))[2]
+    return robot.gravity(q0) - J_phi * lam0, J_phi
+
+
+def _run(P, robot, q0, qd0, tau0, seconds, mode=rigid.IN_CONTACT):
+    """``(phi, lam, vn)`` per sample of ``seconds`` with the push and the springs held."""
+    D = rigid.init(P, q0, qd0, mode, tau0)
+    truth = allocate_truth(robot.n)
+    brake = np.zeros(1, np.int64)
+    f_ext = np.zeros(3)
+    out = []
+    for _ in range(round(seconds / T)):
+        tau = tau0 - SPRING * (D.q - q0) - 0.05 * SPRING * D.qd
+        assert rigid.advance(P, D, PlantInput(tau, brake, f_ext), truth) == Status.OK
+        rigid.truth_into(P, D, truth)
+        vn = float(surface_terms(robot.params, P.surface, D.q, D.qd)[3])
+        out.append((float(D.phi[0]), float(D.lam[0]), vn))
+    return np.array(out).T
+
+
+def test_static_penetration_is_force_over_stiffness():
+    """Kelvin–Voigt at rest: the tool sits λ/k deep and the surface pushes λ0 back."""
+    robot, plane, q0 = _setup()
+    k, lam0 = 1e4, 10.0
+    m_eff = soft_contact.effective_mass(robot.params, plane.params, q0)
+    P = _model(robot, plane, _kelvin_voigt(k, 2.0 * 1.0 * math.sqrt(k * m_eff)))
+    tau0, _ = _push(robot, plane, q0, lam0)
+    phi, lam, _ = _run(P, robot, q0, np.zeros(robot.n), tau0, 1.5)
+    delta, force = -phi[-100:].mean(), lam[-100:].mean()
+    print(f"\nδ = {delta:.6e} m, λ/k = {force / k:.6e} m, λ = {force:.4f} N")
+    assert abs(delta - force / k) < 1e-3 * force / k  # the law itself, at rest
+    assert abs(force - lam0) < 0.02 * lam0  # the push balanced (the springs take the rest)
+    assert abs(delta - lam0 / k) < 0.02 * lam0 / k
+
+
+@pytest.mark.parametrize("zeta", [0.2, 0.5])
+def test_kelvin_voigt_damping_ratio_on_a_step(zeta):
+    """A step push on the surface: the first overshoot is ``exp(−πζ/√(1 − ζ²))`` of the
+    static penetration for ``c = 2ζ√(k m_eff)`` (the arm a 1-DoF mass along the normal)."""
+    robot, plane, q0 = _setup()
+    k, lam0 = 1e4, 10.0
+    m_eff = soft_contact.effective_mass(robot.params, plane.params, q0)
+    P = _model(robot, plane, _kelvin_voigt(k, 2.0 * zeta * math.sqrt(k * m_eff)))
+    tau0, _ = _push(robot, plane, q0, lam0)
+    phi, _, _ = _run(P, robot, q0, np.zeros(robot.n), tau0, 1.0)
+    delta = -phi
+    final = delta[-200:].mean()
+    overshoot = delta.max() / final - 1.0
+    measured = -math.log(overshoot) / math.sqrt(math.pi**2 + math.log(overshoot) ** 2)
+    period = 2.0 * math.pi / math.sqrt(k / m_eff) / math.sqrt(1.0 - zeta**2)
+    print(f"\nζ = {zeta}: overshoot {overshoot:.4f}, ζ measured {measured:.4f}, peak at "
+          f"{np.argmax(delta) * T:.4f} s (half period {period / 2:.4f} s)")
+    assert abs(measured - zeta) < 0.03
+    assert abs(np.argmax(delta) * T - period / 2) < 0.1 * period
+
+
+def test_hunt_crossley_dissipation_on_a_drop():
+    """A free tool arriving at v: Hunt–Crossley rebounds at ``e ≈ 1 − (2/3) α v``
+    (Hunt & Crossley's small-damping result, α = 3(1 − e)/(2 v)) and loses that energy."""
+    robot, plane, q0 = _setup(offset=1e-4)
+    v, e_target = 0.05, 0.8
+    alpha = 3.0 * (1.0 - e_target) / (2.0 * v)
+    P = _model(robot, plane, _hunt_crossley(1e6, alpha), substeps=4)
+    tau0, J_phi = _push(robot, plane, q0, 0.0)
+    # the velocity along J_φ's mass-weighted direction that moves the tool at −v along n
+    H = robot.mass_matrix(q0)
+    g = np.linalg.solve(H, J_phi)
+    qd0 = -v * g / (J_phi @ g)
+    _, lam, vn = _run(P, robot, q0, qd0, tau0, 0.05)
+    touching = np.flatnonzero(lam > 0)
+    after = vn[touching[-1] + 1]
+    e = after / v
+    print(f"\nHunt–Crossley: in {vn[0]:.5f} m/s, out {after:.5f} m/s, e = {e:.4f}, "
+          f"contact {len(touching)} samples, peak {lam.max():.1f} N")
+    assert touching.size and touching[-1] + 1 < len(lam)  # it left again
+    assert abs(vn[0] + v) < 0.02 * v
+    assert abs(e - e_target) < 0.03
+
+
+def test_restitution_of_a_free_drop():
+    """The rigid impact map with Newton's restitution e: the tool leaves at e v."""
+    robot, plane, q0 = _setup(offset=2e-4)
+    v, e = 0.05, 0.4
+    P = _model(robot, plane, soft_contact.RigidContact(e))
+    tau0, J_phi = _push(robot, plane, q0, 0.0)
+    H = robot.mass_matrix(q0)
+    g = np.linalg.solve(H, J_phi)
+    qd0 = -v * g / (J_phi @ g)
+    phi, lam, vn = _run(P, robot, q0, qd0, tau0, 0.02, mode=rigid.FREE_MOTION)
+    hit = int(np.argmax(vn > 0))
+    print(f"\nrestitution {e}: in {vn[hit - 1]:.5f} m/s, out {vn[hit]:.5f} m/s; φ after "
+          f"{phi[hit]:.2e} m, {phi[-1]:.2e} m at the end")
+    assert hit > 0 and np.all(lam == 0.0)  # it never stays: the rebound is free motion
+    assert abs(vn[hit] / -vn[hit - 1] - e) < 0.01
+    assert phi[-1] > 0.0
+
+
+def test_zero_restitution_is_the_inelastic_map():
+    """e = 0 (the default) sticks, as the plant always did."""
+    robot, plane, q0 = _setup(offset=2e-4)
+    P = _model(robot, plane, soft_contact.RIGID)
+    tau0, J_phi = _push(robot, plane, q0, 1.0)
+    H = robot.mass_matrix(q0)
+    g = np.linalg.solve(H, J_phi)
+    phi, lam, _ = _run(P, robot, q0, -0.05 * g / (J_phi @ g), tau0, 0.02,
+                        mode=rigid.FREE_MOTION)
+    hit = int(np.argmax(lam > 0))
+    assert hit > 0 and np.all(lam[hit:] > 0) and np.all(np.abs(phi[hit:]) < 1e-12)
+
+
+def test_mujoco_and_the_soft_rigid_plant_agree_at_rest():
+    """The same push on the same stiffness: MuJoCo's soft contact and the Kelvin–Voigt
+    surface of the rigid plant family settle to the same penetration and force (1 %)."""
+    mujoco = pytest.importorskip("mujoco")
+    from palpate.scenarios.schema import MujocoSpec
+    from palpate.sim import mujoco_plant as mp
+
+    robot, plane, q0 = _setup()
+    k, lam0 = 1e4, 10.0
+    tau0, _ = _push(robot, plane, q0, lam0)
+    plant = mp.make_plant(robot, plane, MujocoSpec(friction=0.0, stiffness=k,
+                                                   damping_ratio=1.0), T, q0)
+    m, d = plant.model, plant.data
+    m.jnt_stiffness[:] = SPRING
+    m.qpos_spring[:] = q0
+    m.dof_damping[:] += 0.05 * SPRING
+    d.ctrl[:] = tau0
+    for _ in range(round(1.5 / m.opt.timestep)):
+        mujoco.mj_step(m, d)
+    mujoco.mj_forward(m, d)
+    lam_mj = plant.normal_force()[0]
+    delta_mj = -plane.value(plant.tip_position())
+    m_eff = soft_contact.effective_mass(robot.params, plane.params, q0)
+    P = _model(robot, plane, _kelvin_voigt(k, 2.0 * math.sqrt(k * m_eff)))
+    phi, lam, _ = _run(P, robot, q0, np.zeros(robot.n), tau0, 1.5)
+    print(f"\nMuJoCo: δ = {delta_mj:.5e} m, λ = {lam_mj:.4f} N; rigid family: "
+          f"δ = {-phi[-1]:.5e} m, λ = {lam[-1]:.4f} N")
+    assert abs(lam[-1] - lam_mj) < 0.01 * lam_mj
+    assert abs(-phi[-1] - delta_mj) < 0.01 * delta_mj
+
+
+def test_a_scenario_stiffness_reaches_both_plants():
+    """``surface.stiffness`` builds the soft law (damping from ζ at the start pose) and
+    replaces MuJoCo's stiffness; both set, or an expression on MuJoCo, is an input error."""
+    from palpate.errors import InputError
+    from palpate.scenarios import load_scenario
+    from palpate.scenarios.build import build
+
+    sets = ["surface.stiffness=1e4", "surface.damping_ratio=0.2"]
+    built = build(load_scenario("approach-and-slide", sets))
+    C = built.plant.contact
+    m_eff = soft_contact.effective_mass(built.robot.params, built.surface.params, built.q0)
+    assert soft_contact.is_soft(C) and C.stiffness == 1e4 and not built.plant.project
+    assert abs(C.damping - 2 * 0.2 * math.sqrt(1e4 * m_eff)) < 1e-9 * C.damping
+    knobs = soft_contact.mujoco_knobs(built.scenario.surface, built.scenario.plant.mujoco)
+    assert (knobs.stiffness, knobs.damping_ratio) == (1e4, 0.2)
+    with pytest.raises(InputError, match=r"plant\.mujoco\.stiffness"):
+        sc = load_scenario("approach-and-slide", [*sets, "plant.mujoco.stiffness=2e4"])
+        soft_contact.mujoco_knobs(sc.surface, sc.plant.mujoco)
+    sc = load_scenario("approach-and-slide", ['surface.stiffness="2e3 + 1e5 * x**2"'])
+    with pytest.raises(InputError, match="expression"):
+        soft_contact.mujoco_knobs(sc.surface, sc.plant.mujoco)
+    with pytest.raises(InputError, match="not both"):
+        load_scenario("approach-and-slide", [*sets, "surface.damping=10"])
+    field = build(sc).plant.contact
+    x = built.robot.tip_position(build(sc).q0)
+    assert abs(soft_contact.stiffness_at(field, x) - (2e3 + 1e5 * x[0] ** 2)) < 1e-9 * 2e3
