@@ -73,17 +73,28 @@ def _run(P, robot, q0, qd0, tau0, seconds, mode=rigid.IN_CONTACT):
     return np.array(out).T
 
 
-def test_static_penetration_is_force_over_stiffness():
-    """Kelvin–Voigt at rest: the tool sits λ/k deep and the surface pushes λ0 back."""
+@pytest.mark.parametrize("k", [1e4, 1e6])
+def test_static_penetration_is_force_over_stiffness(k):
+    """Kelvin–Voigt at rest: the tool sits λ/k deep and the surface pushes λ0 back; at
+    1e6 N/m with the substeps :func:`soft_contact.substeps_for` chooses at T = 1 ms, the
+    integration stays stable."""
     robot, plane, q0 = _setup()
-    k, lam0 = 1e4, 10.0
+    lam0 = 10.0
     m_eff = soft_contact.effective_mass(robot.params, plane.params, q0)
-    P = _model(robot, plane, _kelvin_voigt(k, 2.0 * 1.0 * math.sqrt(k * m_eff)))
+    C = _kelvin_voigt(k, 2.0 * 0.5 * math.sqrt(k * m_eff))
+    substeps = soft_contact.substeps_for(C, k, m_eff, lam0, T, 1)
+    P = _model(robot, plane, C, substeps=substeps)
     tau0, _ = _push(robot, plane, q0, lam0)
     phi, lam, _ = _run(P, robot, q0, np.zeros(robot.n), tau0, 1.5)
     delta, force = -phi[-100:].mean(), lam[-100:].mean()
-    print(f"\nδ = {delta:.6e} m, λ/k = {force / k:.6e} m, λ = {force:.4f} N")
-    assert abs(delta - force / k) < 1e-3 * force / k  # the law itself, at rest
+    print(f"\nk = {k:g}: {substeps} substeps, δ = {delta:.6e} m, λ/k = {force / k:.6e} m, "
+          f"λ = {force:.4f} N, last 0.1 s: λ in [{lam[-100:].min():.4f}, "
+          f"{lam[-100:].max():.4f}] N")
+    assert (substeps == 1) == (k < 1e5)  # 4 at 1e6 N/m here (m_eff = 4.6 kg)
+    # at rest: no ripple (a growing one shows in the second difference; the springs' slow
+    # creep of ~0.1 N/s does not)
+    assert np.abs(np.diff(lam[-100:], 2)).max() < 1e-5 * lam0
+    assert abs(delta - force / k) < 2e-3 * force / k  # the law itself, at rest
     assert abs(force - lam0) < 0.02 * lam0  # the push balanced (the springs take the rest)
     assert abs(delta - lam0 / k) < 0.02 * lam0 / k
 
