@@ -77,7 +77,8 @@ def phase_metrics(log, T: float, detect_N: float, enabled: bool) -> dict:
     * ``acquisitions``: switches into ``contact`` (a start in contact with the paper's
       start-up counts as one at ``t₀``);
     * ``contact_losses``: unplanned separations (true λ = 0) longer than
-      :data:`LOSS_MIN_S` after the first true touch: the bounces between the touch and
+      :data:`LOSS_MIN_S` after the first true touch (a sample whose impact rebounds,
+      an impulse with λ = 0 after it, counts as touching): the bounces between the touch and
       its detection (the first acquisition), and after it those that begin while the
       controller is in ``contact`` and (with the phases) commands more than the detection
       threshold;
@@ -104,10 +105,14 @@ def phase_metrics(log, T: float, detect_N: float, enabled: bool) -> dict:
         entries = [0, *entries]
     first = entries[0] if entries else len(t)
     touching = log.lam > 0.0
-    touch = int(np.argmax(touching)) if np.any(touching) else len(t)
+    # an impact that rebounds leaves an impulse and λ = 0 after it: the tool touched
+    rebounds = np.zeros_like(touching)
+    rebounds[:-1] = (log.impulse[:-1] > 0.0) & ~touching[1:]
+    touched = touching | rebounds
+    touch = int(np.argmax(touched)) if np.any(touched) else len(t)
     losses = 0
     longest = 0.0
-    for start, stop in _runs(~touching):
+    for start, stop in _runs(~touched):
         if start <= touch or (stop - start) * T < LOSS_MIN_S - 0.5 * T:
             continue
         # before the detection a separation is a bounce (nothing planned one yet)

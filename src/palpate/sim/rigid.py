@@ -235,7 +235,8 @@ def settle_into(P, D, contact, project):
     ``D.lam`` (0 in free motion).
 
     With Newton's restitution ``e > 0`` (``P.contact``) a re-contact rebounds from the
-    pre-impact velocity in ``D.vs`` (:func:`palpate.sim.soft_contact.bounce_into`): the mode
+    pre-impact velocity in ``D.vs`` (:func:`palpate.sim.soft_contact.bounce_into`, with the
+    free acceleration of the substep in ``D.a1``): the mode
     is then free motion and the return value :data:`palpate.sim.soft_contact.BOUNCED`.
     """
     R, S = P.robot, P.surface
@@ -248,8 +249,8 @@ def settle_into(P, D, contact, project):
         contact = IN_CONTACT
         e = soft_contact.restitution(P.contact)
         if arriving and e > 0.0:
-            bounced = soft_contact.bounce_into(e, D.g, D.inertia[0], D.J_phi, D.vs, D.qd,
-                                               len(R.joint_ids))
+            bounced = soft_contact.bounce_into(e, D.g, D.inertia[0], D.J_phi, D.vs, D.a1,
+                                               P.dt, D.qd, len(R.joint_ids))
             if bounced:
                 contact = FREE_MOTION
     _velocity_terms(R, D, D.qd, contact)

@@ -175,15 +175,22 @@ def _restitution_compiled(C):
 
 
 @fused
-def bounce_into(e, g, inertia, J_phi, qd_before, qd, n):
+def bounce_into(e, g, inertia, J_phi, qd_before, qdd_free, dt, qd, n):
     """Newton's restitution after the inelastic impact map: ``qd`` (``J_φ q̇ = 0``) receives
     ``q̇⁺ = q̇ − e H⁻¹J_φᵀ (J_φ q̇⁻)/(J_φ H⁻¹ J_φᵀ)``, so ``J_φ q̇⁺ = −e J_φ q̇⁻``.
 
-    Returns True when the tool rebounds (``e |J_φ q̇⁻| ≥`` :data:`BOUNCE_MIN_SPEED`; ``qd``
-    changed), False when the impact sticks (``qd`` kept).
+    Returns True when the tool rebounds (``qd`` changed), False when the impact sticks
+    (``qd`` kept): when the rebound ``e |J_φ q̇⁻|`` is below :data:`BOUNCE_MIN_SPEED`, or
+    below ``a dt`` with ``a = −J_φ q̈_free`` the free normal acceleration toward the surface
+    (``qdd_free``, the substep's first stage): its flight, ``2 e |J_φ q̇⁻| / a``, would end
+    within two substeps, which the integrator (re-contact seen at a substep's end) does not
+    resolve; a tool pressed on the surface then chatters at the substep instead of coming
+    to rest in the finite time of the real (Zeno) sequence of bounces.
     """
     vn = dot(J_phi, qd_before, n)  # < 0: arriving
-    if not -e * vn >= BOUNCE_MIN_SPEED:
+    push = -dot(J_phi, qdd_free, n)
+    rebound = -e * vn
+    if not (rebound >= BOUNCE_MIN_SPEED and rebound >= push * dt):
         return False
     scale = e * vn / inertia
     for i in range(n):
