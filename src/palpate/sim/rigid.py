@@ -391,10 +391,11 @@ def advance(P, D, u, truth):
         if before == FREE_MOTION and contact != FREE_MOTION:
             # the impact map's Λ = J_φ q̇⁻ / (J_φ H⁻¹ J_φᵀ), at the projected state that
             # settle_into left evaluated in D (the numbers the map itself used), times
-            # 1 + e with Newton's restitution (a rebound leaves the tool in free motion)
+            # 1 + e for a rebound by Newton's restitution (which leaves it in free motion)
+            rebound = contact == soft_contact.BOUNCED
             impulse += abs(dot(D.J_phi, vs, n)) / D.inertia[0] * (
-                1.0 + soft_contact.restitution(P.contact))
-            if contact == soft_contact.BOUNCED:
+                1.0 + soft_contact.restitution(P.contact) if rebound else 1.0)
+            if rebound:
                 contact = FREE_MOTION
     if locked:
         D.lam[0] = held_lam
