@@ -231,3 +231,30 @@ def test_a_scenario_stiffness_reaches_both_plants():
     field = build(sc).plant.contact
     x = built.robot.tip_position(build(sc).q0)
     assert abs(soft_contact.stiffness_at(field, x) - (2e3 + 1e5 * x[0] ** 2)) < 1e-9 * 2e3
+
+
+def test_stiffness_rls_recovers_k_and_c_and_tracks_a_change():
+    """control.stiffness on a Kelvin–Voigt force from a penetration known up to an offset,
+    with 2 % force noise: k and c within 2 % and 10 %; a stiffness that doubles at 3 s is
+    found again 3 s later (forgetting 0.998 per 1 ms sample: a 0.5 s window)."""
+    from palpate.control import stiffness
+
+    rng = np.random.default_rng(0)
+    dt, k, c, offset = 1e-3, 1e4, 50.0, 4e-4
+    t = np.arange(0.0, 6.0, dt)
+    delta = 1e-3 * (1.0 + 0.5 * np.sin(2 * np.pi * 1.5 * t) + 0.2 * np.sin(2 * np.pi * 7 * t))
+    rate = np.gradient(delta, dt)
+    k_true = np.where(t < 3.0, k, 2 * k)
+    force = k_true * delta + c * rate
+    force = force + 0.02 * 10.0 * rng.standard_normal(t.size)
+    S = stiffness.rls_state(3e3)
+    k_hat = np.empty(t.size)
+    for i in range(t.size):  # the controller sees δ̂ = δ − offset
+        stiffness.rls_update(S, delta[i] - offset, rate[i], force[i], 0.998, 1e12)
+        k_hat[i] = S.theta[0]
+    before, after = k_hat[t < 3.0][-1], k_hat[-1]
+    print(f"\nk̂ = {before:.1f} (true {k:g}), then {after:.1f} (true {2 * k:g}); "
+          f"ĉ = {S.theta[1]:.2f} (true {c})")
+    assert abs(before - k) < 0.02 * k
+    assert abs(after - 2 * k) < 0.02 * 2 * k
+    assert abs(S.theta[1] - c) < 0.1 * c
