@@ -537,7 +537,7 @@ def test_external_pull_separates_the_tool_and_free_lets_it_come_back(
           f"{m['impact_peak_force_N']:.3f} N")
     assert off.sum() * 2e-3 >= 0.02  # a real separation: λ = 0 for 20 ms or more
     assert not off[:100].any() and not off[-50:].any()  # in contact before and after
-    assert metrics.first_impact(log, "mujoco") == back
+    assert metrics.first_impact(log, impulsive=False) == back
     window = (log.t >= log.t[back]) & (log.t <= log.t[back] + 0.05)
     assert m["impact_peak_force_N"] == float(log.lam[window].max()) > 1.0
     assert m["impact_impulse_Ns"] is None  # MuJoCo's soft contact has no impulse
@@ -561,7 +561,7 @@ def test_a_start_off_the_surface_falls_onto_it_without_a_lost_contact(
     log = result.log
     assert result.ok and built.scenario.plant.on_separation == "stop"
     assert log.phi[0] == pytest.approx(0.005, abs=1e-9) and log.lam[0] == 0.0
-    back = metrics.first_impact(log, "mujoco")
+    back = metrics.first_impact(log, impulsive=False)
     print(f"\nstart 5 mm off: first contact at t = {log.t[back]:.3f} s, peak "
           f"{result.metrics['impact_peak_force_N']:.3f} N")
     assert log.t[back] > 0.05  # more than the 50 ms of "stop" in free space first

@@ -100,6 +100,7 @@ from pydantic import Field
 from palpate.errors import InputError
 from palpate.robots import chain
 from palpate.robots.chain import ChainParams
+from palpate.sim import soft_contact
 from palpate.sim.rigid import FREE, STOP
 from palpate.specs import MAX_SUBSTEPS, NonNegativeFloat, PositiveFloat, Strict, number_or_list
 from palpate.status import Status
@@ -498,7 +499,8 @@ Model = MujocoPlant  # the plant API's name for the frozen part (see palpate.sim
 def make(built: Built) -> tuple[MujocoPlant, Data]:
     """The MuJoCo plant of a built scenario, at rest at its start pose."""
     sc = built.scenario
-    knobs = sc.plant.mujoco.model_copy(update={"friction": contact_friction(sc.plant)})
+    knobs = soft_contact.mujoco_knobs(sc.surface, sc.plant.mujoco)  # a soft surface's k
+    knobs = knobs.model_copy(update={"friction": contact_friction(sc.plant)})
     return make_plant(built.robot, built.surface, knobs, sc.controller.T, built.q_start,
                       saturate=sc.plant.saturate,
                       on_separation=STOP if sc.plant.on_separation == "stop" else FREE)
