@@ -39,7 +39,7 @@ def _setup(offset: float = 0.0):
 def _model(robot, plane, contact, substeps=1, on_separation=rigid.FREE):
     soft = soft_contact.is_soft(contact)
     return rigid.Model(robot.params, plane.params, T / substeps, substeps, 20.0, 20.0,
-                       not soft, on_separation, np.full(robot.n, np.inf), contact)
+                       not soft, on_separation, np.full(robot.n, np.inf), contact=contact)
 
 
 def _kelvin_voigt(k: float, c: float) -> soft_contact.SoftContact:
@@ -178,15 +178,15 @@ def test_mujoco_and_the_soft_rigid_plant_agree_at_rest():
     """The same push on the same stiffness: MuJoCo's soft contact and the Kelvin–Voigt
     surface of the rigid plant family settle to the same penetration and force (1 %)."""
     mujoco = pytest.importorskip("mujoco")
-    from palpate.scenarios.schema import MujocoSpec
     from palpate.sim import mujoco_plant as mp
+    from palpate.sim.mujoco_plant import MujocoSpec
 
     robot, plane, q0 = _setup()
     k, lam0 = 1e4, 10.0
     tau0, _ = _push(robot, plane, q0, lam0)
-    plant = mp.make_plant(robot, plane, MujocoSpec(friction=0.0, stiffness=k,
-                                                   damping_ratio=1.0), T, q0)
-    m, d = plant.model, plant.data
+    plant, data = mp.make_plant(robot, plane, MujocoSpec(friction=0.0, stiffness=k,
+                                                         damping_ratio=1.0), T, q0)
+    m, d = plant.model, data.mj
     m.jnt_stiffness[:] = SPRING
     m.qpos_spring[:] = q0
     m.dof_damping[:] += 0.05 * SPRING
@@ -194,8 +194,8 @@ def test_mujoco_and_the_soft_rigid_plant_agree_at_rest():
     for _ in range(round(1.5 / m.opt.timestep)):
         mujoco.mj_step(m, d)
     mujoco.mj_forward(m, d)
-    lam_mj = plant.normal_force()[0]
-    delta_mj = -plane.value(plant.tip_position())
+    lam_mj = plant.normal_force(d)[0]
+    delta_mj = -plane.value(plant.tip_position(d))
     m_eff = soft_contact.effective_mass(robot.params, plane.params, q0)
     P = _model(robot, plane, _kelvin_voigt(k, 2.0 * math.sqrt(k * m_eff)))
     phi, lam, _ = _run(P, robot, q0, np.zeros(robot.n), tau0, 1.5)
@@ -229,8 +229,9 @@ def test_a_scenario_stiffness_reaches_both_plants():
         soft_contact.mujoco_knobs(sc.surface, sc.plant.mujoco)
     with pytest.raises(InputError, match="not both"):
         load_scenario("approach-and-slide", [*sets, "surface.damping=10"])
-    field = build(sc).plant.contact
-    x = built.robot.tip_position(build(sc).q0)
+    field_built = build(sc)
+    field = rigid.model_of(field_built).contact
+    x = built.robot.tip_position(field_built.q0)
     assert abs(soft_contact.stiffness_at(field, x) - (2e3 + 1e5 * x[0] ** 2)) < 1e-9 * 2e3
 
 
