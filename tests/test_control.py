@@ -15,12 +15,10 @@ from palpate import functional
 from palpate.control import estimators, law, observer, planner
 from palpate.control.controller import (
     ControllerBuffers,
-    ControllerState,
     ControllerWork,
     controller_buffers,
     controller_step_into,
     controller_work,
-    state_of,
 )
 from palpate.errors import InputError
 from palpate.robots.chain import ChainParams
@@ -192,7 +190,7 @@ def test_controller_sees_only_time_and_reading():
     # its parameters, its scratch and its own buffers, then the time and the reading
     assert list(inspect.signature(controller_step_into.py_func).parameters) == [
         "P", "W", "B", "t", "y"]
-    for kind in (ControllerState, ControllerBuffers, ControllerWork):
+    for kind in (ControllerBuffers, ControllerWork):
         assert not set(kind._fields) & {"qd", "lam", "normal", "contact"}, kind.__name__
 
 
@@ -210,7 +208,7 @@ def test_realtime_api_matches_the_pure_step():
         _, (W, B, _, _) = step(built.controller, W, B, k * 1e-3, y)
         assert out is buf
         np.testing.assert_array_equal(out, B.tau)
-    for a, b in zip(ctrl.state, state_of(B), strict=True):
+    for a, b in zip(ctrl.state, B, strict=True):
         for u, v in zip(a, b, strict=True) if isinstance(a, tuple) else [(a, b)]:
             np.testing.assert_array_equal(u, v)
 

@@ -10,17 +10,18 @@ import pytest
 
 import palpate
 from palpate import cli
-from palpate.control.controller import ControllerParams, initial_friction
+from palpate.control.controller import ControllerParams
 from palpate.control.friction import (
     MIN_SLIDING_S,
     FrictionModel,
-    FrictionParams,
-    SpatialFrictionParams,
     contact_friction_into,
     decompose,
+    initial_friction,
     joint_friction_into,
     unfrictioned_into,
 )
+from palpate.control.spatial import PoseParams
+from palpate.control.stages import NoStage
 from palpate.errors import InputError
 from palpate.robots.modelfile import write_model_file
 from palpate.run import run_scenario
@@ -145,17 +146,24 @@ def test_friction_aware_observer_removes_the_friction_tilt_on_mujoco():
 
 
 def test_the_option_picks_the_controller_and_the_real_time_class_holds_its_state():
-    assert type(build(load_scenario("paper-experiment")).controller) is ControllerParams
+    plain = build(load_scenario("paper-experiment"))
+    assert type(plain.controller) is ControllerParams
+    # the option off: no friction stage and no state of it (the paper's kernel)
+    assert type(plain.controller.friction) is NoStage
+    assert type(plain.controller_state.friction) is NoStage
     built = build(load_scenario("paper-experiment", [
         "observer.friction=true", "observer.joint_coulomb=[0.001, 0.002, 0.003]",
         "observer.joint_viscous=0.01"]))
-    assert type(built.controller) is FrictionParams
+    assert type(built.controller) is ControllerParams  # the paper's, with the stage
+    assert type(built.controller.friction) is FrictionModel
     np.testing.assert_array_equal(built.controller.friction.joint_coulomb,
                                   [0.001, 0.002, 0.003])
-    plain = build(load_scenario("paper-experiment"))
     np.testing.assert_allclose(built.core.robot.damping, plain.core.robot.damping + 0.01)
     spatial = build(load_scenario("ur5-polish", ["observer.friction=true"]))
-    assert type(spatial.controller) is SpatialFrictionParams
+    # spatial × friction composes: both stages in the one parameter type
+    assert type(spatial.controller) is ControllerParams
+    assert type(spatial.controller.pose) is PoseParams
+    assert type(spatial.controller.friction) is FrictionModel
     # the real-time class carries the friction state (its step is the loop's supervised
     # step, run by the MuJoCo test above; not compiled again here for the handle)
     ctrl = palpate.Controller.from_params(built.controller, built.controller_state,

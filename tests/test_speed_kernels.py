@@ -521,11 +521,13 @@ def _reference_controller_step(P, state, t, y):
     e1 = y - ref.q_d
     lam_d, kFi = (0.0, 0.0) if P.free_motion else (ref.lam_d, P.kFi)
     tau = law.hybrid_torque(chain.jacobian(P.robot, y), J_hat, e1, xhat[1], ref.qd_d,
-                            state.int_e1, lam_d, state.dF, P.Kp, P.Kv, P.Ki, kFi, P.free_motion)
+                            state.int_e1, lam_d, state.dF[0], P.Kp, P.Kv, P.Ki, kFi, P.free_motion)
     # the paper's start-up: one contact phase, whose state does not change
-    new = ctl.ControllerState(xhat, J_hat, state.x_a + P.T * xa_rate, state.int_e1 + P.T * e1,
-                              state.dF + P.T * (lam_hat - lam_d), tau, ref.q_d, ref.qd_d,
-                              state.phase, state.pose, state.friction)
+    new = state._replace(xhat=xhat, J_hat=J_hat, x_a=state.x_a + P.T * xa_rate,
+                         int_e1=state.int_e1 + P.T * e1, dF=state.dF + P.T * (lam_hat - lam_d),
+                         tau=tau, q_d=ref.q_d, qd_d=ref.qd_d, x=x, x_d=ref.x_d, xd_d=ref.xd_d,
+                         lam_hat=np.array([lam_hat]), lam_d=np.array([ref.lam_d]),
+                         ik_residual=np.array([ref.ik_residual]))
     return new, tau, ctl.Estimates(lam_hat, J_hat, x, ref, phases.CONTACT)
 
 
@@ -551,7 +553,7 @@ def test_controller_step_into_equals_the_plain_composition(overrides):
         y = built.q0 + 1e-4 * np.sin(np.arange(3) + k)
         state, _, est = _reference_controller_step(P, state, t, y)
         ctl.controller_step_into(P, W, B, t, y)
-        _assert_states_equal(ctl.state_of(B), state)
+        _assert_states_equal(B, state)
         got = ctl.estimates_of(B)
         assert got.lam_hat == est.lam_hat
         for a, b in zip(got.reference, est.reference, strict=True):
@@ -565,7 +567,7 @@ def _pure_controller_step(P, state, t, y):
     n = state.tau.shape[0]
     _, (_, B, _, _) = functional.pure(ctl.controller_step_into)(
         P, ctl.controller_work(n, state.xhat.shape[0] - 2), ctl.controller_buffers(state), t, y)
-    return ctl.state_of(B), B.tau.copy(), ctl.estimates_of(B)
+    return B, B.tau.copy(), ctl.estimates_of(B)
 
 
 def test_realtime_controller_state_estimates_and_input_check():

@@ -41,6 +41,7 @@ import numpy as np
 from palpate import sim
 from palpate._jit import fused, inplace
 from palpate.control.controller import controller_buffers
+from palpate.control.friction import mu_estimate
 from palpate.control.registry import work_for
 from palpate.control.supervisor import stop_status, supervised_step_into, supervisor_buffers
 from palpate.sim.drive import drive_into, drive_work
@@ -120,7 +121,7 @@ def record(log, k, t, truth, y, B, SB, u, n):
     log.lam_hat[k] = B.lam_hat[0]
     log.lam_d[k] = B.lam_d[0]
     log.phase[k] = B.phase.phase[0]
-    log.mu_hat[k] = B.friction.mu[0]
+    log.mu_hat[k] = mu_estimate(B.friction)  # NaN without the friction stage
     for i in range(n):
         log.q[k, i] = truth.q[i]
         log.qd[k, i] = truth.qd[i]

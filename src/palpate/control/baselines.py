@@ -64,12 +64,11 @@ from palpate.control import estimators, law, phases, planner
 from palpate.control.controller import (
     ControllerParams,
     ControllerWork,
-    command_into,
     controller_work,
-    estimate_into,
+    frames_into,
+    law_stages_into,
     task_reference_into,
 )
-from palpate.robots import chain
 from palpate.small import dot, solve_inplace
 
 
@@ -104,7 +103,12 @@ class AdmittanceWork(NamedTuple):
     xc_d: np.ndarray  # (m,) its rate
 
 
-def admittance_work(n: int, p: int) -> AdmittanceWork:
+def baseline_work(P, n: int, p: int) -> ControllerWork:
+    """A zeroed work of the oracle or the momentum baseline ``P`` (the paper's)."""
+    return controller_work(n, p)
+
+
+def admittance_work(P: AdmittanceParams, n: int, p: int) -> AdmittanceWork:
     """A zeroed :class:`AdmittanceWork` for ``n`` joints and observer order ``p``."""
     return AdmittanceWork(controller_work(n, p), np.zeros(n), np.zeros(n))
 
@@ -117,35 +121,12 @@ def position_stiffness(J: np.ndarray, Kp: np.ndarray, direction: np.ndarray) -> 
     return float(1.0 / np.sum(along * along / Kp))
 
 
-# --- the paper's stages, compiled once for every baseline ------------------------------
-# The paper's stages (estimate_into, task_reference_into, command_into, the planner's
-# joint_reference_into) are called kernels, and the core parameters, work and buffers of
-# every baseline are of the paper's types: the baseline steps call the paper's compiled
-# stages. frames_into is the paper's fused evaluation of the frames, compiled once for the
-# three of them. (With every stage fused into each step, the oracle, momentum and
-# admittance steps took 33, 36 and 19 s of compilation on the shared 2-core machine.)
-@linked
-def frames_into(K, W, B, y):
-    """Everything at the reading from one evaluation of the frames: ``H``, ``N(y,
-    xhat[1])``, ``J``, ``x`` (as the paper's step)."""
-    robot = K.robot
-    C = W.chain
-    chain.position_into(robot, y, C, W.H)
-    chain.newton_euler_into(robot, C, B.xhat[1], C.zero, True, W.N)
-    chain.task_jacobian_from(robot, C, W.J)
-    chain.task_coordinates_from(robot, C, y, B.x)
-
-
-@fused
-def paper_law_into(K, W, B, t, y, n):
-    """The paper's blocks after the force vector ``W.f_hat``: the estimate (23), the
-    contact phases and the normal estimator (24)-(26), the planner (27)-(28) and its
-    inverse kinematics, the law (29)-(34) (the paper's step from ``estimate_into`` on)."""
-    phase, event, lam_hat, lam_planned, t_task = estimate_into(K, W, B, t, n, n)
-    task_reference_into(K, W, B, phase, event, t_task, n)
-    ik_res = planner.joint_reference_into(K.robot, W.chain, B.x_d, B.xd_d, B.q_d, B.qd_d,
-                                          W.M, W.err, W.dq)
-    command_into(K, W, B, y, phase, event, lam_hat, lam_planned, ik_res, n, n)
+# The paper's stages (frames_into, the law's stages after the force vector, and the
+# linked estimate_into, task_reference_into, command_into, joint_reference_into in them)
+# are called with the core parameters, work and buffers of every baseline, of the paper's
+# types: the baseline steps reuse the paper's compiled stages. (With every stage fused into
+# each step, the oracle, momentum and admittance steps took 33, 36 and 19 s of compilation
+# on the shared 2-core machine.)
 
 
 # --- the stages the baselines add ------------------------------------------------------
@@ -222,7 +203,7 @@ def oracle_step_into(P, W, B, t, y, r):
     for i in range(n):
         W.f_hat[i] = r.force[i]
         B.J_hat[i] = r.normal[i]
-    paper_law_into(K, W, B, t, y, n)
+    law_stages_into(K, W, B, t, y, n, n)
 
 
 @linked
@@ -236,7 +217,7 @@ def momentum_step_into(P, W, B, t, y):
     tau_ext = W.d[0]
     momentum_residual_into(P.gain, K.T, B.xhat, B.tau, W.H, W.N, W.v, tau_ext, n)
     task_force_into(W.J, tau_ext, W.M, W.f_hat, n)
-    paper_law_into(K, W, B, t, y, n)
+    law_stages_into(K, W, B, t, y, n, n)
 
 
 @linked

@@ -26,18 +26,27 @@ evaluates the frames at the reading once for ``H``, ``N``, ``J`` and ``x`` (the 
 the workspace for its own iterates). A pure version for tests is
 ``palpate.functional.pure(controller_step_into)``; the real-time class for a user's own
 servo loop is :class:`palpate.control.realtime.Controller`.
+
+The variants are this one step with optional stages (:mod:`palpate.control.stages`): the
+parameters' slots ``pose`` (a spatial arm's tool pose, :mod:`palpate.control.spatial`) and
+``friction`` (the friction-aware observer, :mod:`palpate.control.friction`) hold a stage's
+own parameters or :data:`~palpate.control.stages.NO_STAGE`, and the step's hooks compile,
+by their type, to the stage's blocks or to the paper's (an absent stage is no code). Each
+stage's state is its own slot of the buffers.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from palpate._jit import fused, linked
-from palpate.control import estimators, law, observer, phases, planner
+from palpate.control import estimators, law, observer, phases, planner, stages
 from palpate.control.phases import PhaseBuffers, PhaseParams
 from palpate.control.planner import PlannerParams
+from palpate.control.stages import NO_STAGE
+from palpate.functional import copy_tree
 from palpate.robots import chain
 from palpate.robots.chain import ChainParams, ChainWork
 
@@ -59,46 +68,10 @@ class ControllerParams(NamedTuple):
     free_motion: bool
     planner: PlannerParams
     phases: PhaseParams  # contact phases (disabled: the paper's start-up)
-    gravity_comp: bool  # add the model's ĝ(q1) (W.g, a spatial arm's step fills it)
-
-
-class PoseBuffers(NamedTuple):
-    """A spatial arm's tool pose reference, carried from one sample to the next (in place;
-    see :mod:`palpate.control.spatial`)."""
-
-    R_d: np.ndarray  # (3, 3) desired tool rotation
-    axis: np.ndarray  # (3,) its tool axis in the world frame
-    w_d: np.ndarray  # (3,) its angular velocity [rad/s]
-
-
-class FrictionBuffers(NamedTuple):
-    """The friction-aware observer's state (``observer.friction``, see
-    :mod:`palpate.control.friction`), carried from one sample to the next (in place;
-    unused, ``mu`` NaN, by the paper's controller)."""
-
-    v: np.ndarray  # (m,) low-passed tool velocity ẋ̂ on the position rows [m/s]
-    t_hat: np.ndarray  # (m,) unit sliding direction (the last one while sliding)
-    mu: np.ndarray  # (1,) μ̂, the contact friction coefficient estimate
-    num: np.ndarray  # (1,) its least squares' exponentially weighted sum of −f̂·v̄ ‖f̂‖ ‖v̄‖
-    den: np.ndarray  # (1,) ... and of (‖f̂‖ ‖v̄‖)²
-    seen: np.ndarray  # (1,) the sliding time in its memory [s] (exponentially weighted)
-    hold: np.ndarray  # (1,) weight of the friction term: 1 while sliding, decaying at rest
-
-
-class ControllerState(NamedTuple):
-    """Everything the controller carries from one sample to the next."""
-
-    xhat: np.ndarray  # (p + 2, n) observer state
-    J_hat: np.ndarray  # (n,) unit normal estimate Ĵ_φxᵀ
-    x_a: np.ndarray  # (n,) filter (27)
-    int_e1: np.ndarray  # (n,) ∫ e1
-    dF: float  # ΔF̄ of (34)
-    tau: np.ndarray  # (n,) last command
-    q_d: np.ndarray  # (n,) last joint reference
-    qd_d: np.ndarray  # (n,) its rate (with q_d, the IK's starting guess)
-    phase: PhaseBuffers  # the contact phase machine
-    pose: PoseBuffers  # a spatial arm's tool pose reference (unused with m = n)
-    friction: FrictionBuffers  # the friction-aware observer's state (unused without it)
+    gravity_comp: bool  # add the model's ĝ(q1) (W.g, filled by the pose stage)
+    # the optional stages (palpate.control.stages): a stage's parameters or NO_STAGE
+    pose: Any = NO_STAGE  # a spatial arm's tool pose (spatial.PoseParams; m = 3)
+    friction: Any = NO_STAGE  # the friction-aware observer (friction.FrictionModel)
 
 
 class Estimates(NamedTuple):
@@ -132,70 +105,132 @@ class ControllerWork(NamedTuple):
     x_ref: np.ndarray  # (m,) the last reference, where a phase switch restarts the path
     tau_before: np.ndarray  # (n,) the last command, at a switch into contact
     g: np.ndarray  # (n,) the model's gravity torque ĝ(q1) at the reading (gravity_comp)
+    pose: Any = NO_STAGE  # the pose stage's own work (spatial.PoseWork)
 
 
 class ControllerBuffers(NamedTuple):
-    """A :class:`ControllerState` and the latest :class:`Estimates`, held in arrays that
-    :func:`controller_step_into` updates in place (scalars as arrays of shape (1,))."""
+    """The controller's state, everything it carries from one sample to the next, and the
+    latest :class:`Estimates`, held in arrays that :func:`controller_step_into` updates in
+    place (scalars as arrays of shape (1,)). Made by :func:`initial_state`."""
 
-    xhat: np.ndarray  # (p + 2, n)
-    J_hat: np.ndarray  # (n,)
-    x_a: np.ndarray  # (n,)
-    int_e1: np.ndarray  # (n,)
-    tau: np.ndarray  # (n,)
-    q_d: np.ndarray  # (n,)
-    x: np.ndarray  # (n,) task coordinates at the reading
-    x_d: np.ndarray  # (n,)
-    xd_d: np.ndarray  # (n,)
-    qd_d: np.ndarray  # (n,)
+    xhat: np.ndarray  # (p + 2, n) observer state
+    J_hat: np.ndarray  # (m,) unit normal estimate Ĵ_φxᵀ
+    x_a: np.ndarray  # (m,) filter (27)
+    int_e1: np.ndarray  # (n,) ∫ e1
+    tau: np.ndarray  # (n,) last command
+    q_d: np.ndarray  # (n,) last joint reference
+    x: np.ndarray  # (m,) task coordinates at the reading
+    x_d: np.ndarray  # (m,)
+    xd_d: np.ndarray  # (m,)
+    qd_d: np.ndarray  # (n,) the rate of q_d (with q_d, the IK's starting guess)
     dF: np.ndarray  # (1,) ΔF̄ of (34)
     lam_hat: np.ndarray  # (1,) λ̂ of (23)
     lam_d: np.ndarray  # (1,) λ_d
     ik_residual: np.ndarray  # (1,) of the reference's inverse kinematics
     phase: PhaseBuffers  # the contact phase machine
-    pose: PoseBuffers  # a spatial arm's tool pose reference (unused with m = n)
-    friction: FrictionBuffers  # the friction-aware observer's state (unused without it)
+    pose: Any = NO_STAGE  # the pose stage's state (spatial.PoseBuffers)
+    friction: Any = NO_STAGE  # the friction-aware observer's state (friction.FrictionBuffers)
 
 
-def controller_work(n: int, p: int, m: int | None = None) -> ControllerWork:
+def controller_work(n: int, p: int, m: int | None = None, pose: Any = NO_STAGE
+                    ) -> ControllerWork:
     """A zeroed :class:`ControllerWork` for ``n`` joints, observer order ``p`` and ``m``
-    task coordinates (``n`` by default)."""
+    task coordinates (``n`` by default), with the pose stage's work ``pose``."""
     m = n if m is None else m
     joints = lambda: np.zeros(n)  # noqa: E731
     task = lambda: np.zeros(m)  # noqa: E731
     return ControllerWork(chain.chain_work(n), np.zeros((n, n)), joints(), np.zeros((m, n)),
                           np.zeros((p + 2, n)), np.zeros((n, n)), joints(), task(), task(),
                           task(), joints(), joints(), task(), joints(), task(), joints(),
-                          joints())
+                          joints(), pose)
 
 
-def controller_buffers(state: ControllerState) -> ControllerBuffers:
-    """Fresh :class:`ControllerBuffers` holding a copy of ``state`` (estimates zero)."""
-    m = state.J_hat.shape[0]
-    return ControllerBuffers(state.xhat.copy(), state.J_hat.copy(), state.x_a.copy(),
-                             state.int_e1.copy(), state.tau.copy(), state.q_d.copy(),
-                             np.zeros(m), np.zeros(m), np.zeros(m), state.qd_d.copy(),
-                             np.array([state.dF]), np.zeros(1), np.zeros(1), np.zeros(1),
-                             phases.copy_buffers(state.phase), copy_pose(state.pose),
-                             copy_friction(state.friction))
+def work_for(P: ControllerParams, n: int, p: int) -> ControllerWork:
+    """A zeroed :class:`ControllerWork` of the controller ``P`` (its stages' work
+    included) for ``n`` joints and observer order ``p``."""
+    return controller_work(n, p, P.robot.task_rows.shape[0], stages.work(P.pose, n))
 
 
-def state_of(B: ControllerBuffers) -> ControllerState:
-    """A copy of the :class:`ControllerState` held in ``B``."""
-    return ControllerState(B.xhat.copy(), B.J_hat.copy(), B.x_a.copy(), B.int_e1.copy(),
-                           float(B.dF[0]), B.tau.copy(), B.q_d.copy(), B.qd_d.copy(),
-                           phases.copy_buffers(B.phase), copy_pose(B.pose),
-                           copy_friction(B.friction))
+def controller_buffers(B: ControllerBuffers) -> ControllerBuffers:
+    """An independent copy of the buffers ``B`` (the controller's state and estimates)."""
+    return copy_tree(B)
+
+
+def copy_state_into(target: ControllerBuffers, source: ControllerBuffers) -> None:
+    """Copy every array of ``source`` into the same array of ``target`` in place."""
+    for a, b in zip(target, source, strict=True):
+        if isinstance(a, np.ndarray):
+            a[...] = b
+        else:
+            copy_state_into(a, b)
 
 
 def estimates_of(B: ControllerBuffers) -> Estimates:
     """A copy of the :class:`Estimates` held in ``B``."""
     ref = planner.Reference(B.x_d.copy(), B.xd_d.copy(), B.q_d.copy(), B.qd_d.copy(),
                             float(B.lam_d[0]), float(B.ik_residual[0]))
+    mu = getattr(B.friction, "mu", None)
     return Estimates(float(B.lam_hat[0]), B.J_hat.copy(), B.x.copy(), ref,
-                     int(B.phase.phase[0]), float(B.friction.mu[0]))
+                     int(B.phase.phase[0]), float("nan") if mu is None else float(mu[0]))
 
 
+# --- the hooks of the optional stages (palpate.control.stages) --------------------------
+@fused
+def same_size(S, P, W, B, t, y, m, n):
+    """``m`` as given: the paper's task coordinates, one per joint."""
+    return m
+
+
+@stages.hook(default=same_size)
+def task_size(S, P, W, B, t, y, m, n):
+    """The number of task coordinates, ``m`` given as ``n`` (a spatial arm's pose: 3)."""
+
+
+@stages.hook()
+def model_terms_into(S, P, W, B, t, y, m, n):
+    """Terms a stage adds to the observer's model ``W.N = N(q1, q̂2)`` of (17) (the
+    friction-aware observer: the joints' Coulomb friction)."""
+
+
+@stages.hook()
+def stage_frames_into(S, P, W, B, t, y, m, n):
+    """What a stage evaluates from the frames at the reading (a spatial arm's pose: the
+    geometric Jacobian and the model's gravity torque)."""
+
+
+@fused
+def paper_force_into(S, P, W, B, t, y, m, n):
+    """(22): ``f̂ = J⁻ᵀ H ẑ1`` into ``W.f_hat``."""
+    estimators.force_vector_into(W.H, W.J, B.xhat[2], W.M, W.f_hat, n)
+
+
+@stages.hook(default=paper_force_into)
+def task_force_into(S, P, W, B, t, y, m, n):
+    """The task force vector ``f̂`` (22) from the observer's ``ẑ1`` into ``W.f_hat`` (a
+    spatial arm's pose: the force part of the wrench)."""
+
+
+@stages.hook()
+def force_correction_into(S, P, W, B, t, y, m, n):
+    """A stage's correction of ``W.f_hat`` before (23)-(26) (the friction-aware observer:
+    the contact friction taken out)."""
+
+
+@fused
+def planar_reference_into(S, P, W, B, t, y, m, n):
+    """The joint reference ``q_d``, ``q̇_d`` of ``x_d``, ``ẋ_d`` by the planner's inverse
+    kinematics; returns its residual."""
+    return planner.joint_reference_into(P.robot, W.chain, B.x_d, B.xd_d, B.q_d, B.qd_d, W.M,
+                                        W.err, W.dq)
+
+
+@stages.hook(default=planar_reference_into)
+def joint_reference_into(S, P, W, B, t, y, m, n):
+    """The joint reference ``q_d``, ``q̇_d`` from the task reference; returns the inverse
+    kinematics' residual (a spatial arm's pose: of the tool pose)."""
+
+
+# --- the step ----------------------------------------------------------------------------
 @linked
 def controller_step_into(P, W, B, t, y):
     """One control sample at time ``t`` from the reading ``y``, in place: the state in ``B``
@@ -205,25 +240,42 @@ def controller_step_into(P, W, B, t, y):
     With the contact phases enabled (:mod:`palpate.control.phases`) the phase machine
     runs on the estimates first; outside ``CONTACT`` the law is the free-motion PID on a
     line or on the lifted tangent plane, and the normal estimate, filter (27) and ΔF̄ of
-    (34) are held. The spatial arms' step (:func:`palpate.control.spatial.spatial_step_into`)
-    is made of the same stages.
+    (34) are held. The optional stages (module docstring) enter through the hooks.
     """
+    n = len(P.robot.joint_ids)
+    m = task_size(P.pose, P, W, B, t, y, n, n)
+    frames_into(P, W, B, y)
+    observe_into(P, W, B, y, n)
+    task_force_into(P.pose, P, W, B, t, y, m, n)
+    force_correction_into(P.friction, P, W, B, t, y, m, n)
+    law_stages_into(P, W, B, t, y, m, n)
+
+
+@linked
+def frames_into(P, W, B, y):
+    """Everything at the reading ``q1 = y`` from one evaluation of the frames: ``W.H``,
+    ``W.N = N(y, xhat[1])`` (with the stages' model terms), ``W.J``, ``B.x`` and what the
+    stages read from the frames. Compiled once for the paper's step and the baselines."""
     robot = P.robot
     C = W.chain
     n = len(robot.joint_ids)
-    # everything at the reading q1 = y from one evaluation of the frames
     chain.position_into(robot, y, C, W.H)
     chain.newton_euler_into(robot, C, B.xhat[1], C.zero, True, W.N)
     chain.task_jacobian_from(robot, C, W.J)
     chain.task_coordinates_from(robot, C, y, B.x)
-    observe_into(P, W, B, y, n)
-    estimators.force_vector_into(W.H, W.J, B.xhat[2], W.M, W.f_hat, n)
-    phase, event, lam_hat, lam_planned, t_task = estimate_into(P, W, B, t, n, n)
-    task_reference_into(P, W, B, phase, event, t_task, n)
-    ik_res = planner.joint_reference_into(robot, C, B.x_d, B.xd_d, B.q_d, B.qd_d, W.M, W.err,
-                                          W.dq)
-    command_into(P, W, B, y, phase, event, lam_hat, lam_planned, ik_res, n, n)
+    model_terms_into(P.friction, P, W, B, 0.0, y, n, n)
+    stage_frames_into(P.pose, P, W, B, 0.0, y, n, n)
 
+
+@fused
+def law_stages_into(P, W, B, t, y, m, n):
+    """The paper's blocks after the force vector ``W.f_hat``: the estimate (23), the
+    contact phases and the normal estimator (24)-(26), the planner (27)-(28) and the joint
+    reference, the law (29)-(34)."""
+    phase, event, lam_hat, lam_planned, t_task = estimate_into(P, W, B, t, m, n)
+    task_reference_into(P, W, B, phase, event, t_task, m)
+    ik_res = joint_reference_into(P.pose, P, W, B, t, y, m, n)
+    command_into(P, W, B, y, phase, event, lam_hat, lam_planned, ik_res, m, n)
 
 @fused
 def observe_into(P, W, B, y, n):
@@ -364,49 +416,23 @@ def command_into(P, W, B, y, phase, event, lam_hat, lam_planned, ik_res, m, n):
 def initial_state(P: ControllerParams, q0: np.ndarray, J_hat0: np.ndarray,
                   phase: int = phases.CONTACT,
                   direction: np.ndarray | None = None,
-                  pose: PoseBuffers | None = None,
-                  mu0: float = float("nan")) -> ControllerState:
-    """Cold start at rest at the reading ``q0`` with the initial normal guess ``J_hat0``, in
-    the contact ``phase`` (an approach along the unit ``direction``); a spatial arm's
-    ``pose`` reference (none for m = n); the friction-aware observer's initial ``μ̂``
-    (NaN: no friction-aware observer)."""
+                  start: np.ndarray | None = None) -> ControllerBuffers:
+    """The buffers of a cold start at rest at the reading ``q0`` with the initial normal
+    guess ``J_hat0``, in the contact ``phase`` (an approach along the unit ``direction``);
+    the optional stages' states at the start pose ``start`` (``q0`` by default)."""
     p = P.obs_gains.shape[0] - 2
     n = q0.shape[0]
     x0 = chain.forward_kinematics(P.robot, q0)
     m = x0.shape[0]
-    return ControllerState(
+    start = q0 if start is None else start
+    return ControllerBuffers(
         xhat=observer.initial_observer_state(q0, p),
         J_hat=np.asarray(J_hat0, dtype=float) / np.linalg.norm(J_hat0),
-        x_a=x0.copy(),
-        int_e1=np.zeros(n),
-        dF=0.0,
-        tau=np.zeros(n),
-        q_d=q0.copy(),
-        qd_d=np.zeros(n),
+        x_a=x0.copy(), int_e1=np.zeros(n), tau=np.zeros(n), q_d=q0.copy(),
+        x=np.zeros(m), x_d=np.zeros(m), xd_d=np.zeros(m), qd_d=np.zeros(n), dF=np.zeros(1),
+        lam_hat=np.zeros(1), lam_d=np.zeros(1), ik_residual=np.zeros(1),
         phase=phases.initial_buffers(phase, x0, np.zeros(m) if direction is None
                                      else direction),
-        pose=no_pose() if pose is None else copy_pose(pose),
-        friction=initial_friction(m, mu0),
+        pose=stages.state(P.pose, P.robot, start),
+        friction=stages.state(P.friction, P.robot, start),
     )
-
-
-def no_pose() -> PoseBuffers:
-    """The pose buffers of a controller without one (m = n): zeros, never read."""
-    return PoseBuffers(np.zeros((3, 3)), np.zeros(3), np.zeros(3))
-
-
-def copy_pose(O: PoseBuffers) -> PoseBuffers:
-    """An independent copy of ``O``."""
-    return PoseBuffers(*(a.copy() for a in O))
-
-
-def initial_friction(m: int, mu0: float) -> FrictionBuffers:
-    """The friction-aware observer's state at rest for ``m`` task coordinates: no sliding
-    direction yet, ``μ̂ = mu0`` (NaN when there is no such observer), no data."""
-    return FrictionBuffers(np.zeros(m), np.zeros(m), np.array([mu0]), np.zeros(1),
-                           np.zeros(1), np.zeros(1), np.zeros(1))
-
-
-def copy_friction(F: FrictionBuffers) -> FrictionBuffers:
-    """An independent copy of ``F``."""
-    return FrictionBuffers(*(a.copy() for a in F))

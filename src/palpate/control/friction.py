@@ -8,8 +8,11 @@ normal push *and* the Coulomb friction against the motion,
     f = λ n − μ λ t,        t = v / ‖v‖,  v the tool velocity (tangent to the surface),
 
 so (23) reads ``‖f̂‖ = λ √(1 + μ²)`` and (24), which turns ``Ĵ_φx`` toward ``f̂``, settles
-``atan μ`` behind the motion. This controller is the paper's (the same stages,
-:func:`palpate.control.controller.controller_step_into`) with two blocks added:
+``atan μ`` behind the motion. This controller is the paper's step
+(:func:`palpate.control.controller.controller_step_into`) with the friction stage
+(:mod:`palpate.control.stages`: ``ControllerParams.friction`` a :class:`FrictionModel`, its
+state :class:`FrictionBuffers`), which fills two of the step's hooks, for the paper's arms
+and the spatial ones alike:
 
 * **Contact friction, in the estimates.** The sliding direction is the observer's tool
   velocity ``ẋ̂ = J(q1) q̂2`` on the position rows, low-passed (``friction_filter_s``):
@@ -37,8 +40,9 @@ so (23) reads ``‖f̂‖ = λ √(1 + μ²)`` and (24), which turns ``Ĵ_φx`` 
   ``joint_coulomb_speed``); viscous friction ``observer.joint_viscous`` is added to the
   model's ``D`` of (1) when the scenario is built, so the supervisor's ``N̂`` holds it too.
 
-With the option off the paper's kernel runs, untouched: this is a separate controller in
-:mod:`palpate.control.registry`, compiled only when a scenario turns it on.
+With the option off (``friction`` is ``NO_STAGE``) the hooks compile to nothing: the
+paper's kernel runs, untouched; the stage is registered in
+:data:`palpate.control.registry.STAGES`, compiled only when a scenario turns it on.
 """
 
 from __future__ import annotations
@@ -46,27 +50,10 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from numba.core.extending import overload
 
-from palpate._jit import fused, linked
-from palpate.control import phases, planner
-from palpate.control.controller import (
-    ControllerParams,
-    ControllerWork,
-    command_into,
-    controller_work,
-    estimate_into,
-    observe_into,
-    task_reference_into,
-)
-from palpate.control.estimators import force_vector_into
-from palpate.control.spatial import (
-    PoseParams,
-    SpatialParams,
-    orientation_reference_into,
-    pose_reference_into,
-    wrench_force_into,
-)
-from palpate.robots import chain, pose
+from palpate._jit import fused
+from palpate.control import phases
 from palpate.small import dot
 
 RAMP = 1.0
@@ -94,102 +81,62 @@ class FrictionModel(NamedTuple):
     coulomb_speed: float  # v_c of tanh(q̂2 / v_c) [rad/s]
 
 
-class FrictionParams(NamedTuple):
-    """The paper's controller with the friction-aware observer."""
+class FrictionBuffers(NamedTuple):
+    """The friction stage's state, carried from one sample to the next (in place)."""
 
-    core: ControllerParams
-    friction: FrictionModel
-
-
-class SpatialFrictionParams(NamedTuple):
-    """A spatial arm's controller (:mod:`palpate.control.spatial`) with the friction-aware
-    observer."""
-
-    core: ControllerParams  # task coordinates: the tool point (m = 3)
-    pose: PoseParams
-    friction: FrictionModel
+    v: np.ndarray  # (m,) low-passed tool velocity ẋ̂ on the position rows [m/s]
+    t_hat: np.ndarray  # (m,) unit sliding direction (the last one while sliding)
+    mu: np.ndarray  # (1,) μ̂, the contact friction coefficient estimate
+    num: np.ndarray  # (1,) its least squares' exponentially weighted sum of −f̂·v̄ ‖f̂‖ ‖v̄‖
+    den: np.ndarray  # (1,) ... and of (‖f̂‖ ‖v̄‖)²
+    seen: np.ndarray  # (1,) the sliding time in its memory [s] (exponentially weighted)
+    hold: np.ndarray  # (1,) weight of the friction term: 1 while sliding, decaying at rest
 
 
-class FrictionWork(NamedTuple):
-    """Scratch of one step (allocate once with :func:`friction_work`)."""
-
-    core: ControllerWork
-
-
-def friction_work(n: int, p: int) -> FrictionWork:
-    """A zeroed :class:`FrictionWork` for ``n`` joints (and task coordinates) and observer
-    order ``p``."""
-    return FrictionWork(controller_work(n, p))
+def initial_friction(m: int, mu0: float = 0.0) -> FrictionBuffers:
+    """The friction stage's state at rest for ``m`` task coordinates: no sliding direction
+    yet, ``μ̂ = mu0``, no data."""
+    return FrictionBuffers(np.zeros(m), np.zeros(m), np.array([mu0]), np.zeros(1),
+                           np.zeros(1), np.zeros(1), np.zeros(1))
 
 
-def with_friction(P: ControllerParams | SpatialParams, F: FrictionModel
-                  ) -> FrictionParams | SpatialFrictionParams:
-    """The controller ``P`` (the paper's or a spatial arm's) with the friction-aware
-    observer ``F``."""
-    if isinstance(P, SpatialParams):
-        return SpatialFrictionParams(core=P.core, pose=P.pose, friction=F)
-    return FrictionParams(core=P, friction=F)
+def friction_state(F: FrictionModel, robot, q0: np.ndarray) -> FrictionBuffers:
+    """The friction stage's state at the start (``robot`` the controller's model)."""
+    return initial_friction(robot.task_rows.shape[0])
 
 
-@linked
-def friction_step_into(P, W, B, t, y):
-    """One control sample at time ``t`` from the reading ``y``, in place (as
-    :func:`palpate.control.controller.controller_step_into`), with joint friction in the
-    observer's ``N`` and the contact friction taken out of ``f̂`` before (23)-(26)."""
-    K, Wc, F = P.core, W.core, P.friction
-    robot = K.robot
-    C = Wc.chain
-    n = len(robot.joint_ids)
-    chain.position_into(robot, y, C, Wc.H)
-    chain.newton_euler_into(robot, C, B.xhat[1], C.zero, True, Wc.N)
-    joint_friction_into(F, B.xhat[1], Wc.N, n)
-    chain.task_jacobian_from(robot, C, Wc.J)
-    chain.task_coordinates_from(robot, C, y, B.x)
-    observe_into(K, Wc, B, y, n)
-    force_vector_into(Wc.H, Wc.J, B.xhat[2], Wc.M, Wc.f_hat, n)
-    friction_stage_into(K, F, Wc, B, t, n, n)
-    phase, event, lam_hat, lam_planned, t_task = estimate_into(K, Wc, B, t, n, n)
-    task_reference_into(K, Wc, B, phase, event, t_task, n)
-    ik_res = planner.joint_reference_into(robot, C, B.x_d, B.xd_d, B.q_d, B.qd_d, Wc.M,
-                                          Wc.err, Wc.dq)
-    command_into(K, Wc, B, y, phase, event, lam_hat, lam_planned, ik_res, n, n)
+def mu_estimate(S) -> float:
+    """``μ̂`` held in the friction stage's state ``S``; NaN without the stage."""
+    return float(S.mu[0]) if isinstance(S, FrictionBuffers) else float("nan")
 
 
-@linked
-def spatial_friction_step_into(P, W, B, t, y):
-    """:func:`palpate.control.spatial.spatial_step_into` with the friction-aware observer:
-    joint friction in ``N``, the contact friction taken out of the wrench's force ``f̂``."""
-    K, Wc = P.core, W.core
-    robot = K.robot
-    C = Wc.chain
-    n = len(robot.joint_ids)
-    chain.position_into(robot, y, C, Wc.H)
-    chain.newton_euler_into(robot, C, B.xhat[1], C.zero, True, Wc.N)
-    joint_friction_into(P.friction, B.xhat[1], Wc.N, n)
-    if K.gravity_comp:
-        chain.newton_euler_into(robot, C, C.zero, C.zero, False, Wc.g)
-    chain.task_jacobian_from(robot, C, Wc.J)  # J_p (3, n) of (30)
-    chain.task_coordinates_from(robot, C, y, B.x)
-    pose.geometric_jacobian_from(robot, C, W.J6)
-    observe_into(K, Wc, B, y, n)
-    wrench_force_into(Wc.H, W.J6, B.xhat[2], W.G, W.L, W.e6, Wc.f_hat, n)
-    friction_stage_into(K, P.friction, Wc, B, t, 3, n)
-    phase, event, lam_hat, lam_planned, t_task = estimate_into(K, Wc, B, t, 3, n)
-    task_reference_into(K, Wc, B, phase, event, t_task, 3)
-    orientation_reference_into(P.pose, B.pose, B.J_hat, K.T)
-    ik_res = pose_reference_into(P.pose, robot, W, B, n)
-    command_into(K, Wc, B, y, phase, event, lam_hat, lam_planned, ik_res, 3, n)
+@overload(mu_estimate, inline="always")
+def _mu_estimate_compiled(S):
+    if getattr(S, "instance_class", None) is FrictionBuffers:
+        return lambda S: S.mu[0]
+    return lambda S: np.nan
+
+
+# --- the hooks the friction stage fills (palpate.control.controller) --------------------
+@fused
+def joint_stage_into(F, P, W, B, t, y, m, n):
+    """The joints' Coulomb friction in ``W.N`` (:func:`joint_friction_into`)."""
+    joint_friction_into(F, B.xhat[1], W.N, n)
 
 
 @fused
-def friction_stage_into(K, F, Wc, B, t, m, n):
-    """The contact friction out of ``Wc.f_hat`` (:func:`contact_friction_into`); ``μ̂``
+def friction_stage_into(F, P, W, B, t, y, m, n):
+    """The contact friction out of ``W.f_hat`` (:func:`contact_friction_into`); ``μ̂``
     learns in contact, after the observer's cold-start transient (``ẑ1`` is not the
     contact force yet then, while the start's jolt slides the tool fast: a heavy weight in
     the least squares)."""
-    learning = t >= F.learn_after and (not K.phases.enabled
+    learning = t >= F.learn_after and (not P.phases.enabled
                                        or B.phase.phase[0] == phases.CONTACT)
-    contact_friction_into(F, B.friction, Wc.J, B.xhat[1], K.T, learning, Wc.f_hat, m, n)
+    contact_friction_into(F, B.friction, W.J, B.xhat[1], P.T, learning, W.f_hat, m, n)
+
+
+HOOKS = {"model_terms_into": joint_stage_into, "force_correction_into": friction_stage_into}
+"""The hooks of :mod:`palpate.control.controller` this stage fills, by name."""
 
 
 @fused

@@ -20,11 +20,10 @@ from palpate.control import registry
 from palpate.control.controller import (
     ControllerBuffers,
     ControllerParams,
-    ControllerState,
     Estimates,
     controller_buffers,
+    copy_state_into,
     estimates_of,
-    state_of,
 )
 from palpate.control.registry import reads_sensors, work_for
 from palpate.control.supervisor import (
@@ -133,14 +132,14 @@ class Controller:
         self._init(built.controller, built.controller_state, built.supervisor)
 
     @classmethod
-    def from_params(cls, params: ControllerParams, state: ControllerState,
+    def from_params(cls, params: ControllerParams, state: ControllerBuffers,
                     supervisor: SupervisorParams) -> Controller:
         """A controller from already-built parameters, state and supervisor parameters."""
         self = cls.__new__(cls)
         self._init(params, state, supervisor)
         return self
 
-    def _init(self, params: ControllerParams, state: ControllerState,
+    def _init(self, params: ControllerParams, state: ControllerBuffers,
               supervisor: SupervisorParams) -> None:
         self.params = params
         self.supervisor = supervisor
@@ -158,19 +157,13 @@ class Controller:
         self.tau = np.zeros(n)
 
     @property
-    def state(self) -> ControllerState:
-        """A copy of the current :class:`ControllerState`."""
-        return state_of(self._buffers)
+    def state(self) -> ControllerBuffers:
+        """A copy of the current state (:class:`ControllerBuffers`)."""
+        return controller_buffers(self._buffers)
 
     @state.setter
-    def state(self, state: ControllerState) -> None:
-        B = self._buffers
-        for name in ("xhat", "J_hat", "x_a", "int_e1", "tau", "q_d", "qd_d"):
-            getattr(B, name)[...] = getattr(state, name)
-        B.dF[0] = state.dF
-        for part in ("phase", "pose", "friction"):
-            for target, source in zip(getattr(B, part), getattr(state, part), strict=True):
-                target[...] = source
+    def state(self, state: ControllerBuffers) -> None:
+        copy_state_into(self._buffers, state)
         # the reading checks restart at the new state; a safe stop stays latched
         reset_buffers(self._sup_buffers, self.supervisor, state)
 

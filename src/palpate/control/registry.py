@@ -1,61 +1,72 @@
-"""The controllers: one step kernel each, one registry entry each, one dispatch.
+"""The controllers and their optional stages: one registry entry each, one dispatch.
 
 A controller is a parameter type (a NamedTuple), its in-place step
 ``step_into(P, W, B, t, y)`` in the form of :func:`palpate.control.controller.
 controller_step_into` (or ``step_into(P, W, B, t, y, r)`` for one that also reads the
 extra sensors' :class:`~palpate.sim.ftsensor.Readings` ``r``, the baselines of
-:mod:`palpate.control.baselines`), and a work allocator ``work(n, p)``. Its buffers are
+:mod:`palpate.control.baselines`), and a work allocator ``work(P, n, p)``. Its buffers are
 :class:`~palpate.control.controller.ControllerBuffers`, which the supervisor, the loop's
 log and the real-time class read. :func:`step_into` dispatches on the parameters' type
 from Python and from compiled code alike (like :func:`palpate.sim.advance` for the plants),
 so the supervisor, the closed loop and :class:`palpate.control.realtime.Controller` run
 every controller; each is compiled only when used. The dispatch passes ``r`` on only to a
 controller that reads it: the paper's step keeps its signature ``(P, W, B, t, y)``.
+
+The paper's controller, a spatial arm's and the friction-aware observer are one step with
+optional stages (:mod:`palpate.control.stages`): a stage type is registered in
+:data:`STAGES` with the hooks it fills and the allocators of its work and state. A
+controller variant is thus a stage type in its module and one entry here (or, for a
+baseline with a step of its own, one entry of :data:`CONTROLLERS`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from numba.core.extending import overload
 
+from palpate.control import friction, spatial
 from palpate.control.baselines import (
     AdmittanceParams,
     MomentumParams,
     OracleParams,
     admittance_step_into,
     admittance_work,
+    baseline_work,
     momentum_step_into,
     oracle_step_into,
 )
-from palpate.control.controller import ControllerParams, controller_step_into, controller_work
-from palpate.control.friction import (
-    FrictionParams,
-    SpatialFrictionParams,
-    friction_step_into,
-    friction_work,
-    spatial_friction_step_into,
-)
-from palpate.control.spatial import SpatialParams, spatial_step_into, spatial_work
+from palpate.control.controller import ControllerParams, controller_step_into, work_for
 
 
 class Entry(NamedTuple):
     """A registered controller."""
 
     step: Callable  # the compiled in-place step
-    work: Callable[[int, int], tuple]  # (n joints, observer order p) -> its work
+    work: Callable[[Any, int, int], tuple]  # (params, n joints, observer order p) -> work
     readings: bool = False  # the step takes the extra sensors' readings r (a baseline)
 
 
+class Stage(NamedTuple):
+    """A registered optional stage of :func:`~palpate.control.controller.
+    controller_step_into` (:mod:`palpate.control.stages`)."""
+
+    hooks: dict[str, Callable]  # hook name -> the stage's kernel of it
+    state: Callable[[Any, Any, Any], tuple] | None = None  # (S, robot, q0) -> its state
+    work: Callable[[Any, int], tuple] | None = None  # (S, n joints) -> its work
+
+
 CONTROLLERS: dict[type, Entry] = {
-    ControllerParams: Entry(controller_step_into, controller_work),
-    SpatialParams: Entry(spatial_step_into, spatial_work),
-    FrictionParams: Entry(friction_step_into, friction_work),
-    SpatialFrictionParams: Entry(spatial_friction_step_into, spatial_work),
-    OracleParams: Entry(oracle_step_into, controller_work, readings=True),
-    MomentumParams: Entry(momentum_step_into, controller_work),
+    ControllerParams: Entry(controller_step_into, work_for),
+    OracleParams: Entry(oracle_step_into, baseline_work, readings=True),
+    MomentumParams: Entry(momentum_step_into, baseline_work),
     AdmittanceParams: Entry(admittance_step_into, admittance_work, readings=True),
+}
+
+STAGES: dict[type, Stage] = {
+    spatial.PoseParams: Stage(spatial.HOOKS, spatial.pose_state, spatial.pose_work),
+    friction.FrictionModel: Stage(friction.HOOKS, friction.friction_state),
 }
 
 
@@ -77,7 +88,7 @@ def reads_sensors(P) -> bool:
 def work_for(P, n: int, p: int):
     """A fresh work of the controller that ``P`` belongs to, ``n`` joints, observer order
     ``p``."""
-    return CONTROLLERS[type(P)].work(n, p)
+    return CONTROLLERS[type(P)].work(P, n, p)
 
 
 @overload(step_into, inline="always")
@@ -97,8 +108,8 @@ def _step_into_compiled(P, W, B, t, y, r):
 
 
 def core(X):
-    """The paper's controller parameters or work inside ``X`` (``X.core`` for a controller
-    built around them, such as the spatial one), or ``X`` itself."""
+    """The paper's controller parameters or work inside ``X`` (``X.core`` for a baseline
+    built around them), or ``X`` itself."""
     return getattr(X, "core", X)
 
 

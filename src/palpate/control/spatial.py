@@ -1,8 +1,9 @@
 """The controller of a spatial arm (6 or 7 joints): the paper's law in joint space, a tool
 pose planned from the estimated normal (``docs/spatial.md``).
 
-The step is :func:`palpate.control.controller.controller_step_into`'s stages with three
-blocks replaced:
+This is the pose stage of :func:`palpate.control.controller.controller_step_into`
+(:mod:`palpate.control.stages`; ``ControllerParams.pose`` a :class:`PoseParams`, its state
+:class:`PoseBuffers`, its work :class:`PoseWork`), which fills three of the step's hooks:
 
 * **Force (22)-(23).** The observer's ``H ẑ1`` estimates the joint torque of the contact
   wrench, ``Jᵀ w`` with the 6×n geometric Jacobian ``J``. The wrench is recovered by the
@@ -33,17 +34,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from palpate._jit import fused, linked
-from palpate.control.controller import (
-    ControllerParams,
-    ControllerWork,
-    PoseBuffers,
-    command_into,
-    controller_work,
-    estimate_into,
-    observe_into,
-    task_reference_into,
-)
+from palpate._jit import fused
 from palpate.control.planner import IK_MAX_ITER, IK_TOL
 from palpate.robots import chain, pose
 from palpate.robots.pose import POSE
@@ -66,17 +57,18 @@ class PoseParams(NamedTuple):
     ik_manipulability: float  # w₀: damping only below this √det(J Jᵀ)
 
 
-class SpatialParams(NamedTuple):
-    """The controller of a spatial arm: the paper's blocks and the pose's."""
+class PoseBuffers(NamedTuple):
+    """The pose stage's state: the tool pose reference, carried from one sample to the next
+    (in place)."""
 
-    core: ControllerParams  # task coordinates: the tool point (m = 3)
-    pose: PoseParams
+    R_d: np.ndarray  # (3, 3) desired tool rotation
+    axis: np.ndarray  # (3,) its tool axis in the world frame
+    w_d: np.ndarray  # (3,) its angular velocity [rad/s]
 
 
-class SpatialWork(NamedTuple):
-    """Scratch of one spatial step (allocate once with :func:`spatial_work`)."""
+class PoseWork(NamedTuple):
+    """The pose stage's scratch (``W.pose``; allocate once with :func:`pose_work`)."""
 
-    core: ControllerWork  # task vectors of length 3
     J6: np.ndarray  # (6, n) geometric Jacobian (at the reading, then at the IK iterates)
     R: np.ndarray  # (3, 3) tool rotation at the IK iterates
     G: np.ndarray  # (6, 6) J Jᵀ (+ μ² I)
@@ -87,11 +79,11 @@ class SpatialWork(NamedTuple):
     posture: np.ndarray  # (n,) posture rate k (q_post − q_d)
 
 
-def spatial_work(n: int, p: int) -> SpatialWork:
-    """A zeroed :class:`SpatialWork` for ``n`` joints and observer order ``p``."""
-    return SpatialWork(controller_work(n, p, 3), np.zeros((POSE, n)), np.zeros((3, 3)),
-                       np.zeros((POSE, POSE)), np.zeros((POSE, POSE)), np.zeros(POSE),
-                       np.zeros(POSE), np.zeros(POSE), np.zeros(n))
+def pose_work(Q: PoseParams, n: int) -> PoseWork:
+    """A zeroed :class:`PoseWork` for ``n`` joints."""
+    return PoseWork(np.zeros((POSE, n)), np.zeros((3, 3)), np.zeros((POSE, POSE)),
+                    np.zeros((POSE, POSE)), np.zeros(POSE), np.zeros(POSE), np.zeros(POSE),
+                    np.zeros(n))
 
 
 def initial_pose(R0: np.ndarray, tool_axis: np.ndarray) -> PoseBuffers:
@@ -100,29 +92,48 @@ def initial_pose(R0: np.ndarray, tool_axis: np.ndarray) -> PoseBuffers:
     return PoseBuffers(R0, R0 @ np.asarray(tool_axis, dtype=float), np.zeros(3))
 
 
-@linked
-def spatial_step_into(P, W, B, t, y):
-    """One control sample of a spatial arm at time ``t`` from the reading ``y``, in place
-    (as :func:`palpate.control.controller.controller_step_into`; the module docstring
-    says what differs)."""
-    K, Wc = P.core, W.core
-    robot = K.robot
-    C = Wc.chain
-    n = len(robot.joint_ids)
-    chain.position_into(robot, y, C, Wc.H)
-    chain.newton_euler_into(robot, C, B.xhat[1], C.zero, True, Wc.N)
-    if K.gravity_comp:
-        chain.newton_euler_into(robot, C, C.zero, C.zero, False, Wc.g)
-    chain.task_jacobian_from(robot, C, Wc.J)  # J_p (3, n) of (30)
-    chain.task_coordinates_from(robot, C, y, B.x)
-    pose.geometric_jacobian_from(robot, C, W.J6)
-    observe_into(K, Wc, B, y, n)
-    wrench_force_into(Wc.H, W.J6, B.xhat[2], W.G, W.L, W.e6, Wc.f_hat, n)
-    phase, event, lam_hat, lam_planned, t_task = estimate_into(K, Wc, B, t, 3, n)
-    task_reference_into(K, Wc, B, phase, event, t_task, 3)
-    orientation_reference_into(P.pose, B.pose, B.J_hat, K.T)
-    ik_res = pose_reference_into(P.pose, robot, W, B, n)
-    command_into(K, Wc, B, y, phase, event, lam_hat, lam_planned, ik_res, 3, n)
+def pose_state(Q: PoseParams, robot, q0: np.ndarray) -> PoseBuffers:
+    """The pose stage's state at the start pose ``q0`` of the controller's model
+    ``robot``: the tool rotation there."""
+    return initial_pose(chain.tip_rotation(robot, q0), Q.tool_axis)
+
+
+# --- the hooks the pose stage fills (palpate.control.controller) ------------------------
+@fused
+def pose_size(Q, P, W, B, t, y, m, n):
+    """Three task coordinates: the tool point."""
+    return 3
+
+
+@fused
+def pose_frames_into(Q, P, W, B, t, y, m, n):
+    """The geometric Jacobian at the reading into ``W.pose.J6`` and, with
+    ``gravity_comp``, the model's gravity torque ``ĝ(q1)`` into ``W.g``."""
+    C = W.chain
+    if P.gravity_comp:
+        chain.newton_euler_into(P.robot, C, C.zero, C.zero, False, W.g)
+    pose.geometric_jacobian_from(P.robot, C, W.pose.J6)
+
+
+@fused
+def wrench_stage_into(Q, P, W, B, t, y, m, n):
+    """The force part of the wrench, eq. (22) for a spatial arm
+    (:func:`wrench_force_into`)."""
+    S = W.pose
+    wrench_force_into(W.H, S.J6, B.xhat[2], S.G, S.L, S.e6, W.f_hat, n)
+
+
+@fused
+def pose_stage_reference_into(Q, P, W, B, t, y, m, n):
+    """The tool rotation one sample on (:func:`orientation_reference_into`), then the joint
+    reference of the pose (:func:`pose_reference_into`); returns the IK residual."""
+    orientation_reference_into(Q, B.pose, B.J_hat, P.T)
+    return pose_reference_into(Q, P.robot, W, B, n)
+
+
+HOOKS = {"task_size": pose_size, "stage_frames_into": pose_frames_into,
+         "task_force_into": wrench_stage_into, "joint_reference_into": pose_stage_reference_into}
+"""The hooks of :mod:`palpate.control.controller` this stage fills, by name."""
 
 
 @fused
@@ -170,14 +181,14 @@ def orientation_reference_into(Q, O, J_hat, T):
 def pose_reference_into(Q, robot, W, B, n):
     """``q_d`` by inverse kinematics of the pose ``(x_d, R_d)`` from the hint in ``B.q_d``
     and ``q̇_d = J⁺ (ẋ_d, ω_d) + (I − J⁺ J) k (q_post − q_d)``; returns the IK residual."""
-    Wc = W.core
-    res, _ = pose.pose_ik_into(robot, Wc.chain, B.x_d, B.pose.R_d, B.q_d, IK_TOL, IK_MAX_ITER,
-                               Q.ik_damping, Q.ik_manipulability, W.J6, W.R, W.G, W.L, W.e6,
-                               Wc.dq)
+    S = W.pose
+    res, _ = pose.pose_ik_into(robot, W.chain, B.x_d, B.pose.R_d, B.q_d, IK_TOL, IK_MAX_ITER,
+                               Q.ik_damping, Q.ik_manipulability, S.J6, S.R, S.G, S.L, S.e6,
+                               W.dq)
     for i in range(3):
-        W.twist[i] = B.xd_d[i]
-        W.twist[3 + i] = B.pose.w_d[i]
+        S.twist[i] = B.xd_d[i]
+        S.twist[3 + i] = B.pose.w_d[i]
     for k in range(n):
-        W.posture[k] = Q.posture_gain * (Q.posture[k] - B.q_d[k])
-    pose.dls_rate_into(W.J6, W.L, W.twist, W.v6, W.posture, B.qd_d, n)
+        S.posture[k] = Q.posture_gain * (Q.posture[k] - B.q_d[k])
+    pose.dls_rate_into(S.J6, S.L, S.twist, S.v6, S.posture, B.qd_d, n)
     return res

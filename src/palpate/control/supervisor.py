@@ -102,7 +102,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from palpate._jit import fused, linked
 from palpate.control import phases, registry
-from palpate.control.controller import ControllerState
+from palpate.control.controller import ControllerBuffers
 from palpate.status import Status
 
 __all__ = ["SupervisorBuffers", "SupervisorParams", "SupervisorSpec", "reset_buffers",
@@ -202,7 +202,7 @@ class SupervisorBuffers(NamedTuple):
     braked: np.ndarray  # (1,) int64: 1 once the brakes are engaged (latched)
 
 
-def supervisor_buffers(S: SupervisorParams, state: ControllerState) -> SupervisorBuffers:
+def supervisor_buffers(S: SupervisorParams, state: ControllerBuffers) -> SupervisorBuffers:
     """Fresh :class:`SupervisorBuffers` for a controller starting from ``state``.
 
     The controller's start reading ``q̂1`` is the first valid reading, and each encoder's
@@ -216,7 +216,7 @@ def supervisor_buffers(S: SupervisorParams, state: ControllerState) -> Superviso
     return SB
 
 
-def reset_buffers(SB: SupervisorBuffers, S: SupervisorParams, state: ControllerState) -> None:
+def reset_buffers(SB: SupervisorBuffers, S: SupervisorParams, state: ControllerBuffers) -> None:
     """Restart the reading checks of ``SB`` at ``state`` in place; a stop stays latched."""
     SB.y_valid[:] = state.xhat[0]
     SB.encoder[:] = S.encoder_map @ state.xhat[0]

@@ -8,7 +8,7 @@ import numpy as np
 
 from palpate import surfaces
 from palpate.control import baselines, estimators, friction, phases, planner, spatial
-from palpate.control.controller import ControllerParams, ControllerState, initial_state
+from palpate.control.controller import ControllerBuffers, ControllerParams, initial_state
 from palpate.control.observer import gains_from_poles
 from palpate.control.registry import reads_sensors
 from palpate.control.supervisor import FORCE_LIMIT_FACTOR, SupervisorParams
@@ -38,11 +38,11 @@ class Built:
     surface: surfaces.Surface
     plant: rigid.Model  # the rigid plant's model (other plants derive theirs from it)
     sensor: sensor.SensorParams
-    controller: (ControllerParams | spatial.SpatialParams | baselines.OracleParams
-                 | baselines.MomentumParams | baselines.AdmittanceParams)  # registered params
+    controller: (ControllerParams | baselines.OracleParams | baselines.MomentumParams
+                 | baselines.AdmittanceParams)  # registered params (stages in ControllerParams)
     supervisor: SupervisorParams
     sensor_state: sensor.SensorState
-    controller_state: ControllerState
+    controller_state: ControllerBuffers  # the controller's state at the start
     noise: np.ndarray  # (K, n) measurement noise samples
     n_samples: int
     x0: np.ndarray  # start pose in task coordinates (off the surface by task.start_distance)
@@ -56,7 +56,7 @@ class Built:
 
     @property
     def core(self) -> ControllerParams:
-        """The paper's controller parameters (a spatial arm's ``controller.core``)."""
+        """The paper's controller parameters, with its stages (a baseline's ``core``)."""
         return getattr(self.controller, "core", self.controller)
 
 
@@ -594,15 +594,14 @@ def _start_ik_pose(robot: RobotModel, x: np.ndarray, R: np.ndarray, hint: np.nda
 
 def _spatial_controller(sc: Scenario, robot: RobotModel, ctrl: ControllerParams,
                         q0: np.ndarray):
-    """The spatial arm's controller parameters and its pose reference at ``t₀``."""
+    """The spatial arm's controller parameters: ``ctrl`` with its pose stage."""
     spec = sc.spatial
     params = spatial.PoseParams(
         orientation=spatial.ORIENTATIONS[spec.orientation], tool_axis=_tool_axis(sc),
         turn_rate=1.0 / spec.turn_time_s, posture=q0.copy(),
         posture_gain=spec.posture_gain if robot.n > 6 else 0.0,
         ik_damping=spec.ik_damping, ik_manipulability=spec.ik_manipulability)
-    start = spatial.initial_pose(chain.tip_rotation(ctrl.robot, q0), params.tool_axis)
-    return spatial.SpatialParams(core=ctrl, pose=params), start
+    return ctrl._replace(pose=params)
 
 
 def _ft_noise_std(sc: Scenario, robot: RobotModel) -> float:
@@ -689,13 +688,12 @@ def build(sc: Scenario) -> Built:
     if sc.observer.friction:
         ctrl = ctrl._replace(robot=_with_viscous(sc, ctrl.robot, robot))
     start_phase = _start_phase(sc, robot, surface, q0)
-    controller, start_pose = ctrl, None
+    controller = ctrl
     if robot.spatial:
         q0 = _aligned_start(sc, robot, x0, q0, J_hat0)
-        controller, start_pose = _spatial_controller(sc, robot, ctrl, q0)
+        controller = _spatial_controller(sc, robot, ctrl, q0)
     if sc.observer.friction:
-        controller = friction.with_friction(controller,
-                                            friction_model(sc, robot, file_coulomb))
+        controller = controller._replace(friction=friction_model(sc, robot, file_coulomb))
 
     n_samples = sc.n_samples  # a whole number within the schema's cap
     noise_std = _per_joint("sensor.noise_std", sc.sensor.noise_std, n)
@@ -719,13 +717,13 @@ def build(sc: Scenario) -> Built:
     sensor_state = sensor.SensorState(y0.copy())
     supervisor = supervisor_params(sc, robot, sens, ctrl, q0)
     _check_start_limits(supervisor, robot, y0)
+    state = initial_state(controller, y0, J_hat0, start_phase, ctrl.phases.direction, q0)
     controller = _baseline_controller(sc, robot, controller, y0, J_hat0)
     aux, aux_noise = _aux_sensors(sc, robot, controller, n_samples)
     return Built(
         scenario=sc, robot=robot, surface=surface, plant=plant, sensor=sens,
         controller=controller, supervisor=supervisor, sensor_state=sensor_state,
-        controller_state=initial_state(ctrl, y0, J_hat0, start_phase, ctrl.phases.direction,
-                                       start_pose, 0.0 if sc.observer.friction else np.nan),
+        controller_state=state,
         noise=noise, n_samples=n_samples, x0=x0, q0=q0, model_factors=factors,
         faults=fault_params(sc.faults, sc.controller.T, n_samples, n), x_surface=x_surface,
         drive=drive_params(sc.plant.drive, ctrl.robot, robot.params), aux=aux,
