@@ -121,10 +121,11 @@ def position_stiffness(J: np.ndarray, Kp: np.ndarray, direction: np.ndarray) -> 
     return float(1.0 / np.sum(along * along / Kp))
 
 
-# The paper's stages (frames_into, the law's stages after the force vector, and the
-# linked estimate_into, task_reference_into, command_into, joint_reference_into in them)
-# are called with the core parameters, work and buffers of every baseline, of the paper's
-# types: the baseline steps reuse the paper's compiled stages. (With every stage fused into
+# The paper's stages (frames_into and the law's stages after the force vector, fused, and
+# the linked chain kernels, estimate_into, task_reference_into, command_into and
+# joint_reference_into in them) are called with the core parameters, work and buffers of
+# every baseline, of the paper's types: the baseline steps reuse the paper's compiled
+# linked stages. (With every stage fused into
 # each step, the oracle, momentum and admittance steps took 33, 36 and 19 s of compilation
 # on the shared 2-core machine.)
 

@@ -251,11 +251,12 @@ def controller_step_into(P, W, B, t, y):
     law_stages_into(P, W, B, t, y, m, n)
 
 
-@linked
+@fused
 def frames_into(P, W, B, y):
     """Everything at the reading ``q1 = y`` from one evaluation of the frames: ``W.H``,
     ``W.N = N(y, xhat[1])`` (with the stages' model terms), ``W.J``, ``B.x`` and what the
-    stages read from the frames. Compiled once for the paper's step and the baselines."""
+    stages read from the frames (the chain's kernels it calls are linked: compiled once
+    for the paper's step and the baselines)."""
     robot = P.robot
     C = W.chain
     n = len(robot.joint_ids)
