@@ -21,11 +21,10 @@ from palpate.control import phases, registry
 from palpate.control.controller import (
     ControllerBuffers,
     ControllerParams,
-    ControllerState,
     Estimates,
     controller_buffers,
+    copy_state_into,
     estimates_of,
-    state_of,
 )
 from palpate.control.registry import reads_sensors, work_for
 from palpate.control.start import StartFromReading
@@ -263,7 +262,7 @@ class Controller:
                    built.q0, built.robot.joint_names, scenario.plant.drive, warmup)
 
     @classmethod
-    def from_params(cls, params: ControllerParams, state: ControllerState,
+    def from_params(cls, params: ControllerParams, state: ControllerBuffers,
                     supervisor: SupervisorParams, drive: DriveParams | None = None,
                     warmup: bool = True) -> Controller:
         """A controller from already-built parameters, state, supervisor parameters and
@@ -275,7 +274,7 @@ class Controller:
                    state.xhat[0], tuple(f"{i}" for i in range(n)), name, warmup)
         return self
 
-    def _init(self, params: ControllerParams, state: ControllerState,
+    def _init(self, params: ControllerParams, state: ControllerBuffers,
               supervisor: SupervisorParams, drive: DriveParams, start_pose: np.ndarray,
               joint_names: tuple[str, ...], drive_name: str, warmup: bool) -> None:
         self.params = params
@@ -324,7 +323,7 @@ class Controller:
         import time
 
         start = time.perf_counter()
-        B = controller_buffers(state_of(self._buffers))
+        B = controller_buffers(self._buffers)
         SB = SupervisorBuffers(*(a.copy() for a in self._sup_buffers))
         u = PlantInput(*(a.copy() for a in self._input))
         r = Readings(*(a.copy() for a in self._readings))
@@ -350,19 +349,13 @@ class Controller:
         return "reading" if isinstance(self.supervisor.start, StartFromReading) else "plan"
 
     @property
-    def state(self) -> ControllerState:
-        """A copy of the current :class:`ControllerState`."""
-        return state_of(self._buffers)
+    def state(self) -> ControllerBuffers:
+        """A copy of the current state (:class:`ControllerBuffers`)."""
+        return controller_buffers(self._buffers)
 
     @state.setter
-    def state(self, state: ControllerState) -> None:
-        B = self._buffers
-        for name in ("xhat", "J_hat", "x_a", "int_e1", "tau", "q_d", "qd_d"):
-            getattr(B, name)[...] = getattr(state, name)
-        B.dF[0] = state.dF
-        for part in ("phase", "pose", "friction"):
-            for target, source in zip(getattr(B, part), getattr(state, part), strict=True):
-                target[...] = source
+    def state(self, state: ControllerBuffers) -> None:
+        copy_state_into(self._buffers, state)
         # the reading checks restart at the new state, which is not re-based on the next
         # reading; a safe stop stays latched
         reset_buffers(self._sup_buffers, self.supervisor, state)

@@ -28,8 +28,9 @@ from typing import NamedTuple
 
 from numba.core.extending import overload
 
-from palpate._jit import linked
+from palpate._jit import fused, linked
 from palpate.control import registry
+from palpate.control.spatial import PoseParams
 from palpate.robots import chain, pose
 
 
@@ -74,24 +75,27 @@ def rebase_into(P, W, B, y, n):
         B.x_d[i] = B.x[i]
         B.xd_d[i] = 0.0
         B.phase.line0[i] = B.x[i]
-    _rebase_pose(P, K.robot, C, B)
+    _rebase_pose(K.pose, K.robot, C, B)
 
 
-def _rebase_pose(P, robot, C, B):
-    """A spatial arm's tool rotation reference at the frames ``C`` (none for m = n)."""
+def _rebase_pose(S, robot, C, B):
+    """A spatial arm's tool rotation reference at the frames ``C``: for the pose stage
+    ``S`` (:class:`~palpate.control.spatial.PoseParams`; an absent stage has none)."""
+    if isinstance(S, PoseParams):
+        _rebase_spatial_pose(S, robot, C, B.pose)
 
 
 @overload(_rebase_pose, inline="always")
-def _rebase_pose_compiled(P, robot, C, B):
-    if "pose" not in getattr(P, "fields", ()):
-        return lambda P, robot, C, B: None
+def _rebase_pose_compiled(S, robot, C, B):
+    if getattr(S, "instance_class", None) is not PoseParams:
+        return lambda S, robot, C, B: None
+    return lambda S, robot, C, B: _rebase_spatial_pose(S, robot, C, B.pose)
 
-    def spatial(P, robot, C, B):
-        O = B.pose
-        pose.tip_rotation_into(robot, C, O.R_d)
-        u = P.pose.tool_axis
-        for i in range(3):
-            O.axis[i] = O.R_d[i, 0] * u[0] + O.R_d[i, 1] * u[1] + O.R_d[i, 2] * u[2]
-            O.w_d[i] = 0.0
 
-    return spatial
+@fused
+def _rebase_spatial_pose(S, robot, C, O):
+    pose.tip_rotation_into(robot, C, O.R_d)
+    u = S.tool_axis
+    for i in range(3):
+        O.axis[i] = O.R_d[i, 0] * u[0] + O.R_d[i, 1] * u[1] + O.R_d[i, 2] * u[2]
+        O.w_d[i] = 0.0

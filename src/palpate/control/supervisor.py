@@ -103,7 +103,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from palpate._jit import fused, linked
 from palpate.control import phases, registry
-from palpate.control.controller import ControllerState
+from palpate.control.controller import ControllerBuffers
 from palpate.control.start import StartFromPlan, StartParams, rebase_into, start_from
 from palpate.pair import Pair
 from palpate.status import Status
@@ -213,7 +213,7 @@ class SupervisorBuffers(NamedTuple):
     value: np.ndarray  # (1,) the value that made it (the unit of the check)
 
 
-def supervisor_buffers(S: SupervisorParams, state: ControllerState) -> SupervisorBuffers:
+def supervisor_buffers(S: SupervisorParams, state: ControllerBuffers) -> SupervisorBuffers:
     """Fresh :class:`SupervisorBuffers` for a controller starting from ``state``.
 
     The controller's start reading ``q̂1`` is the first valid reading, and each encoder's
@@ -235,7 +235,7 @@ def make(built) -> Pair:
     return Pair(built.supervisor, supervisor_buffers(built.supervisor, built.controller_state))
 
 
-def reset_buffers(SB: SupervisorBuffers, S: SupervisorParams, state: ControllerState) -> None:
+def reset_buffers(SB: SupervisorBuffers, S: SupervisorParams, state: ControllerBuffers) -> None:
     """Restart the reading checks of ``SB`` at ``state`` in place; a stop stays latched."""
     SB.y_valid[:] = state.xhat[0]
     SB.encoder[:] = S.encoder_map @ state.xhat[0]
