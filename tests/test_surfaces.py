@@ -657,7 +657,7 @@ def test_all_kinds_share_one_compiled_signature() -> None:
     for case in CASES:
         kinds.add(case.surface.params.kind)
         _jit_eval(case.surface.params, np.asarray(case.anchors[0], dtype=float))
-    assert kinds == {KIND_PLANE, KIND_CYLINDER, KIND_SPHERE, KIND_SINE_WAVE, KIND_EXPRESSION}
+    assert kinds == {kind.code for kind in KINDS}  # every registered kind has a case
     assert len(_jit_eval.signatures) == 1
     assert len(surface_eval.signatures) == 1
 
@@ -787,7 +787,7 @@ def test_surface_spec_mistakes_are_input_errors(spec, match: str) -> None:
                             "sphere, sine_wave, expression"),
         ({"radius": 1.0}, "scenario: surface: 'type' must be one of"),
         ({"type": "plane", "offset": 1.0},
-         r"scenario: surface\.offset: unknown key for surface type 'plane' \(allowed: normal, "
+         r"scenario: surface\.offset: unknown key for surface type 'plane' \(allowed: .*normal, "
          r"point\)"),
         ({"type": "sine_wave", "origin": [0, 0, 0], "up": [0, 0, 1], "wave_vector": [1, 0, 1],
           "amplitude": 0.01}, r"scenario: surface: wave_vector: must be perpendicular to up"),
