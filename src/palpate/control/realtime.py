@@ -27,7 +27,7 @@ from palpate.control.controller import (
     estimates_of,
 )
 from palpate.control.registry import reads_sensors, work_for
-from palpate.control.start import StartFromReading
+from palpate.control.start import FROM_READING
 from palpate.control.supervisor import (
     SupervisorBuffers,
     SupervisorParams,
@@ -346,7 +346,7 @@ class Controller:
         """``"reading"``: the first valid reading re-bases the plan and the warm-up
         (``controller.start_from``, :mod:`palpate.control.start`); ``"plan"``: the state
         is the one built at :attr:`start_pose`."""
-        return "reading" if isinstance(self.supervisor.start, StartFromReading) else "plan"
+        return "reading" if self.supervisor.start.kind == FROM_READING else "plan"
 
     @property
     def state(self) -> ControllerBuffers:

@@ -33,26 +33,27 @@ from palpate.control import registry
 from palpate.control.spatial import PoseParams
 from palpate.robots import chain, pose
 
-
-class StartFromPlan(NamedTuple):
-    """The state built at the planned start pose is used as it is."""
-
-    kind: int  # 0
-
-
-class StartFromReading(NamedTuple):
-    """The first valid reading re-bases the state (see the module docstring)."""
-
-    kind: int  # 1
+FROM_PLAN = 0
+"""The state built at the planned start pose is used as it is."""
+FROM_READING = 1
+"""The first valid reading re-bases the state (see the module docstring)."""
 
 
-StartParams = StartFromPlan | StartFromReading
+class StartParams(NamedTuple):
+    """Where the controller starts: :data:`FROM_PLAN` or :data:`FROM_READING`.
+
+    A run-time field, not a type per start: a type each made every arm compile its
+    closed loop and its Controller twice (the paper's start and the robust one), which
+    took CI past its budget; the branch it costs per sample is never taken after the
+    first.
+    """
+
+    kind: int
 
 
 def start_from(reading: bool) -> StartParams:
-    """The start's parameters: its own type each, so that a start from the plan compiles
-    to nothing in the supervised step."""
-    return StartFromReading(1) if reading else StartFromPlan(0)
+    """The start's parameters."""
+    return StartParams(FROM_READING if reading else FROM_PLAN)
 
 
 @linked

@@ -98,13 +98,12 @@ from __future__ import annotations
 from typing import Annotated, NamedTuple
 
 import numpy as np
-from numba.core.extending import overload
 from pydantic import BaseModel, ConfigDict, Field
 
 from palpate._jit import fused, linked
 from palpate.control import phases, registry
 from palpate.control.controller import ControllerBuffers
-from palpate.control.start import StartFromPlan, StartParams, rebase_into, start_from
+from palpate.control.start import FROM_PLAN, FROM_READING, StartParams, rebase_into, start_from
 from palpate.pair import Pair
 from palpate.status import Status
 
@@ -189,7 +188,7 @@ class SupervisorParams(NamedTuple):
     stop_damping: np.ndarray  # (n,) K_d [N m s/rad]
     standstill_speed: float  # [rad/s]
     stop_samples: int  # longest damped stop before the brakes [samples]
-    start: StartParams = StartFromPlan(0)  # the state at the plan's q0 or the first reading
+    start: StartParams = StartParams(FROM_PLAN)  # the state at the plan's q0 or the reading
 
 
 class SupervisorBuffers(NamedTuple):
@@ -455,12 +454,12 @@ def supervised_step_into(P, W, B, S, SB, t, y, u, r):
     return _command_into(S, SB, B, registry.core(W).N, valid, u, n)
 
 
+@fused
 def start_into(St, P, W, B, S, SB, y, n):
     """Before the first valid reading's step with ``controller.start_from = "reading"``:
     the controller's state re-based on it (:func:`palpate.control.start.rebase_into`) and
-    the reading checks restarted there. A start from the plan compiles to nothing (the
-    overload below picks by the type of ``St``)."""
-    if St.kind == 1 and SB.started[0] == 0:
+    the reading checks restarted there; nothing with a start from the plan."""
+    if St.kind == FROM_READING and SB.started[0] == 0:
         _started_into(P, W, B, S, SB, y, n)
 
 
@@ -485,18 +484,6 @@ def _started_into(P, W, B, S, SB, y, n):
         counter[0] = 0
     SB.deviation[0] = 0.0
     SB.started[0] = 1
-
-
-@overload(start_into, inline="always")
-def _start_into_compiled(St, P, W, B, S, SB, y, n):
-    if getattr(St, "instance_class", None) is StartFromPlan:
-        return lambda St, P, W, B, S, SB, y, n: None
-
-    def from_reading(St, P, W, B, S, SB, y, n):
-        if SB.started[0] == 0:
-            _started_into(P, W, B, S, SB, y, n)
-
-    return from_reading
 
 
 @fused
