@@ -87,6 +87,7 @@ class Log(NamedTuple):
     brake: np.ndarray  # (K,) int64: 1 when the brakes were engaged over the sample
     held: np.ndarray  # (K,) int64: 1 when the supervisor replaced the reading by the last valid
     mu_hat: np.ndarray  # (K,) μ̂ of the friction-aware observer (NaN without it)
+    k_hat: np.ndarray  # (K,) k̂ of the stiffness stage [N/m] (NaN without it, or out of contact)
 
 
 def allocate_log(n_samples: int, n: int, m: int | None = None) -> Log:
@@ -98,7 +99,7 @@ def allocate_log(n_samples: int, n: int, m: int | None = None) -> Log:
     task = lambda: np.full((n_samples, m), np.nan)  # noqa: E731
     code = lambda: np.full(n_samples, -1, dtype=np.int64)  # noqa: E731
     return Log(vec(), mat(), mat(), mat(), mat(), vec(), vec(), task(), vec(), vec(), task(),
-               mat(), task(), task(), mat(), vec(), vec(), code(), code(), code(), vec())
+               mat(), task(), task(), mat(), vec(), vec(), code(), code(), code(), vec(), vec())
 
 
 def truncate(log: Log, k: int) -> Log:
@@ -121,6 +122,7 @@ def record(log, k, t, truth, y, B, SB, u, n):
     log.lam_d[k] = B.lam_d[0]
     log.phase[k] = B.phase.phase[0]
     log.mu_hat[k] = B.friction.mu[0]
+    log.k_hat[k] = B.stiffness.k_hat[0]
     for i in range(n):
         log.q[k, i] = truth.q[i]
         log.qd[k, i] = truth.qd[i]

@@ -172,6 +172,34 @@ def force_overshoot(log, T: float, entries: list[int]) -> float | None:
     return worst
 
 
+STIFFNESS_AFTER_S = 1.0
+"""``median_stiffness_error_rel``: from this long after the first detected touch [s]."""
+
+
+def median_stiffness_error(built, log, T: float) -> float | None:
+    """``median_stiffness_error_rel``: the median of ``|k̂ − k|/k`` over the contact samples
+    (λ > 0, phase ``contact``) from :data:`STIFFNESS_AFTER_S` after the first detected
+    touch, k the surface's at the true tool point. None on a rigid surface, without the
+    stiffness stage or without such samples."""
+    C = built.plant.contact
+    if not soft_contact.is_soft(C) or not np.any(np.isfinite(log.k_hat)):
+        return None
+    contact = log.phase.astype(np.int64) == phases.CONTACT
+    if not np.any(contact):
+        return None
+    start = int(np.argmax(contact)) + round(STIFFNESS_AFTER_S / T)
+    idx = np.flatnonzero(contact & (log.lam > 0.0) & np.isfinite(log.k_hat))
+    idx = idx[idx >= start]
+    if not idx.size:
+        return None
+    if C.code.shape[0] == 0:
+        k = np.full(idx.size, C.stiffness)
+    else:
+        k = np.array([soft_contact.stiffness_at(C, built.robot.tip_position(
+                                                               log.q[i])) for i in idx])
+    return float(np.median(np.abs(log.k_hat[idx] - k) / k))
+
+
 def _finite_or_none(value: float):
     return value if np.isfinite(value) else None
 
@@ -285,6 +313,9 @@ def compute_metrics(result, *, wall_time_s: float, plant: str) -> dict:
         metrics["tool_axis_angle_error_deg"] = float(tool[-1])
         metrics["max_tool_axis_angle_error_deg"] = (float(tool[after].max()) if after.any()
                                                     else float("nan"))
+    stiffness_error = median_stiffness_error(built, log, sc.controller.T)
+    if stiffness_error is not None:
+        metrics["median_stiffness_error_rel"] = stiffness_error
     if sc.observer.friction and len(log.t):  # the friction-aware observer's μ̂ at the end
         metrics["final_friction_estimate"] = float(log.mu_hat[-1])
     if plant == "mujoco":

@@ -62,6 +62,9 @@ def _contents(result):
     if sc.observer.friction:
         data["mu_hat"] = ("time", log.mu_hat, {"units": "1", "long_name": "estimated contact "
                                               "friction coefficient (observer.friction)"})
+    if sc.controller.adapts_stiffness:
+        data["k_hat"] = ("time", log.k_hat, {"units": "N/m", "long_name": "estimated surface "
+                                            "stiffness (controller.stiffness_adaptation)"})
     attrs = {
         "scenario_json": sc.model_dump_json(),
         "palpate_version": palpate.__version__,

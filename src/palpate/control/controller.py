@@ -35,9 +35,10 @@ from typing import NamedTuple
 import numpy as np
 
 from palpate._jit import fused, linked
-from palpate.control import estimators, law, observer, phases, planner
+from palpate.control import estimators, law, observer, phases, planner, stiffness
 from palpate.control.phases import PhaseBuffers, PhaseParams
 from palpate.control.planner import PlannerParams
+from palpate.control.stiffness import StiffnessBuffers, StiffnessParams
 from palpate.robots import chain
 from palpate.robots.chain import ChainParams, ChainWork
 
@@ -60,6 +61,8 @@ class ControllerParams(NamedTuple):
     planner: PlannerParams
     phases: PhaseParams  # contact phases (disabled: the paper's start-up)
     gravity_comp: bool  # add the model's ĝ(q1) (W.g, a spatial arm's step fills it)
+    # the force loop scheduled on k̂ (controller.stiffness_adaptation; issue 23)
+    stiffness: StiffnessParams = stiffness.disabled()
 
 
 class PoseBuffers(NamedTuple):
@@ -99,6 +102,7 @@ class ControllerState(NamedTuple):
     phase: PhaseBuffers  # the contact phase machine
     pose: PoseBuffers  # a spatial arm's tool pose reference (unused with m = n)
     friction: FrictionBuffers  # the friction-aware observer's state (unused without it)
+    stiffness: StiffnessBuffers = stiffness.stiffness_buffers()  # copied by the buffers
 
 
 class Estimates(NamedTuple):
@@ -155,6 +159,7 @@ class ControllerBuffers(NamedTuple):
     phase: PhaseBuffers  # the contact phase machine
     pose: PoseBuffers  # a spatial arm's tool pose reference (unused with m = n)
     friction: FrictionBuffers  # the friction-aware observer's state (unused without it)
+    stiffness: StiffnessBuffers = stiffness.stiffness_buffers()  # k̂ (unused without it)
 
 
 def controller_work(n: int, p: int, m: int | None = None) -> ControllerWork:
@@ -177,7 +182,8 @@ def controller_buffers(state: ControllerState) -> ControllerBuffers:
                              np.zeros(m), np.zeros(m), np.zeros(m), state.qd_d.copy(),
                              np.array([state.dF]), np.zeros(1), np.zeros(1), np.zeros(1),
                              phases.copy_buffers(state.phase), copy_pose(state.pose),
-                             copy_friction(state.friction))
+                             copy_friction(state.friction),
+                             stiffness.copy_buffers(state.stiffness))
 
 
 def state_of(B: ControllerBuffers) -> ControllerState:
@@ -185,7 +191,7 @@ def state_of(B: ControllerBuffers) -> ControllerState:
     return ControllerState(B.xhat.copy(), B.J_hat.copy(), B.x_a.copy(), B.int_e1.copy(),
                            float(B.dF[0]), B.tau.copy(), B.q_d.copy(), B.qd_d.copy(),
                            phases.copy_buffers(B.phase), copy_pose(B.pose),
-                           copy_friction(B.friction))
+                           copy_friction(B.friction), stiffness.copy_buffers(B.stiffness))
 
 
 def estimates_of(B: ControllerBuffers) -> Estimates:
@@ -338,6 +344,10 @@ def command_into(P, W, B, y, phase, event, lam_hat, lam_planned, ik_res, m, n):
     if P.gravity_comp:
         for i in range(n):
             B.tau[i] += W.g[i]
+    scale = 1.0  # issue 23: (34)'s rate scheduled on the stiffness estimate k̂
+    if P.stiffness.enabled:
+        scale = stiffness.stiffness_stage_into(P.stiffness, B.stiffness, B.J_hat, B.x, W.J,
+                                               B.xhat[1], phase, event, lam_hat, m, n)
     if event == phases.ENTERED_CONTACT:
         # bumpless: (34) starts at the ΔF̄ that keeps the contact force of the command
         dF = law.bumpless_force_integral_into(W.J_phi, W.H, W.M, W.v, W.tau_before, kFi,
@@ -351,7 +361,7 @@ def command_into(P, W, B, y, phase, event, lam_hat, lam_planned, ik_res, m, n):
         int_e1[i] = int_e1[i] + T * e1[i]
     # (34) integrates in contact; with the phases not while held after an impact
     if phase == phases.CONTACT and (not Q.enabled or S.since[0] >= S.hold[0]):
-        B.dF[0] = dF + T * phases.force_error(Q, lam_hat, lam_d)
+        B.dF[0] = dF + T * scale * phases.force_error(Q, lam_hat, lam_d)
     B.lam_hat[0] = lam_hat
     B.lam_d[0] = lam_d_ref
     B.ik_residual[0] = ik_res

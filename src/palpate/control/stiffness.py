@@ -1,5 +1,5 @@
-"""Online estimate of a soft surface's stiffness and damping (issue 23, item 2: a building
-block, not yet called by the controller).
+"""Online estimate of a soft surface's stiffness and damping, and the force loop scheduled on
+it (issue 23, item 2; ``controller.stiffness_adaptation``).
 
 The contact force of a Kelvin–Voigt surface is ``λ = k δ + c δ̇`` (:mod:`palpate.sim.
 soft_contact`). From joint readings only, the controller knows the penetration up to an
@@ -22,7 +22,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from palpate._jit import inplace
+from palpate._jit import fused, inplace
+from palpate.control import phases
 
 
 class RlsState(NamedTuple):
@@ -59,3 +60,100 @@ def rls_update(S, delta, rate, force, forget, max_trace):
         for j in range(3):
             P[i, j] = (P[i, j] - gain[i] * gain[j] / denom) / forget
     return error
+
+
+class StiffnessParams(NamedTuple):
+    """The stiffness stage's frozen parameters (``enabled`` False: the stage is skipped and
+    the force loop is the paper's)."""
+
+    enabled: bool
+    forget: float  # ρ of the RLS, per sample
+    max_trace: float  # the covariance trace above which the forgetting stops
+    p0: float  # the covariance at a touch
+    k0: float  # the prior k [N/m] at a touch
+    k_min: float  # the scheduling's bounds on k̂ [N/m]
+    k_max: float
+    k_ref: float  # the stiffness the scenario's k_Fi was tuned for [N/m] (rigid: large)
+    exponent: float  # the force integral's rate scales as (k̂ / k_ref)^exponent, at most 1
+
+
+class StiffnessBuffers(NamedTuple):
+    """The stiffness stage's state, updated in place (scalars as arrays of shape (1,))."""
+
+    rls: RlsState
+    x_prev: np.ndarray  # (m,) the task coordinates at the last sample
+    delta: np.ndarray  # (1,) δ̂: the tool's displacement along −Ĵ_φx since the touch [m]
+    k_hat: np.ndarray  # (1,) k̂ [N/m] (NaN outside contact)
+    scale: np.ndarray  # (1,) the force integral's rate factor of the last sample
+
+
+def disabled() -> StiffnessParams:
+    """The parameters of an absent stage (the paper's force loop)."""
+    return StiffnessParams(False, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0)
+
+
+def stiffness_buffers(m: int = 6, k0: float = 1e4, p0: float = 1e6) -> StiffnessBuffers:
+    """A fresh stage state for ``m`` task coordinates."""
+    return StiffnessBuffers(rls_state(k0, 0.0, p0), np.zeros(m), np.zeros(1),
+                            np.array([np.nan]), np.ones(1))
+
+
+def copy_buffers(S: StiffnessBuffers) -> StiffnessBuffers:
+    """An independent copy of ``S``."""
+    return StiffnessBuffers(RlsState(*(a.copy() for a in S.rls)),
+                            *(a.copy() for a in S[1:]))
+
+
+@fused
+def rls_reset(S, k0, p0):
+    """The estimator at a touch: θ = (k0, 0, 0), P = p0 I."""
+    for i in range(3):
+        S.theta[i] = 0.0
+        for j in range(3):
+            S.P[i, j] = p0 if i == j else 0.0
+    S.theta[0] = k0
+
+
+@fused
+def schedule(Q, k_hat):
+    """The force integral's rate factor ``min(1, (k̂/k_ref)^exponent)`` with k̂ clipped to
+    ``[k_min, k_max]``: on a surface of stiffness k the arm on it is a mass on a spring of
+    natural frequency √(k/m), and the integral loop of (34) is stable only for
+    ``k_Fi < 2 ζ √(k/m)`` (``docs/soft.md``)."""
+    k = min(max(k_hat, Q.k_min), Q.k_max)
+    return min(1.0, (k / Q.k_ref) ** Q.exponent)
+
+
+@inplace
+def stiffness_stage_into(Q, S, J_hat, x, J, qd_hat, phase, event, lam_hat, m, n):
+    """One sample of the stiffness stage; returns the factor on the rate of ΔF̄ (34).
+
+    δ̂ accumulates the tool's displacement along −Ĵ_φx (the reading's task coordinates ``x``
+    sample to sample, so sliding along a curved surface adds nothing), δ̂' is −Ĵ_φx J q̂2
+    (the observer's velocity); the RLS fits ``λ̂ = k δ̂ + c δ̂' + b`` from the touch on.
+    Reads joint readings and the controller's own estimates only."""
+    if event == phases.ENTERED_CONTACT:
+        rls_reset(S.rls, Q.k0, Q.p0)
+        S.delta[0] = 0.0
+        for i in range(m):
+            S.x_prev[i] = x[i]
+    if phase != phases.CONTACT:
+        for i in range(m):
+            S.x_prev[i] = x[i]
+        S.k_hat[0] = np.nan
+        S.scale[0] = 1.0
+        return 1.0
+    step = 0.0
+    rate = 0.0
+    for i in range(m):
+        step -= J_hat[i] * (x[i] - S.x_prev[i])
+        S.x_prev[i] = x[i]
+        v = 0.0
+        for j in range(n):
+            v += J[i, j] * qd_hat[j]
+        rate -= J_hat[i] * v
+    S.delta[0] += step
+    rls_update(S.rls, S.delta[0], rate, lam_hat, Q.forget, Q.max_trace)
+    S.k_hat[0] = S.rls.theta[0]
+    S.scale[0] = schedule(Q, S.rls.theta[0])
+    return S.scale[0]

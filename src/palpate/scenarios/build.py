@@ -7,7 +7,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from palpate import surfaces
-from palpate.control import baselines, estimators, friction, phases, planner, spatial
+from palpate.control import (
+    baselines,
+    estimators,
+    friction,
+    phases,
+    planner,
+    spatial,
+    stiffness,
+)
 from palpate.control.controller import ControllerParams, ControllerState, initial_state
 from palpate.control.observer import gains_from_poles
 from palpate.control.registry import reads_sensors
@@ -387,6 +395,23 @@ def controller_params(sc: Scenario, model: ChainParams, plan: planner.PlannerPar
         planner=plan, phases=phases.disabled(m), gravity_comp=_gravity_comp(sc, n, m))
 
 
+def stiffness_params(sc: Scenario) -> stiffness.StiffnessParams:
+    """The stiffness stage (``controller.stiffness_adaptation``, issue 23); the paper's
+    start-up has no touch to start the estimate from, so it forbids it."""
+    c = sc.controller
+    if c.startup == "paper":
+        raise InputError("controller.stiffness_adaptation = true needs the contact phases; "
+                         "allowed with controller.startup = 'paper': false")
+    k_ref = c.stiffness_reference
+    return stiffness.StiffnessParams(
+        enabled=True, forget=1.0 - c.T / STIFFNESS_MEMORY_S, max_trace=1e9, p0=1e8,
+        k0=k_ref, k_min=1e2, k_max=1e7, k_ref=k_ref, exponent=STIFFNESS_EXPONENT)
+
+
+STIFFNESS_MEMORY_S = 1.0  # the RLS forgetting window [s]
+STIFFNESS_EXPONENT = 0.5  # (34)'s rate ∝ √(k̂/k_ref): the integral loop's limit ∝ √k
+
+
 def _gravity_comp(sc: Scenario, n: int, m: int) -> bool:
     spatial_arm = m < n
     wanted = sc.controller.gravity_compensation
@@ -686,6 +711,8 @@ def build(sc: Scenario) -> Built:
     ctrl = controller_params(sc, model, plan, n, robot.m)
     if sc.controller.startup == "robust":
         ctrl = ctrl._replace(phases=phase_params(sc, robot, J_hat0))
+    if sc.controller.adapts_stiffness:
+        ctrl = ctrl._replace(stiffness=stiffness_params(sc))
     if sc.observer.friction:
         ctrl = ctrl._replace(robot=_with_viscous(sc, ctrl.robot, robot))
     start_phase = _start_phase(sc, robot, surface, q0)

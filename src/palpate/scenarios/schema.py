@@ -230,6 +230,18 @@ class ControllerSpec(Strict):
     model_file: str | None = None
     # the paper's controller, or a baseline of palpate.control.baselines ([baseline] table)
     kind: Literal["paper", "oracle", "momentum", "admittance"] = "paper"
+    # issue 23: the force integral (34) scheduled on the online stiffness estimate k̂
+    # (palpate.control.stiffness); None: on with the robust start-up, off with the paper's
+    stiffness_adaptation: bool | None = None
+    # the stiffness [N/m] the scenario's k_Fi holds on; below it (34)'s rate scales down
+    stiffness_reference: PositiveFloat = 1e5
+
+    @property
+    def adapts_stiffness(self) -> bool:
+        """Whether the stiffness stage runs (``stiffness_adaptation``, None: robust start-up)."""
+        if self.stiffness_adaptation is None:
+            return self.startup == "robust"
+        return self.stiffness_adaptation
 
     @property
     def signed(self) -> bool:
