@@ -258,3 +258,44 @@ def test_stiffness_rls_recovers_k_and_c_and_tracks_a_change():
     assert abs(before - k) < 0.02 * k
     assert abs(after - 2 * k) < 0.02 * 2 * k
     assert abs(S.theta[1] - c) < 0.1 * c
+
+
+def test_stiffness_stage_estimates_k_from_task_motion_and_schedules_the_integral():
+    """The stage reads the tool's motion along −Ĵ_φx (sample to sample, from a touch already
+    λ_touch / k deep) and λ̂: k̂ within 1 % after a force ramp with a wobble, and the rate
+    factor of (34) is √(k̂ / k_ref), 1 out of contact."""
+    from palpate.control import phases, stiffness
+
+    k, c, k_ref, T = 3e3, 20.0, 1e5, 1e-3
+    Q = stiffness.StiffnessParams(True, 1.0 - T, 1e9, 1e8, k_ref, 1e2, 1e7, k_ref, 1e-3, 2000, 0.5)
+    S = stiffness.stiffness_buffers(3)
+    J_hat = np.array([0.6, 0.8, 0.0])
+    J = np.eye(3)
+    t = np.arange(0.0, 2.0, T)
+    delta = 0.5 / k + (10.0 / k) * np.minimum(t, 1.0) + 2e-4 * np.sin(2 * np.pi * 3 * t)
+    rate = np.gradient(delta, T)
+    scale = 0.0
+    for i in range(t.size):
+        x = -J_hat * delta[i]
+        event = phases.ENTERED_CONTACT if i == 0 else 0
+        lam_hat = k * delta[i] + c * rate[i]
+        scale = stiffness.stiffness_stage_into(Q, S, J_hat, x, J, -J_hat * rate[i],
+                                               phases.CONTACT, event, lam_hat, 3, 3)
+    assert abs(S.k_hat[0] - k) / k < 0.01
+    assert scale == pytest.approx(np.sqrt(S.k_hat[0] / k_ref))
+    off = stiffness.stiffness_stage_into(Q, S, J_hat, x, J, np.zeros(3), phases.FREE, 0,
+                                         0.0, 3, 3)
+    assert off == 1.0 and np.isnan(S.k_hat[0])
+
+
+def test_stiffness_adaptation_defaults_by_startup():
+    """On with the robust start-up, off with the paper's (its golden metrics), and an input
+    error when asked for there."""
+    from palpate.errors import InputError
+    from palpate.scenarios import load_scenario
+    from palpate.scenarios.build import build
+
+    assert build(load_scenario("approach-and-slide")).core.stiffness.enabled
+    assert not build(load_scenario("paper-simulation")).core.stiffness.enabled
+    with pytest.raises(InputError, match="stiffness_adaptation"):
+        build(load_scenario("paper-simulation", ["controller.stiffness_adaptation=true"]))

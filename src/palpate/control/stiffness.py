@@ -62,6 +62,11 @@ def rls_update(S, delta, rate, force, forget, max_trace):
     return error
 
 
+TANGENTIAL_RATIO = 3.0
+"""The stage learns while the tangential speed is below this multiple of the normal one
+(or below ``still_speed``): the drift ε v_t of δ̂ from an error ε of Ĵ_φx stays small."""
+
+
 class StiffnessParams(NamedTuple):
     """The stiffness stage's frozen parameters (``enabled`` False: the stage is skipped and
     the force loop is the paper's)."""
@@ -74,6 +79,8 @@ class StiffnessParams(NamedTuple):
     k_min: float  # the scheduling's bounds on k̂ [N/m]
     k_max: float
     k_ref: float  # the stiffness the scenario's k_Fi was tuned for [N/m] (rigid: large)
+    still_speed: float  # [m/s] the RLS learns only while the tangential speed is below it
+    learn_samples: int  # ... and for this many samples after each touch (then k̂ is held)
     exponent: float  # the force integral's rate scales as (k̂ / k_ref)^exponent, at most 1
 
 
@@ -85,17 +92,18 @@ class StiffnessBuffers(NamedTuple):
     delta: np.ndarray  # (1,) δ̂: the tool's displacement along −Ĵ_φx since the touch [m]
     k_hat: np.ndarray  # (1,) k̂ [N/m] (NaN outside contact)
     scale: np.ndarray  # (1,) the force integral's rate factor of the last sample
+    samples: np.ndarray  # (1,) int64: the contact samples since the touch
 
 
 def disabled() -> StiffnessParams:
     """The parameters of an absent stage (the paper's force loop)."""
-    return StiffnessParams(False, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0)
+    return StiffnessParams(False, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0, 0.0)
 
 
 def stiffness_buffers(m: int = 6, k0: float = 1e4, p0: float = 1e6) -> StiffnessBuffers:
     """A fresh stage state for ``m`` task coordinates."""
     return StiffnessBuffers(rls_state(k0, 0.0, p0), np.zeros(m), np.zeros(1),
-                            np.array([np.nan]), np.ones(1))
+                            np.array([np.nan]), np.ones(1), np.zeros(1, dtype=np.int64))
 
 
 def copy_buffers(S: StiffnessBuffers) -> StiffnessBuffers:
@@ -135,6 +143,7 @@ def stiffness_stage_into(Q, S, J_hat, x, J, qd_hat, phase, event, lam_hat, m, n)
     if event == phases.ENTERED_CONTACT:
         rls_reset(S.rls, Q.k0, Q.p0)
         S.delta[0] = 0.0
+        S.samples[0] = 0
         for i in range(m):
             S.x_prev[i] = x[i]
     if phase != phases.CONTACT:
@@ -145,6 +154,7 @@ def stiffness_stage_into(Q, S, J_hat, x, J, qd_hat, phase, event, lam_hat, m, n)
         return 1.0
     step = 0.0
     rate = 0.0
+    speed2 = 0.0
     for i in range(m):
         step -= J_hat[i] * (x[i] - S.x_prev[i])
         S.x_prev[i] = x[i]
@@ -152,8 +162,18 @@ def stiffness_stage_into(Q, S, J_hat, x, J, qd_hat, phase, event, lam_hat, m, n)
         for j in range(n):
             v += J[i, j] * qd_hat[j]
         rate -= J_hat[i] * v
+        speed2 += v * v
     S.delta[0] += step
-    rls_update(S.rls, S.delta[0], rate, lam_hat, Q.forget, Q.max_trace)
+    # sliding, an error ε of Ĵ_φx turns the tangential speed v_t into a drift ε v_t of δ̂
+    # that no force change explains: the estimate learns at (near) rest or while the normal
+    # motion dominates (v_t < TANGENTIAL_RATIO |δ̂'|: a soft touch), while the touch's
+    # force ramp excites it, and holds k̂ after (at a constant force k is not identifiable
+    # and the drift would turn k̂ to anything, even negative)
+    S.samples[0] += 1
+    if (S.samples[0] <= Q.learn_samples
+            and speed2 - rate * rate < Q.still_speed * Q.still_speed
+            + (TANGENTIAL_RATIO * rate) ** 2):
+        rls_update(S.rls, S.delta[0], rate, lam_hat, Q.forget, Q.max_trace)
     S.k_hat[0] = S.rls.theta[0]
     S.scale[0] = schedule(Q, S.rls.theta[0])
     return S.scale[0]

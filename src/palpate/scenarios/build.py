@@ -405,10 +405,13 @@ def stiffness_params(sc: Scenario) -> stiffness.StiffnessParams:
     k_ref = c.stiffness_reference
     return stiffness.StiffnessParams(
         enabled=True, forget=1.0 - c.T / STIFFNESS_MEMORY_S, max_trace=1e9, p0=1e8,
-        k0=k_ref, k_min=1e2, k_max=1e7, k_ref=k_ref, exponent=STIFFNESS_EXPONENT)
+        k0=k_ref, k_min=1e2, k_max=1e7, k_ref=k_ref, exponent=STIFFNESS_EXPONENT,
+        still_speed=STILL_SPEED, learn_samples=round(LEARN_TIME_S / c.T))
 
 
 STIFFNESS_MEMORY_S = 1.0  # the RLS forgetting window [s]
+LEARN_TIME_S = 2.0  # [s] after a touch the stiffness estimate learns (its ramp), then holds
+STILL_SPEED = 1e-3  # [m/s] the estimate learns below this tangential speed (stiffness)
 STIFFNESS_EXPONENT = 0.5  # (34)'s rate ∝ √(k̂/k_ref): the integral loop's limit ∝ √k
 
 
