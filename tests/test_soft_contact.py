@@ -299,3 +299,27 @@ def test_stiffness_adaptation_defaults_by_startup():
     assert not build(load_scenario("paper-simulation")).core.stiffness.enabled
     with pytest.raises(InputError, match="stiffness_adaptation"):
         build(load_scenario("paper-simulation", ["controller.stiffness_adaptation=true"]))
+
+
+def test_median_stiffness_error_reads_contact_samples_from_one_second_after_the_touch():
+    """|k̂ − k|/k's median over λ > 0 contact samples from 1 s after the first touch; None on
+    a rigid surface."""
+    from types import SimpleNamespace
+
+    from palpate.control import phases
+    from palpate.metrics import median_stiffness_error
+
+    T, k = 1e-3, 2e3
+    C = soft_contact.SoftContact(soft_contact.KELVIN_VOIGT, k, 10.0, 1.0,
+                                 np.zeros(0, dtype=np.int64), np.zeros(0))
+    n = 4000
+    phase = np.full(n, phases.CONTACT)
+    phase[:500] = phases.APPROACH
+    k_hat = np.full(n, np.nan)
+    k_hat[500:1500] = 9e3  # the first second: not counted
+    k_hat[1500:] = k * np.where(np.arange(n - 1500) % 2, 1.05, 0.9)
+    log = SimpleNamespace(phase=phase, k_hat=k_hat, lam=np.ones(n))
+    built = SimpleNamespace(plant=SimpleNamespace(contact=C))
+    assert median_stiffness_error(built, log, T) == pytest.approx(0.075)
+    rigid_built = SimpleNamespace(plant=SimpleNamespace(contact=soft_contact.RIGID))
+    assert median_stiffness_error(rigid_built, log, T) is None

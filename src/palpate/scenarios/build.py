@@ -410,8 +410,8 @@ def stiffness_params(sc: Scenario) -> stiffness.StiffnessParams:
 
 
 STIFFNESS_MEMORY_S = 1.0  # the RLS forgetting window [s]
-LEARN_TIME_S = 2.0  # [s] after a touch the stiffness estimate learns (its ramp), then holds
-STILL_SPEED = 1e-3  # [m/s] the estimate learns below this tangential speed (stiffness)
+LEARN_TIME_S = 1.0  # [s] after a touch the stiffness estimate learns (its ramp), then holds
+STILL_SPEED = 0.0  # [m/s] the estimate learns below this tangential speed (stiffness)
 STIFFNESS_EXPONENT = 0.5  # (34)'s rate ∝ √(k̂/k_ref): the integral loop's limit ∝ √k
 
 

@@ -234,7 +234,7 @@ class ControllerSpec(Strict):
     # (palpate.control.stiffness); None: on with the robust start-up, off with the paper's
     stiffness_adaptation: bool | None = None
     # the stiffness [N/m] the scenario's k_Fi holds on; below it (34)'s rate scales down
-    stiffness_reference: PositiveFloat = 1e5
+    stiffness_reference: PositiveFloat = 3e4
 
     @property
     def adapts_stiffness(self) -> bool:
