@@ -85,9 +85,12 @@ class StiffnessParams(NamedTuple):
 
 
 class StiffnessBuffers(NamedTuple):
-    """The stiffness stage's state, updated in place (scalars as arrays of shape (1,))."""
+    """The stiffness stage's state, updated in place (scalars as arrays of shape (1,)); its
+    first three fields are those of :class:`RlsState` (flat: one level of arrays)."""
 
-    rls: RlsState
+    theta: np.ndarray  # (3,) k [N/m], c [N s/m], b [N]
+    P: np.ndarray  # (3, 3) covariance
+    gain: np.ndarray  # (3,) scratch of the update
     x_prev: np.ndarray  # (m,) the task coordinates at the last sample
     delta: np.ndarray  # (1,) δ̂: the tool's displacement along −Ĵ_φx since the touch [m]
     k_hat: np.ndarray  # (1,) k̂ [N/m] (NaN outside contact)
@@ -102,14 +105,13 @@ def disabled() -> StiffnessParams:
 
 def stiffness_buffers(m: int = 6, k0: float = 1e4, p0: float = 1e6) -> StiffnessBuffers:
     """A fresh stage state for ``m`` task coordinates."""
-    return StiffnessBuffers(rls_state(k0, 0.0, p0), np.zeros(m), np.zeros(1),
+    return StiffnessBuffers(*rls_state(k0, 0.0, p0), np.zeros(m), np.zeros(1),
                             np.array([np.nan]), np.ones(1), np.zeros(1, dtype=np.int64))
 
 
 def copy_buffers(S: StiffnessBuffers) -> StiffnessBuffers:
     """An independent copy of ``S``."""
-    return StiffnessBuffers(RlsState(*(a.copy() for a in S.rls)),
-                            *(a.copy() for a in S[1:]))
+    return StiffnessBuffers(*(a.copy() for a in S))
 
 
 @fused
@@ -141,7 +143,7 @@ def stiffness_stage_into(Q, S, J_hat, x, J, qd_hat, phase, event, lam_hat, m, n)
     (the observer's velocity); the RLS fits ``λ̂ = k δ̂ + c δ̂' + b`` from the touch on.
     Reads joint readings and the controller's own estimates only."""
     if event == phases.ENTERED_CONTACT:
-        rls_reset(S.rls, Q.k0, Q.p0)
+        rls_reset(S, Q.k0, Q.p0)
         S.delta[0] = 0.0
         S.samples[0] = 0
         for i in range(m):
@@ -173,7 +175,7 @@ def stiffness_stage_into(Q, S, J_hat, x, J, qd_hat, phase, event, lam_hat, m, n)
     if (S.samples[0] <= Q.learn_samples
             and speed2 - rate * rate < Q.still_speed * Q.still_speed
             + (TANGENTIAL_RATIO * rate) ** 2):
-        rls_update(S.rls, S.delta[0], rate, lam_hat, Q.forget, Q.max_trace)
-    S.k_hat[0] = S.rls.theta[0]
-    S.scale[0] = schedule(Q, S.rls.theta[0])
+        rls_update(S, S.delta[0], rate, lam_hat, Q.forget, Q.max_trace)
+    S.k_hat[0] = S.theta[0]
+    S.scale[0] = schedule(Q, S.theta[0])
     return S.scale[0]
