@@ -22,6 +22,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
+import numpy as np
 from numba.core.extending import overload
 
 
@@ -89,3 +90,22 @@ def state(S, robot, q0) -> Any:
     """The state of the stage ``S`` at the start pose ``q0`` of the controller's model
     ``robot`` (:data:`NO_STAGE` without one)."""
     return _made(S, "state", robot, q0)
+
+
+def estimate_reader(state_type: type, field: str, doc: str) -> Callable[[Any], float]:
+    """A reader ``read(S)`` of the estimate ``S.<field>[0]`` held in a stage's state of type
+    ``state_type`` (NaN for another stage's, or :data:`NO_STAGE`), from Python and from
+    compiled code (chosen by the type of ``S``: no code for an absent stage)."""
+    index = state_type._fields.index(field)
+
+    def read(S):
+        return float(S[index][0]) if isinstance(S, state_type) else float("nan")
+
+    @overload(read, inline="always")
+    def _compiled(S):
+        if getattr(S, "instance_class", None) is state_type:
+            return lambda S: S[index][0]
+        return lambda S: np.nan
+
+    read.__doc__ = doc
+    return read
