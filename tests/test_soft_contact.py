@@ -290,17 +290,18 @@ def test_stiffness_stage_estimates_k_from_task_motion_and_schedules_the_integral
     assert off == 1.0 and np.isnan(S.k_hat[0])
 
 
-def test_stiffness_adaptation_defaults_by_startup():
-    """On with the robust start-up, off with the paper's (its golden metrics), and an input
-    error when asked for there."""
+def test_stiffness_adaptation_is_a_stage_off_by_default():
+    """Off by default (NO_STAGE: the paper's step), the stage's parameters when asked for
+    with the robust start-up, and an input error with the paper's."""
     from palpate.control import stiffness
     from palpate.control.stages import NO_STAGE
     from palpate.errors import InputError
     from palpate.scenarios import load_scenario
     from palpate.scenarios.build import build
 
-    assert isinstance(build(load_scenario("approach-and-slide")).core.stiffness,
-                      stiffness.StiffnessParams)
+    assert isinstance(build(load_scenario("approach-and-slide", [
+        "controller.stiffness_adaptation=true"])).core.stiffness, stiffness.StiffnessParams)
+    assert build(load_scenario("approach-and-slide")).core.stiffness is NO_STAGE
     assert build(load_scenario("paper-simulation")).core.stiffness is NO_STAGE
     with pytest.raises(InputError, match="stiffness_adaptation"):
         build(load_scenario("paper-simulation", ["controller.stiffness_adaptation=true"]))
