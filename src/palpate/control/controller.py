@@ -28,11 +28,12 @@ the workspace for its own iterates). A pure version for tests is
 servo loop is :class:`palpate.control.realtime.Controller`.
 
 The variants are this one step with optional stages (:mod:`palpate.control.stages`): the
-parameters' slots ``pose`` (a spatial arm's tool pose, :mod:`palpate.control.spatial`) and
-``friction`` (the friction-aware observer, :mod:`palpate.control.friction`) hold a stage's
-own parameters or :data:`~palpate.control.stages.NO_STAGE`, and the step's hooks compile,
-by their type, to the stage's blocks or to the paper's (an absent stage is no code). Each
-stage's state is its own slot of the buffers.
+parameters' slots ``pose`` (a spatial arm's tool pose, :mod:`palpate.control.spatial`),
+``friction`` (the friction-aware observer, :mod:`palpate.control.friction`) and
+``stiffness`` ((34) scheduled on a stiffness estimate, :mod:`palpate.control.stiffness`)
+hold a stage's own parameters or :data:`~palpate.control.stages.NO_STAGE`, and the
+step's hooks compile, by their type, to the stage's blocks or to the paper's (an absent
+stage is no code). Each stage's state is its own slot of the buffers.
 """
 
 from __future__ import annotations
@@ -72,6 +73,7 @@ class ControllerParams(NamedTuple):
     # the optional stages (palpate.control.stages): a stage's parameters or NO_STAGE
     pose: Any = NO_STAGE  # a spatial arm's tool pose (spatial.PoseParams; m = 3)
     friction: Any = NO_STAGE  # the friction-aware observer (friction.FrictionModel)
+    stiffness: Any = NO_STAGE  # (34) scheduled on k̂ (stiffness.StiffnessParams)
 
 
 class Estimates(NamedTuple):
@@ -130,6 +132,7 @@ class ControllerBuffers(NamedTuple):
     phase: PhaseBuffers  # the contact phase machine
     pose: Any = NO_STAGE  # the pose stage's state (spatial.PoseBuffers)
     friction: Any = NO_STAGE  # the friction-aware observer's state (friction.FrictionBuffers)
+    stiffness: Any = NO_STAGE  # the stiffness stage's state (stiffness.StiffnessBuffers)
 
 
 def controller_work(n: int, p: int, m: int | None = None, pose: Any = NO_STAGE
@@ -228,6 +231,18 @@ def planar_reference_into(S, P, W, B, t, y, m, n):
 def joint_reference_into(S, P, W, B, t, y, m, n):
     """The joint reference ``q_d``, ``q̇_d`` from the task reference; returns the inverse
     kinematics' residual (a spatial arm's pose: of the tool pose)."""
+
+
+@fused
+def paper_rate(S, P, W, B, t, y, m, n):
+    """1: the paper's ΔF̄ integrates the force error at the rate of (34)."""
+    return 1.0
+
+
+@stages.hook(default=paper_rate)
+def force_rate_factor(S, P, W, B, t, y, m, n):
+    """The factor on the rate of ΔF̄ in (34), read once ``B.lam_hat`` holds this sample's
+    λ̂ (the stiffness stage: scheduled on its k̂)."""
 
 
 # --- the step ----------------------------------------------------------------------------
@@ -402,10 +417,11 @@ def command_into(P, W, B, y, phase, event, lam_hat, lam_planned, ik_res, m, n):
         x_a[i] = x_a[i] + T * xa_rate[i]
     for i in range(n):
         int_e1[i] = int_e1[i] + T * e1[i]
+    B.lam_hat[0] = lam_hat  # (read by the stages' hook below)
+    rate = force_rate_factor(P.stiffness, P, W, B, 0.0, y, m, n)
     # (34) integrates in contact; with the phases not while held after an impact
     if phase == phases.CONTACT and (not Q.enabled or S.since[0] >= S.hold[0]):
-        B.dF[0] = dF + T * phases.force_error(Q, lam_hat, lam_d)
-    B.lam_hat[0] = lam_hat
+        B.dF[0] = dF + T * rate * phases.force_error(Q, lam_hat, lam_d)
     B.lam_d[0] = lam_d_ref
     B.ik_residual[0] = ik_res
     if Q.enabled:
@@ -436,4 +452,5 @@ def initial_state(P: ControllerParams, q0: np.ndarray, J_hat0: np.ndarray,
                                      else direction),
         pose=stages.state(P.pose, P.robot, start),
         friction=stages.state(P.friction, P.robot, start),
+        stiffness=stages.state(P.stiffness, P.robot, start),
     )

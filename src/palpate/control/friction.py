@@ -50,11 +50,11 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba.core.extending import overload
 
 from palpate._jit import fused
 from palpate.control import phases
 from palpate.control.rest_hold import hold_at_rest_into, sliding_fraction
+from palpate.control.stages import estimate_reader
 from palpate.small import dot
 
 RAMP = 1.0
@@ -106,16 +106,8 @@ def friction_state(F: FrictionModel, robot, q0: np.ndarray) -> FrictionBuffers:
     return initial_friction(robot.task_rows.shape[0])
 
 
-def mu_estimate(S) -> float:
-    """``μ̂`` held in the friction stage's state ``S``; NaN without the stage."""
-    return float(S.mu[0]) if isinstance(S, FrictionBuffers) else float("nan")
-
-
-@overload(mu_estimate, inline="always")
-def _mu_estimate_compiled(S):
-    if getattr(S, "instance_class", None) is FrictionBuffers:
-        return lambda S: S.mu[0]
-    return lambda S: np.nan
+mu_estimate = estimate_reader(FrictionBuffers, "mu", """``μ̂`` held in the friction
+stage's state ``S``; NaN without the stage.""")
 
 
 # --- the hooks the friction stage fills (palpate.control.controller) --------------------

@@ -26,7 +26,7 @@ from typing import Any, NamedTuple
 
 from numba.core.extending import overload
 
-from palpate.control import controller, friction, spatial
+from palpate.control import controller, friction, spatial, stiffness
 from palpate.control.baselines import (
     AdmittanceParams,
     MomentumParams,
@@ -68,6 +68,7 @@ CONTROLLERS: dict[type, Entry] = {
 STAGES: dict[type, Stage] = {
     spatial.PoseParams: Stage(spatial.HOOKS, spatial.pose_state, spatial.pose_work),
     friction.FrictionModel: Stage(friction.HOOKS, friction.friction_state),
+    stiffness.StiffnessParams: Stage(stiffness.HOOKS, stiffness.stiffness_state),
 }
 
 
