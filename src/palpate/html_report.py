@@ -85,6 +85,7 @@ RUN_FIGURES = {
     "normal.png": "True and estimated surface normal (24)-(26) (Fig. 7 / 13)",
     "normal_angle.png": "Angle between the estimated and the true normal",
     "normal_snapshots.png": "Estimated normal at several times (Fig. 14)",
+    "stiffness_map.png": "The path coloured by the stiffness estimate k̂ (docs/soft.md)",
     "animation.gif": "Animation of the run",
 }
 #: summary figures of a sweep (sweep.report.plot_sweep); vs_<key>.png follow

@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 import palpate
-from palpate import sim
+from palpate import palpation, sim
 from palpate.control import phases
 from palpate.robots import chain
 from palpate.sim import rigid, soft_contact
@@ -366,6 +366,8 @@ def compute_metrics(result, *, wall_time_s: float, plant: str) -> dict:
         rigid.model_of(built).contact, log, sc.controller.T, built.robot.tip_position)
     if stiffness_error is not None:
         metrics["median_stiffness_error_rel"] = stiffness_error
+    if sc.inclusion is not None:  # the k̂ map's inclusion (palpate.palpation)
+        metrics.update(palpation.inclusion_metrics(built, log))
     if sc.observer.friction and len(log.t):  # the friction-aware observer's μ̂ at the end
         metrics["final_friction_estimate"] = float(log.mu_hat[-1])
     metrics.update(sim.extra_metrics(plant, built, log, after))

@@ -281,6 +281,52 @@ def plot_normal_snapshots(result, out: Path, count: int = 6) -> Path:
     return _save(fig, out / "normal_snapshots.png")
 
 
+def plot_stiffness_map(result, out: Path) -> Path:
+    """The path coloured by the stiffness stage's k̂ (the contact samples; log colour
+    scale). With an ``[inclusion]`` a second panel shows the k̂ map of
+    :mod:`palpate.palpation` with its fitted peak and the true centre."""
+    from matplotlib.colors import LogNorm
+
+    from palpate import palpation
+
+    plt = _pyplot()
+    log, built = result.log, result.built
+    i, j = _position_rows(result)[:2]
+    names = built.robot.task_names
+    ok = np.isfinite(log.k_hat) & (log.k_hat > 0)
+    found = (palpation.run_map(built, log) if built.scenario.inclusion is not None
+             else None)
+    panels = 2 if found is not None else 1
+    fig, axes = plt.subplots(1, panels, figsize=(5.2 * panels, 4.5), squeeze=False)
+    k = log.k_hat[ok]
+    series = [("stage's k̂ along the path", log.x[ok, i], log.x[ok, j], k)]
+    if found is not None:
+        m, fit = found
+        pts = palpation.map_points(m)
+        series.append(("k̂ map (plane-referenced) and its bump fit", pts[:, i], pts[:, j],
+                       m.k))
+    values = np.concatenate([s[3] for s in series])
+    norm = LogNorm(vmin=max(np.nanpercentile(values, 1), 1e-9),
+                   vmax=max(np.nanpercentile(values, 99.9), 2e-9))
+    for ax, (title, a, b, c) in zip(axes[0], series, strict=True):
+        art = ax.scatter(a, b, c=c, s=2, cmap="viridis", norm=norm, rasterized=True)
+        ax.set_xlabel(f"{names[i]} [m]")
+        ax.set_ylabel(f"{names[j]} [m]")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_title(title, fontsize=9)
+        fig.colorbar(art, ax=ax, label="k̂ [N/m]")
+    if found is not None:
+        spec, sc = built.scenario.inclusion, built.scenario
+        true = palpation.center_point(spec, sc.seed)
+        peak = palpation.peak_point(m, fit)
+        ax = axes[0][1]
+        ax.plot(true[i], true[j], "x", color="red", ms=10, label="true centre")
+        ax.plot(peak[i], peak[j], "+", color="white", ms=12, mew=2,
+                label=f"fitted peak (ratio {fit.ratio:.2f})")
+        ax.legend(fontsize=7, loc="upper right")
+    return _save(fig, out / "stiffness_map.png")
+
+
 def plot_all(result, out: Path) -> list[Path]:
     """Every figure of a run, written into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
@@ -294,4 +340,6 @@ def plot_all(result, out: Path) -> list[Path]:
     paths.append(plot_force(result, out))
     paths += plot_normal(result, out)
     paths.append(plot_normal_snapshots(result, out))
+    if np.any(np.isfinite(result.log.k_hat)):  # the stiffness stage ran
+        paths.append(plot_stiffness_map(result, out))
     return paths

@@ -83,6 +83,7 @@ class StiffnessParams(NamedTuple):
     still_speed: float  # [m/s] the RLS learns only while the tangential speed is below it
     learn_samples: int  # ... and for this many samples after each touch (then k̂ is held)
     exponent: float  # the force integral's rate scales as (k̂ / k_ref)^exponent, at most 1
+    track: int = 0  # 1: after the window k̂ follows a flat face's field (field_estimate)
 
 
 class StiffnessBuffers(NamedTuple):
@@ -97,12 +98,14 @@ class StiffnessBuffers(NamedTuple):
     k_hat: np.ndarray  # (1,) k̂ [N/m] (NaN outside contact)
     scale: np.ndarray  # (1,) the force integral's rate factor of the last sample
     samples: np.ndarray  # (1,) int64: the contact samples since the touch
+    x_touch: np.ndarray  # (m,) the task coordinates at the touch (field tracking's origin)
 
 
 def stiffness_buffers(m: int = 6, k0: float = 1e4, p0: float = 1e6) -> StiffnessBuffers:
     """A fresh stage state for ``m`` task coordinates."""
     return StiffnessBuffers(*rls_state(k0, 0.0, p0), np.zeros(m), np.zeros(1),
-                            np.array([np.nan]), np.ones(1), np.zeros(1, dtype=np.int64))
+                            np.array([np.nan]), np.ones(1), np.zeros(1, dtype=np.int64),
+                            np.zeros(m))
 
 
 def stiffness_state(Q: StiffnessParams, robot, q0: np.ndarray) -> StiffnessBuffers:
@@ -151,6 +154,7 @@ def stiffness_stage_into(Q, S, J_hat, x, J, qd_hat, phase, event, lam_hat, m, n)
         S.samples[0] = 0
         for i in range(m):
             S.x_prev[i] = x[i]
+            S.x_touch[i] = x[i]
     if phase != phases.CONTACT:
         for i in range(m):
             S.x_prev[i] = x[i]
@@ -179,9 +183,37 @@ def stiffness_stage_into(Q, S, J_hat, x, J, qd_hat, phase, event, lam_hat, m, n)
             and speed2 - rate * rate < Q.still_speed * Q.still_speed
             + (TANGENTIAL_RATIO * rate) ** 2):
         rls_update(S, S.delta[0], rate, lam_hat, Q.forget, Q.max_trace)
-    S.k_hat[0] = S.theta[0]
-    S.scale[0] = schedule(Q, S.theta[0])
+    if Q.track and S.samples[0] > Q.learn_samples:
+        S.k_hat[0] = field_estimate(S, J_hat, x, rate, lam_hat, m)
+    else:
+        S.k_hat[0] = S.theta[0]
+    S.scale[0] = schedule(Q, S.k_hat[0])
     return S.scale[0]
+
+
+FIELD_MIN_DEPTH = 1e-6
+"""[m] Field tracking holds k̂ where the referenced penetration is below this (the tool
+at or above the face's plane: no stiffness to read)."""
+
+
+@fused
+def field_estimate(S, J_hat, x, rate, lam_hat, m):
+    """k̂ of a flat face's stiffness field at the tool (``controller.stiffness_field =
+    "plane"``): ``(λ̂ − ĉ δ̂') / δ`` with the penetration ``δ = Ĵ_φx (x_touch − x) + b̂/k̂``
+    referenced to the face's plane found at the touch (``b̂/k̂``: the depth at the touch
+    that the window's fit of ``λ̂ = k δ̂ + c δ̂' + b`` found), not accumulated sample to
+    sample: an error ε of Ĵ_φx then costs ε times the distance from the touch, not the
+    integral of ε v_t along the path. Held where ``δ`` is below :data:`FIELD_MIN_DEPTH` or
+    the window's k̂ is not positive."""
+    k_touch = S.theta[0]
+    if not k_touch > 0.0:
+        return S.k_hat[0]
+    depth = S.theta[2] / k_touch
+    for i in range(m):
+        depth += J_hat[i] * (S.x_touch[i] - x[i])
+    if not depth > FIELD_MIN_DEPTH:
+        return S.k_hat[0]
+    return (lam_hat - S.theta[1] * rate) / depth
 
 
 # --- the hook the stiffness stage fills (palpate.control.controller) --------------------

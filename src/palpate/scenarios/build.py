@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from palpate import surfaces
+from palpate import palpation, surfaces
 from palpate.control import (
     baselines,
     estimators,
@@ -403,16 +403,25 @@ def stiffness_params(sc: Scenario) -> stiffness.StiffnessParams:
         raise InputError("controller.stiffness_adaptation = true needs the contact phases; "
                          "allowed with controller.startup = 'paper': false")
     k_ref = c.stiffness_reference
+    track = c.stiffness_field == "plane"
+    memory, learn = (FIELD_MEMORY_S, FIELD_LEARN_TIME_S) if track else (STIFFNESS_MEMORY_S,
+                                                                          LEARN_TIME_S)
     return stiffness.StiffnessParams(
-        forget=1.0 - c.T / STIFFNESS_MEMORY_S, max_trace=1e9, p0=1e8,
+        forget=1.0 - c.T / memory, max_trace=1e9, p0=1e8,
         k0=k_ref, k_min=1e2, k_max=1e7, k_ref=k_ref, exponent=STIFFNESS_EXPONENT,
-        still_speed=STILL_SPEED, learn_samples=round(LEARN_TIME_S / c.T))
+        still_speed=STILL_SPEED, learn_samples=round(learn / c.T), track=int(track))
 
 
 STIFFNESS_MEMORY_S = 1.0  # the RLS forgetting window [s]
 LEARN_TIME_S = 1.0  # [s] after a touch the stiffness estimate learns (its ramp), then holds
 STILL_SPEED = 0.0  # [m/s] the estimate learns below this tangential speed (stiffness)
 STIFFNESS_EXPONENT = 0.5  # (34)'s rate ∝ √(k̂/k_ref): the integral loop's limit ∝ √k
+# controller.stiffness_field = "plane": the window's fit sets the face's plane that the
+# field's k̂ is referenced to, so it learns longer (the tool held still after its touch) and
+# forgets the touch's fast transient sooner (measured on tissue-palpation's touch, an
+# overshoot to 5 λ_d: k̂ 13.5 % off after 1 s with a 1 s memory, 0.3 % after 3 s with 0.5 s)
+FIELD_LEARN_TIME_S = 3.0
+FIELD_MEMORY_S = 0.5
 
 
 def _gravity_comp(sc: Scenario, n: int, m: int) -> bool:
@@ -730,6 +739,10 @@ def build(sc: Scenario) -> Built:
         ctrl = ctrl._replace(phases=phase_params(sc, robot, J_hat0))
     if sc.controller.adapts_stiffness:
         ctrl = ctrl._replace(stiffness=stiffness_params(sc))
+    elif sc.controller.stiffness_field != "hold":
+        raise InputError("controller.stiffness_field: needs controller.stiffness_adaptation "
+                         "= true; allowed with it off: 'hold'")
+    palpation.check_inclusion(sc)
     if sc.observer.friction:
         ctrl = ctrl._replace(robot=_with_viscous(sc, ctrl.robot, robot))
     start_phase = _start_phase(sc, robot, surface, q0)

@@ -26,6 +26,7 @@ from pydantic import (
 from palpate import sim
 from palpate.control.phases import ContactSpec
 from palpate.control.supervisor import SupervisorSpec
+from palpate.palpation import InclusionSpec, compose_surface
 from palpate.sim.faults import FaultSpec, check_windows
 from palpate.specs import (  # noqa: F401 (MAX_SUBSTEPS, UNION_TAGS: part of this API)
     MAX_SUBSTEPS,
@@ -219,6 +220,9 @@ class ControllerSpec(Strict):
     stiffness_adaptation: bool = False
     # the stiffness [N/m] the scenario's k_Fi holds on; below it (34)'s rate scales down
     stiffness_reference: PositiveFloat = 3e4
+    # after its learning window k̂ is "hold": held; "plane": it follows the stiffness field
+    # of a flat face along the path (palpate.control.stiffness.field_estimate)
+    stiffness_field: Literal["hold", "plane"] = "hold"
 
     @property
     def adapts_stiffness(self) -> bool:
@@ -350,6 +354,14 @@ class Scenario(Strict):
     spatial: SpatialSpec = Field(default_factory=SpatialSpec)
     baseline: BaselineSpec = Field(default_factory=BaselineSpec)
     faults: tuple[FaultSpec, ...] = ()
+    # a stiffer inclusion in a flat face's stiffness field (palpate.palpation); it sets
+    # surface.stiffness from the seed
+    inclusion: InclusionSpec | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _inclusion_stiffness(cls, raw):
+        return compose_surface(raw)
 
     @property
     def n_samples(self) -> int:
