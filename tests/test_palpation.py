@@ -106,3 +106,32 @@ def test_the_map_reads_the_penetration_off_a_fitted_plane():
     spec = load_scenario("tissue-palpation").inclusion
     assert palpation.in_plane_distance(spec, [0.0, 0.003, 0.5], [0.004, 0.0, 0.0]) == (
         pytest.approx(0.005))
+
+
+@pytest.mark.slow
+def test_tissue_palpation_tracks_the_field_along_its_first_line():
+    """The one closed loop (a combination no other test compiles: UR5, soft rigid-family
+    plant, stiffness stage; see docs/soft.md for its cost): the inclusion put on the first
+    raster line, 11 s (the touch, the 3 s window, the first 5 cm of the line). k̂ follows
+    the field along the line: base within 5 %, its peak where the bump is (2 mm) and
+    within 35 % of k there (the normal estimate's error, docs/soft.md)."""
+    from palpate.control import phases
+    from palpate.run import run_scenario
+
+    sc = load_scenario("tissue-palpation", ["task.duration=11.0",
+                                             "inclusion.center=[-0.03, -0.0375]"])
+    result = run_scenario(sc)
+    log = result.log
+    assert result.ok
+    centre = palpation.center_point(sc.inclusion, sc.seed)
+    r = np.hypot(log.x[:, 0] - centre[0], log.x[:, 1] - centre[1])
+    k = gaussian_k(r, 0.0, 0.0, 0.0)
+    contact = log.phase == phases.CONTACT
+    first = int(np.argmax(contact))
+    tracked = contact & np.isfinite(log.k_hat) & (np.arange(len(log.t)) > first + 3000)
+    base = tracked & (r > 0.02)
+    assert np.median(np.abs(log.k_hat[base] / k[base] - 1)) < 0.05
+    peak = np.flatnonzero(tracked)[np.argmax(log.k_hat[tracked])]
+    assert r[peak] < 0.002
+    assert log.k_hat[peak] == pytest.approx(k[peak], rel=0.35)
+    assert log.k_hat[peak] > 5 * np.median(log.k_hat[base])

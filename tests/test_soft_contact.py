@@ -290,6 +290,43 @@ def test_stiffness_stage_estimates_k_from_task_motion_and_schedules_the_integral
     assert off == 1.0 and np.isnan(S.k_hat[0])
 
 
+def test_stiffness_field_tracking_follows_a_flat_faces_field_along_a_slide():
+    """controller.stiffness_field = "plane" (``StiffnessParams.track``): after the window's
+    fit at rest (a force ramp), k̂ is λ̂ over the penetration referenced to the plane found
+    at the touch, so it follows a tenfold bump of k along a 1 cm/s slide (within 1 %);
+    without tracking k̂ holds the touch's value."""
+    from palpate.control import phases, stiffness
+
+    k0, c, T, window = 3e3, 20.0, 1e-3, 2000
+    n = np.array([0.6, 0.8, 0.0])  # the face's outward normal (Ĵ_φx, known here)
+    tangent = np.array([-0.8, 0.6, 0.0])
+    t = np.arange(0.0, 6.0, T)
+    slide = np.clip(t - 2.0, 0.0, None) * 0.01  # [m] at 1 cm/s after 2 s at rest
+    k = k0 + 9 * k0 * np.exp(-((slide - 0.02) ** 2) / (2 * 0.005**2))
+    lam = np.where(t < 1.0, 0.5 + 9.5 * t, 10.0)  # the touch's ramp, then 10 N
+    delta = lam / k
+    rate = np.gradient(delta, T)
+    x = np.outer(slide, tangent) - np.outer(delta, n)
+    v = np.gradient(x, T, axis=0)
+    held = None
+    for track in (1, 0):
+        Q = stiffness.StiffnessParams(1.0 - T / 0.5, 1e9, 1e8, 1e5, 1e2, 1e7, 1e5, 0.0,
+                                      window, 0.5, track)
+        S = stiffness.stiffness_buffers(3)
+        k_hat = np.zeros(t.size)
+        for i in range(t.size):
+            event = phases.ENTERED_CONTACT if i == 0 else 0
+            stiffness.stiffness_stage_into(Q, S, n, x[i], np.eye(3), v[i], phases.CONTACT,
+                                           event, k[i] * delta[i] + c * rate[i], 3, 3)
+            k_hat[i] = S.k_hat[0]
+        sliding = t > 2.0
+        if track:
+            assert np.max(np.abs(k_hat[sliding] / k[sliding] - 1)) < 0.01
+        else:
+            held = k_hat[sliding]
+    assert np.ptp(held) == 0.0 and abs(held[0] / k0 - 1) < 0.01
+
+
 def test_stiffness_adaptation_is_a_stage_off_by_default():
     """Off by default (NO_STAGE: the paper's step), the stage's parameters when asked for
     with the robust start-up, and an input error with the paper's."""

@@ -321,7 +321,7 @@ def plot_stiffness_map(result, out: Path) -> Path:
         peak = palpation.peak_point(m, fit)
         ax = axes[0][1]
         ax.plot(true[i], true[j], "x", color="red", ms=10, label="true centre")
-        ax.plot(peak[i], peak[j], "+", color="white", ms=12, mew=2,
+        ax.plot(peak[i], peak[j], "+", color="black", ms=12, mew=2, zorder=5,
                 label=f"fitted peak (ratio {fit.ratio:.2f})")
         ax.legend(fontsize=7, loc="upper right")
     return _save(fig, out / "stiffness_map.png")

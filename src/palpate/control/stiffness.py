@@ -177,7 +177,8 @@ def stiffness_stage_into(Q, S, J_hat, x, J, qd_hat, phase, event, lam_hat, m, n)
     # that no force change explains: the estimate learns at (near) rest or while the normal
     # motion dominates (v_t < TANGENTIAL_RATIO |δ̂'|: a soft touch), while the touch's
     # force ramp excites it, and holds k̂ after (at a constant force k is not identifiable
-    # and the drift would turn k̂ to anything, even negative)
+    # and the drift would turn k̂ to anything, even negative), or with Q.track reads it off
+    # the force and the penetration below the touch's plane (field_estimate)
     S.samples[0] += 1
     if (S.samples[0] <= Q.learn_samples
             and speed2 - rate * rate < Q.still_speed * Q.still_speed
