@@ -38,7 +38,7 @@ from __future__ import annotations
 from typing import Annotated, Any, NamedTuple
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field, ValidationError, model_validator
 
 from palpate.errors import InputError
 from palpate.specs import PositiveFloat, Strict
@@ -110,9 +110,12 @@ def compose_surface(raw: Any) -> Any:
     """A raw scenario with its ``[inclusion]`` turned into ``surface.stiffness`` (before
     validation). A stiffness already there must be that one (a scenario written back from
     a run); another is an input error."""
-    if not isinstance(raw, dict) or raw.get("inclusion") is None:
+    if not isinstance(raw, dict) or not isinstance(raw.get("inclusion"), dict):
         return raw
-    spec = InclusionSpec.model_validate(raw["inclusion"])
+    try:
+        spec = InclusionSpec.model_validate(raw["inclusion"])
+    except ValidationError:
+        return raw  # the field's own validation names the key
     expr = stiffness_expression(spec, int(raw.get("seed", 0)))
     surface = dict(raw.get("surface") or {})
     if surface.get("stiffness") not in (None, expr):
