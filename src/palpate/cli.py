@@ -218,6 +218,16 @@ def parser() -> argparse.ArgumentParser:
     mp.add_argument("folder", help="an output folder of palpate run")
     mp.add_argument("--no-figures", action="store_true", help="skip map.png")
     mp.set_defaults(func=cmd_map)
+    ex = sub.add_parser("explore", help="explore a scenario's unknown object by touch and "
+                        "map it ([explore] table; docs/mapping.md)")
+    ex.add_argument("scenario", help="built-in scenario name or TOML file")
+    ex.add_argument("--out", help="output directory (default palpate-out/explore-NAME/)")
+    ex.add_argument("--set", action="append", metavar="KEY=VALUE",
+                    help="override a scenario value, e.g. seed=3")
+    ex.add_argument("--no-figures", action="store_true", help="skip map.png")
+    ex.add_argument("--quiet", action="store_true", help="no line per probe")
+    ex.set_defaults(func=lambda a: __import__("palpate.explore.command").explore.command
+                    .cmd_explore(a))
     sc = sub.add_parser("scenarios", help="list the built-in scenarios")
     sc.set_defaults(func=cmd_scenarios)
     rb = sub.add_parser("robot", help="robot model information and export")

@@ -101,21 +101,29 @@ def make_map(built, sig: RunSignals, true_path: np.ndarray,
 def _make_map(built, sig, true_path, options) -> MapResult:
     start = time.perf_counter()
     cmap = build_map(built, sig, options)
+    planar = len(position_rows(built.robot)) == 2  # the arm's plane is xy: z = 0
+    return fit_and_evaluate(cmap, built.surface, true_path, planar, start)
+
+
+def fit_and_evaluate(cmap: ContactMap, surface, true_path: np.ndarray, planar: bool = False,
+                     start: float | None = None) -> MapResult:
+    """Fit, mesh (timed from ``start``, default now) and evaluate a map against the true
+    ``surface`` over the touched area of ``true_path``."""
+    start = time.perf_counter() if start is None else start
     fit = gpis.fit(cmap)
     try:
         vertices, faces = mesh.mesh_surface(fit, cmap.points)
     except ValueError:  # no zero crossing in the box: no mesh
         vertices, faces = np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
     elapsed = time.perf_counter() - start
-    planar = len(position_rows(built.robot)) == 2  # the arm's plane is xy: z = 0
-    truth = evaluate.touched_area(built.surface, true_path,
+    truth = evaluate.touched_area(surface, true_path,
                                   plane_normal=(0.0, 0.0, 1.0) if planar else None)
-    metrics = evaluate.map_metrics(built.surface, fit, truth)
+    metrics = evaluate.map_metrics(surface, fit, truth)
     metrics.update({"map_time_s": elapsed, "map_samples": len(cmap),
                     "map_length_scale_m": fit.ell, "map_prior_scale_m": float(np.sqrt(fit.s2)),
                     "map_nugget_m": fit.nugget, "map_discrepancy_m": fit.discrepancy,
                     "map_path_curvature_per_m": fit.curvature})
-    return MapResult(cmap, fit, vertices, faces, truth, metrics, built.surface)
+    return MapResult(cmap, fit, vertices, faces, truth, metrics, surface)
 
 
 def write_map_nc(cmap: ContactMap, path: Path) -> None:

@@ -694,13 +694,26 @@ def _aux_sensors(sc: Scenario, robot: RobotModel, controller, n_samples: int):
     return ftsensor.aux_params(sc.controller.T, sc.baseline.ft_cutoff_hz), noise
 
 
-def build(sc: Scenario) -> Built:
-    """Validate the scenario against its robot and surface and derive every parameter."""
+def _free_start(sc: Scenario, robot: RobotModel, x0: np.ndarray):
+    """A start in free space that the caller chose without the true surface (palpate
+    explore's probes): ``task.start`` itself, the normal guess ``task.initial_normal``."""
+    hint = robot.home if sc.task.start_hint is None else _per_joint(
+        "task.start_hint", sc.task.start_hint, robot.n)
+    q0 = _start_ik(robot, x0, hint)
+    normal = _initial_normal(sc, robot, np.zeros(robot.m))
+    return x0, q0, normal, _solve_row(sc, robot, normal), x0.copy()
+
+
+def build(sc: Scenario, robot: RobotModel | None = None, free_start: bool = False) -> Built:
+    """Validate the scenario against its robot and surface and derive every parameter
+    (``robot``: the loaded robot, to skip loading it again; ``free_start``: start at
+    ``task.start`` in free space, :func:`_free_start`)."""
     plant_module(sc.plant.type)  # a registered plant (InputError naming the allowed ones)
-    robot = load_robot(sc.robot)
+    robot = load_robot(sc.robot) if robot is None else robot
     surface = load_surface(sc.surface)
     n = robot.n
-    x0, q0, normal, c, x_surface = _start(sc, robot, surface)
+    x0, q0, normal, c, x_surface = (_free_start(sc, robot, np.asarray(sc.task.start, float))
+                                    if free_start else _start(sc, robot, surface))
     J_hat0 = _initial_normal(sc, robot, normal)
     # the robust start-up re-bases the path where it first touches, and with the force
     # guess reads the normal there: the guess's tangent plane through the start is then no

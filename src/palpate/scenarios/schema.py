@@ -26,6 +26,7 @@ from pydantic import (
 from palpate import sim
 from palpate.control.phases import ContactSpec
 from palpate.control.supervisor import SupervisorSpec
+from palpate.explore.spec import ExploreSpec
 from palpate.sim.faults import FaultSpec, check_windows
 from palpate.specs import (  # noqa: F401 (MAX_SUBSTEPS, UNION_TAGS: part of this API)
     MAX_SUBSTEPS,
@@ -350,6 +351,8 @@ class Scenario(Strict):
     spatial: SpatialSpec = Field(default_factory=SpatialSpec)
     baseline: BaselineSpec = Field(default_factory=BaselineSpec)
     faults: tuple[FaultSpec, ...] = ()
+    # palpate explore's knowledge and probes (palpate.explore.spec); None: not explorable
+    explore: ExploreSpec | None = None
 
     @property
     def n_samples(self) -> int:

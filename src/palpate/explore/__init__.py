@@ -1,0 +1,1 @@
+"""Active touch: ``palpate explore`` (issue 24, item 4; docs/mapping.md)."""

@@ -1,0 +1,421 @@
+"""``palpate explore``: probe, map, choose the next probe where the map is least certain.
+
+A probe is one closed-loop run of the scenario's controller (the compiled loop of
+:func:`palpate.loop.simulate`, compiled once per scenario: every probe's parameters have
+the same types, only their values differ): it starts at rest at a point of free space,
+warms its observer up, approaches along a chosen direction until the force estimate
+detects the touch (the robust start-up, :mod:`palpate.control.phases`), pushes
+``explore.force_N`` and slides a short raster, releases and retreats along its normal
+estimate. The explorer reads what the controller read (the joint readings and its
+estimates in the log), never the true surface: the map of each probe
+(:func:`palpate.mapping.samples.build_map`) is added to the explorer's map, the implicit
+surface is fitted again (:func:`palpate.mapping.gpis.fit`), and the next probe goes where
+its band is widest (:mod:`palpate.explore.planning`).
+
+Between probes the tool moves through free space (to the free box, through it, and out to
+the next start). That transit is not simulated: its length at ``transit_speed_mps``, with
+a 0.3 s speed ramp at each end, is added to the simulated time, and each of its points
+outside the box must lie at least ``clearance_m`` outside the fit's 2σ band; where it
+does not, the probe's approach starts at the last point that does (a guarded move
+through the unknown). The plant starts each probe at rest at the start's joint
+positions. Simulated time counts each probe up to the end of its retreat (or of an
+approach line that touched nothing) plus the transits.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from palpate.errors import InputError
+from palpate.explore import planning
+from palpate.explore.planning import Region
+
+ACCEL_S = 0.3  # the speed ramps of a transit and of the probes' lines [s]
+RELEASE_S = 0.3  # the planned force's fall to 0 at a probe's end [s]
+FRONTIER_M = 0.02  # candidates this close to a sample are predictions, not the prior
+EXCLUSION_M = 0.01  # around a probe that touched nothing, or could not be planned
+MAX_START_STANDOFF_M = 0.04
+OVERSHOOT_M = 0.015  # an approach runs this far past the predicted surface (and its band)
+
+
+@dataclass
+class Probe:
+    """One probe: where it went, what it found, what it cost."""
+
+    index: int
+    start: np.ndarray
+    direction: np.ndarray
+    aim: np.ndarray
+    touched: bool
+    status: str
+    probe_s: float  # simulated time of the probe itself [s]
+    transit_s: float  # of the transit before it [s]
+    end: np.ndarray  # tool point at the probe's end, from the readings [m]
+    guarded: bool = False  # the approach started short of the planned start
+    log: object = field(default=None, repr=False)
+    built: object = field(default=None, repr=False)
+
+    def summary(self) -> dict:
+        return {"index": self.index, "start_m": self.start.tolist(),
+                "direction": self.direction.tolist(), "aim_m": self.aim.tolist(),
+                "touched": self.touched, "status": self.status, "probe_s": self.probe_s,
+                "transit_s": self.transit_s, "guarded_approach": self.guarded}
+
+
+@dataclass
+class Exploration:
+    """The outcome of :func:`explore`."""
+
+    scenario: object  # the true scenario (jitter applied)
+    probes: list
+    reason: str
+    simulated_s: float
+    wall_s: float
+    mean_band_m: float | None
+    history: list  # (simulated time, mean band, candidates) after each fit
+
+
+def explorable(sc):
+    """The ``[explore]`` table, or an InputError naming what is missing."""
+    if sc.explore is None:
+        raise InputError(f"palpate explore: scenario {sc.name!r} has no [explore] table; "
+                         "allowed: a scenario with one (unknown-object, pipe-inspection)")
+    if sc.controller.startup != "robust":
+        raise InputError("palpate explore: controller.startup must be 'robust' (the probes "
+                         "start in free space); allowed: 'robust'")
+    return sc.explore
+
+
+def true_scenario(sc):
+    """The scenario with the object moved and turned by ``explore.center_jitter_m`` and
+    ``explore.yaw_jitter_deg``, drawn from the seed (its fourth stream; the run's own are
+    untouched). Only an ellipsoid can be turned and moved this way."""
+    spec = sc.explore
+    if spec.center_jitter_m == 0.0 and spec.yaw_jitter_deg == 0.0:
+        return sc
+    if sc.surface.type != "ellipsoid":
+        raise InputError(f"explore.center_jitter_m / yaw_jitter_deg: surface type "
+                         f"{sc.surface.type!r}; allowed: only with an ellipsoid (or 0)")
+    rng = np.random.default_rng(np.random.SeedSequence(sc.seed, spawn_key=(3,)))
+    dc = rng.uniform(-spec.center_jitter_m, spec.center_jitter_m, 3)
+    dyaw = rng.uniform(-spec.yaw_jitter_deg, spec.yaw_jitter_deg)
+    s = sc.surface
+    surface = s.model_copy(update={
+        "center": tuple(float(c) for c in np.asarray(s.center) + dc),
+        "rpy_deg": (s.rpy_deg[0], s.rpy_deg[1], float(s.rpy_deg[2] + dyaw))})
+    return sc.model_copy(update={"surface": surface})
+
+
+def _segments(start, waypoints, speed, t0, rows):
+    """Quintic segments per row through ``start + waypoints``, each leg at ``speed``."""
+    out = {r: [] for r in rows}
+    t = t0
+    for a, b in itertools.pairwise(waypoints):
+        dur = max(np.linalg.norm(b - a) / speed, 0.2)
+        for r in rows:
+            out[r].append((t, t + dur, float(start[r] + a[r]), float(start[r] + b[r])))
+        t += dur
+    return out, t
+
+
+def probe_scenario(sc, start: np.ndarray, normal: np.ndarray, direction: np.ndarray,
+                   approach: float, waypoints: np.ndarray):
+    """The scenario of one probe (see the module docstring): start at ``start`` in free
+    space, the normal guess ``normal`` (tool along ``−normal``), an approach of at most
+    ``approach`` [m] along ``direction``, then the raster ``waypoints`` (relative to the
+    touch) at ``explore.force_N``, a release and the retreat."""
+    from palpate.control.phases import ContactSpec  # noqa: F401 (the type of sc.contact)
+    from palpate.scenarios.schema import RowSpec, TaskSpec
+
+    spec = sc.explore
+    k = sc.contact
+    names = ("x", "y", "z")
+    solved = int(np.argmax(np.abs(normal)))
+    slide = [r for r in range(3) if r != solved]
+    ramp = k.ramp_time_s
+    segs, t_end = _segments(start, waypoints, spec.slide_speed_mps, ramp, slide)
+    rows = {names[solved]: RowSpec(type="solved")}
+    for r in slide:
+        rows[names[r]] = RowSpec(type="quintic", segments=tuple(segs[r]))
+    F = spec.force_N
+    force = ((0.0, t_end, F, F), (t_end, t_end + RELEASE_S, F, 0.0))
+    speed = spec.approach_speed_mps
+    approach_s = approach / speed + k.accel_time_s
+    retreat_s = k.retreat_distance / speed + k.accel_time_s
+    T = sc.controller.T
+    duration = k.warmup_s + approach_s + t_end + RELEASE_S + retreat_s + 0.3
+    duration = round(duration / T) * T
+    task = TaskSpec(duration=duration, start=tuple(float(v) for v in start),
+                    start_hint=sc.task.start_hint, rows=rows, force=force,
+                    initial_normal=tuple(float(v) for v in normal))
+    contact = k.model_copy(update={
+        "approach_direction": tuple(float(v) for v in direction),
+        "approach_speed": speed, "approach_max_distance": approach,
+        "normal_guess": "force", "search_angles_deg": ()})
+    return sc.model_copy(update={"task": task, "contact": contact, "settle_time_s": 0.0,
+                                 "faults": ()})
+
+
+def _counted_end(log, built, touched: bool) -> int:
+    """The last sample a probe counts: the end of its retreat (the first FREE sample after
+    contact), or, without a touch, the end of its approach line."""
+    from palpate.control import phases
+
+    K = len(log.t)
+    if touched:
+        contact = np.flatnonzero(log.phase == phases.CONTACT)
+        free = np.flatnonzero((log.phase == phases.FREE) & (np.arange(K) > contact[0]))
+        return int(free[0]) if free.size else K - 1
+    k = built.scenario.contact
+    P = built.core.phases
+    line = k.approach_max_distance / P.speed + P.accel_time + k.warmup_s
+    return min(K - 1, int(np.ceil(line / built.scenario.controller.T)))
+
+
+def run_probe(sc, robot, index, start, normal, direction, approach, waypoints, aim,
+              transit_s, guarded, plant="rigid") -> Probe:
+    """Build and run one probe; an InputError of its build (a start out of reach) is
+    passed on."""
+    from palpate import loop
+    from palpate.control import phases
+    from palpate.loop import truncate
+    from palpate.scenarios.build import build
+
+    psc = probe_scenario(sc, start, normal, direction, approach, waypoints)
+    built = build(psc, robot=robot, free_start=True)
+    status, log = loop.simulate(built, plant)
+    touched = bool(np.any(log.phase == phases.CONTACT))
+    end = _counted_end(log, built, touched)
+    log = truncate(log, end + 1)
+    tip = robot.tip_position(log.y[-1])
+    return Probe(index, np.asarray(start, float), np.asarray(direction, float),
+                 np.asarray(aim, float), touched, status.name.lower(), float(log.t[-1]),
+                 transit_s, tip, guarded, log, built)
+
+
+def transit_seconds(length: float, speed: float) -> float:
+    """A rest-to-rest move of ``length`` at ``speed`` with a speed ramp at each end."""
+    return 0.0 if length <= 0.0 else length / speed + 2.0 * ACCEL_S
+
+
+def merge_maps(maps):
+    """One :class:`~palpate.mapping.samples.ContactMap` of the probes' maps, their times
+    offset so that the normal errors of different probes are not correlated."""
+    from palpate.mapping.samples import ContactMap
+
+    maps = [m for m in maps if m is not None and len(m)]
+    if not maps:
+        return None
+    gap = 1e3 * maps[0].tau_s
+    t, offset = [], 0.0
+    for m in maps:
+        t.append(m.t - m.t[0] + offset)
+        offset = t[-1][-1] + gap
+    cat = lambda name: np.concatenate([getattr(m, name) for m in maps])  # noqa: E731
+    return ContactMap(t=np.concatenate(t), points=cat("points"), normals=cat("normals"),
+                      force=cat("force"), phase=cat("phase"), speed=cat("speed"),
+                      point_cov=cat("point_cov"), normal_cov=cat("normal_cov"),
+                      force_std=cat("force_std"), tau_s=maps[0].tau_s, path=cat("path"))
+
+
+def probe_map(probe, spacing: float):
+    """The map of one probe's log at arc-length ``spacing`` (None without contact)."""
+    from palpate.mapping.samples import MapOptions, build_map, signals_from_log
+
+    if not probe.touched:
+        return None
+    try:
+        return build_map(probe.built, signals_from_log(probe.log), MapOptions(spacing_m=spacing))
+    except InputError:  # fewer than 3 samples in contact
+        return None
+
+
+@dataclass
+class Belief:
+    """The explorer's fit and what it predicts over the target region."""
+
+    fit: object
+    points: np.ndarray  # predicted target surface, near the samples
+    normals: np.ndarray
+    band: np.ndarray  # 2σ/‖∇μ‖ at them [m]
+
+    def clearance(self, x: np.ndarray) -> np.ndarray:
+        """``(μ − 2σ)/‖∇μ‖``: how far ``x`` lies outside the 2σ band [m]."""
+        g = np.linalg.norm(self.fit.gradient(x), axis=1)
+        return (self.fit.mean(x) - 2.0 * self.fit.std(x)) / np.maximum(g, 1e-9)
+
+    @property
+    def mean_band(self) -> float:
+        return float(np.mean(self.band)) if len(self.band) else float("inf")
+
+
+def believe(cmap, region: Region, spacing: float) -> Belief:
+    """Fit the map and predict the target region near its samples (see
+    :mod:`palpate.explore.planning`)."""
+    from palpate.mapping import gpis
+
+    fit = gpis.fit(cmap)
+    points, normals = planning.surface_candidates(fit.mean, fit.gradient, region, spacing)
+    keep = planning.near(points, cmap.points, FRONTIER_M)
+    points, normals = points[keep], normals[keep]
+    g = np.linalg.norm(fit.gradient(points), axis=1) if len(points) else np.zeros(0)
+    band = 2.0 * fit.std(points) / np.maximum(g, 1e-9) if len(points) else np.zeros(0)
+    return Belief(fit, points, normals, band)
+
+
+def plan_probe(belief: Belief, cmap, region: Region, spec, here: np.ndarray,
+               excluded: list):
+    """The next probe's ``(aim, normal, start, direction, approach, waypoints, transit
+    length, guarded)``, or None when no candidate is left."""
+    ex = np.array(excluded).reshape(-1, 3)
+    i = planning.choose_probe(belief.points, belief.band, cmap.points, FRONTIER_M, ex,
+                              EXCLUSION_M)
+    if i is None:
+        return None
+    p, n, band = belief.points[i], belief.normals[i], float(belief.band[i])
+    standoff = min(spec.standoff_m + band, MAX_START_STANDOFF_M)
+    goal = p + standoff * n
+    path = planning.transit_path(here, goal, region)
+    samples = planning.sample_path(path, 0.005)
+    free = planning.known_free(samples, belief.clearance, region, spec.clearance_m)
+    free[0] = True  # the tool is there
+    last = planning.last_free_index(free)
+    guarded = last < len(samples) - 1
+    start = samples[max(last, 0)] if guarded else goal
+    direction = p - start if guarded else -n
+    dist = float(np.linalg.norm(p - start)) if guarded else standoff
+    direction = direction / np.linalg.norm(direction)
+    approach = min(dist + band + OVERSHOOT_M, spec.max_approach_m)
+    walked = samples[:max(last, 0) + 1] if guarded else samples
+    width = (spec.slide_lines - 1) * spec.line_spacing_m
+    t1, t2 = planning.slide_frame(p, n, belief.points, belief.band, spec.slide_length_m,
+                                  width)
+    waypoints = planning.raster(t1, t2, spec.slide_length_m, spec.slide_lines,
+                                spec.line_spacing_m)
+    return p, (n if not guarded else -direction), start, direction, approach, waypoints, \
+        planning.path_length(walked), guarded
+
+
+def explore(sc, plant: str = "rigid", progress=None) -> Exploration:
+    """Explore the scenario's object (see the module docstring); ``progress(text)`` is told
+    about every probe."""
+    from palpate.mapping.samples import position_rows
+    from palpate.scenarios.build import load_robot
+
+    spec = explorable(sc)
+    sc = true_scenario(sc)
+    robot = load_robot(sc.robot)
+    if len(position_rows(robot)) != 3 or robot.m != 3:
+        raise InputError(f"palpate explore: robot {robot.name!r} has the task coordinates "
+                         f"{list(robot.task_names)}; allowed: a spatial arm with x, y, z")
+    region = Region.from_spec(spec)
+    wall0 = time.perf_counter()
+    centre = 0.5 * (region.box_min + region.box_max)
+    d0 = np.asarray(spec.first_direction, float)
+    d0 = d0 / np.linalg.norm(d0)
+    first = planning.raster(*planning.tangent_basis(-d0), spec.slide_length_m,
+                            spec.slide_lines, spec.line_spacing_m)
+    probes, maps, excluded, history = [], [], [], []
+    simulated, reason, belief = 0.0, "time budget", None
+    pending = (centre + spec.max_approach_m * d0, -d0, centre, d0, spec.max_approach_m,
+               first, 0.0, False)
+    while True:
+        aim, normal, start, direction, approach, waypoints, length, guarded = pending
+        transit = transit_seconds(length, spec.transit_speed_mps)
+        if simulated + transit >= spec.time_budget_s:
+            break
+        try:
+            probe = run_probe(sc, robot, len(probes), start, normal, direction, approach,
+                              waypoints, aim, transit, guarded, plant)
+        except InputError as err:  # the start is out of the arm's reach: not this one
+            excluded.append(aim)
+            if progress:
+                progress(f"probe {len(probes)}: not planned ({err})")
+            probe = None
+        if probe is not None:
+            probes.append(probe)
+            simulated += transit + probe.probe_s
+            if not probe.touched:
+                excluded.append(aim)
+            if progress:
+                progress(f"probe {probe.index}: {'touched' if probe.touched else 'no touch'}"
+                         f", {probe.status}, t = {simulated:.1f} s")
+            if probe.status.startswith("safe_stop") or probe.status not in ("ok",):
+                reason = f"probe ended with {probe.status}"
+                break
+            maps.append(probe_map(probe, spec.map_spacing_m))
+            here = probe.end
+        else:
+            here = probes[-1].end if probes else centre
+        if simulated >= spec.time_budget_s:
+            break
+        if len(probes) >= spec.max_probes:
+            reason = "max probes"
+            break
+        cmap = merge_maps(maps)
+        if cmap is None:
+            reason = "no touch"
+            break
+        belief = believe(cmap, region, spec.candidate_spacing_m)
+        history.append((simulated, belief.mean_band, len(belief.points)))
+        if len(belief.points) and belief.mean_band < spec.tolerance_m:
+            reason = "tolerance"
+            break
+        pending = plan_probe(belief, cmap, region, spec, here, excluded)
+        if pending is None:
+            reason = "no candidate left"
+            break
+    return Exploration(sc, probes, reason, simulated, time.perf_counter() - wall0,
+                       None if belief is None else belief.mean_band, history)
+
+
+def concatenated_log(probes):
+    """The probes' logs as one, each probe's time shifted by the simulated time before it
+    (the transits leave gaps)."""
+    from palpate.loop import Log
+
+    parts, offset = [], 0.0
+    for p in probes:
+        offset += p.transit_s
+        parts.append(p.log._replace(t=p.log.t + offset))
+        offset += p.probe_s
+    return Log(*(np.concatenate([getattr(q, f) for q in parts]) for f in Log._fields))
+
+
+def evaluate(result: Exploration, map_spacing: float = 0.003):
+    """The final map of every probe (:mod:`palpate.mapping`) and its metrics against the
+    true surface, with ``map_coverage``: a :class:`palpate.mapping.pipeline.MapResult`."""
+    from palpate.explore.truth import target_points
+    from palpate.mapping import pipeline
+
+    touched = [p for p in result.probes if p.touched]
+    cmap = merge_maps([probe_map(p, map_spacing) for p in touched])
+    if cmap is None:
+        raise InputError("palpate explore: no probe touched the surface; nothing to map")
+    surface = touched[0].built.surface
+    true_path = np.concatenate([pipeline.true_contact_path(p.built, p.log.x, p.log.lam)
+                                for p in touched])
+    mapped = pipeline.fit_and_evaluate(cmap, surface, true_path)
+    region = Region.from_spec(result.scenario.explore)
+    target = target_points(surface, region)
+    mapped.metrics["map_coverage"] = planning.coverage(target, cmap.path)
+    mapped.metrics["map_target_points"] = len(target)
+    return replace(mapped)
+
+
+def explore_metrics(result: Exploration) -> dict:
+    """The exploration's own numbers (units in docs/mapping.md)."""
+    return {"explore_probes": len(result.probes),
+            "explore_touches": sum(p.touched for p in result.probes),
+            "explore_guarded_approaches": sum(p.guarded for p in result.probes),
+            "explore_simulated_time_s": result.simulated_s,
+            "explore_transit_time_s": sum(p.transit_s for p in result.probes),
+            "explore_wall_time_s": result.wall_s,
+            "explore_end_reason": result.reason,
+            "explore_mean_band_m": result.mean_band_m,
+            "explore_safe_stops": sum(p.status.startswith("safe_stop")
+                                      for p in result.probes)}

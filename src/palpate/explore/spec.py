@@ -1,0 +1,86 @@
+"""The scenario's ``[explore]`` table: what ``palpate explore`` knows and may do.
+
+The explorer knows a box of free space (``box_min`` .. ``box_max``, world frame [m]) and
+the region it must map (``target_*``); nothing else about the surface. Every field has a
+default except the two boxes; pydantic checks the ranges, :class:`ExploreSpec`'s validator
+the boxes' corners (``min < max`` on every axis).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from pydantic import Field, model_validator
+
+from palpate.specs import Strict
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Vec3 = tuple[Finite, Finite, Finite]
+Positive = Annotated[float, Field(gt=0)]
+
+
+class ExploreSpec(Strict):
+    """``[explore]``: the explorer's knowledge, its stopping rule and its probes.
+
+    Knowledge: ``box_min``/``box_max``, a box of free space the tool may move in (it
+    starts at the box's centre); ``target_min``/``target_max``, the box of the region to
+    map, and in it the part of the surface whose outward normal ``n`` has
+    ``n·target_up ≥ target_min_cos`` (an upper half: ``up = z``, ``min_cos = 0``).
+
+    Stopping: the fit's mean 2σ band over the target region below ``tolerance_m`` [m], or
+    ``time_budget_s`` [s] of simulated time spent, or ``max_probes`` probes.
+
+    A probe: from a start ``standoff_m`` [m] (at least) outside the predicted surface, an
+    approach at ``approach_speed_mps`` [m/s] along the predicted inward normal (at most
+    ``max_approach_m`` [m]), a push of ``force_N`` [N], a slide of ``slide_lines`` lines of
+    ``slide_length_m`` [m], ``line_spacing_m`` [m] apart, at ``slide_speed_mps`` [m/s], a
+    lift-off; then a transit at ``transit_speed_mps`` [m/s] through the box (not
+    simulated, counted; docs/mapping.md). ``first_direction`` is the first approach's
+    direction from the box's centre. ``clearance_m`` [m]: how far outside the fit's 2σ
+    band a transit path must stay. ``map_spacing_m`` [m]: arc length between the samples
+    the explorer's own fit keeps. ``candidate_spacing_m`` [m]: the grid of the target's
+    candidate points.
+
+    The true object: ``center_jitter_m`` [m] and ``yaw_jitter_deg`` [deg] move and turn
+    an ellipsoid surface by amounts drawn from the seed (uniform in ±), which the explorer
+    is not told.
+    """
+
+    box_min: Vec3
+    box_max: Vec3
+    target_min: Vec3
+    target_max: Vec3
+    target_up: Vec3 = (0.0, 0.0, 1.0)
+    target_min_cos: Annotated[float, Field(ge=-1.0, le=1.0)] = 0.0
+    tolerance_m: Annotated[float, Field(gt=0, le=0.1)] = 0.001
+    time_budget_s: Annotated[float, Field(gt=0, le=3600.0)] = 120.0
+    max_probes: Annotated[int, Field(ge=1, le=1000)] = 200
+    first_direction: Vec3 = (0.0, 0.0, -1.0)
+    force_N: Annotated[float, Field(gt=0, le=100.0)] = 10.0
+    approach_speed_mps: Annotated[float, Field(gt=0, le=0.1)] = 0.02
+    max_approach_m: Annotated[float, Field(gt=0, le=1.0)] = 0.15
+    standoff_m: Annotated[float, Field(gt=0, le=0.1)] = 0.008
+    slide_length_m: Annotated[float, Field(ge=0, le=0.5)] = 0.06
+    slide_lines: Annotated[int, Field(ge=1, le=20)] = 3
+    line_spacing_m: Annotated[float, Field(gt=0, le=0.05)] = 0.005
+    slide_speed_mps: Annotated[float, Field(gt=0, le=0.3)] = 0.06
+    transit_speed_mps: Annotated[float, Field(gt=0, le=1.0)] = 0.1
+    clearance_m: Annotated[float, Field(ge=0, le=0.1)] = 0.005
+    map_spacing_m: Annotated[float, Field(ge=0.001, le=0.05)] = 0.006
+    candidate_spacing_m: Annotated[float, Field(ge=0.001, le=0.05)] = 0.005
+    center_jitter_m: Annotated[float, Field(ge=0, le=0.1)] = 0.0
+    yaw_jitter_deg: Annotated[float, Field(ge=0, le=180.0)] = 0.0
+
+    @model_validator(mode="after")
+    def _corners(self):
+        for lo, hi in (("box_min", "box_max"), ("target_min", "target_max")):
+            a, b = getattr(self, lo), getattr(self, hi)
+            for axis, u, v in zip("xyz", a, b, strict=True):
+                if not u < v:
+                    raise ValueError(f"{hi} = {list(b)} must exceed {lo} = {list(a)} on every "
+                                     f"axis ({axis}: {v} <= {u}); allowed: {lo} < {hi}")
+        if not sum(u * u for u in self.target_up) > 0:
+            raise ValueError("target_up: must be a non-zero vector")
+        if not sum(u * u for u in self.first_direction) > 0:
+            raise ValueError("first_direction: must be a non-zero vector")
+        return self

@@ -1,0 +1,211 @@
+"""Exploration (palpate.explore): the next-probe choice and the coverage on synthetic maps,
+the [explore] table's input errors, and one short ``palpate explore``.
+
+Everything but the last test is pure NumPy on known surfaces (no run). The end-to-end test
+reuses the compiled loop of tests/test_mapping.py's ur5-tilted-plane run (UR5, rigid
+plant, the pose stage, no friction): no new compilation.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from palpate import cli
+from palpate.errors import InputError
+from palpate.explore import driver, planning
+from palpate.explore.planning import Region
+from palpate.explore.truth import target_points
+from palpate.scenarios import load_scenario
+from palpate.surfaces import Sphere
+
+C = np.array([0.5, 0.1, 0.3])
+R = 0.05
+
+
+def sphere_mean(x):
+    return np.linalg.norm(x - C, axis=1) - R
+
+
+def sphere_gradient(x):
+    d = x - C
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def region(**kw) -> Region:
+    base = dict(box_min=C + [-0.1, -0.1, 0.07], box_max=C + [0.1, 0.1, 0.15],
+                target_min=C + [-0.06, -0.06, 0.0], target_max=C + [0.06, 0.06, 0.06],
+                up=np.array([0.0, 0.0, 1.0]), min_cos=0.0)
+    base.update(kw)
+    return Region(**{k: np.asarray(v, float) if k != "min_cos" else v for k, v in base.items()})
+
+
+def test_first_crossings_interpolates_the_first_free_to_inside_change():
+    h = np.array([0.3, 0.2, 0.1, 0.0])
+    values = np.array([[1.0, 0.5, -0.5, -1.0],    # crossing halfway between 0.2 and 0.1
+                       [1.0, 1.0, 1.0, 1.0],      # none
+                       [-1.0, 1.0, -3.0, 1.0]])   # the first from free to inside: 0.2 -> 0.1
+    out = planning.first_crossings(values, h)
+    np.testing.assert_allclose(out[[0, 2]], [0.15, 0.2 - 0.1 * 0.25])
+    assert np.isnan(out[1])
+
+
+def test_candidates_of_a_sphere_lie_on_its_upper_half():
+    reg = region()
+    P, N = planning.surface_candidates(sphere_mean, sphere_gradient, reg, 0.005, 0.001)
+    assert len(P) > 200
+    # linear interpolation of a distance along a line: within a few µm except at grazing
+    assert np.median(np.abs(sphere_mean(P))) < 1e-5
+    assert np.all(N @ reg.up >= 0.0) and np.all(P[:, 2] >= C[2] - 1e-9)
+    np.testing.assert_allclose(N, sphere_gradient(P), atol=1e-12)
+    # min_cos cuts the cap: normals within 60 deg of up
+    P2, N2 = planning.surface_candidates(sphere_mean, sphere_gradient,
+                                         region(min_cos=0.5), 0.005, 0.001)
+    assert 0 < len(P2) < len(P) and np.all(N2[:, 2] >= 0.5)
+
+
+def test_choose_probe_takes_the_widest_band_near_the_samples_and_not_excluded():
+    P = np.array([[0.0, 0, 0], [0.01, 0, 0], [0.05, 0, 0], [0.015, 0, 0]])
+    band = np.array([1e-3, 2e-3, 9e-3, 3e-3])
+    samples = np.array([[0.0, 0, 0]])
+    # P[2] has the widest band but is 5 cm from every sample: the prior there, not the map
+    assert planning.choose_probe(P, band, samples, 0.02, np.zeros((0, 3)), 0.01) == 3
+    assert planning.choose_probe(P, band, samples, 0.02, np.array([[0.016, 0, 0]]),
+                                 0.003) == 1
+    assert planning.choose_probe(P, band, samples, 0.02, np.array([[0.0, 0, 0]]),
+                                 0.1) is None
+
+
+def test_slide_frame_points_the_raster_at_the_uncertain_side():
+    p, n = np.zeros(3), np.array([0.0, 0.0, 1.0])
+    # uncertain candidates along −y, certain ones elsewhere
+    grid = np.stack(np.meshgrid(np.linspace(-0.06, 0.06, 25), np.linspace(-0.06, 0.06, 25),
+                                [0.0], indexing="ij"), -1).reshape(-1, 3)
+    band = np.where((grid[:, 1] < -0.01) & (np.abs(grid[:, 0]) < 0.01), 5e-3, 1e-4)
+    t1, t2 = planning.slide_frame(p, n, grid, band, 0.05, 0.01)
+    assert abs(t1 @ n) < 1e-12 and abs(t2 @ n) < 1e-12 and abs(t1 @ t2) < 1e-12
+    assert t1 @ np.array([0.0, -1.0, 0.0]) > 0.99
+    W = planning.raster(t1, t2, 0.05, 3, 0.005)
+    assert W.shape == (6, 3)
+    np.testing.assert_allclose(W[-1], 0.05 * t1 + 0.01 * t2, atol=1e-15)
+    assert planning.path_length(W) == pytest.approx(0.16)
+
+
+def test_transit_goes_through_the_box_and_stops_where_the_map_is_not_known_free():
+    reg = region()
+    here = C + [0.0, 0.0, R + 0.015]
+    goal = C + [R + 0.01, 0.0, 0.0]  # beside the sphere, below the box
+    path = planning.transit_path(here, goal, reg)
+    np.testing.assert_allclose(path[1], [here[0], here[1], reg.box_min[2]])
+    assert np.all(reg.in_box(path[1:3]))
+    pts = planning.sample_path(path, 0.005)
+    assert np.max(np.linalg.norm(np.diff(pts, axis=0), axis=1)) <= 0.005 + 1e-12
+    # known free: the exact distance minus a 4 mm band
+    free = planning.known_free(pts, lambda x: sphere_mean(x) - 0.004, reg, 0.005)
+    assert free.all()  # the vertical leg beside the sphere stays 1 cm off it
+    tight = planning.known_free(pts, lambda x: sphere_mean(x) - 0.004, reg, 0.008)
+    last = planning.last_free_index(tight)
+    assert 0 <= last < len(pts) - 1 and tight[:last + 1].all() and not tight[last + 1]
+    assert planning.last_free_index(np.array([False, True])) == -1
+
+
+def test_coverage_of_a_strip():
+    x = np.linspace(0.0, 0.1, 101)
+    target = np.stack(np.meshgrid(x, x, [0.0], indexing="ij"), -1).reshape(-1, 3)
+    line = np.stack([x, np.full_like(x, 0.0505), np.zeros_like(x)], axis=1)
+    # within 3 mm of the line y = 0.0505: the 6 rows y = 0.048 .. 0.053 of 101
+    assert planning.coverage(target, line) == pytest.approx(6 / 101)
+    assert planning.coverage(target, np.zeros((0, 3))) == 0.0
+    assert planning.coverage(np.zeros((0, 3)), line) == 1.0
+
+
+def test_target_points_measure_the_true_upper_half_by_area():
+    sphere = Sphere(tuple(C), R)
+    P = target_points(sphere, region(), spacing=0.003)
+    assert np.max(np.abs(np.linalg.norm(P - C, axis=1) - R)) < 1e-9
+    assert np.all(P[:, 2] >= C[2] - 1e-9)
+    # one point per 3 mm cube that the surface crosses: about area / spacing² (the cubes'
+    # orientation spreads it by up to ~1.5)
+    ratio = len(P) / (2.0 * np.pi * R**2 / 0.003**2)
+    assert 0.9 < ratio < 1.8
+
+
+def test_merge_maps_offsets_time_and_keeps_every_row():
+    from palpate.mapping.samples import ContactMap
+
+    def cm(k, t0):
+        return ContactMap(t=t0 + np.arange(k, dtype=float), points=np.zeros((k, 3)),
+                          normals=np.tile([0.0, 0, 1], (k, 1)), force=np.ones(k),
+                          phase=np.zeros(k, dtype=np.int64), speed=np.zeros(k),
+                          point_cov=np.zeros((k, 3, 3)), normal_cov=np.zeros((k, 3, 3)),
+                          force_std=np.zeros(k), tau_s=0.5, path=np.zeros((k, 3)))
+
+    m = driver.merge_maps([cm(3, 5.0), None, cm(2, 0.0)])
+    assert len(m) == 5 and len(m.path) == 5
+    assert m.t[3] - m.t[2] >= 1e3 * 0.5 and np.all(np.diff(m.t) > 0)
+    assert driver.merge_maps([None]) is None
+
+
+def test_probe_scenario_plans_the_raster_on_the_rows_beside_the_normal():
+    sc = load_scenario("unknown-object")
+    n = np.array([0.0, 0.6, 0.8])
+    W = planning.raster(np.array([1.0, 0, 0]), np.array([0, 0.8, -0.6]), 0.04, 2, 0.005)
+    start = np.array([0.45, 0.1, 0.4])
+    psc = driver.probe_scenario(sc, start, n, -n, 0.03, W)
+    rows = psc.task.rows
+    assert rows["z"].type == "solved" and rows["x"].type == rows["y"].type == "quintic"
+    x = rows["x"].segments
+    assert x[0][2] == pytest.approx(0.45) and x[-1][3] == pytest.approx(0.45)
+    assert x[0][0] == pytest.approx(sc.contact.ramp_time_s)
+    assert psc.contact.approach_direction == pytest.approx(tuple(-n))
+    assert psc.contact.approach_max_distance == 0.03
+    end = psc.task.force[-1]
+    assert end[3] == 0.0 and end[0] == pytest.approx(x[-1][1])
+    assert psc.task.duration > end[1]
+
+
+def test_true_scenario_moves_the_ellipsoid_by_the_seed_only():
+    sc = load_scenario("unknown-object")
+    a, b = driver.true_scenario(sc), driver.true_scenario(sc)
+    c = driver.true_scenario(load_scenario("unknown-object", ["seed=1"]))
+    assert a.surface == b.surface != c.surface
+    d = np.asarray(a.surface.center) - np.asarray(sc.surface.center)
+    assert np.all(np.abs(d) <= 0.02) and abs(a.surface.rpy_deg[2]) <= 30.0
+    with pytest.raises(InputError, match="explore.center_jitter_m"):
+        driver.true_scenario(load_scenario("pipe-inspection", ["explore.center_jitter_m=0.01"]))
+
+
+@pytest.mark.parametrize("override, match", [
+    ("explore.box_max=[0.3, 0.3, 0.3]", r"explore: box_max = .* must exceed box_min"),
+    ("explore.tolerance_m=0", r"explore.tolerance_m: Input should be greater than 0"),
+    ("explore.time_budget_s=-1", r"explore.time_budget_s: Input should be greater than 0"),
+    ("explore.target_min_cos=2", r"explore.target_min_cos: Input should be less than or equal"),
+    ("explore.slide_lines=0", r"explore.slide_lines: Input should be greater than or equal"),
+    ("explore.volume=1", r"explore.volume: Extra inputs are not permitted"),
+])
+def test_explore_table_input_errors_name_the_field_and_range(override, match):
+    with pytest.raises(InputError, match=match):
+        load_scenario("unknown-object", [override])
+
+
+def test_explore_command_refuses_a_scenario_without_the_table(capsys):
+    assert cli.main(["explore", "ur5-polish"]) == 2
+    err = capsys.readouterr().err
+    assert "has no [explore] table" in err and len(err.strip().splitlines()) == 1
+
+
+def test_explore_runs_two_probes_and_writes_the_map(tmp_path):
+    out = tmp_path / "ex"
+    code = cli.main(["explore", "unknown-object", "--out", str(out), "--no-figures", "--quiet",
+                     "--set", "explore.max_probes=2", "--set", "explore.slide_lines=1",
+                     "--set", "explore.slide_length_m=0.03"])
+    assert code == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["explore_probes"] == 2 and m["explore_end_reason"] == "max probes"
+    assert m["explore_touches"] >= 1 and m["explore_safe_stops"] == 0
+    assert 0.0 < m["map_coverage"] < 0.5  # two short slides cover a small part
+    assert m["map_rms_distance_m"] < 1e-3
+    for name in ("timeseries.nc", "map.nc", "surface.ply", "probes.json"):
+        assert (out / name).is_file()
