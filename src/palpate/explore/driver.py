@@ -5,20 +5,24 @@ A probe is one closed-loop run of the scenario's controller (the compiled loop o
 the same types, only their values differ): it starts at rest at a point of free space,
 warms its observer up, approaches along a chosen direction until the force estimate
 detects the touch (the robust start-up, :mod:`palpate.control.phases`), pushes
-``explore.force_N`` and slides a short raster, releases and retreats along its normal
-estimate. The explorer reads what the controller read (the joint readings and its
-estimates in the log), never the true surface: the map of each probe
+``explore.force_N`` and slides a short raster; the run ends there, in contact. The
+explorer reads what the controller read (the joint readings and its estimates in the
+log), never the true surface: the map of each probe
 (:func:`palpate.mapping.samples.build_map`) is added to the explorer's map, the implicit
 surface is fitted again (:func:`palpate.mapping.gpis.fit`), and the next probe goes where
 its band is widest (:mod:`palpate.explore.planning`).
 
-Between probes the tool moves through free space (to the free box, through it, and out to
-the next start). That transit is not simulated: its length at ``transit_speed_mps``, with
+Between probes the tool lifts off along its normal estimate by ``contact.retreat_distance``
+and moves through free space (to the free box, through it, and out to the next start).
+That transit, the lift-off included, is not simulated (a planned release at the end of a
+probe let the normal estimate (24), whose gain ``γ/λ̂`` grows as the force falls, turn by
+30° within 0.1 s on the object's side, and the solved row jump after it): its length at
+``transit_speed_mps``, with
 a 0.3 s speed ramp at each end, is added to the simulated time, and each of its points
 outside the box must lie at least ``clearance_m`` outside the fit's 2σ band; where it
 does not, the probe's approach starts at the last point that does (a guarded move
 through the unknown). The plant starts each probe at rest at the start's joint
-positions. Simulated time counts each probe up to the end of its retreat (or of an
+positions. Simulated time counts each probe up to the end of its slide (or of an
 approach line that touched nothing) plus the transits.
 """
 
@@ -35,11 +39,14 @@ from palpate.explore import planning
 from palpate.explore.planning import Region
 
 ACCEL_S = 0.3  # the speed ramps of a transit and of the probes' lines [s]
-RELEASE_S = 0.3  # the planned force's fall to 0 at a probe's end [s]
-FRONTIER_M = 0.02  # candidates this close to a sample are predictions, not the prior
-EXCLUSION_M = 0.01  # around a probe that touched nothing, or could not be planned
+FRONTIER_M = 0.05  # the target region as the explorer predicts it: this close to a sample
+REACH_M = 0.02  # a probe goes to a candidate this close to a sample (its normal predicted)
+EXCLUSION_M = 0.02  # around a probe that touched nothing, or could not be planned
 MAX_START_STANDOFF_M = 0.04
 OVERSHOOT_M = 0.015  # an approach runs this far past the predicted surface (and its band)
+MAX_TURN_DEG = 20.0  # a slide ends where the predicted normal has turned this far
+MAX_LAG_DEG = 10.0  # the normal estimate's lag behind the predicted curvature on a slide
+MIN_SLIDE_SPEED = 0.01  # [m/s]
 
 
 @dataclass
@@ -123,11 +130,12 @@ def _segments(start, waypoints, speed, t0, rows):
 
 
 def probe_scenario(sc, start: np.ndarray, normal: np.ndarray, direction: np.ndarray,
-                   approach: float, waypoints: np.ndarray):
+                   approach: float, waypoints: np.ndarray, speed: float | None = None):
     """The scenario of one probe (see the module docstring): start at ``start`` in free
     space, the normal guess ``normal`` (tool along ``−normal``), an approach of at most
     ``approach`` [m] along ``direction``, then the raster ``waypoints`` (relative to the
-    touch) at ``explore.force_N``, a release and the retreat."""
+    touch) at ``explore.force_N`` and ``speed`` (default ``explore.slide_speed_mps``), a
+    held to the end of the run."""
     from palpate.control.phases import ContactSpec  # noqa: F401 (the type of sc.contact)
     from palpate.scenarios.schema import RowSpec, TaskSpec
 
@@ -137,17 +145,16 @@ def probe_scenario(sc, start: np.ndarray, normal: np.ndarray, direction: np.ndar
     solved = int(np.argmax(np.abs(normal)))
     slide = [r for r in range(3) if r != solved]
     ramp = k.ramp_time_s
-    segs, t_end = _segments(start, waypoints, spec.slide_speed_mps, ramp, slide)
+    segs, t_end = _segments(start, waypoints, speed or spec.slide_speed_mps, ramp, slide)
     rows = {names[solved]: RowSpec(type="solved")}
     for r in slide:
         rows[names[r]] = RowSpec(type="quintic", segments=tuple(segs[r]))
     F = spec.force_N
-    force = ((0.0, t_end, F, F), (t_end, t_end + RELEASE_S, F, 0.0))
+    force = ((0.0, t_end + 0.1, F, F),)
     speed = spec.approach_speed_mps
     approach_s = approach / speed + k.accel_time_s
-    retreat_s = k.retreat_distance / speed + k.accel_time_s
     T = sc.controller.T
-    duration = k.warmup_s + approach_s + t_end + RELEASE_S + retreat_s + 0.3
+    duration = k.warmup_s + approach_s + t_end + 0.1
     duration = round(duration / T) * T
     task = TaskSpec(duration=duration, start=tuple(float(v) for v in start),
                     start_hint=sc.task.start_hint, rows=rows, force=force,
@@ -160,16 +167,16 @@ def probe_scenario(sc, start: np.ndarray, normal: np.ndarray, direction: np.ndar
                                  "faults": ()})
 
 
-def _counted_end(log, built, touched: bool) -> int:
-    """The last sample a probe counts: the end of its retreat (the first FREE sample after
-    contact), or, without a touch, the end of its approach line."""
+def _counted_end(log, built, touched: bool, slide_end: float) -> int:
+    """The last sample a probe counts: the end of its slide (the task clock's last planned
+    time), or, without a touch, the end of its approach line."""
     from palpate.control import phases
 
     K = len(log.t)
-    if touched:
-        contact = np.flatnonzero(log.phase == phases.CONTACT)
-        free = np.flatnonzero((log.phase == phases.FREE) & (np.arange(K) > contact[0]))
-        return int(free[0]) if free.size else K - 1
+    if touched:  # the task clock runs in CONTACT and FREE (palpate.control.phases)
+        clock = np.cumsum((log.phase == phases.CONTACT) | (log.phase == phases.FREE))
+        done = np.flatnonzero(clock >= round(slide_end / built.scenario.controller.T))
+        return int(done[0]) if done.size else K - 1
     k = built.scenario.contact
     P = built.core.phases
     line = k.approach_max_distance / P.speed + P.accel_time + k.warmup_s
@@ -177,7 +184,7 @@ def _counted_end(log, built, touched: bool) -> int:
 
 
 def run_probe(sc, robot, index, start, normal, direction, approach, waypoints, aim,
-              transit_s, guarded, plant="rigid") -> Probe:
+              transit_s, guarded, speed=None, plant="rigid") -> Probe:
     """Build and run one probe; an InputError of its build (a start out of reach) is
     passed on."""
     from palpate import loop
@@ -185,13 +192,16 @@ def run_probe(sc, robot, index, start, normal, direction, approach, waypoints, a
     from palpate.loop import truncate
     from palpate.scenarios.build import build
 
-    psc = probe_scenario(sc, start, normal, direction, approach, waypoints)
+    psc = probe_scenario(sc, start, normal, direction, approach, waypoints, speed)
     built = build(psc, robot=robot, free_start=True)
     status, log = loop.simulate(built, plant)
     touched = bool(np.any(log.phase == phases.CONTACT))
-    end = _counted_end(log, built, touched)
+    end = _counted_end(log, built, touched, psc.task.force[-1][1])
     log = truncate(log, end + 1)
     tip = robot.tip_position(log.y[-1])
+    if touched:  # the lift-off along the normal estimate, the transit's first leg
+        J = log.J_hat[-1] / np.linalg.norm(log.J_hat[-1])
+        tip = tip + psc.contact.retreat_distance * J
     return Probe(index, np.asarray(start, float), np.asarray(direction, float),
                  np.asarray(aim, float), touched, status.name.lower(), float(log.t[-1]),
                  transit_s, tip, guarded, log, built)
@@ -243,6 +253,11 @@ class Belief:
     normals: np.ndarray
     band: np.ndarray  # 2σ/‖∇μ‖ at them [m]
 
+    def normal_at(self, x: np.ndarray) -> np.ndarray:
+        """The fit's unit normal ``∇μ/‖∇μ‖`` at ``x`` (K, 3)."""
+        g = self.fit.gradient(x)
+        return g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
+
     def clearance(self, x: np.ndarray) -> np.ndarray:
         """``(μ − 2σ)/‖∇μ‖``: how far ``x`` lies outside the 2σ band [m]."""
         g = np.linalg.norm(self.fit.gradient(x), axis=1)
@@ -268,11 +283,13 @@ def believe(cmap, region: Region, spacing: float) -> Belief:
 
 
 def plan_probe(belief: Belief, cmap, region: Region, spec, here: np.ndarray,
-               excluded: list):
+               excluded: list, gamma: float, lift: float = 0.0):
     """The next probe's ``(aim, normal, start, direction, approach, waypoints, transit
-    length, guarded)``, or None when no candidate is left."""
+    length, guarded, slide speed)``, or None when no candidate is left (``gamma``: the
+    normal estimator's gain, which bounds the slide's speed; ``lift``: the lift-off's
+    length before ``here``, counted with the transit)."""
     ex = np.array(excluded).reshape(-1, 3)
-    i = planning.choose_probe(belief.points, belief.band, cmap.points, FRONTIER_M, ex,
+    i = planning.choose_probe(belief.points, belief.band, cmap.points, REACH_M, ex,
                               EXCLUSION_M)
     if i is None:
         return None
@@ -293,11 +310,28 @@ def plan_probe(belief: Belief, cmap, region: Region, spec, here: np.ndarray,
     walked = samples[:max(last, 0) + 1] if guarded else samples
     width = (spec.slide_lines - 1) * spec.line_spacing_m
     t1, t2 = planning.slide_frame(p, n, belief.points, belief.band, spec.slide_length_m,
-                                  width)
+                                  width, level=region.up)
     waypoints = planning.raster(t1, t2, spec.slide_length_m, spec.slide_lines,
                                 spec.line_spacing_m)
-    return p, (n if not guarded else -direction), start, direction, approach, waypoints, \
-        planning.path_length(walked), guarded
+    waypoints = planning.truncate_raster(waypoints, p, n, belief.normal_at, MAX_TURN_DEG)
+    # beyond the samples the fit is smoother than the object: the turn the map has seen
+    # bounds the slide too (the normal must keep its solved row)
+    seen = planning.observed_curvature(cmap.points, cmap.normals, cmap.t)
+    if seen > 0:
+        waypoints = planning.truncate_length(waypoints, np.radians(MAX_TURN_DEG) / seen)
+    kappa = max(planning.max_curvature(waypoints, p, belief.normal_at), seen)
+    speed = slide_speed(spec.slide_speed_mps, gamma, kappa)
+    return p, n, start, direction, approach, waypoints, \
+        planning.path_length(walked) + lift, guarded, speed
+
+
+def slide_speed(top: float, gamma: float, kappa: float) -> float:
+    """The slide's speed: at most ``top``, and slow enough that the normal estimate (24),
+    which turns at ``γ sin(lag)``, lags the predicted curvature ``κ`` [1/m] by at most
+    :data:`MAX_LAG_DEG` (the surface's normal turns at ``κ v``); not below
+    :data:`MIN_SLIDE_SPEED`."""
+    limit = gamma * np.sin(np.radians(MAX_LAG_DEG)) / max(kappa, 1e-9)
+    return float(np.clip(limit, MIN_SLIDE_SPEED, top))
 
 
 def explore(sc, plant: str = "rigid", progress=None) -> Exploration:
@@ -317,20 +351,21 @@ def explore(sc, plant: str = "rigid", progress=None) -> Exploration:
     centre = 0.5 * (region.box_min + region.box_max)
     d0 = np.asarray(spec.first_direction, float)
     d0 = d0 / np.linalg.norm(d0)
+    centre = centre + planning.exit_distance(centre, d0, region) * d0  # the box's face
     first = planning.raster(*planning.tangent_basis(-d0), spec.slide_length_m,
                             spec.slide_lines, spec.line_spacing_m)
     probes, maps, excluded, history = [], [], [], []
     simulated, reason, belief = 0.0, "time budget", None
     pending = (centre + spec.max_approach_m * d0, -d0, centre, d0, spec.max_approach_m,
-               first, 0.0, False)
+               first, 0.0, False, None)
     while True:
-        aim, normal, start, direction, approach, waypoints, length, guarded = pending
+        aim, normal, start, direction, approach, waypoints, length, guarded, speed = pending
         transit = transit_seconds(length, spec.transit_speed_mps)
         if simulated + transit >= spec.time_budget_s:
             break
         try:
             probe = run_probe(sc, robot, len(probes), start, normal, direction, approach,
-                              waypoints, aim, transit, guarded, plant)
+                              waypoints, aim, transit, guarded, speed, plant)
         except InputError as err:  # the start is out of the arm's reach: not this one
             excluded.append(aim)
             if progress:
@@ -365,7 +400,9 @@ def explore(sc, plant: str = "rigid", progress=None) -> Exploration:
         if len(belief.points) and belief.mean_band < spec.tolerance_m:
             reason = "tolerance"
             break
-        pending = plan_probe(belief, cmap, region, spec, here, excluded)
+        lift = sc.contact.retreat_distance if probes and probes[-1].touched else 0.0
+        pending = plan_probe(belief, cmap, region, spec, here, excluded, sc.controller.gamma,
+                             lift)
         if pending is None:
             reason = "no candidate left"
             break

@@ -22,6 +22,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 COVERAGE_RADIUS_M = 0.003
+LEVEL_COS = 0.9  # slopes steeper than about 25 deg slide along their level lines
 
 
 @dataclass(frozen=True)
@@ -138,18 +139,26 @@ def choose_probe(points: np.ndarray, band: np.ndarray, samples: np.ndarray,
 
 
 def slide_frame(p: np.ndarray, n: np.ndarray, points: np.ndarray, band: np.ndarray,
-                length: float, width: float, directions: int = 8
-                ) -> tuple[np.ndarray, np.ndarray]:
+                length: float, width: float, directions: int = 8,
+                level: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(t1, t2)``: the slide's line direction and its step direction, tangent at ``p``
     (unit normal ``n``), chosen among ``directions`` turns of the tangent basis so that the
     patch ``p + a t1 + b t2`` (``0 ≤ a ≤ length``, ``0 ≤ b ≤ width``) covers the largest
     sum of squared bands of the candidates ``points`` (their distance to the patch's
-    plane ignored)."""
+    plane ignored). With ``level`` (a unit vector, the target's up) and a slope steeper
+    than ``acos(LEVEL_COS)``, the lines run along the level line ``level × n`` (the slide
+    then turns the normal least on a pipe's wall or an object's side)."""
     e1, e2 = tangent_basis(n)
     d = points - p
     best, frame = -1.0, (e1, e2)
-    for k in range(directions):
-        a = 2.0 * np.pi * k / directions
+    turns = 2.0 * np.pi * np.arange(directions) / directions
+    if level is not None and abs(level @ n) < LEVEL_COS:
+        # on a slope: along the level line (both ways), where the normal turns least
+        e1 = np.cross(level, n)
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(n, e1)
+        turns = np.array([0.0, np.pi])
+    for a in turns:
         t1 = np.cos(a) * e1 + np.sin(a) * e2
         for sign in (1.0, -1.0):
             t2 = sign * np.cross(n, t1)
@@ -175,6 +184,62 @@ def raster(t1: np.ndarray, t2: np.ndarray, length: float, lines: int, spacing: f
     return np.array(pts)
 
 
+def truncate_raster(waypoints: np.ndarray, p: np.ndarray, n: np.ndarray, normal_at,
+                    max_turn_deg: float, step: float = 0.002) -> np.ndarray:
+    """``waypoints`` (relative to ``p``) cut where the predicted normal ``normal_at(x)``
+    (unit, (K, 3) for points (K, 3)) first turns more than ``max_turn_deg`` from ``n``:
+    the slide keeps its solved row and tool orientation where they hold. At least the
+    origin is kept."""
+    dense = sample_path(waypoints, step)
+    turn = np.degrees(np.arccos(np.clip(normal_at(p + dense) @ n, -1.0, 1.0)))
+    bad = np.flatnonzero(turn > max_turn_deg)
+    if bad.size == 0:
+        return waypoints
+    cut = dense[max(bad[0] - 1, 0)]
+    # the vertices before the cut, then the cut point
+    s_cut = path_length(dense[:max(bad[0] - 1, 0) + 1])
+    s_vert = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(waypoints, axis=0),
+                                                             axis=1))))
+    kept = waypoints[s_vert < s_cut - 1e-12]
+    return np.vstack([kept, cut]) if np.linalg.norm(cut - kept[-1]) > 1e-12 else kept
+
+
+def truncate_length(waypoints: np.ndarray, length: float) -> np.ndarray:
+    """The polyline ``waypoints`` cut after ``length`` of path [m]."""
+    s = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(waypoints, axis=0), axis=1))))
+    if s[-1] <= length:
+        return waypoints
+    k = int(np.searchsorted(s, length))  # s[k-1] < length <= s[k]
+    a, b = waypoints[k - 1], waypoints[k]
+    frac = (length - s[k - 1]) / (s[k] - s[k - 1])
+    return np.vstack([waypoints[:k], a + frac * (b - a)])
+
+
+def observed_curvature(points: np.ndarray, normals: np.ndarray, t: np.ndarray,
+                       gap: float = 1.0, quantile: float = 0.9) -> float:
+    """A high quantile of the turn rate ``‖Δn̂‖/‖Δp‖`` [1/m] between successive map
+    samples of one probe (``t`` jumps by more than ``gap`` between probes)."""
+    same = np.diff(t) < gap
+    ds = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    ok = same & (ds > 1e-4)
+    if not np.any(ok):
+        return 0.0
+    dn = np.linalg.norm(np.diff(normals, axis=0), axis=1)
+    return float(np.quantile(dn[ok] / ds[ok], quantile))
+
+
+def max_curvature(waypoints: np.ndarray, p: np.ndarray, normal_at, step: float = 0.002
+                  ) -> float:
+    """The largest turn rate ``‖Δn‖/Δs`` [1/m] of the predicted normal along the path."""
+    dense = p + sample_path(waypoints, step)
+    if len(dense) < 2:
+        return 0.0
+    dn = np.linalg.norm(np.diff(normal_at(dense), axis=0), axis=1)
+    ds = np.linalg.norm(np.diff(dense, axis=0), axis=1)
+    ok = ds > 1e-9
+    return float(np.max(dn[ok] / ds[ok])) if np.any(ok) else 0.0
+
+
 def transit_path(start: np.ndarray, goal: np.ndarray, region: Region) -> np.ndarray:
     """Waypoints of a move in free space from ``start`` to ``goal``: to the nearest point of
     the free box, through it, and out to ``goal`` from the box's point nearest to it."""
@@ -184,6 +249,14 @@ def transit_path(start: np.ndarray, goal: np.ndarray, region: Region) -> np.ndar
         if np.linalg.norm(p - out[-1]) > 1e-9:
             out.append(p)
     return np.array(out)
+
+
+def exit_distance(p: np.ndarray, d: np.ndarray, region: Region) -> float:
+    """How far ``p`` (in the box) can move along the unit ``d`` and stay in the free box."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(d > 0, (region.box_max - p) / d, np.where(d < 0, (region.box_min - p) / d,
+                                                              np.inf))
+    return float(max(np.min(t), 0.0))
 
 
 def path_length(waypoints: np.ndarray) -> float:

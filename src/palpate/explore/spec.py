@@ -57,13 +57,13 @@ class ExploreSpec(Strict):
     max_probes: Annotated[int, Field(ge=1, le=1000)] = 200
     first_direction: Vec3 = (0.0, 0.0, -1.0)
     force_N: Annotated[float, Field(gt=0, le=100.0)] = 10.0
-    approach_speed_mps: Annotated[float, Field(gt=0, le=0.1)] = 0.02
+    approach_speed_mps: Annotated[float, Field(gt=0, le=0.1)] = 0.01
     max_approach_m: Annotated[float, Field(gt=0, le=1.0)] = 0.15
     standoff_m: Annotated[float, Field(gt=0, le=0.1)] = 0.008
     slide_length_m: Annotated[float, Field(ge=0, le=0.5)] = 0.06
     slide_lines: Annotated[int, Field(ge=1, le=20)] = 3
     line_spacing_m: Annotated[float, Field(gt=0, le=0.05)] = 0.005
-    slide_speed_mps: Annotated[float, Field(gt=0, le=0.3)] = 0.06
+    slide_speed_mps: Annotated[float, Field(gt=0, le=0.3)] = 0.04
     transit_speed_mps: Annotated[float, Field(gt=0, le=1.0)] = 0.1
     clearance_m: Annotated[float, Field(ge=0, le=0.1)] = 0.005
     map_spacing_m: Annotated[float, Field(ge=0.001, le=0.05)] = 0.006
