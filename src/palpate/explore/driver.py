@@ -63,6 +63,8 @@ class Probe:
     transit_s: float  # of the transit before it [s]
     end: np.ndarray  # tool point at the probe's end, from the readings [m]
     guarded: bool = False  # the approach started short of the planned start
+    slide_m: float = 0.0  # planned slide length [m]
+    slide_speed: float = 0.0  # its speed [m/s]
     log: object = field(default=None, repr=False)
     built: object = field(default=None, repr=False)
 
@@ -70,7 +72,8 @@ class Probe:
         return {"index": self.index, "start_m": self.start.tolist(),
                 "direction": self.direction.tolist(), "aim_m": self.aim.tolist(),
                 "touched": self.touched, "status": self.status, "probe_s": self.probe_s,
-                "transit_s": self.transit_s, "guarded_approach": self.guarded}
+                "transit_s": self.transit_s, "guarded_approach": self.guarded,
+                "slide_m": self.slide_m, "slide_speed_mps": self.slide_speed}
 
 
 @dataclass
@@ -204,7 +207,8 @@ def run_probe(sc, robot, index, start, normal, direction, approach, waypoints, a
         tip = tip + psc.contact.retreat_distance * J
     return Probe(index, np.asarray(start, float), np.asarray(direction, float),
                  np.asarray(aim, float), touched, status.name.lower(), float(log.t[-1]),
-                 transit_s, tip, guarded, log, built)
+                 transit_s, tip, guarded, planning.path_length(waypoints),
+                 speed or sc.explore.slide_speed_mps, log, built)
 
 
 def transit_seconds(length: float, speed: float) -> float:
@@ -316,7 +320,7 @@ def plan_probe(belief: Belief, cmap, region: Region, spec, here: np.ndarray,
     waypoints = planning.truncate_raster(waypoints, p, n, belief.normal_at, MAX_TURN_DEG)
     # beyond the samples the fit is smoother than the object: the turn the map has seen
     # bounds the slide too (the normal must keep its solved row)
-    seen = planning.observed_curvature(cmap.points, cmap.normals, cmap.t)
+    seen = planning.observed_curvature(cmap.points, cmap.normals, cmap.t, at=p)
     if seen > 0:
         waypoints = planning.truncate_length(waypoints, np.radians(MAX_TURN_DEG) / seen)
     kappa = max(planning.max_curvature(waypoints, p, belief.normal_at), seen)

@@ -216,16 +216,23 @@ def truncate_length(waypoints: np.ndarray, length: float) -> np.ndarray:
 
 
 def observed_curvature(points: np.ndarray, normals: np.ndarray, t: np.ndarray,
+                       at: np.ndarray | None = None, radius: float = 0.02,
                        gap: float = 1.0, quantile: float = 0.9) -> float:
     """A high quantile of the turn rate ``‖Δn̂‖/‖Δp‖`` [1/m] between successive map
-    samples of one probe (``t`` jumps by more than ``gap`` between probes)."""
+    samples of one probe (``t`` jumps by more than ``gap`` between probes), among those
+    within ``radius`` of ``at`` when there are any (else all of them)."""
     same = np.diff(t) < gap
     ds = np.linalg.norm(np.diff(points, axis=0), axis=1)
     ok = same & (ds > 1e-4)
     if not np.any(ok):
         return 0.0
     dn = np.linalg.norm(np.diff(normals, axis=0), axis=1)
-    return float(np.quantile(dn[ok] / ds[ok], quantile))
+    rate = dn[ok] / ds[ok]
+    if at is not None:
+        local = np.linalg.norm(points[:-1][ok] - at, axis=1) <= radius
+        if np.count_nonzero(local) >= 3:
+            rate = rate[local]
+    return float(np.quantile(rate, quantile))
 
 
 def max_curvature(waypoints: np.ndarray, p: np.ndarray, normal_at, step: float = 0.002
