@@ -272,9 +272,10 @@ class Belief:
         return float(np.mean(self.band)) if len(self.band) else float("inf")
 
 
-def believe(cmap, region: Region, spacing: float) -> Belief:
+def believe(cmap, region: Region, spacing: float, curvature: float = 0.0) -> Belief:
     """Fit the map and predict the target region near its samples (see
-    :mod:`palpate.explore.planning`)."""
+    :mod:`palpate.explore.planning`), the band widened by ``curvature d²/2`` at the
+    distance ``d`` from the nearest sample (``explore.curvature_prior_per_m``)."""
     from palpate.mapping import gpis
 
     fit = gpis.fit(cmap)
@@ -283,6 +284,8 @@ def believe(cmap, region: Region, spacing: float) -> Belief:
     points, normals = points[keep], normals[keep]
     g = np.linalg.norm(fit.gradient(points), axis=1) if len(points) else np.zeros(0)
     band = 2.0 * fit.std(points) / np.maximum(g, 1e-9) if len(points) else np.zeros(0)
+    if len(points):
+        band = band + 0.5 * curvature * planning.nearest_distance(points, cmap.points)**2
     return Belief(fit, points, normals, band)
 
 
@@ -399,7 +402,7 @@ def explore(sc, plant: str = "rigid", progress=None) -> Exploration:
         if cmap is None:
             reason = "no touch"
             break
-        belief = believe(cmap, region, spec.candidate_spacing_m)
+        belief = believe(cmap, region, spec.candidate_spacing_m, spec.curvature_prior_per_m)
         history.append((simulated, belief.mean_band, len(belief.points)))
         if len(belief.points) and belief.mean_band < spec.tolerance_m:
             reason = "tolerance"

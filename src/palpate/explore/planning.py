@@ -119,6 +119,11 @@ def surface_candidates(mean, gradient, region: Region, spacing: float, step: flo
     return points[keep], normals[keep]
 
 
+def nearest_distance(points: np.ndarray, samples: np.ndarray) -> np.ndarray:
+    """Distance from each of ``points`` to the nearest of ``samples`` [m]."""
+    return cKDTree(samples).query(points)[0]
+
+
 def near(points: np.ndarray, samples: np.ndarray, radius: float) -> np.ndarray:
     """Mask of ``points`` within ``radius`` of any of ``samples``."""
     if len(samples) == 0 or len(points) == 0:

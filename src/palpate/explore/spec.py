@@ -39,7 +39,10 @@ class ExploreSpec(Strict):
     direction from the box's centre. ``clearance_m`` [m]: how far outside the fit's 2σ
     band a transit path must stay. ``map_spacing_m`` [m]: arc length between the samples
     the explorer's own fit keeps. ``candidate_spacing_m`` [m]: the grid of the target's
-    candidate points.
+    candidate points. ``curvature_prior_per_m`` [1/m]: how sharply the explorer assumes
+    the surface may bend between its samples; it widens its band by ``κ d²/2`` at the
+    distance ``d`` from the nearest sample (the fit's own curvature term follows the
+    path's, which along a pipe is 0).
 
     The true object: ``center_jitter_m`` [m] and ``yaw_jitter_deg`` [deg] move and turn
     an ellipsoid surface by amounts drawn from the seed (uniform in ±), which the explorer
@@ -68,6 +71,7 @@ class ExploreSpec(Strict):
     clearance_m: Annotated[float, Field(ge=0, le=0.1)] = 0.005
     map_spacing_m: Annotated[float, Field(ge=0.001, le=0.05)] = 0.006
     candidate_spacing_m: Annotated[float, Field(ge=0.001, le=0.05)] = 0.005
+    curvature_prior_per_m: Annotated[float, Field(ge=0, le=1000.0)] = 25.0
     center_jitter_m: Annotated[float, Field(ge=0, le=0.1)] = 0.0
     yaw_jitter_deg: Annotated[float, Field(ge=0, le=180.0)] = 0.0
 
