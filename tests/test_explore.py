@@ -161,9 +161,42 @@ def test_probe_scenario_plans_the_raster_on_the_rows_beside_the_normal():
     assert x[0][0] == pytest.approx(sc.contact.ramp_time_s)
     assert psc.contact.approach_direction == pytest.approx(tuple(-n))
     assert psc.contact.approach_max_distance == 0.03
-    end = psc.task.force[-1]
-    assert end[3] == 0.0 and end[0] == pytest.approx(x[-1][1])
-    assert psc.task.duration > end[1]
+    # the push held to the slide's end (the lift-off is the transit's), then the run ends
+    assert psc.task.force == ((0.0, pytest.approx(x[-1][1] + 0.1), 10.0, 10.0),)
+    assert psc.task.duration >= psc.task.force[-1][1]
+    slow = driver.probe_scenario(sc, start, n, -n, 0.03, W, speed=0.01)
+    assert slow.task.rows["x"].segments[0][1] - slow.task.rows["x"].segments[0][0] \
+        == pytest.approx(4.0)  # 4 cm at 1 cm/s
+
+
+def test_slides_stop_where_the_normal_turns_and_slow_down_on_curvature():
+    n = np.array([0.0, 0.0, 1.0])
+    p = C + R * n
+    W = planning.raster(np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), 0.04, 1, 0.005)
+    # on the sphere (r = 5 cm) the normal turns 20 deg within 5 cm·0.349 = 1.75 cm
+    cut = planning.truncate_raster(W, p, n, sphere_gradient, 20.0, step=0.0005)
+    assert planning.path_length(cut) == pytest.approx(R * np.tan(np.radians(20.0)), abs=1e-3)
+    assert planning.truncate_raster(W, p, n, lambda x: np.tile(n, (len(x), 1)), 20.0) is W
+    np.testing.assert_allclose(planning.truncate_length(W, 0.01)[-1], [0.01, 0, 0])
+    assert planning.max_curvature(W, p, sphere_gradient) == pytest.approx(1 / R, rel=0.05)
+    # the estimate turns at γ sin(lag): 10 deg of lag at κ = 20 /m and γ = 2: 1.74 cm/s
+    assert driver.slide_speed(0.04, 2.0, 20.0) == pytest.approx(2 * np.sin(np.radians(10)) / 20)
+    assert driver.slide_speed(0.04, 2.0, 0.0) == 0.04
+    assert driver.slide_speed(0.04, 2.0, 1e4) == driver.MIN_SLIDE_SPEED
+
+
+def test_observed_curvature_is_that_of_the_samples_near_the_point():
+    a = np.linspace(0, 0.5, 20)
+    arc = C + R * np.stack([np.sin(a), np.zeros_like(a), np.cos(a)], 1)  # κ = 20 /m
+    line = np.stack([np.linspace(0.0, 0.05, 20), np.zeros(20), np.zeros(20)], 1) + [1, 0, 0]
+    P = np.vstack([arc, line])
+    N = np.vstack([(arc - C) / R, np.tile([0.0, 0, 1], (20, 1))])
+    t = np.r_[np.arange(20) * 0.01, 100 + np.arange(20) * 0.01]  # two probes
+    assert planning.observed_curvature(P, N, t, at=arc[5]) == pytest.approx(1 / R, rel=0.01)
+    assert planning.observed_curvature(P, N, t, at=line[5]) == pytest.approx(0.0, abs=1e-9)
+    reg = region()
+    d = planning.exit_distance(0.5 * (reg.box_min + reg.box_max), np.array([0, 0, -1.0]), reg)
+    assert d == pytest.approx(0.04)
 
 
 def test_true_scenario_moves_the_ellipsoid_by_the_seed_only():

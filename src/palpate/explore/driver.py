@@ -47,6 +47,7 @@ OVERSHOOT_M = 0.015  # an approach runs this far past the predicted surface (and
 MAX_TURN_DEG = 20.0  # a slide ends where the predicted normal has turned this far
 MAX_LAG_DEG = 10.0  # the normal estimate's lag behind the predicted curvature on a slide
 MIN_SLIDE_SPEED = 0.01  # [m/s]
+MIN_PROBE_S = 1.0  # a probe starts only with this much of the time budget left [s]
 
 
 @dataclass
@@ -65,6 +66,7 @@ class Probe:
     guarded: bool = False  # the approach started short of the planned start
     slide_m: float = 0.0  # planned slide length [m]
     slide_speed: float = 0.0  # its speed [m/s]
+    lift: float = 0.0  # the path from its end to ``end``, before the next transit [m]
     log: object = field(default=None, repr=False)
     built: object = field(default=None, repr=False)
 
@@ -187,28 +189,37 @@ def _counted_end(log, built, touched: bool, slide_end: float) -> int:
 
 
 def run_probe(sc, robot, index, start, normal, direction, approach, waypoints, aim,
-              transit_s, guarded, speed=None, plant="rigid") -> Probe:
-    """Build and run one probe; an InputError of its build (a start out of reach) is
-    passed on."""
+              transit_s, guarded, speed=None, plant="rigid", remaining=np.inf) -> Probe:
+    """Build and run one probe, cut after ``remaining`` [s] (the time budget's end); an
+    InputError of its build (a start out of reach) is passed on."""
     from palpate import loop
     from palpate.control import phases
     from palpate.loop import truncate
     from palpate.scenarios.build import build
+    from palpate.status import Status
 
     psc = probe_scenario(sc, start, normal, direction, approach, waypoints, speed)
     built = build(psc, robot=robot, free_start=True)
     status, log = loop.simulate(built, plant)
     touched = bool(np.any(log.phase == phases.CONTACT))
     end = _counted_end(log, built, touched, psc.task.force[-1][1])
+    end = min(end, int(np.floor(remaining / psc.controller.T)))
+    if end < len(log.t) - 1:  # the run's status is that of its end, after the part counted
+        status = Status.OK
     log = truncate(log, end + 1)
+    touched = bool(np.any(log.phase == phases.CONTACT))  # before the budget's end
     tip = robot.tip_position(log.y[-1])
     if touched:  # the lift-off along the normal estimate, the transit's first leg
         J = log.J_hat[-1] / np.linalg.norm(log.J_hat[-1])
-        tip = tip + psc.contact.retreat_distance * J
+        lift = psc.contact.retreat_distance
+        tip = tip + lift * J
+    else:  # back along the line it found free, the transit's first leg
+        lift = float(np.linalg.norm(tip - start))
+        tip = np.asarray(start, float)
     return Probe(index, np.asarray(start, float), np.asarray(direction, float),
                  np.asarray(aim, float), touched, status.name.lower(), float(log.t[-1]),
                  transit_s, tip, guarded, planning.path_length(waypoints),
-                 speed or sc.explore.slide_speed_mps, log, built)
+                 speed or sc.explore.slide_speed_mps, lift, log, built)
 
 
 def transit_seconds(length: float, speed: float) -> float:
@@ -368,11 +379,12 @@ def explore(sc, plant: str = "rigid", progress=None) -> Exploration:
     while True:
         aim, normal, start, direction, approach, waypoints, length, guarded, speed = pending
         transit = transit_seconds(length, spec.transit_speed_mps)
-        if simulated + transit >= spec.time_budget_s:
+        if simulated + transit + MIN_PROBE_S >= spec.time_budget_s:
             break
         try:
             probe = run_probe(sc, robot, len(probes), start, normal, direction, approach,
-                              waypoints, aim, transit, guarded, speed, plant)
+                              waypoints, aim, transit, guarded, speed, plant,
+                              spec.time_budget_s - simulated - transit)
         except InputError as err:  # the start is out of the arm's reach: not this one
             excluded.append(aim)
             if progress:
@@ -407,7 +419,7 @@ def explore(sc, plant: str = "rigid", progress=None) -> Exploration:
         if len(belief.points) and belief.mean_band < spec.tolerance_m:
             reason = "tolerance"
             break
-        lift = sc.contact.retreat_distance if probes and probes[-1].touched else 0.0
+        lift = probes[-1].lift if probes else 0.0
         pending = plan_probe(belief, cmap, region, spec, here, excluded, sc.controller.gamma,
                              lift)
         if pending is None:
