@@ -35,8 +35,10 @@ def sphere_gradient(x):
 
 
 def region(**kw) -> Region:
-    base = dict(box_min=C + [-0.1, -0.1, 0.07], box_max=C + [0.1, 0.1, 0.15],
-                target_min=C + [-0.06, -0.06, 0.0], target_max=C + [0.06, 0.06, 0.06],
+    base = dict(box_min=C + np.array([-0.1, -0.1, 0.07]),
+                box_max=C + np.array([0.1, 0.1, 0.15]),
+                target_min=C + np.array([-0.06, -0.06, 0.0]),
+                target_max=C + np.array([0.06, 0.06, 0.06]),
                 up=np.array([0.0, 0.0, 1.0]), min_cos=0.0)
     base.update(kw)
     return Region(**{k: np.asarray(v, float) if k != "min_cos" else v for k, v in base.items()})
@@ -95,8 +97,8 @@ def test_slide_frame_points_the_raster_at_the_uncertain_side():
 
 def test_transit_goes_through_the_box_and_stops_where_the_map_is_not_known_free():
     reg = region()
-    here = C + [0.0, 0.0, R + 0.015]
-    goal = C + [R + 0.01, 0.0, 0.0]  # beside the sphere, below the box
+    here = C + np.array([0.0, 0.0, R + 0.015])
+    goal = C + np.array([R + 0.01, 0.0, 0.0])  # beside the sphere, below the box
     path = planning.transit_path(here, goal, reg)
     np.testing.assert_allclose(path[1], [here[0], here[1], reg.box_min[2]])
     assert np.all(reg.in_box(path[1:3]))
@@ -188,7 +190,7 @@ def test_slides_stop_where_the_normal_turns_and_slow_down_on_curvature():
 def test_observed_curvature_is_that_of_the_samples_near_the_point():
     a = np.linspace(0, 0.5, 20)
     arc = C + R * np.stack([np.sin(a), np.zeros_like(a), np.cos(a)], 1)  # κ = 20 /m
-    line = np.stack([np.linspace(0.0, 0.05, 20), np.zeros(20), np.zeros(20)], 1) + [1, 0, 0]
+    line = np.stack([np.linspace(1.0, 1.05, 20), np.zeros(20), np.zeros(20)], 1)
     P = np.vstack([arc, line])
     N = np.vstack([(arc - C) / R, np.tile([0.0, 0, 1], (20, 1))])
     t = np.r_[np.arange(20) * 0.01, 100 + np.arange(20) * 0.01]  # two probes
@@ -206,7 +208,7 @@ def test_true_scenario_moves_the_ellipsoid_by_the_seed_only():
     assert a.surface == b.surface != c.surface
     d = np.asarray(a.surface.center) - np.asarray(sc.surface.center)
     assert np.all(np.abs(d) <= 0.02) and abs(a.surface.rpy_deg[2]) <= 30.0
-    with pytest.raises(InputError, match="explore.center_jitter_m"):
+    with pytest.raises(InputError, match=r"explore\.center_jitter_m"):
         driver.true_scenario(load_scenario("pipe-inspection", ["explore.center_jitter_m=0.01"]))
 
 

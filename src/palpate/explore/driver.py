@@ -352,9 +352,9 @@ def slide_speed(top: float, gamma: float, kappa: float) -> float:
     return float(np.clip(limit, MIN_SLIDE_SPEED, top))
 
 
-def explore(sc, plant: str = "rigid", progress=None) -> Exploration:
-    """Explore the scenario's object (see the module docstring); ``progress(text)`` is told
-    about every probe."""
+def explore(sc, plant: str | None = None, progress=None) -> Exploration:
+    """Explore the scenario's object (see the module docstring) on ``plant`` (default
+    ``plant.type``); ``progress(text)`` is told about every probe."""
     from palpate.mapping.samples import position_rows
     from palpate.scenarios.build import load_robot
 
@@ -365,6 +365,7 @@ def explore(sc, plant: str = "rigid", progress=None) -> Exploration:
         raise InputError(f"palpate explore: robot {robot.name!r} has the task coordinates "
                          f"{list(robot.task_names)}; allowed: a spatial arm with x, y, z")
     region = Region.from_spec(spec)
+    plant = plant or sc.plant.type
     wall0 = time.perf_counter()
     centre = 0.5 * (region.box_min + region.box_max)
     d0 = np.asarray(spec.first_direction, float)
