@@ -89,6 +89,10 @@ def test_slide_frame_points_the_raster_at_the_uncertain_side():
     t1, t2 = planning.slide_frame(p, n, grid, band, 0.05, 0.01)
     assert abs(t1 @ n) < 1e-12 and abs(t2 @ n) < 1e-12 and abs(t1 @ t2) < 1e-12
     assert t1 @ np.array([0.0, -1.0, 0.0]) > 0.99
+    # on a slope (45 deg): the lines along the level line, stepping uphill
+    m = np.array([0.0, -1.0, 1.0]) / np.sqrt(2.0)
+    u1, u2 = planning.slide_frame(p, m, grid, band, 0.05, 0.01, level=n)
+    assert abs(u1 @ n) < 1e-12 and abs(u1 @ m) < 1e-12 and u2 @ n > 0.7
     W = planning.raster(t1, t2, 0.05, 3, 0.005)
     assert W.shape == (6, 3)
     np.testing.assert_allclose(W[-1], 0.05 * t1 + 0.01 * t2, atol=1e-15)
@@ -179,7 +183,6 @@ def test_slides_stop_where_the_normal_turns_and_slow_down_on_curvature():
     cut = planning.truncate_raster(W, p, n, sphere_gradient, 20.0, step=0.0005)
     assert planning.path_length(cut) == pytest.approx(R * np.tan(np.radians(20.0)), abs=1e-3)
     assert planning.truncate_raster(W, p, n, lambda x: np.tile(n, (len(x), 1)), 20.0) is W
-    np.testing.assert_allclose(planning.truncate_length(W, 0.01)[-1], [0.01, 0, 0])
     assert planning.max_curvature(W, p, sphere_gradient) == pytest.approx(1 / R, rel=0.05)
     # the estimate turns at γ sin(lag): 10 deg of lag at κ = 20 /m and γ = 2: 1.74 cm/s
     assert driver.slide_speed(0.04, 2.0, 20.0) == pytest.approx(2 * np.sin(np.radians(10)) / 20)

@@ -47,6 +47,8 @@ OVERSHOOT_M = 0.015  # an approach runs this far past the predicted surface (and
 MAX_TURN_DEG = 20.0  # a slide ends where the predicted normal has turned this far
 MAX_LAG_DEG = 10.0  # the normal estimate's lag behind the predicted curvature on a slide
 MIN_SLIDE_SPEED = 0.01  # [m/s]
+FEW_SAMPLES = 10  # fewer map samples than this near a probe, and a line that leaves
+CONVEX_M = 0.001  # the predicted surface by this much: the line's bound is the prior's
 MIN_PROBE_S = 1.0  # a probe starts only with this much of the time budget left [s]
 
 
@@ -326,17 +328,24 @@ def plan_probe(belief: Belief, cmap, region: Region, spec, here: np.ndarray,
     direction = direction / np.linalg.norm(direction)
     approach = min(dist + band + OVERSHOOT_M, spec.max_approach_m)
     walked = samples[:max(last, 0) + 1] if guarded else samples
-    width = (spec.slide_lines - 1) * spec.line_spacing_m
-    t1, t2 = planning.slide_frame(p, n, belief.points, belief.band, spec.slide_length_m,
-                                  width, level=region.up)
-    waypoints = planning.raster(t1, t2, spec.slide_length_m, spec.slide_lines,
-                                spec.line_spacing_m)
-    waypoints = planning.truncate_raster(waypoints, p, n, belief.normal_at, MAX_TURN_DEG)
     # beyond the samples the fit is smoother than the object: the turn the map has seen
-    # bounds the slide too (the normal must keep its solved row)
+    # bounds the raster's lines too (the normal must keep its solved row)
     seen = planning.observed_curvature(cmap.points, cmap.normals, cmap.t, at=p)
-    if seen > 0:
-        waypoints = planning.truncate_length(waypoints, np.radians(MAX_TURN_DEG) / seen)
+    length = spec.slide_length_m if seen <= 0 else min(spec.slide_length_m,
+                                                        np.radians(MAX_TURN_DEG) / seen)
+    width = (spec.slide_lines - 1) * spec.line_spacing_m
+    t1, t2 = planning.slide_frame(p, n, belief.points, belief.band, length, width,
+                                  level=region.up)
+    end = (p + length * t1)[None]
+    few = np.count_nonzero(planning.near(cmap.points, p[None], REACH_M)) < FEW_SAMPLES
+    if few and spec.curvature_prior_per_m > 0 \
+            and belief.fit.mean(end)[0] > CONVEX_M * np.linalg.norm(belief.fit.gradient(end)):
+        # where the map has hardly been and the line leaves the predicted surface (a convex
+        # side), the prior's curvature bounds it: a straight line along the level of the
+        # object's side left it, and the solved row went over its equator (a safe stop)
+        length = min(length, np.radians(MAX_TURN_DEG) / spec.curvature_prior_per_m)
+    waypoints = planning.raster(t1, t2, length, spec.slide_lines, spec.line_spacing_m)
+    waypoints = planning.truncate_raster(waypoints, p, n, belief.normal_at, MAX_TURN_DEG)
     kappa = max(planning.max_curvature(waypoints, p, belief.normal_at), seen)
     speed = slide_speed(spec.slide_speed_mps, gamma, kappa)
     return p, n, start, direction, approach, waypoints, \

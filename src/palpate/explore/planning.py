@@ -152,12 +152,14 @@ def slide_frame(p: np.ndarray, n: np.ndarray, points: np.ndarray, band: np.ndarr
     sum of squared bands of the candidates ``points`` (their distance to the patch's
     plane ignored). With ``level`` (a unit vector, the target's up) and a slope steeper
     than ``acos(LEVEL_COS)``, the lines run along the level line ``level × n`` (the slide
-    then turns the normal least on a pipe's wall or an object's side)."""
+    then turns the normal least on a pipe's wall or an object's side) and step uphill
+    (stepping down an object's side, the solved row chased the surface over its equator)."""
     e1, e2 = tangent_basis(n)
     d = points - p
     best, frame = -1.0, (e1, e2)
     turns = 2.0 * np.pi * np.arange(directions) / directions
-    if level is not None and abs(level @ n) < LEVEL_COS:
+    slope = level is not None and abs(level @ n) < LEVEL_COS
+    if slope:
         # on a slope: along the level line (both ways), where the normal turns least
         e1 = np.cross(level, n)
         e1 /= np.linalg.norm(e1)
@@ -167,6 +169,8 @@ def slide_frame(p: np.ndarray, n: np.ndarray, points: np.ndarray, band: np.ndarr
         t1 = np.cos(a) * e1 + np.sin(a) * e2
         for sign in (1.0, -1.0):
             t2 = sign * np.cross(n, t1)
+            if slope and t2 @ level < 0.0:
+                continue  # the lines step uphill, toward what the map knows
             s1, s2 = d @ t1, d @ t2
             inside = (s1 >= -0.003) & (s1 <= length + 0.003) & (s2 >= -0.003) \
                 & (s2 <= width + 0.003)
@@ -207,17 +211,6 @@ def truncate_raster(waypoints: np.ndarray, p: np.ndarray, n: np.ndarray, normal_
                                                              axis=1))))
     kept = waypoints[s_vert < s_cut - 1e-12]
     return np.vstack([kept, cut]) if np.linalg.norm(cut - kept[-1]) > 1e-12 else kept
-
-
-def truncate_length(waypoints: np.ndarray, length: float) -> np.ndarray:
-    """The polyline ``waypoints`` cut after ``length`` of path [m]."""
-    s = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(waypoints, axis=0), axis=1))))
-    if s[-1] <= length:
-        return waypoints
-    k = int(np.searchsorted(s, length))  # s[k-1] < length <= s[k]
-    a, b = waypoints[k - 1], waypoints[k]
-    frac = (length - s[k - 1]) / (s[k] - s[k - 1])
-    return np.vstack([waypoints[:k], a + frac * (b - a)])
 
 
 def observed_curvature(points: np.ndarray, normals: np.ndarray, t: np.ndarray,
