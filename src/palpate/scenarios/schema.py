@@ -26,6 +26,7 @@ from pydantic import (
 from palpate import sim
 from palpate.control.phases import ContactSpec
 from palpate.control.supervisor import SupervisorSpec
+from palpate.explore.spec import ExploreSpec
 from palpate.palpation import InclusionSpec, compose_surface
 from palpate.sim.faults import FaultSpec, check_windows
 from palpate.specs import (  # noqa: F401 (MAX_SUBSTEPS, UNION_TAGS: part of this API)
@@ -362,6 +363,9 @@ class Scenario(Strict):
     @classmethod
     def _inclusion_stiffness(cls, raw):
         return compose_surface(raw)
+
+    # palpate explore's knowledge and probes (palpate.explore.spec); None: not explorable
+    explore: ExploreSpec | None = None
 
     @property
     def n_samples(self) -> int:
