@@ -115,6 +115,25 @@ def test_detection_needs_the_force_for_the_persistence_time():
     assert S.phase[0] == phases.CONTACT and S.lam0[0] == 2.0 and S.acquisitions[0] == 1
 
 
+def test_the_ramp_starts_at_the_push_the_switch_keeps():
+    """ramp_from = "push": the push that the bumpless switch put into ΔF̄ moves into the start
+    of λ_d's ramp, ``λ_d − k_Fi ΔF̄/‖Ĵ_φ‖²`` (the torque of (29)) unchanged; a pull stays in
+    ΔF̄ and the ramp starts at 0."""
+    S = phases.initial_buffers(phases.CONTACT, np.zeros(3), np.zeros(3))
+    J_phi, kFi = np.array([0.3, -1.2, 0.5]), 2.0
+    norm2 = J_phi @ J_phi
+    move = phases.ramp_from_push.py_func
+    S.lam0[0] = 0.4
+    dF = move(S, J_phi, kFi, -3.6 * norm2 / kFi, 3)  # the command pushes 3.6 N above λ̂
+    assert dF == 0.0 and S.lam0[0] == pytest.approx(4.0)
+    S.lam0[0] = 0.4
+    dF = move(S, J_phi, kFi, 1.0 * norm2 / kFi, 3)  # 1 N less than λ̂: a pull of 0.6 N
+    assert S.lam0[0] == 0.0
+    assert S.lam0[0] - kFi * dF / norm2 == pytest.approx(0.4 - 1.0)
+    S.lam0[0] = 0.4
+    assert move(S, J_phi, 0.0, 5.0, 3) == 5.0 and S.lam0[0] == 0.4  # no force integral
+
+
 def _phase_params(**changes):
     base = phases.PhaseParams(True, np.array([0.0, -1.0, 0.0]), np.array([1.0, 1.0, 0.0]),
                               0.01, 0.03, 0.1, 0.1, 0.5, 0.25, 0.003, 0.003, 0.0005, 0.1,

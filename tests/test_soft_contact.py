@@ -290,18 +290,76 @@ def test_stiffness_stage_estimates_k_from_task_motion_and_schedules_the_integral
     assert off == 1.0 and np.isnan(S.k_hat[0])
 
 
-def test_stiffness_adaptation_is_a_stage_off_by_default():
-    """Off by default (NO_STAGE: the paper's step), the stage's parameters when asked for
-    with the robust start-up, and an input error with the paper's."""
+def test_an_unidentified_stiffness_leaves_the_force_integral_the_paper_s():
+    """The rate factor of (34) is √(k̂/k_ref) only for an identified k̂: negative, below
+    k_min, above k_max or with a standard deviation above IDENTIFIED_SD_REL of it, it is 1,
+    never the slow rate of a clipped k_min; k̂'s variance is P₀₀ times the fit's residual
+    variance (a synthetic fit: its residual is the noise put in)."""
+    from palpate.control import stiffness
+
+    k_ref = 3e4
+    Q = stiffness.StiffnessParams(0.999, 1e9, 1e8, k_ref, 1e2, 1e7, k_ref, 0.0, 1000, 0.5)
+    factor = stiffness.stiffness_factor.py_func
+    sd = stiffness.IDENTIFIED_SD_REL * 3e3
+    assert factor(Q, 3e3, (0.5 * sd) ** 2) == pytest.approx(np.sqrt(0.1))
+    assert factor(Q, 3e3, (2.0 * sd) ** 2) == 1.0  # too uncertain
+    assert factor(Q, 3e3, np.inf) == 1.0  # fewer samples than parameters
+    assert factor(Q, -2e4, 1.0) == 1.0  # negative (an impact on a rigid surface)
+    assert factor(Q, 50.0, 1e-6) == 1.0  # below k_min: implausible
+    assert factor(Q, 1e8, 1e-6) == 1.0  # above k_max: rigid
+    assert factor(Q, 3e5, 1.0) == 1.0  # identified, stiffer than k_ref
+    assert stiffness.schedule.py_func(Q, -2e4) == pytest.approx(np.sqrt(1e2 / k_ref))
+    rng = np.random.default_rng(1)
+    S = stiffness.rls_state(3e3, 0.0, 1e8)  # (a prior off by Δk adds Δk²/p0 to the sum)
+    delta = rng.uniform(0.0, 1e-3, 2000)
+    for d in delta:
+        stiffness.rls_update(S, d, 0.0, 3e3 * d + 0.1 * rng.standard_normal(), 1.0, 1e12)
+    residual = S.loss[0] / (S.loss[1] - 3.0)
+    assert residual == pytest.approx(0.01, rel=0.1)
+    assert stiffness.k_variance.py_func(S) == pytest.approx(S.P[0, 0] * residual)
+    assert stiffness.k_variance.py_func(S) ** 0.5 < 0.02 * 3e3  # identified
+
+
+def test_a_rigid_touch_that_turns_k_hat_negative_keeps_the_paper_s_rate():
+    """A rigid touch as the stage sees it (tests/test_realtime.py's offset start): the
+    impact's 0.28 mm of δ̂ in 60 ms, then the force ramps on by 10 N while δ̂ shrinks by
+    0.06 mm (the arm settling). The fit turns k̂ negative: the factor on (34) is 1 there,
+    and above 0.5 at every sample on the way (the clipped k̂ gave √(k_min/k_ref) = 0.058)."""
+    from palpate.control import phases, stiffness
+
+    T, k_ref = 1e-3, 3e4
+    Q = stiffness.StiffnessParams(1.0 - T, 1e9, 1e8, k_ref, 1e2, 1e7, k_ref, 0.0, 1000, 0.5)
+    S = stiffness.stiffness_buffers(3, k_ref, 1e8)
+    J_hat, J = np.array([0.0, 1.0, 0.0]), np.eye(3)
+    t = np.arange(0.0, 0.6, T)
+    impact, settle = np.minimum(t / 0.06, 1.0), np.clip((t - 0.2) / 0.4, 0.0, 1.0)
+    delta = 2.8e-4 * impact - 6e-5 * settle
+    force = 1.4 + 12.0 * impact + 10.0 * settle
+    rate = np.gradient(delta, T)
+    factors = []
+    for i in range(t.size):
+        event = phases.ENTERED_CONTACT if i == 0 else 0
+        factors.append(stiffness.stiffness_stage_into(
+            Q, S, J_hat, -J_hat * delta[i], J, -J_hat * rate[i], phases.CONTACT, event,
+            force[i], 3, 3))
+    assert S.k_hat[0] < 0.0, S.k_hat[0]
+    assert factors[-1] == 1.0
+    assert min(factors) > 0.5, min(factors)
+
+
+def test_stiffness_adaptation_is_a_stage_on_by_default_with_the_robust_start_up():
+    """On by default with the robust start-up, off with the paper's (NO_STAGE: the paper's
+    step); off when asked; an input error when asked for with the paper's start-up."""
     from palpate.control import stiffness
     from palpate.control.stages import NO_STAGE
     from palpate.errors import InputError
     from palpate.scenarios import load_scenario
     from palpate.scenarios.build import build
 
-    assert isinstance(build(load_scenario("approach-and-slide", [
-        "controller.stiffness_adaptation=true"])).core.stiffness, stiffness.StiffnessParams)
-    assert build(load_scenario("approach-and-slide")).core.stiffness is NO_STAGE
+    assert isinstance(build(load_scenario("approach-and-slide")).core.stiffness,
+                      stiffness.StiffnessParams)
+    assert build(load_scenario("approach-and-slide", [
+        "controller.stiffness_adaptation=false"])).core.stiffness is NO_STAGE
     assert build(load_scenario("paper-simulation")).core.stiffness is NO_STAGE
     with pytest.raises(InputError, match="stiffness_adaptation"):
         build(load_scenario("paper-simulation", ["controller.stiffness_adaptation=true"]))

@@ -410,6 +410,8 @@ def command_into(P, W, B, y, phase, event, lam_hat, lam_planned, ik_res, m, n):
         # bumpless: (34) starts at the ΔF̄ that keeps the contact force of the command
         dF = law.bumpless_force_integral_into(W.J_phi, W.H, W.M, W.v, W.tau_before, kFi,
                                               Q.bumpless_dynamic, B.tau, n)
+        if Q.ramp_from_push:
+            dF = phases.ramp_from_push(S, W.J_phi, kFi, dF, n)
         B.dF[0] = dF
     # the integrators advance after the law, which reads their previous values
     x_a, xa_rate = B.x_a, W.xa_rate

@@ -144,6 +144,10 @@ class ContactSpec(BaseModel):
     # force), "row" J_φ τ; None: "dynamic" for a spatial arm, "row" otherwise (measured:
     # docs/contact.md)
     bumpless: Literal["dynamic", "row"] | None = None
+    # where the ramp of λ_d starts at a touch: "push", the push the command keeps there
+    # (the bumpless switch's, in λ_d instead of ΔF̄: the hold keeps no excess over the
+    # ramp), or "estimate", λ̂ at the switch (docs/soft.md)
+    ramp_from: Literal["push", "estimate"] = "push"
 
 
 class PhaseParams(NamedTuple):
@@ -172,6 +176,7 @@ class PhaseParams(NamedTuple):
     probe: bool  # the warm-up always ends in an approach (warmup_exit = "probe")
     error_clip: float  # the integrand of (34) within ± error_clip · max(λ_d, detect)
     search: np.ndarray  # (k, n) the directions of the search's approaches, in turn
+    ramp_from_push: bool = False  # the ramp starts at the switch's push (ramp_from = "push")
 
 
 class PhaseBuffers(NamedTuple):
@@ -347,6 +352,27 @@ def ramped_force(S, ramp_time, lam_planned):
     rest-to-rest quintic over ``ramp_time``."""
     s, _ = quintic(S.since[0], 0.0, ramp_time, 0.0, 1.0)
     return S.lam0[0] + (lam_planned - S.lam0[0]) * s
+
+
+@fused
+def ramp_from_push(S, J_phi, kFi, dF, n):
+    """Move the push that the bumpless switch put into ``ΔF̄`` (``dF``) into the start of
+    the ramp of ``λ_d``, ``S.lam0``; returns the ``ΔF̄`` left (0 unless the push is a pull).
+
+    Along ``Ĵ_φᵀ`` (29) applies ``Ĵ_φ⁺ (−‖Ĵ_φ‖² λ_d + k_Fi ΔF̄)``: the command's push is
+    ``λ_d − k_Fi ΔF̄ / ‖Ĵ_φ‖²`` either way, and the torque does not change. But ΔF̄ is held
+    after an approach's touch, so that a push above ``λ̂`` at the switch (λ̂ lags the
+    impact's force by tens of milliseconds) stays on top of the whole ramp: measured, the
+    force's overshoot after the touch (``docs/soft.md``). Ramped from the push, the force
+    follows the ramp to the planned ``λ_d``."""
+    if kFi <= 0.0:
+        return dF
+    norm2 = 0.0
+    for i in range(n):
+        norm2 += J_phi[i] * J_phi[i]
+    push = S.lam0[0] - kFi * dF / norm2
+    S.lam0[0] = max(push, 0.0)
+    return (S.lam0[0] - push) * norm2 / kFi
 
 
 @fused

@@ -34,12 +34,13 @@ class RlsState(NamedTuple):
     theta: np.ndarray  # (3,) k [N/m], c [N s/m], b [N]
     P: np.ndarray  # (3, 3) covariance
     gain: np.ndarray  # (3,) scratch: the update's gain P φ / (ρ + φᵀ P φ)
+    loss: np.ndarray  # (2,) the fit's residual sum of squares [N²] and its samples, forgotten
 
 
 def rls_state(k0: float, c0: float = 0.0, p0: float = 1e6) -> RlsState:
     """A fresh estimator at ``k0``, ``c0`` (offset 0) with covariance ``p0 I`` (large: the
     first samples decide)."""
-    return RlsState(np.array([k0, c0, 0.0]), np.eye(3) * p0, np.zeros(3))
+    return RlsState(np.array([k0, c0, 0.0]), np.eye(3) * p0, np.zeros(3), np.zeros(2))
 
 
 @inplace
@@ -56,6 +57,9 @@ def rls_update(S, delta, rate, force, forget, max_trace):
     if not P[0, 0] + P[1, 1] + P[2, 2] < max_trace:
         forget = 1.0
     denom = forget + info
+    # the weighted least squares' residual sum, a priori error times a posteriori error
+    S.loss[0] = forget * S.loss[0] + error * error * forget / denom
+    S.loss[1] = forget * S.loss[1] + 1.0
     for i in range(3):
         theta[i] = theta[i] + gain[i] * error / denom
     for i in range(3):
@@ -87,11 +91,12 @@ class StiffnessParams(NamedTuple):
 
 class StiffnessBuffers(NamedTuple):
     """The stiffness stage's state, updated in place (scalars as arrays of shape (1,)); its
-    first three fields are those of :class:`RlsState` (flat: one level of arrays)."""
+    first four fields are those of :class:`RlsState` (flat: one level of arrays)."""
 
     theta: np.ndarray  # (3,) k [N/m], c [N s/m], b [N]
     P: np.ndarray  # (3, 3) covariance
     gain: np.ndarray  # (3,) scratch of the update
+    loss: np.ndarray  # (2,) the fit's residual sum of squares [N²] and its samples
     x_prev: np.ndarray  # (m,) the task coordinates at the last sample
     delta: np.ndarray  # (1,) δ̂: the tool's displacement along −Ĵ_φx since the touch [m]
     k_hat: np.ndarray  # (1,) k̂ [N/m] (NaN outside contact)
@@ -125,6 +130,8 @@ def rls_reset(S, k0, p0):
         for j in range(3):
             S.P[i, j] = p0 if i == j else 0.0
     S.theta[0] = k0
+    S.loss[0] = 0.0
+    S.loss[1] = 0.0
 
 
 @fused
@@ -135,6 +142,36 @@ def schedule(Q, k_hat):
     ``k_Fi < 2 ζ √(k/m)`` (``docs/soft.md``)."""
     k = min(max(k_hat, Q.k_min), Q.k_max)
     return min(1.0, (k / Q.k_ref) ** Q.exponent)
+
+
+IDENTIFIED_SD_REL = 0.25
+"""k̂ is identified once its standard deviation is below this share of it."""
+
+
+@fused
+def k_variance(S):
+    """The variance of k̂ [(N/m)²]: the RLS covariance ``P₀₀`` (that of unit residuals)
+    times the fit's residual variance (its forgotten residual sum over its samples less the
+    three parameters); infinite before three samples."""
+    dof = S.loss[1] - 3.0
+    return S.P[0, 0] * S.loss[0] / dof if dof > 0.0 else np.inf
+
+
+@fused
+def identified(Q, k_hat, var_k):
+    """Whether ``k̂`` is identified: a plausible stiffness in ``[k_min, k_max]`` whose
+    standard deviation ``√var_k`` is below ``IDENTIFIED_SD_REL k̂``. One that is not (at the
+    touch, from the prior; on a rigid surface, where δ̂ barely moves and the force changes
+    that it does not explain turn k̂ to anything, even negative) leaves (34) the paper's:
+    :func:`stiffness_factor` is then 1, never the slow rate of a clipped ``k_min``."""
+    return Q.k_min <= k_hat <= Q.k_max and var_k <= (IDENTIFIED_SD_REL * k_hat) ** 2
+
+
+@fused
+def stiffness_factor(Q, k_hat, var_k):
+    """The rate factor on ΔF̄ of (34): :func:`schedule` of an :func:`identified` k̂, else 1
+    (the paper's law)."""
+    return schedule(Q, k_hat) if identified(Q, k_hat, var_k) else 1.0
 
 
 @inplace
@@ -180,7 +217,7 @@ def stiffness_stage_into(Q, S, J_hat, x, J, qd_hat, phase, event, lam_hat, m, n)
             + (TANGENTIAL_RATIO * rate) ** 2):
         rls_update(S, S.delta[0], rate, lam_hat, Q.forget, Q.max_trace)
     S.k_hat[0] = S.theta[0]
-    S.scale[0] = schedule(Q, S.theta[0])
+    S.scale[0] = stiffness_factor(Q, S.theta[0], k_variance(S))
     return S.scale[0]
 
 

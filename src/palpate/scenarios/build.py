@@ -492,7 +492,8 @@ def phase_params(sc: Scenario, robot: RobotModel, J_hat0: np.ndarray) -> phases.
         bumpless_dynamic=robot.spatial if k.bumpless is None else k.bumpless == "dynamic",
         probe=k.warmup_exit == "probe",
         error_clip=np.inf if k.force_error_clip is None else k.force_error_clip,
-        search=_search_directions(k.search_angles_deg, direction, rows))
+        search=_search_directions(k.search_angles_deg, direction, rows),
+        ramp_from_push=k.ramp_from == "push")
 
 
 def _search_directions(angles_deg, direction: np.ndarray, rows: np.ndarray) -> np.ndarray:

@@ -214,15 +214,17 @@ class ControllerSpec(Strict):
     # the paper's controller, or a baseline of palpate.control.baselines ([baseline] table)
     kind: Literal["paper", "oracle", "momentum", "admittance"] = "paper"
     # issue 23: the force integral (34) scheduled on the online stiffness estimate k̂
-    # (palpate.control.stiffness); needs the robust start-up. Off by default: on a rigid
-    # surface an impact can turn k̂ negative and slow (34) (tests/test_realtime.py)
-    stiffness_adaptation: bool = False
+    # (palpate.control.stiffness); needs the robust start-up. None: on with it (a k̂ that
+    # is not identified leaves (34) the paper's), off with the paper's
+    stiffness_adaptation: bool | None = None
     # the stiffness [N/m] the scenario's k_Fi holds on; below it (34)'s rate scales down
     stiffness_reference: PositiveFloat = 3e4
 
     @property
     def adapts_stiffness(self) -> bool:
         """Whether the stiffness stage runs (``stiffness_adaptation``)."""
+        if self.stiffness_adaptation is None:
+            return self.startup == "robust"
         return self.stiffness_adaptation
 
     @property
