@@ -144,10 +144,10 @@ class ContactSpec(BaseModel):
     # force), "row" J_φ τ; None: "dynamic" for a spatial arm, "row" otherwise (measured:
     # docs/contact.md)
     bumpless: Literal["dynamic", "row"] | None = None
-    # where the ramp of λ_d starts at a touch: "push", the push the command keeps there
-    # (the bumpless switch's, in λ_d instead of ΔF̄: the hold keeps no excess over the
-    # ramp), or "estimate", λ̂ at the switch (docs/soft.md)
-    ramp_from: Literal["push", "estimate"] = "push"
+    # where the ramp of λ_d starts at a touch: "estimate", λ̂ at the switch, or "push", the
+    # push the command keeps there (the bumpless switch's, in λ_d instead of ΔF̄; with a
+    # short impact_hold_s it lowered the overshoot on soft surfaces: docs/soft.md)
+    ramp_from: Literal["estimate", "push"] = "estimate"
 
 
 class PhaseParams(NamedTuple):
