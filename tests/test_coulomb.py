@@ -312,3 +312,53 @@ def test_the_normal_estimate_holds_at_rest():
                                   f_hat)
     half = held(f_hat, J_hat, sliding_fraction(1.5e-3, 1e-3, 1.0))
     np.testing.assert_allclose(half, 0.5 * f_hat + 0.5 * at_rest)
+
+
+def test_at_rest_the_estimate_moves_only_outside_the_cone():
+    """At rest (24) turns the estimate toward f̂ at γ (sin θ − sin α) outside the cone of
+    half-angle α, not inside; with α = 0 it is the paper's rate; the signed force estimate
+    is the friction-free part's."""
+    from palpate.control import estimators
+    from palpate.control.rest_hold import CONE_MARGIN, cone_sine, held
+
+    J_hat = np.array([0.0, 0.0, 1.0])
+    theta = np.radians(15.0)
+    raw = 4.0 * np.array([np.sin(theta), 0.0, np.cos(theta)])
+    f_n = np.array([0.1, 0.0, 3.9])  # what the split made of it
+    sin_cone = np.sin(np.radians(10.0))
+    rest = held(f_n, J_hat, 0.0, raw, sin_cone)
+    assert J_hat @ rest == pytest.approx(J_hat @ f_n)
+    rate = estimators.normal_rate(rest, 4.0, J_hat, 0.5, 0.0, estimators.PROJECTED)
+    np.testing.assert_allclose(rate, [0.5 * (np.sin(theta) - sin_cone), 0.0, 0.0],
+                               atol=1e-12)
+    inside = held(f_n, J_hat, 0.0, raw, np.sin(np.radians(16.0)))
+    np.testing.assert_allclose(inside[:2], 0.0, atol=1e-15)
+    paper = held(raw, J_hat, 0.0, raw, 0.0)
+    np.testing.assert_allclose(paper, raw, atol=1e-12)
+    # the cone: the bound before μ̂ is learned, the margin over it after
+    assert cone_sine(0.2, False, 0.6) == 0.6
+    tan = CONE_MARGIN * 0.2
+    assert cone_sine(0.2, True, 0.9) == pytest.approx(tan / np.sqrt(1 + tan * tan))
+
+
+def test_sliding_takes_the_estimates_component_along_the_motion_out():
+    """A lagging estimate (tilted toward −v by 5°) turns onto the tangent plane of the
+    motion at the given rate; a velocity far off the estimated tangent plane is ignored;
+    the weight grows with speed² up to MOTION_SPEED_FACTOR v_s."""
+    from palpate.control.rest_hold import MOTION_SPEED_FACTOR, align_with_motion_into, motion_weight
+
+    lag = np.radians(5.0)
+    v = np.array([0.05, 0.0, 0.0])
+    J_hat = np.array([-np.sin(lag), 0.0, np.cos(lag)])
+    for _ in range(500):  # 0.5 s at 10/s, T = 1 ms
+        align_with_motion_into(J_hat, v, 0.01, 3)
+    angle = np.degrees(np.arctan2(-J_hat[0], J_hat[2]))
+    # each sample shortens the component along the motion by the fraction 0.01
+    assert angle == pytest.approx(np.degrees(np.arctan(np.tan(lag) * 0.99**500)), rel=1e-6)
+    assert np.linalg.norm(J_hat) == pytest.approx(1.0)
+    approach = np.array([0.0, 0.0, -0.01])  # the approach's velocity along the estimate
+    J0 = np.array([0.0, 0.0, 1.0])
+    align_with_motion_into(J0, approach + np.array([0.001, 0.0, 0.0]), 0.01, 3)
+    np.testing.assert_array_equal(J0, [0.0, 0.0, 1.0])
+    assert motion_weight(MOTION_SPEED_FACTOR * 1e-3, 1e-3) == 1.0
+    assert motion_weight(0.5 * MOTION_SPEED_FACTOR * 1e-3, 1e-3) == pytest.approx(0.25)

@@ -366,7 +366,7 @@ def compute_metrics(result, *, wall_time_s: float, plant: str) -> dict:
         rigid.model_of(built).contact, log, sc.controller.T, built.robot.tip_position)
     if stiffness_error is not None:
         metrics["median_stiffness_error_rel"] = stiffness_error
-    if sc.observer.friction and len(log.t):  # the friction-aware observer's μ̂ at the end
+    if sc.friction_observer and len(log.t):  # the friction-aware observer's μ̂ at the end
         metrics["final_friction_estimate"] = float(log.mu_hat[-1])
     metrics.update(sim.extra_metrics(plant, built, log, after))
     return {k: (_finite_or_none(v) if isinstance(v, float) else v) for k, v in metrics.items()}

@@ -61,7 +61,7 @@ def _contents(result):
                                     "valid one (1)"}),
     }
     sc = result.built.scenario
-    if sc.observer.friction:
+    if sc.friction_observer:
         data["mu_hat"] = ("time", log.mu_hat, {"units": "1", "long_name": "estimated contact "
                                               "friction coefficient (observer.friction)"})
     if sc.controller.adapts_stiffness:

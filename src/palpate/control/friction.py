@@ -53,7 +53,14 @@ import numpy as np
 
 from palpate._jit import fused
 from palpate.control import phases
-from palpate.control.rest_hold import hold_at_rest_into, sliding_fraction
+from palpate.control.rest_hold import (
+    SETTLE_S,
+    align_with_motion_into,
+    cone_sine,
+    hold_at_rest_into,
+    motion_weight,
+    sliding_fraction,
+)
 from palpate.control.stages import estimate_reader
 from palpate.small import dot
 
@@ -80,6 +87,7 @@ class FrictionModel(NamedTuple):
     learn_after: float  # μ̂ learns from this time on (the observer's start transient) [s]
     joint_coulomb: np.ndarray  # (n,) F_c: joint Coulomb friction [N m]
     coulomb_speed: float  # v_c of tanh(q̂2 / v_c) [rad/s]
+    motion_rate: float = 10.0  # rate [1/s] of the estimate's alignment with the motion
 
 
 class FrictionBuffers(NamedTuple):
@@ -92,13 +100,17 @@ class FrictionBuffers(NamedTuple):
     den: np.ndarray  # (1,) ... and of (‖f̂‖ ‖v̄‖)²
     seen: np.ndarray  # (1,) the sliding time in its memory [s] (exponentially weighted)
     hold: np.ndarray  # (1,) weight of the friction term: 1 while sliding, decaying at rest
+    x_prev: np.ndarray  # (m,) the task coordinates at the last reading
+    x_rate: np.ndarray  # (m,) their low-passed rate (position rows) [m/s]
+    started: np.ndarray  # (1,) 1 once x_prev holds a reading
 
 
 def initial_friction(m: int, mu0: float = 0.0) -> FrictionBuffers:
     """The friction stage's state at rest for ``m`` task coordinates: no sliding direction
     yet, ``μ̂ = mu0``, no data."""
     return FrictionBuffers(np.zeros(m), np.zeros(m), np.array([mu0]), np.zeros(1),
-                           np.zeros(1), np.zeros(1), np.zeros(1))
+                           np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(m), np.zeros(m),
+                           np.zeros(1))
 
 
 def friction_state(F: FrictionModel, robot, q0: np.ndarray) -> FrictionBuffers:
@@ -125,12 +137,42 @@ def friction_stage_into(F, P, W, B, t, y, m, n):
     the least squares)."""
     learning = t >= F.learn_after and (not P.phases.enabled
                                        or B.phase.phase[0] == phases.CONTACT)
-    contact_friction_into(F, B.friction, W.J, B.xhat[1], P.T, learning, W.f_hat, m, n)
-    # in contact at rest the static friction hides the normal: the estimate holds
-    # (rest_hold.py); free-space detection reads f̂ as it is
+    S = B.friction
+    reading_rate_into(F, S, B.x, P.T, m)
+    raw = W.rate  # scratch here: (24) fills it later in the step
+    for r in range(m):
+        raw[r] = W.f_hat[r]
+    contact_friction_into(F, S, W.J, B.xhat[1], P.T, learning, W.f_hat, m, n)
+    # in contact: at rest the static friction hides the normal inside the cone, the
+    # estimate moves only outside it; sliding, the motion is tangent (rest_hold.py).
+    # Free-space detection reads f̂ as it is
     if not P.phases.enabled or B.phase.phase[0] == phases.CONTACT:
-        hold_at_rest_into(W.f_hat, B.J_hat, sliding_fraction(
-            np.sqrt(dot(B.friction.v, B.friction.v, m)), F.speed, RAMP), m)
+        speed = np.sqrt(dot(S.v, S.v, m))
+        w = sliding_fraction(speed, F.speed, RAMP)
+        learned = S.seen[0] >= MIN_SLIDING_S and S.den[0] > 0.0
+        hold_at_rest_into(W.f_hat, raw, B.J_hat, w, cone_sine(S.mu[0], learned, F.sine_max),
+                          m)
+        settled = B.phase.since[0] >= SETTLE_S if P.phases.enabled else t >= SETTLE_S
+        if settled:
+            align_with_motion_into(B.J_hat, S.x_rate, min(1.0, P.T * F.motion_rate) * w
+                                   * motion_weight(np.sqrt(dot(S.x_rate, S.x_rate, m)),
+                                                   F.speed), m)
+
+
+@fused
+def reading_rate_into(F, S, x, T, m):
+    """Low-pass the rate of the task coordinates ``x`` at the readings into ``S.x_rate``
+    (position rows): the motion of the contact point itself, tangent to the true surface
+    on a rigid one (its points' chords), whereas ``J(q1) q̂2`` carries the observer's lag
+    in joint space, whose image leaves the surface when the arm accelerates (ur5-polish's
+    corners: a 10/s alignment on it tilted the estimate by 5° and lost the contact)."""
+    if S.started[0] > 0.0:
+        a = min(1.0, T * F.velocity_rate)
+        for r in range(m):
+            S.x_rate[r] += a * (F.position_rows[r] * (x[r] - S.x_prev[r]) / T - S.x_rate[r])
+    S.started[0] = 1.0
+    for r in range(m):
+        S.x_prev[r] = x[r]
 
 
 HOOKS = {"model_terms_into": joint_stage_into, "force_correction_into": friction_stage_into}

@@ -447,7 +447,7 @@ def friction_model(sc: Scenario, robot: RobotModel, file_coulomb: np.ndarray
         sine_max=o.friction_mu_max / np.sqrt(1.0 + o.friction_mu_max**2),
         rest_rate=1.0 / o.friction_rest_s, learn_after=o.friction_after_s,
         joint_coulomb=coulomb,
-        coulomb_speed=o.joint_coulomb_speed)
+        coulomb_speed=o.joint_coulomb_speed, motion_rate=o.friction_motion_rate)
 
 
 def _with_viscous(sc: Scenario, model: ChainParams, robot: RobotModel) -> ChainParams:
@@ -730,14 +730,14 @@ def build(sc: Scenario) -> Built:
         ctrl = ctrl._replace(phases=phase_params(sc, robot, J_hat0))
     if sc.controller.adapts_stiffness:
         ctrl = ctrl._replace(stiffness=stiffness_params(sc))
-    if sc.observer.friction:
+    if sc.friction_observer:
         ctrl = ctrl._replace(robot=_with_viscous(sc, ctrl.robot, robot))
     start_phase = _start_phase(sc, robot, surface, q0)
     controller = ctrl
     if robot.spatial:
         q0 = _aligned_start(sc, robot, x0, q0, J_hat0)
         controller = _spatial_controller(sc, robot, ctrl, q0)
-    if sc.observer.friction:
+    if sc.friction_observer:
         controller = controller._replace(friction=friction_model(sc, robot, file_coulomb))
 
     n_samples = sc.n_samples  # a whole number within the schema's cap

@@ -161,27 +161,37 @@ class ObserverSpec(Strict):
 
     p: Annotated[int, Field(ge=1, le=MAX_OBSERVER_ORDER)] = 2
     poles: _number_or_list(float) = -50.0
-    friction: bool = False
+    # None: on with the robust start-up and the paper's controller (Scenario.friction_observer)
+    friction: bool | None = None
     friction_speed: PositiveFloat = 1e-3
     friction_filter_s: PositiveFloat = 0.03
     friction_memory_s: PositiveFloat = 10.0
     friction_rest_s: PositiveFloat = 5.0
     friction_after_s: NonNegativeFloat = 0.5
     friction_mu_max: Annotated[float, Field(gt=0, le=2)] = 1.0
+    # the rate [1/s] at which the estimate's component along the sliding motion goes (0: off)
+    friction_motion_rate: NonNegativeFloat = 10.0
     # None: the Coulomb friction of controller.model_file (palpate identify), else none
     joint_coulomb: _number_or_list(NonNegativeFloat) | None = None
     joint_viscous: _number_or_list(NonNegativeFloat) = 0.0
     joint_coulomb_speed: PositiveFloat = 0.01
 
+    def check_settings_need_it(self, on: bool, where: str = "") -> None:
+        """The ``friction_*`` and ``joint_*`` keys are an error with the observer ``on``
+        false (``where`` prefixes the message)."""
+        if on:
+            return
+        fields = type(self).model_fields
+        changed = sorted(k for k in fields if k.startswith(("friction_", "joint_"))
+                         and getattr(self, k) != fields[k].default)
+        if changed:
+            raise ValueError(f"{where}{', '.join(changed)} set with friction = false; "
+                             "allowed: these keys only with observer.friction = true")
+
     @model_validator(mode="after")
     def _friction_keys_need_it(self):
-        if not self.friction:
-            fields = type(self).model_fields
-            changed = sorted(k for k in fields if k.startswith(("friction_", "joint_"))
-                             and getattr(self, k) != fields[k].default)
-            if changed:
-                raise ValueError(f"{', '.join(changed)} set with friction = false; allowed: "
-                                 "these keys only with observer.friction = true")
+        if self.friction is False:  # unset: decided with the start-up (Scenario)
+            self.check_settings_need_it(False)
         return self
 
 
@@ -350,6 +360,20 @@ class Scenario(Strict):
     spatial: SpatialSpec = Field(default_factory=SpatialSpec)
     baseline: BaselineSpec = Field(default_factory=BaselineSpec)
     faults: tuple[FaultSpec, ...] = ()
+
+    @property
+    def friction_observer(self) -> bool:
+        """Whether the friction-aware observer runs: ``observer.friction``, unset on with
+        the robust start-up and the paper's controller (``docs/friction.md``)."""
+        if self.observer.friction is not None:
+            return self.observer.friction
+        return self.controller.startup == "robust" and self.controller.kind == "paper"
+
+    @model_validator(mode="after")
+    def _friction_settings(self):
+        if self.observer.friction is None:
+            self.observer.check_settings_need_it(self.friction_observer, "observer: ")
+        return self
 
     @property
     def n_samples(self) -> int:
