@@ -42,12 +42,12 @@ RECOVERY_S = 1.0
 
 
 def cells(values: int | None, duration: float | None,
-          overrides: dict[str, object] | None = None) -> list[dict]:
+          overrides: dict[str, object] | None = None, path: Path = SWEEP_FILE) -> list[dict]:
     """The sweep file's cells, each grid cut to its first ``values`` values and the runs
     to ``duration`` seconds when asked (a reduced study, e.g. for CI), with the scenario
     ``overrides`` added to every cell (a variant of the study)."""
     out = []
-    for cell in tomllib.loads(SWEEP_FILE.read_text())["cells"]:
+    for cell in tomllib.loads(path.read_text())["cells"]:
         cell = dict(cell)
         cell["overrides"] = {**cell["overrides"], **(overrides or {})}
         if values is not None:
@@ -188,6 +188,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=None, help="seconds per run")
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--cells", nargs="*", default=None, help="only these cells")
+    parser.add_argument("--file", type=Path, default=SWEEP_FILE,
+                        help="the sweep file (contact_robustness_sweep_friction.toml: mu 0.2)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="a scenario override added to every cell (TOML value)")
     args = parser.parse_args(argv)
@@ -197,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
         overrides[key.strip()] = tomllib.loads(f"v = {value}")["v"]
     args.out.mkdir(parents=True, exist_ok=True)
     tables, factors, summary = {}, {}, {}
-    for cell in cells(args.values, args.duration, overrides):
+    for cell in cells(args.values, args.duration, overrides, args.file):
         name = cell["name"]
         if args.cells is not None and name not in args.cells:
             continue

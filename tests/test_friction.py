@@ -221,3 +221,17 @@ def test_cli_friction_error_is_one_line_exit_2(capsys, tmp_path):
     assert code == cli.EXIT_USAGE
     assert "observer.friction_filter_s = 0.0001 s; allowed: >= controller.T" in err
     assert len(err.splitlines()) == 1
+
+
+def test_the_robust_start_up_turns_the_observer_on_unless_told():
+    """``observer.friction`` unset: on with the robust start-up and the paper's controller,
+    off with the paper's start-up (the golden scenarios) and the baselines."""
+    assert not load_scenario("paper-experiment").friction_observer
+    assert load_scenario("paper-experiment", ['controller.startup="robust"']).friction_observer
+    assert load_scenario("ur5-polish").friction_observer
+    assert not load_scenario("ur5-polish", ["observer.friction=false"]).friction_observer
+    assert not load_scenario("ur5-polish", ['controller.kind="momentum"']).friction_observer
+    assert load_scenario("ur5-polish", ["observer.friction_speed=0.002"]).friction_observer
+    with pytest.raises(InputError, match=r"observer: friction_speed set with friction = "
+                                         r"false; allowed: these keys only with"):
+        load_scenario("ur5-polish", ["observer.friction=false", "observer.friction_speed=2e-3"])

@@ -147,16 +147,20 @@ def friction_stage_into(F, P, W, B, t, y, m, n):
     # estimate moves only outside it; sliding, the motion is tangent (rest_hold.py).
     # Free-space detection reads f̂ as it is
     if not P.phases.enabled or B.phase.phase[0] == phases.CONTACT:
-        speed = np.sqrt(dot(S.v, S.v, m))
-        w = sliding_fraction(speed, F.speed, RAMP)
+        # sliding when both the observer's velocity and the readings' say so: at a
+        # breakaway the observer's q̂2 leads the readings (its model accelerates the arm
+        # while the stiction still holds it), and f̂_n would be split along a slide that
+        # has not begun (ur5-tilted-plane, μ = 0.4: 1.2° in 70 ms)
+        reading_speed = np.sqrt(dot(S.x_rate, S.x_rate, m))
+        w = min(sliding_fraction(np.sqrt(dot(S.v, S.v, m)), F.speed, RAMP),
+                sliding_fraction(reading_speed, F.speed, RAMP))
         learned = S.seen[0] >= MIN_SLIDING_S and S.den[0] > 0.0
         hold_at_rest_into(W.f_hat, raw, B.J_hat, w, cone_sine(S.mu[0], learned, F.sine_max),
                           m)
         settled = B.phase.since[0] >= SETTLE_S if P.phases.enabled else t >= SETTLE_S
         if settled:
             align_with_motion_into(B.J_hat, S.x_rate, min(1.0, P.T * F.motion_rate) * w
-                                   * motion_weight(np.sqrt(dot(S.x_rate, S.x_rate, m)),
-                                                   F.speed), m)
+                                   * motion_weight(reading_speed, F.speed), m)
 
 
 @fused

@@ -46,9 +46,10 @@ CONE_MARGIN = 1.2
 fit reads a little low while the tool turns), so that a static friction at the cone's edge
 does not move the estimate."""
 
-MOTION_SPEED_FACTOR = 10.0
+MOTION_SPEED_FACTOR = 3.0
 """The motion's weight is ``min(1, (‖v̄‖ / (MOTION_SPEED_FACTOR v_s))²)``: full from
-10 mm/s with the default ``v_s`` = 1 mm/s."""
+3 mm/s with the default ``v_s`` = 1 mm/s (with 10 mm/s approach-and-slide, sliding at
+2-9 mm/s, ended 1.9° off at μ = 0.2: the lag of a slowing slide, frozen at rest)."""
 
 MAX_SINE = 0.3
 """The motion is used only while within asin(0.3) = 17° of the estimated tangent plane: a
