@@ -223,9 +223,14 @@ def test_cli_friction_error_is_one_line_exit_2(capsys, tmp_path):
     assert len(err.splitlines()) == 1
 
 
-def test_the_robust_start_up_turns_the_observer_on_unless_told():
-    """``observer.friction`` unset: on with the robust start-up and the paper's controller,
-    off with the paper's start-up (the golden scenarios) and the baselines."""
+def test_the_robust_start_up_turns_the_observer_on_unless_told(monkeypatch):
+    """``observer.friction`` unset: off while FRICTION_WITH_ROBUST_START is; with it, on
+    with the robust start-up and the paper's controller, off with the paper's start-up
+    (the golden scenarios) and the baselines."""
+    from palpate.scenarios import schema
+
+    assert not load_scenario("ur5-polish").friction_observer
+    monkeypatch.setattr(schema, "FRICTION_WITH_ROBUST_START", True)
     assert not load_scenario("paper-experiment").friction_observer
     assert load_scenario("paper-experiment", ['controller.startup="robust"']).friction_observer
     assert load_scenario("ur5-polish").friction_observer

@@ -35,6 +35,12 @@ and the spatial ones alike:
   so ``ẑ1`` would shift by the same term seen through the observer's own error dynamics
   (poles at −120 s⁻¹ on paper-experiment, against the estimator's 1/γ = 50 s), without the
   algebraic loop of ``λ̂`` feeding its own model.
+* **The normal estimate, sliding and at rest** (:mod:`palpate.control.rest_hold`, issue
+  22): while the readings and the observer both say the tool slides, the estimate's
+  component along the readings' motion (tangent to the true surface) is taken out at
+  ``motion_rate``; at rest (24) reads ``f̂`` only outside the cone ``atan(1.2 μ̂)``
+  (``atan μ_max`` before μ̂ is learned), where the static friction leaves it no
+  information.
 * **Joint friction, in the observer's model.** ``N(q1, q̂2)`` of (17) gains the joints'
   Coulomb friction ``F_c tanh(q̂2 / v_c)`` (``observer.joint_coulomb``, smoothed over
   ``joint_coulomb_speed``); viscous friction ``observer.joint_viscous`` is added to the

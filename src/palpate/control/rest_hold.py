@@ -27,9 +27,10 @@ sliding, the bound ``atan μ_max`` before (nothing is known of the cone then).
 
 **While sliding** the tool velocity is tangent to the true surface (``J_φx ẋ = 0`` along
 the motion), whatever the estimate: :func:`align_with_motion_into` takes the estimate's
-component along the (low-passed) velocity out, at a rate that grows with the speed squared
-up to ``MOTION_SPEED_FACTOR v_s`` (the velocity estimate's noise along the normal tilts the
-estimate by its ratio to the speed). (24) lags a normal that turns along a curved path by
+component along the readings' own motion (the low-passed rate of ``x(q1)``, which
+:mod:`palpate.control.friction` keeps) out, at a rate that grows with the speed squared up
+to ``MOTION_SPEED_FACTOR v_s`` (a velocity error along the normal tilts the estimate by its
+ratio to the speed). (24) lags a normal that turns along a curved path by
 its rotation rate over ``γ`` (panda-sphere, frictionless: 14° at 78 mm/s, frozen at rest by
 the hold above); the velocity gives the normal's component along the motion at once.
 """

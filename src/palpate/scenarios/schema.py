@@ -147,6 +147,13 @@ class SpatialSpec(Strict):
         return axis
 
 
+FRICTION_WITH_ROBUST_START = False
+"""Whether an unset ``observer.friction`` turns the friction-aware observer on with the
+robust start-up (issue 22). Off: in the friction sweep's in-contact starts on the CRS circle
+8 of 32 runs ended in velocity stops with it, and paper-experiment's frictionless robust
+run ends at 16.4° against the paper estimator's 9.8° (docs/friction.md)."""
+
+
 class ObserverSpec(Strict):
     """GPI observer (16)-(21): Taylor order and poles (one value = all equal).
 
@@ -363,11 +370,13 @@ class Scenario(Strict):
 
     @property
     def friction_observer(self) -> bool:
-        """Whether the friction-aware observer runs: ``observer.friction``, unset on with
-        the robust start-up and the paper's controller (``docs/friction.md``)."""
+        """Whether the friction-aware observer runs: ``observer.friction``; unset, on with
+        the robust start-up and the paper's controller when
+        :data:`FRICTION_WITH_ROBUST_START` (``docs/friction.md``)."""
         if self.observer.friction is not None:
             return self.observer.friction
-        return self.controller.startup == "robust" and self.controller.kind == "paper"
+        return (FRICTION_WITH_ROBUST_START and self.controller.startup == "robust"
+                and self.controller.kind == "paper")
 
     @model_validator(mode="after")
     def _friction_settings(self):
