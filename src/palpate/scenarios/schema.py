@@ -149,9 +149,9 @@ class SpatialSpec(Strict):
 
 FRICTION_WITH_ROBUST_START = False
 """Whether an unset ``observer.friction`` turns the friction-aware observer on with the
-robust start-up (issue 22). Off: in the friction sweep's in-contact starts on the CRS circle
-8 of 32 runs ended in velocity stops with it, and paper-experiment's frictionless robust
-run ends at 16.4° against the paper estimator's 9.8° (docs/friction.md)."""
+robust start-up (issue 22). Off: paper-experiment's frictionless robust run ends at 16.4°
+with it against the paper estimator's 9.8°, and not every rigid frictionless scenario was
+compared yet (docs/friction.md)."""
 
 
 class ObserverSpec(Strict):
