@@ -368,7 +368,7 @@ def compute_metrics(result, *, wall_time_s: float, plant: str) -> dict:
         metrics["median_stiffness_error_rel"] = stiffness_error
     if sc.inclusion is not None:  # the k̂ map's inclusion (palpate.palpation)
         metrics.update(palpation.inclusion_metrics(built, log))
-    if sc.observer.friction and len(log.t):  # the friction-aware observer's μ̂ at the end
+    if sc.friction_observer and len(log.t):  # the friction-aware observer's μ̂ at the end
         metrics["final_friction_estimate"] = float(log.mu_hat[-1])
     metrics.update(sim.extra_metrics(plant, built, log, after))
     return {k: (_finite_or_none(v) if isinstance(v, float) else v) for k, v in metrics.items()}
