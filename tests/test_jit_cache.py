@@ -154,6 +154,19 @@ def test_imported_modules_resolves_relative_and_skips_function_bodies():
                      "palpate.errors", "palpate.metrics"}
 
 
+def test_declared_dependencies_join_the_closure():
+    """A module's ``_CACHE_DEPENDS`` counts as imported: the stage hooks look their kernels
+    up in the registry when numba types them, so a cached controller step is stale when a
+    stage's module changes (it was not: an edit of control/friction.py kept the old code)."""
+    source = 'def lazy():\n    from palpate import loop\n_CACHE_DEPENDS = ("palpate.control.registry",)\n'
+    found = _jit_cache.imported_modules(source, "palpate.control.stages", False)
+    assert found == {"palpate", "palpate.control", "palpate.control.registry"}
+    deps = {Path(p).relative_to(PACKAGE).as_posix()
+            for p in _jit_cache.dependencies(PACKAGE / "control" / "controller.py")}
+    assert {"control/friction.py", "control/rest_hold.py", "control/stiffness.py",
+            "control/registry.py"} <= deps
+
+
 def test_stamp_is_keyed_by_the_contents_of_the_closure(tmp_path, monkeypatch):
     copy = _copy_package(tmp_path)
     monkeypatch.setattr(_jit_cache, "PACKAGE_DIR", os.path.realpath(copy))

@@ -21,7 +21,9 @@ What a cached kernel is checked against
     imported: the transitive closure of its import statements, read with :mod:`ast`
     (module-level ``import`` and ``from ... import`` statements, relative ones included,
     plus the parent packages Python executes first; imports inside function bodies and
-    ``if TYPE_CHECKING:`` blocks cannot bind a name a kernel sees and are left out).
+    ``if TYPE_CHECKING:`` blocks are left out, except those a module declares in a
+    module-level ``_CACHE_DEPENDS`` tuple: the stage hooks look their kernels up in the
+    registry when numba types them, so the registry's closure is theirs).
     Editing ``small.py`` recompiles every kernel whose module imports it, directly or not;
     editing ``report.py`` recompiles nothing; an edit of :mod:`palpate._jit` (the decorator
     flags, which numba's index key does not see) or of this module recompiles everything.
@@ -188,6 +190,26 @@ def _import_nodes(nodes: Iterable[ast.AST]) -> Iterator[ast.Import | ast.ImportF
             yield from _import_nodes(ast.iter_child_nodes(node))
 
 
+DEPENDS_NAME = "_CACHE_DEPENDS"
+"""A module-level tuple of dotted module names that a module's compiled code depends on
+without importing them at import time: a hook that looks its kernels up in a registry when
+numba types it (``palpate.control.stages``) imports the registry inside a function, which
+no import statement at module level shows."""
+
+
+def _declared_depends(nodes: Iterable[ast.stmt]) -> Iterator[str]:
+    """The names of a module-level ``_CACHE_DEPENDS = ("palpate.x", ...)``."""
+    for node in nodes:
+        if (isinstance(node, ast.Assign | ast.AnnAssign)
+                and any(isinstance(t, ast.Name) and t.id == DEPENDS_NAME
+                        for t in (node.targets if isinstance(node, ast.Assign)
+                                  else [node.target]))
+                and isinstance(node.value, ast.Tuple | ast.List)):
+            for element in node.value.elts:
+                if isinstance(element, ast.Constant) and isinstance(element.value, str):
+                    yield from _with_parents(element.value)
+
+
 def _with_parents(name: str) -> Iterator[str]:
     """``a.b.c`` and the packages Python imports first: ``a``, ``a.b``."""
     parts = name.split(".")
@@ -216,7 +238,7 @@ def imported_modules(source: bytes | str, name: str, is_package: bool) -> set[st
     """
     tree = ast.parse(source)
     package = name if is_package else name.rpartition(".")[0]
-    found: set[str] = set()
+    found: set[str] = set(_declared_depends(tree.body))
     for node in _import_nodes(tree.body):
         if isinstance(node, ast.Import):
             targets = [alias.name for alias in node.names]

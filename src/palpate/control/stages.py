@@ -32,6 +32,10 @@ class NoStage(NamedTuple):
 
 NO_STAGE = NoStage()
 
+# the hooks compile the kernels the registry lists (imported when numba types a hook, since
+# the registry imports this module): a cached caller is stale when any of them changes
+_CACHE_DEPENDS = ("palpate.control.registry",)
+
 
 def _kernel(stage_type: type | None, name: str, default: Callable | None):
     """The kernel of hook ``name`` registered for ``stage_type``, else ``default``."""
