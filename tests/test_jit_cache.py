@@ -158,7 +158,8 @@ def test_declared_dependencies_join_the_closure():
     """A module's ``_CACHE_DEPENDS`` counts as imported: the stage hooks look their kernels
     up in the registry when numba types them, so a cached controller step is stale when a
     stage's module changes (it was not: an edit of control/friction.py kept the old code)."""
-    source = 'def lazy():\n    from palpate import loop\n_CACHE_DEPENDS = ("palpate.control.registry",)\n'
+    source = ('def lazy():\n    from palpate import loop\n'
+              '_CACHE_DEPENDS = ("palpate.control.registry",)\n')
     found = _jit_cache.imported_modules(source, "palpate.control.stages", False)
     assert found == {"palpate", "palpate.control", "palpate.control.registry"}
     deps = {Path(p).relative_to(PACKAGE).as_posix()
