@@ -247,3 +247,50 @@ def test_explore_runs_two_probes_and_writes_the_map(tmp_path):
     assert m["map_rms_distance_m"] < 1e-3
     for name in ("timeseries.nc", "map.nc", "surface.ply", "probes.json"):
         assert (out / name).is_file()
+
+
+def test_long_raster_rows_cover_the_valid_grid_and_alternate():
+    # a 5 mm grid on a disc of radius 2 cm (plus a detached cell): the rows through p's
+    g = np.arange(-0.03, 0.0301, 0.005)
+    X, Y = np.meshgrid(g, g, indexing="ij")
+    P = np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], 1)
+    valid = np.hypot(P[:, 0], P[:, 1]) <= 0.02 + 1e-9
+    valid |= np.isclose(P[:, 1], 0.03) & np.isclose(P[:, 0], 0.0)  # beyond an empty row
+    ex, ey = np.eye(3)[0], np.eye(3)[1]
+    rows = planning.grid_rows(P, valid, np.zeros(3), ex, ey, 0.005)
+    assert [r[0] for r in rows] == pytest.approx(np.arange(-0.02, 0.0201, 0.005))
+    mid = rows[4]
+    assert mid[1:] == pytest.approx((-0.02, 0.02))
+    assert rows[0][1:] == pytest.approx((0.0, 0.0))  # the disc's edge row: one cell
+    assert planning.grid_rows(P, valid, np.array([0.0, 0.5, 0]), ex, ey, 0.005) == []
+    W = planning.row_raster(rows[3:6], ex, ey)
+    np.testing.assert_allclose(W[0], 0.0)
+    # row 3 (y = -5 mm, x in +-1.5 cm... +-2 cm on the grid) left to right, then back
+    x3 = rows[3][1:]
+    np.testing.assert_allclose(W[1], [x3[1] - x3[0], 0, 0], atol=1e-12)
+    np.testing.assert_allclose(W[2] - W[1], [mid[2] - x3[1], 0.005, 0], atol=1e-12)
+    np.testing.assert_allclose(W[3] - W[2], [mid[1] - mid[2], 0, 0], atol=1e-12)
+    assert len(W) == 6
+    Wr = planning.row_raster(rows[3:6], ex, ey, reverse=True)
+    assert Wr[1][0] < 0  # from the row's far end back
+
+
+def test_row_curvatures_follow_the_normal_turn_along_each_row():
+    # a cylinder of radius 5 cm along x seen from above: the normal turns at 20 /m along y,
+    # not at all along x
+    g = np.arange(-0.02, 0.0201, 0.005)
+    X, Y = np.meshgrid(g, g, indexing="ij")
+    Z = np.sqrt(R**2 - Y**2)
+    P = np.stack([X.ravel(), Y.ravel(), Z.ravel()], 1)
+    N = np.stack([np.zeros(X.size), Y.ravel() / R, Z.ravel() / R], 1)
+    valid = np.ones(len(P), bool)
+    ex, ey = np.eye(3)[0], np.eye(3)[1]
+    p = P[np.argmin(np.linalg.norm(P[:, :2], axis=1))]
+    along_x = planning.grid_rows(P, valid, p, ex, ey, 0.005)
+    along_y = planning.grid_rows(P, valid, p, ey, ex, 0.005)
+    assert len(along_x) == len(along_y) == 9
+    np.testing.assert_allclose(planning.row_curvatures(P, N, valid, p, ex, ey, 0.005,
+                                                       along_x), 0.0, atol=1e-12)
+    k = planning.row_curvatures(P, N, valid, p, ey, ex, 0.005, along_y)
+    # the chord of the normal over Δy: ‖Δn‖/Δy ≥ 1/R, within 15 % at |y| ≤ 2 cm
+    assert np.all(k > 1 / R) and np.all(k < 1.15 / R)

@@ -36,7 +36,7 @@ import numpy as np
 
 from palpate.errors import InputError
 from palpate.explore import planning
-from palpate.explore.planning import Region
+from palpate.explore.planning import LEVEL_COS, Region
 
 ACCEL_S = 0.3  # the speed ramps of a transit and of the probes' lines [s]
 FRONTIER_M = 0.05  # the target region as the explorer predicts it: this close to a sample
@@ -125,11 +125,13 @@ def true_scenario(sc):
 
 
 def _segments(start, waypoints, speed, t0, rows):
-    """Quintic segments per row through ``start + waypoints``, each leg at ``speed``."""
+    """Quintic segments per row through ``start + waypoints``, each leg at ``speed`` (one
+    value, or one per leg)."""
     out = {r: [] for r in rows}
     t = t0
-    for a, b in itertools.pairwise(waypoints):
-        dur = max(np.linalg.norm(b - a) / speed, 0.2)
+    speeds = np.broadcast_to(np.asarray(speed, float), (max(len(waypoints) - 1, 0),))
+    for (a, b), v in zip(itertools.pairwise(waypoints), speeds, strict=True):
+        dur = max(np.linalg.norm(b - a) / v, 0.2)
         for r in rows:
             out[r].append((t, t + dur, float(start[r] + a[r]), float(start[r] + b[r])))
         t += dur
@@ -152,7 +154,8 @@ def probe_scenario(sc, start: np.ndarray, normal: np.ndarray, direction: np.ndar
     solved = int(np.argmax(np.abs(normal)))
     slide = [r for r in range(3) if r != solved]
     ramp = k.ramp_time_s
-    segs, t_end = _segments(start, waypoints, speed or spec.slide_speed_mps, ramp, slide)
+    speed = spec.slide_speed_mps if speed is None else speed
+    segs, t_end = _segments(start, waypoints, speed, ramp, slide)
     rows = {names[solved]: RowSpec(type="solved")}
     for r in slide:
         rows[names[r]] = RowSpec(type="quintic", segments=tuple(segs[r]))
@@ -221,7 +224,8 @@ def run_probe(sc, robot, index, start, normal, direction, approach, waypoints, a
     return Probe(index, np.asarray(start, float), np.asarray(direction, float),
                  np.asarray(aim, float), touched, status.name.lower(), float(log.t[-1]),
                  transit_s, tip, guarded, planning.path_length(waypoints),
-                 speed or sc.explore.slide_speed_mps, lift, log, built)
+                 float(np.max(sc.explore.slide_speed_mps if speed is None else speed)), lift,
+                 log, built)
 
 
 def transit_seconds(length: float, speed: float) -> float:
@@ -314,6 +318,10 @@ def plan_probe(belief: Belief, cmap, region: Region, spec, here: np.ndarray,
     if i is None:
         return None
     p, n, band = belief.points[i], belief.normals[i], float(belief.band[i])
+    long = long_raster(belief, cmap, region, spec, p, n, gamma) \
+        if spec.raster_reach_m > 0 else None
+    if long is not None:
+        p, n, band, waypoints, speed = long
     standoff = min(spec.standoff_m + band, MAX_START_STANDOFF_M)
     goal = p + standoff * n
     path = planning.transit_path(here, goal, region)
@@ -328,6 +336,16 @@ def plan_probe(belief: Belief, cmap, region: Region, spec, here: np.ndarray,
     direction = direction / np.linalg.norm(direction)
     approach = min(dist + band + OVERSHOOT_M, spec.max_approach_m)
     walked = samples[:max(last, 0) + 1] if guarded else samples
+    if long is None:
+        waypoints, speed = short_raster(belief, cmap, region, spec, p, n, gamma)
+    return p, n, start, direction, approach, waypoints, \
+        planning.path_length(walked) + lift, guarded, speed
+
+
+def short_raster(belief: Belief, cmap, region: Region, spec, p: np.ndarray, n: np.ndarray,
+                 gamma: float):
+    """The short raster of a probe at ``p`` (normal ``n``): ``(waypoints, speed)``, its
+    lines bounded by the curvature seen and predicted (docs/mapping.md)."""
     # beyond the samples the fit is smoother than the object: the turn the map has seen
     # bounds the raster's lines too (the normal must keep its solved row)
     seen = planning.observed_curvature(cmap.points, cmap.normals, cmap.t, at=p)
@@ -347,9 +365,77 @@ def plan_probe(belief: Belief, cmap, region: Region, spec, here: np.ndarray,
     waypoints = planning.raster(t1, t2, length, spec.slide_lines, spec.line_spacing_m)
     waypoints = planning.truncate_raster(waypoints, p, n, belief.normal_at, MAX_TURN_DEG)
     kappa = max(planning.max_curvature(waypoints, p, belief.normal_at), seen)
-    speed = slide_speed(spec.slide_speed_mps, gamma, kappa)
-    return p, n, start, direction, approach, waypoints, \
-        planning.path_length(walked) + lift, guarded, speed
+    return waypoints, slide_speed(spec.slide_speed_mps, gamma, kappa)
+
+
+def axis_candidates(belief: Belief, region: Region, axis: np.ndarray, spacing: float):
+    """The predicted target surface seen along the unit ``axis`` (a world axis, signed):
+    ``(points, normals)`` of the first crossings on lines parallel to it (on a grid
+    across it), their normals facing the target's up (the target's own candidates when
+    ``axis`` is its up)."""
+    if np.allclose(axis, region.up):
+        return belief.points, belief.normals
+    seen = replace(region, up=axis, min_cos=0.0)
+    P, N = planning.surface_candidates(belief.fit.mean, belief.fit.gradient, seen, spacing)
+    keep = N @ region.up >= region.min_cos
+    return P[keep], N[keep]
+
+
+def long_raster(belief: Belief, cmap, region: Region, spec, p: np.ndarray, n: np.ndarray,
+                gamma: float):
+    """A boustrophedon over all the predicted surface the probe's solved row can hold:
+    ``(aim, normal, band, waypoints, speeds per leg)``, or None (fewer than 2 lines).
+
+    The solved axis is the world axis nearest to ``n``; the grid is
+    :func:`axis_candidates` along it; the lines run through the points within
+    ``raster_reach_m`` of a sample whose normal has at least ``raster_min_cos`` along the
+    solved axis and that lie farther than the coverage radius from the touched path (on
+    a side, along its level lines, stepping in height), ``line_spacing_m`` apart; the
+    aim is the first line's end nearest to ``p``. Each line's speed follows the turn of
+    the predicted normal along it (:func:`slide_speed`, with a margin of 1.5 on it)."""
+    k = int(np.argmax(np.abs(n)))
+    axis = np.sign(n[k]) * np.eye(3)[k]
+    P, N = axis_candidates(belief, region, axis, spec.candidate_spacing_m)
+    if len(P) == 0:
+        return None
+    valid = (N @ axis >= spec.raster_min_cos) \
+        & planning.near(P, cmap.points, spec.raster_reach_m) \
+        & ~planning.near(P, cmap.path, planning.COVERAGE_RADIUS_M)
+    others = [np.eye(3)[j] for j in range(3) if j != k]
+    if abs(region.up @ axis) < LEVEL_COS:  # a side: along its level lines
+        others = [o for o in others if abs(o @ region.up) < 0.5]
+        frames = [(others[0], region.up)]
+    else:
+        frames = [(others[0], others[1]), (others[1], others[0])]
+    best = None
+    for t1, t2 in frames:
+        rows = planning.grid_rows(P, valid, p, t1, t2, spec.line_spacing_m)
+        if len(rows) < 2:
+            continue
+        mean_len = np.mean([b - a for _, a, b in rows])
+        if best is None or mean_len > best[0]:
+            best = (mean_len, t1, t2, rows)
+    if best is None:
+        return None
+    _, t1, t2, rows = best
+    u0, v0 = (p - p) @ t1, 0.0
+    if abs(rows[-1][0] - v0) < abs(rows[0][0] - v0):
+        rows = rows[::-1]  # start at the edge row nearer to p
+    v, a, b = rows[0]
+    reverse = abs(b - u0) < abs(a - u0)
+    corner = p + (b if reverse else a) * t1 + v * t2
+    j = int(np.argmin(np.linalg.norm((P - corner) - ((P - corner) @ axis)[:, None] * axis,
+                                     axis=1)))
+    aim, normal = P[j], N[j]
+    band = float(2.0 * belief.fit.std(aim[None])[0]
+                 / max(np.linalg.norm(belief.fit.gradient(aim[None])[0]), 1e-9))
+    waypoints = planning.row_raster(rows, t1, t2, reverse)
+    kappa = planning.row_curvatures(P, N, valid, p, t1, t2, spec.line_spacing_m, rows)
+    line = np.array([slide_speed(spec.raster_speed_mps, gamma, 1.5 * c) for c in kappa])
+    speeds = np.empty(2 * len(rows) - 1)
+    speeds[0::2] = line
+    speeds[1::2] = np.minimum(line[:-1], line[1:])
+    return aim, normal, band, waypoints, speeds
 
 
 def slide_speed(top: float, gamma: float, kappa: float) -> float:

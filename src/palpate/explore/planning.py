@@ -304,3 +304,63 @@ def coverage(target: np.ndarray, touched: np.ndarray, radius: float = COVERAGE_R
     if len(target) == 0:
         return 1.0
     return float(np.mean(near(target, touched, radius)))
+
+
+def grid_rows(points: np.ndarray, valid: np.ndarray, p: np.ndarray, t1: np.ndarray,
+              t2: np.ndarray, spacing: float) -> list[tuple[float, float, float]]:
+    """The rows of a long raster over the ``valid`` ones of ``points`` (a grid of predicted
+    surface points): ``[(v, u_min, u_max), ...]`` with ``u`` along ``t1`` and ``v`` along
+    ``t2`` from ``p``, one row every ``spacing`` through ``p``'s, each from the first to
+    the last valid point within ``spacing/2`` of it, in ``v`` order; the rows form the
+    contiguous run of non-empty rows that holds ``p``'s (an empty row is the region's
+    edge)."""
+    d = points - p
+    u, v = d @ t1, d @ t2
+    k = np.round(v / spacing).astype(int)
+    rows = {}
+    for j in np.unique(k[valid]):
+        sel = valid & (k == j)
+        rows[int(j)] = (j * spacing, float(u[sel].min()), float(u[sel].max()))
+    if 0 not in rows:
+        return []
+    lo = hi = 0
+    while lo - 1 in rows:
+        lo -= 1
+    while hi + 1 in rows:
+        hi += 1
+    return [rows[j] for j in range(lo, hi + 1)]
+
+
+def row_raster(rows: list[tuple[float, float, float]], t1: np.ndarray, t2: np.ndarray,
+               reverse: bool = False) -> np.ndarray:
+    """Waypoints (K, 3) of a boustrophedon through ``rows`` (from :func:`grid_rows`),
+    relative to the first row's first end (its ``u_min``, or with ``reverse`` its
+    ``u_max``): each row end to end, the rows alternating in direction, each joined to the
+    next by a straight leg from its end to the next row's nearer end."""
+    pts = []
+    forward = not reverse
+    for v, a, b in rows:
+        ends = (a, b) if forward else (b, a)
+        pts.extend([ends[0] * t1 + v * t2, ends[1] * t1 + v * t2])
+        forward = not forward
+    pts = np.array(pts)
+    return pts - pts[0]
+
+
+def row_curvatures(points: np.ndarray, normals: np.ndarray, valid: np.ndarray,
+                   p: np.ndarray, t1: np.ndarray, t2: np.ndarray, spacing: float,
+                   rows: list[tuple[float, float, float]]) -> np.ndarray:
+    """Per row of ``rows``, the largest turn rate ``‖Δn‖/Δu`` [1/m] of the predicted
+    normals between neighbouring valid grid points along it (0 for a single point)."""
+    d = points - p
+    u, v = d @ t1, d @ t2
+    out = np.zeros(len(rows))
+    for i, (vr, _, _) in enumerate(rows):
+        sel = np.flatnonzero(valid & (np.abs(v - vr) <= 0.5 * spacing + 1e-9))
+        order = sel[np.argsort(u[sel])]
+        du = np.diff(u[order])
+        ok = du > 1e-9
+        if np.any(ok):
+            dn = np.linalg.norm(np.diff(normals[order], axis=0), axis=1)
+            out[i] = float(np.max(dn[ok] / du[ok]))
+    return out

@@ -44,6 +44,14 @@ class ExploreSpec(Strict):
     distance ``d`` from the nearest sample (the fit's own curvature term follows the
     path's, which along a pipe is 0).
 
+    Long rasters: with ``raster_reach_m > 0``, a probe after the first one slides a
+    boustrophedon over the whole predicted surface it can reach with its solved row: the
+    candidate points within ``raster_reach_m`` [m] of a sample, whose predicted normal has
+    at least ``raster_min_cos`` along the solved axis and that no touch has covered yet,
+    one line every ``line_spacing_m`` (along the level lines on a side), at most
+    ``raster_speed_mps`` [m/s] (less where the predicted normal turns; 0 reach: the short
+    rasters above).
+
     The true object: ``center_jitter_m`` [m] and ``yaw_jitter_deg`` [deg] move and turn
     an ellipsoid surface by amounts drawn from the seed (uniform in ±), which the explorer
     is not told.
@@ -72,6 +80,9 @@ class ExploreSpec(Strict):
     map_spacing_m: Annotated[float, Field(ge=0.001, le=0.05)] = 0.006
     candidate_spacing_m: Annotated[float, Field(ge=0.001, le=0.05)] = 0.005
     curvature_prior_per_m: Annotated[float, Field(ge=0, le=1000.0)] = 25.0
+    raster_min_cos: Annotated[float, Field(ge=0, le=1.0)] = 0.55
+    raster_reach_m: Annotated[float, Field(ge=0, le=0.2)] = 0.03
+    raster_speed_mps: Annotated[float, Field(gt=0, le=0.3)] = 0.08
     center_jitter_m: Annotated[float, Field(ge=0, le=0.1)] = 0.0
     yaw_jitter_deg: Annotated[float, Field(ge=0, le=180.0)] = 0.0
 
