@@ -392,7 +392,7 @@ def long_raster(belief: Belief, cmap, region: Region, spec, p: np.ndarray, n: np
     solved axis and that lie farther than the coverage radius from the touched path (on
     a side, along its level lines, stepping in height), ``line_spacing_m`` apart; the
     aim is the first line's end nearest to ``p``. Each line's speed follows the turn of
-    the predicted normal along it (:func:`slide_speed`, with a margin of 1.5 on it)."""
+    the predicted normal along it (:func:`slide_speed`)."""
     k = int(np.argmax(np.abs(n)))
     axis = np.sign(n[k]) * np.eye(3)[k]
     P, N = axis_candidates(belief, region, axis, spec.candidate_spacing_m)
@@ -418,7 +418,7 @@ def long_raster(belief: Belief, cmap, region: Region, spec, p: np.ndarray, n: np
     if best is None:
         return None
     _, t1, t2, rows = best
-    u0, v0 = (p - p) @ t1, 0.0
+    u0 = v0 = 0.0
     if abs(rows[-1][0] - v0) < abs(rows[0][0] - v0):
         rows = rows[::-1]  # start at the edge row nearer to p
     v, a, b = rows[0]
@@ -431,7 +431,11 @@ def long_raster(belief: Belief, cmap, region: Region, spec, p: np.ndarray, n: np
                  / max(np.linalg.norm(belief.fit.gradient(aim[None])[0]), 1e-9))
     waypoints = planning.row_raster(rows, t1, t2, reverse)
     kappa = planning.row_curvatures(P, N, valid, p, t1, t2, spec.line_spacing_m, rows)
-    line = np.array([slide_speed(spec.raster_speed_mps, gamma, 1.5 * c) for c in kappa])
+    # beyond the samples the fit is smoother than the object: the turn seen along the
+    # lines' direction bounds their speed too (8 cm/s on a line the fit said was flat ended
+    # in a velocity safe stop)
+    seen = planning.observed_curvature(cmap.points, cmap.normals, cmap.t, at=p, direction=t1)
+    line = np.array([slide_speed(spec.raster_speed_mps, gamma, max(c, seen)) for c in kappa])
     speeds = np.empty(2 * len(rows) - 1)
     speeds[0::2] = line
     speeds[1::2] = np.minimum(line[:-1], line[1:])

@@ -215,15 +215,23 @@ def truncate_raster(waypoints: np.ndarray, p: np.ndarray, n: np.ndarray, normal_
 
 def observed_curvature(points: np.ndarray, normals: np.ndarray, t: np.ndarray,
                        at: np.ndarray | None = None, radius: float = 0.02,
-                       gap: float = 1.0, quantile: float = 0.9) -> float:
+                       gap: float = 1.0, quantile: float = 0.9,
+                       direction: np.ndarray | None = None) -> float:
     """A high quantile of the turn rate ``‖Δn̂‖/‖Δp‖`` [1/m] between successive map
     samples of one probe (``t`` jumps by more than ``gap`` between probes), among those
-    within ``radius`` of ``at`` when there are any (else all of them)."""
+    within ``radius`` of ``at`` when there are any (else all of them); with the unit
+    ``direction``, among the steps within 25° of it when there are at least 3 (the turn
+    along a line: along a pipe, none)."""
     same = np.diff(t) < gap
-    ds = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    dp = np.diff(points, axis=0)
+    ds = np.linalg.norm(dp, axis=1)
     ok = same & (ds > 1e-4)
     if not np.any(ok):
         return 0.0
+    if direction is not None:
+        along = ok & (np.abs(dp @ direction) >= 0.9 * ds)
+        if np.count_nonzero(along) >= 3:
+            ok = along
     dn = np.linalg.norm(np.diff(normals, axis=0), axis=1)
     rate = dn[ok] / ds[ok]
     if at is not None:
