@@ -431,11 +431,16 @@ def long_raster(belief: Belief, cmap, region: Region, spec, p: np.ndarray, n: np
                  / max(np.linalg.norm(belief.fit.gradient(aim[None])[0]), 1e-9))
     waypoints = planning.row_raster(rows, t1, t2, reverse)
     kappa = planning.row_curvatures(P, N, valid, p, t1, t2, spec.line_spacing_m, rows)
-    # beyond the samples the fit is smoother than the object: the turn seen along the
-    # lines' direction bounds their speed too (8 cm/s on a line the fit said was flat ended
-    # in a velocity safe stop)
-    seen = planning.observed_curvature(cmap.points, cmap.normals, cmap.t, at=p, direction=t1)
-    line = np.array([slide_speed(spec.raster_speed_mps, gamma, max(c, seen)) for c in kappa])
+    # beyond the samples the fit is smoother than the object: the turn the map has seen
+    # along the lines' direction near each line's middle bounds its speed too (8 cm/s on
+    # a line the fit said was flat ended in a velocity safe stop; on a side, the turn in
+    # every direction: the level line's is not the top's)
+    along = t1 if abs(region.up @ axis) >= LEVEL_COS else None
+    seen = [planning.observed_curvature(cmap.points, cmap.normals, cmap.t,
+                                        at=p + 0.5 * (a + b) * t1 + v * t2, direction=along)
+            for v, a, b in rows]
+    line = np.array([slide_speed(spec.raster_speed_mps, gamma, max(c, k))
+                     for c, k in zip(kappa, seen, strict=True)])
     speeds = np.empty(2 * len(rows) - 1)
     speeds[0::2] = line
     speeds[1::2] = np.minimum(line[:-1], line[1:])
