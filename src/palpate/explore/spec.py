@@ -82,7 +82,7 @@ class ExploreSpec(Strict):
     curvature_prior_per_m: Annotated[float, Field(ge=0, le=1000.0)] = 25.0
     raster_min_cos: Annotated[float, Field(ge=0, le=1.0)] = 0.7
     raster_reach_m: Annotated[float, Field(ge=0, le=0.2)] = 0.03
-    raster_speed_mps: Annotated[float, Field(gt=0, le=0.3)] = 0.08
+    raster_speed_mps: Annotated[float, Field(gt=0, le=0.3)] = 0.15
     center_jitter_m: Annotated[float, Field(ge=0, le=0.1)] = 0.0
     yaw_jitter_deg: Annotated[float, Field(ge=0, le=180.0)] = 0.0
 
