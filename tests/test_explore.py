@@ -238,7 +238,8 @@ def test_explore_runs_two_probes_and_writes_the_map(tmp_path):
     out = tmp_path / "ex"
     code = cli.main(["explore", "unknown-object", "--out", str(out), "--no-figures", "--quiet",
                      "--set", "explore.max_probes=2", "--set", "explore.slide_lines=1",
-                     "--set", "explore.slide_length_m=0.03"])
+                     "--set", "explore.slide_length_m=0.03",
+                     "--set", "explore.raster_reach_m=0.01"])  # a short long raster
     assert code == 0
     m = json.loads((out / "metrics.json").read_text())
     assert m["explore_probes"] == 2 and m["explore_end_reason"] == "max probes"

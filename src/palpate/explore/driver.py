@@ -49,6 +49,7 @@ MAX_LAG_DEG = 10.0  # the normal estimate's lag behind the predicted curvature o
 MIN_SLIDE_SPEED = 0.01  # [m/s]
 FEW_SAMPLES = 10  # fewer map samples than this near a probe, and a line that leaves
 CONVEX_M = 0.001  # the predicted surface by this much: the line's bound is the prior's
+SHORT_GAMMA = 2.0  # the γ the short rasters' speeds were measured safe with
 MIN_PROBE_S = 1.0  # a probe starts only with this much of the time budget left [s]
 
 
@@ -365,7 +366,8 @@ def short_raster(belief: Belief, cmap, region: Region, spec, p: np.ndarray, n: n
     waypoints = planning.raster(t1, t2, length, spec.slide_lines, spec.line_spacing_m)
     waypoints = planning.truncate_raster(waypoints, p, n, belief.normal_at, MAX_TURN_DEG)
     kappa = max(planning.max_curvature(waypoints, p, belief.normal_at), seen)
-    return waypoints, slide_speed(spec.slide_speed_mps, gamma, kappa)
+    # at the speed measured safe on the object's sides (seeds 0-4, γ = 2), whatever γ
+    return waypoints, slide_speed(spec.slide_speed_mps, min(gamma, SHORT_GAMMA), kappa)
 
 
 def axis_candidates(belief: Belief, region: Region, axis: np.ndarray, spacing: float):
@@ -395,6 +397,8 @@ def long_raster(belief: Belief, cmap, region: Region, spec, p: np.ndarray, n: np
     the predicted normal along it (:func:`slide_speed`)."""
     k = int(np.argmax(np.abs(n)))
     axis = np.sign(n[k]) * np.eye(3)[k]
+    if abs(region.up @ axis) < LEVEL_COS and not spec.raster_sides:
+        return None  # a side: the short raster (long ones on the object's side: safe stops)
     P, N = axis_candidates(belief, region, axis, spec.candidate_spacing_m)
     if len(P) == 0:
         return None
@@ -424,8 +428,11 @@ def long_raster(belief: Belief, cmap, region: Region, spec, p: np.ndarray, n: np
     v, a, b = rows[0]
     reverse = abs(b - u0) < abs(a - u0)
     corner = p + (b if reverse else a) * t1 + v * t2
-    j = int(np.argmin(np.linalg.norm((P - corner) - ((P - corner) @ axis)[:, None] * axis,
-                                     axis=1)))
+    # the aim: the valid grid point nearest to that corner across the axis (the nearest of
+    # all of them was a crossing off the object's side in seed 2: a velocity safe stop)
+    ok = np.flatnonzero(valid)
+    off = P[ok] - corner
+    j = ok[int(np.argmin(np.linalg.norm(off - (off @ axis)[:, None] * axis, axis=1)))]
     aim, normal = P[j], N[j]
     band = float(2.0 * belief.fit.std(aim[None])[0]
                  / max(np.linalg.norm(belief.fit.gradient(aim[None])[0]), 1e-9))

@@ -50,7 +50,9 @@ class ExploreSpec(Strict):
     at least ``raster_min_cos`` along the solved axis and that no touch has covered yet,
     one line every ``line_spacing_m`` (along the level lines on a side), at most
     ``raster_speed_mps`` [m/s] (less where the predicted normal turns; 0 reach: the short
-    rasters above).
+    rasters above). Only on the top (the solved axis along ``target_up``) unless
+    ``raster_sides`` (on a convex object's side they ended in safe stops; on a pipe's
+    concave wall they did not).
 
     The true object: ``center_jitter_m`` [m] and ``yaw_jitter_deg`` [deg] move and turn
     an ellipsoid surface by amounts drawn from the seed (uniform in ±), which the explorer
@@ -83,6 +85,7 @@ class ExploreSpec(Strict):
     raster_min_cos: Annotated[float, Field(ge=0, le=1.0)] = 0.7
     raster_reach_m: Annotated[float, Field(ge=0, le=0.2)] = 0.03
     raster_speed_mps: Annotated[float, Field(gt=0, le=0.3)] = 0.15
+    raster_sides: bool = False
     center_jitter_m: Annotated[float, Field(ge=0, le=0.1)] = 0.0
     yaw_jitter_deg: Annotated[float, Field(ge=0, le=180.0)] = 0.0
 
