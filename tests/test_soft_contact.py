@@ -384,19 +384,18 @@ def test_a_rigid_touch_that_turns_k_hat_negative_keeps_the_paper_s_rate():
     assert min(factors) > 0.5, min(factors)
 
 
-def test_stiffness_adaptation_is_a_stage_on_by_default_with_the_robust_start_up():
-    """On by default with the robust start-up, off with the paper's (NO_STAGE: the paper's
-    step); off when asked; an input error when asked for with the paper's start-up."""
+def test_stiffness_adaptation_is_a_stage_off_unless_asked():
+    """Off by default (NO_STAGE: the paper's step), the stage's parameters when asked for
+    with the robust start-up, and an input error when asked for with the paper's."""
     from palpate.control import stiffness
     from palpate.control.stages import NO_STAGE
     from palpate.errors import InputError
     from palpate.scenarios import load_scenario
     from palpate.scenarios.build import build
 
-    assert isinstance(build(load_scenario("approach-and-slide")).core.stiffness,
-                      stiffness.StiffnessParams)
-    assert build(load_scenario("approach-and-slide", [
-        "controller.stiffness_adaptation=false"])).core.stiffness is NO_STAGE
+    assert build(load_scenario("approach-and-slide")).core.stiffness is NO_STAGE
+    assert isinstance(build(load_scenario("approach-and-slide", [
+        "controller.stiffness_adaptation=true"])).core.stiffness, stiffness.StiffnessParams)
     assert build(load_scenario("paper-simulation")).core.stiffness is NO_STAGE
     with pytest.raises(InputError, match="stiffness_adaptation"):
         build(load_scenario("paper-simulation", ["controller.stiffness_adaptation=true"]))

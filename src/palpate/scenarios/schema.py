@@ -233,9 +233,10 @@ class ControllerSpec(Strict):
     # the paper's controller, or a baseline of palpate.control.baselines ([baseline] table)
     kind: Literal["paper", "oracle", "momentum", "admittance"] = "paper"
     # issue 23: the force integral (34) scheduled on the online stiffness estimate k̂
-    # (palpate.control.stiffness); needs the robust start-up. None: on with it (a k̂ that
-    # is not identified leaves (34) the paper's), off with the paper's
-    stiffness_adaptation: bool | None = None
+    # (palpate.control.stiffness); needs the robust start-up. Off unless asked: on by default
+    # it slowed MuJoCo's soft contacts below 1e4 N/m (k̂ passes as identified at 183 N/m on
+    # the CRS arm's 1e3) and delayed touch-tapping's touches past its last retreat
+    stiffness_adaptation: bool = False
     # the stiffness [N/m] the scenario's k_Fi holds on; below it (34)'s rate scales down
     stiffness_reference: PositiveFloat = 3e4
     # after its learning window k̂ is "hold": held; "plane": it follows the stiffness field
@@ -245,8 +246,6 @@ class ControllerSpec(Strict):
     @property
     def adapts_stiffness(self) -> bool:
         """Whether the stiffness stage runs (``stiffness_adaptation``)."""
-        if self.stiffness_adaptation is None:
-            return self.startup == "robust"
         return self.stiffness_adaptation
 
     @property
