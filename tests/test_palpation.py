@@ -108,7 +108,7 @@ def test_the_map_reads_the_penetration_off_a_fitted_plane():
         pytest.approx(0.005))
 
 
-@pytest.mark.slow
+@pytest.mark.heavy
 def test_tissue_palpation_tracks_the_field_along_its_first_line():
     """The one closed loop (a combination no other test compiles: UR5, soft rigid-family
     plant, stiffness stage; see docs/soft.md for its cost): the inclusion put on the first
