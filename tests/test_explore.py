@@ -234,7 +234,6 @@ def test_explore_command_refuses_a_scenario_without_the_table(capsys):
     assert "has no [explore] table" in err and len(err.strip().splitlines()) == 1
 
 
-@pytest.mark.heavy
 def test_explore_runs_two_probes_and_writes_the_map(tmp_path):
     out = tmp_path / "ex"
     code = cli.main(["explore", "unknown-object", "--out", str(out), "--no-figures", "--quiet",
