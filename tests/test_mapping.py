@@ -31,6 +31,7 @@ def synthetic_map(surface, points, normal_std=1e-3, point_std=1e-5, tilt=None,
         t = np.gradient(P, axis=0)
         t /= np.linalg.norm(t, axis=1, keepdims=True)
         b = np.cross(N, t)
+        tilt = np.reshape(tilt, (-1, 1))  # one angle, or one per point
         N = np.cos(tilt) * N + np.sin(tilt) * b
     proj = np.eye(3)[None] - N[:, :, None] * N[:, None, :]
     K = len(P)
@@ -231,3 +232,36 @@ def test_map_refuses_a_robot_without_x_and_y():
     robot = SimpleNamespace(name="yz-arm", params=SimpleNamespace(task_rows=np.array([1, 2])))
     with pytest.raises(InputError, match="position task coordinates"):
         position_rows(robot)
+
+
+def test_normal_nugget_is_fitted_where_the_normals_err_more_than_their_model_says():
+    # a pass over a sphere whose normals carry a slow, unmodelled tilt across the path
+    # (1° RMS, as the observer's error on MuJoCo) while their model says 0.06°,
+    # independent between samples: the likelihood picks a normal nugget of that order;
+    # with exact normals none
+    sphere = Sphere(center=(0.5, 0.0, 0.2), radius=0.15)
+    exact = synthetic_map(sphere, arc_points())
+    rng = np.random.default_rng(1)
+    tilt = np.convolve(rng.normal(size=len(exact) + 9), np.ones(10) / np.sqrt(10), "valid")
+    noisy = synthetic_map(sphere, arc_points(), tilt=np.radians(1.0) * tilt)
+    noisy.tau_s = exact.tau_s = 0.01
+    assert 0.003 <= gpis.fit(noisy).normal_nugget <= 0.03
+    assert gpis.fit(exact).normal_nugget == 0.0
+
+
+def test_path_friction_reads_the_tilt_of_the_normals_against_the_sliding():
+    from palpate.mapping.samples import MapOptions, path_friction
+
+    rng = np.random.default_rng(2)
+    K = 40
+    v = np.tile([0.05, 0.0, 0.0], (K, 1)) * rng.choice([-1.0, 1.0], size=(K, 1))
+    speed = np.linalg.norm(v, axis=1)
+    mu = 0.2
+    n = np.array([0.0, 0.0, 1.0]) - mu * v / speed[:, None]  # f̂ ∝ n − μ v̂
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    lag = np.zeros((K, 3))
+    assert path_friction(n, lag, v, speed, MapOptions()) == pytest.approx(mu, rel=1e-9)
+    # the lag toward f̂ is taken out: Ĵ halfway there, its rate says where it goes
+    half = np.array([0.0, 0.0, 1.0]) + 0.5 * (n - [0.0, 0.0, 1.0])
+    assert path_friction(half, n - half, v, speed, MapOptions()) == pytest.approx(mu, rel=0.02)
+    assert path_friction(n, lag, v, np.full(K, 1e-3), MapOptions()) is None  # at rest

@@ -33,6 +33,7 @@ JITTER = 1e-12
 LENGTH_GRID_M = (0.02, 0.05, 0.1, 0.2, 0.5)
 SCALE_GRID_M = (0.003, 0.01, 0.03, 0.1)
 NUGGET_GRID_M = (0.0, 3e-5, 1e-4, 3e-4)
+NORMAL_NUGGET_GRID_RAD = (0.0, 0.003, 0.01, 0.03)
 HYPER_SAMPLES = 60
 BLOCK_M = 0.01  # arc length of a held-out block
 FOLDS = 4  # samples of the marginal-likelihood fit
@@ -91,6 +92,7 @@ class ImplicitSurface:
     alpha: np.ndarray  # (4N,) (K + R)⁻¹ (observations − prior mean)
     L: np.ndarray  # lower Cholesky factor of K + R
     nugget: float = 0.0  # white noise on the values, fitted [m]
+    normal_nugget: float = 0.0  # the normals' unmodelled error, fitted [rad]
     discrepancy: float = 0.0  # the fit's RMS misfit at its own samples [m] (σ_d below)
     curvature: float = 0.0  # the path's median curvature [1/m] (σ_κ below)
 
@@ -156,7 +158,15 @@ class ImplicitSurface:
 def path_curvature(cmap) -> float:
     """Median ``‖n̂_{i+1} − n̂_i‖ / ‖p_{i+1} − p_i‖`` along the map's path [1/m]: how fast
     the estimated normals turn per metre (the median keeps the turns between passes and
-    the estimator's start-up out)."""
+    the estimator's start-up out).
+
+    Measured alternative, not kept: the curvature of the path's points (the circle
+    through each sample and those 5 mm of arc before and after it) is the surface's
+    normal curvature itself (rigid panda-sphere 6.67 /m, the true 6.67; the planes
+    0.003-0.005 /m, where the normals' turn, which holds the estimator's convergence,
+    reads 0.17 /m on the tilted plane), but the band with it is too wide on the rigid
+    sphere (``map_calibration`` 0.953 -> 1.0: beside its pass the fit's error is 85 % of
+    the remainder ``κd²/2``), and the tilted plane's stays 1.0 (docs/mapping.md)."""
     dn = np.linalg.norm(np.diff(cmap.normals, axis=0), axis=1)
     ds = np.linalg.norm(np.diff(cmap.points, axis=0), axis=1)
     ok = ds > 1e-4
@@ -201,21 +211,34 @@ def _observations(cmap, idx, p0, n0) -> np.ndarray:
     return np.concatenate([values, grads])
 
 
-def _system(cmap, idx, ell, s2, nugget=0.0):
-    X = cmap.points[idx]
-    K = joint_kernel(X, ell, s2)
-    K += noise_matrix(cmap.normals[idx], cmap.point_cov[idx], cmap.normal_cov[idx],
-                      cmap.t[idx], cmap.tau_s)
+def _normal_nugget_cov(normals: np.ndarray, normal_nugget: float) -> np.ndarray:
+    """``normal_nugget² (I − n̂n̂ᵀ)``: the normals' error the error model leaves out, in
+    every tangent direction (time-correlated like the rest, by :func:`noise_matrix`)."""
+    return normal_nugget**2 * (np.eye(3)[None] - normals[:, :, None] * normals[:, None, :])
+
+
+def _noise(cmap, idx, nugget=0.0, normal_nugget=0.0) -> np.ndarray:
+    """The observation noise of the samples ``idx``, with the two fitted nuggets."""
+    normals = cmap.normals[idx]
+    R = noise_matrix(normals, cmap.point_cov[idx],
+                     cmap.normal_cov[idx] + _normal_nugget_cov(normals, normal_nugget),
+                     cmap.t[idx], cmap.tau_s)
     N = len(idx)
-    K[np.arange(N), np.arange(N)] += nugget**2
+    R[np.arange(N), np.arange(N)] += nugget**2
+    return R
+
+
+def _regularized(K: np.ndarray, s2: float) -> np.ndarray:
     K[np.diag_indices_from(K)] += JITTER + 1e-9 * s2
     return K
 
 
-def _neg_log_likelihood(theta, cmap, idx, p0, n0) -> float:
-    ell, s, nugget = theta
-    K = _system(cmap, idx, ell, s * s, nugget)
-    r = _observations(cmap, idx, p0, n0)
+def _system(cmap, idx, ell, s2, nugget=0.0, normal_nugget=0.0):
+    K = joint_kernel(cmap.points[idx], ell, s2) + _noise(cmap, idx, nugget, normal_nugget)
+    return _regularized(K, s2)
+
+
+def _neg_log_likelihood_of(K: np.ndarray, r: np.ndarray) -> float:
     try:
         c, low = cho_factor(K, lower=True, check_finite=False)
     except np.linalg.LinAlgError:
@@ -224,44 +247,63 @@ def _neg_log_likelihood(theta, cmap, idx, p0, n0) -> float:
     return float(0.5 * r @ a + np.sum(np.log(np.diag(c))))
 
 
+def _neg_log_likelihood(theta, cmap, idx, p0, n0) -> float:
+    ell, s, nugget, *rest = theta
+    K = _system(cmap, idx, ell, s * s, nugget, *rest)
+    return _neg_log_likelihood_of(K, _observations(cmap, idx, p0, n0))
+
+
 def prior_plane(cmap) -> tuple[np.ndarray, np.ndarray]:
     """The prior mean's plane: the mean point and the mean normal."""
     n0 = cmap.normals.mean(axis=0)
     return cmap.points.mean(axis=0), n0 / np.linalg.norm(n0)
 
 
-def fit_hyperparameters(cmap, p0, n0) -> tuple[float, float, float]:
-    """``(ℓ, s, nugget)`` maximizing the marginal likelihood over the grid
-    :data:`LENGTH_GRID_M` x :data:`SCALE_GRID_M` x :data:`NUGGET_GRID_M`, on at most
-    :data:`HYPER_SAMPLES` evenly spread samples (a grid: a fixed number of small Cholesky
-    factorizations; a gradient search with finite differences took ~100 larger ones).
-    The nugget is a white noise on the points' values that the error model leaves out
-    (a soft contact's varying depth: its stiffness is unknown to the controller)."""
+def fit_hyperparameters(cmap, p0, n0) -> tuple[float, float, float, float]:
+    """``(ℓ, s, nugget, normal nugget)`` maximizing the marginal likelihood over the grid
+    :data:`LENGTH_GRID_M` x :data:`SCALE_GRID_M` x :data:`NUGGET_GRID_M` x
+    :data:`NORMAL_NUGGET_GRID_RAD`, on at most :data:`HYPER_SAMPLES` evenly spread samples
+    (a grid: a fixed number of small Cholesky factorizations; a gradient search with finite
+    differences took ~100 larger ones; the kernel is built once per ``ℓ`` and the noise
+    once per pair of nuggets).
+
+    The nuggets are what the error model leaves out: a white noise on the points' values
+    (a soft contact's varying depth: its stiffness is unknown to the controller), and an
+    error of the normals in every tangent direction, correlated in time like the modelled
+    ones (the observer's force error across the path: on MuJoCo, whose dynamics the
+    controller's model does not hold exactly, 1.3° RMS across the path on panda-sphere,
+    where the model alone says 0.74°; on the rigid plant the likelihood picks 0)."""
     idx = np.unique(np.linspace(0, len(cmap) - 1, min(len(cmap), HYPER_SAMPLES)).astype(int))
-    scores = {theta: _neg_log_likelihood(theta, cmap, idx, p0, n0)
-              for theta in itertools.product(LENGTH_GRID_M, SCALE_GRID_M, NUGGET_GRID_M)}
-    ell, s, nugget = min(scores, key=scores.get)
-    return float(ell), float(s), float(nugget)
+    r = _observations(cmap, idx, p0, n0)
+    unit = {ell: joint_kernel(cmap.points[idx], ell, 1.0) for ell in LENGTH_GRID_M}
+    scores = {}
+    for nugget, normal_nugget in itertools.product(NUGGET_GRID_M, NORMAL_NUGGET_GRID_RAD):
+        R = _noise(cmap, idx, nugget, normal_nugget)
+        for ell, s in itertools.product(LENGTH_GRID_M, SCALE_GRID_M):
+            K = _regularized(s * s * unit[ell] + R, s * s)
+            scores[ell, s, nugget, normal_nugget] = _neg_log_likelihood_of(K, r)
+    best = min(scores, key=scores.get)
+    return tuple(float(v) for v in best)
 
 
-def _fit_on(cmap, idx, ell, s, nugget, p0, n0) -> ImplicitSurface:
-    K = _system(cmap, idx, ell, s * s, nugget)
+def _fit_on(cmap, idx, ell, s, nugget, p0, n0, normal_nugget=0.0) -> ImplicitSurface:
+    K = _system(cmap, idx, ell, s * s, nugget, normal_nugget)
     L = np.linalg.cholesky(K)
     r = _observations(cmap, idx, p0, n0)
     alpha = cho_solve((L, True), r, check_finite=False)
     return ImplicitSurface(X=cmap.points[idx].copy(), ell=ell, s2=s * s, p0=p0, n0=n0,
-                           alpha=alpha, L=L, nugget=nugget)
+                           alpha=alpha, L=L, nugget=nugget, normal_nugget=normal_nugget)
 
 
-def fit(cmap, ell: float | None = None, s: float | None = None, nugget: float = 0.0
-        ) -> ImplicitSurface:
+def fit(cmap, ell: float | None = None, s: float | None = None, nugget: float = 0.0,
+        normal_nugget: float = 0.0) -> ImplicitSurface:
     """Fit the implicit surface to a :class:`~palpate.mapping.samples.ContactMap`
-    (``ℓ``, ``s`` and the nugget from the marginal likelihood unless ``ℓ`` and ``s`` are
-    given)."""
+    (``ℓ``, ``s`` and the two nuggets from the marginal likelihood unless ``ℓ`` and ``s``
+    are given)."""
     p0, n0 = prior_plane(cmap)
     if ell is None or s is None:
-        ell, s, nugget = fit_hyperparameters(cmap, p0, n0)
-    surface = _fit_on(cmap, np.arange(len(cmap)), ell, s, nugget, p0, n0)
+        ell, s, nugget, normal_nugget = fit_hyperparameters(cmap, p0, n0)
+    surface = _fit_on(cmap, np.arange(len(cmap)), ell, s, nugget, p0, n0, normal_nugget)
     surface.discrepancy = model_discrepancy(surface, cmap.points)
     surface.curvature = path_curvature(cmap)
     return surface

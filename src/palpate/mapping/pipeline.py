@@ -122,8 +122,14 @@ def fit_and_evaluate(cmap: ContactMap, surface, true_path: np.ndarray, planar: b
     metrics.update({"map_time_s": elapsed, "map_samples": len(cmap),
                     "map_length_scale_m": fit.ell, "map_prior_scale_m": float(np.sqrt(fit.s2)),
                     "map_nugget_m": fit.nugget, "map_discrepancy_m": fit.discrepancy,
-                    "map_path_curvature_per_m": fit.curvature})
+                    "map_path_curvature_per_m": fit.curvature,
+                    "map_normal_nugget_rad": fit.normal_nugget,
+                    "map_friction_measured": _finite_or_none(cmap.friction_measured)})
     return MapResult(cmap, fit, vertices, faces, truth, metrics, surface)
+
+
+def _finite_or_none(value: float) -> float | None:
+    return float(value) if np.isfinite(value) else None
 
 
 def write_map_nc(cmap: ContactMap, path: Path) -> None:

@@ -28,6 +28,10 @@ Uncertainty model (each a covariance in the base frame, documented in docs/mappi
   friction out of ``f̂``, then only its residual ``(0.2 μ̂)²`` and the floor are left);
 * force: ``‖f̂‖ = λ √(1 + μ²)`` when sliding, so ``σ_λ = λ̂ (1 − 1/√(1 + μ_prior²))``.
 
+The friction the samples themselves show (:func:`path_friction`: the normals' tilt along
+the readings' own path, the lag taken out) is measured and reported; the covariance uses it
+only with ``MapOptions.friction_from_path``.
+
 The normal errors of successive samples are not independent: the estimator's time
 constant is ``1/γ``, so the fit (:mod:`palpate.mapping.gpis`) correlates them as
 ``exp(−|t_i − t_j| γ)``.
@@ -61,6 +65,10 @@ class MapOptions:
         Above this tool speed the contact counts as sliding.
     lag_compensation : bool
         Take the estimator's lag ``(dĴ/dt)/γ`` out of the normals.
+    friction_from_path : bool
+        Use the friction the map's own path shows (:func:`path_friction`) instead of
+        ``friction_prior`` in the normals' covariance (off: measured worse on the rigid
+        sphere, docs/mapping.md; the measure is reported either way).
     """
 
     spacing_m: float = 0.003
@@ -69,6 +77,7 @@ class MapOptions:
     friction_prior: float = 0.3
     sliding_speed_mps: float = 0.002
     lag_compensation: bool = False
+    friction_from_path: bool = False
 
     def __post_init__(self) -> None:
         for name in ("spacing_m", "point_floor_m", "normal_floor_rad", "sliding_speed_mps"):
@@ -97,6 +106,9 @@ class ContactMap:
     force_std : (N,) [N]
     tau_s : correlation time of the normal errors, 1/γ [s]
     path : (M, 3) the points of every contact sample before thinning [m]
+    friction : the friction coefficient of the normals' covariance (the prior, μ of
+        :func:`path_friction`, or NaN with the friction-aware observer) [1]
+    friction_measured : μ of :func:`path_friction` (NaN: too few sliding samples) [1]
     """
 
     t: np.ndarray
@@ -110,6 +122,8 @@ class ContactMap:
     force_std: np.ndarray
     tau_s: float
     path: np.ndarray = field(repr=False)
+    friction: float = float("nan")
+    friction_measured: float = float("nan")
 
     def __len__(self) -> int:
         return len(self.t)
@@ -227,14 +241,17 @@ def build_map(built, sig: RunSignals, options: MapOptions | None = None) -> Cont
     points = np.array([robot.tip_position(q) for q in sig.y[keep]])
     speed = np.linalg.norm(velocity, axis=1)
     point_cov = _point_cov(built, sig.y[keep], velocity, opt)
-    mu = _friction(sig, keep, opt)
+    measured = path_friction(J[keep], lag, velocity, speed, opt)
+    mu = _friction(sig, keep, opt, measured)
     normal_cov = _normal_cov(normals, velocity, speed, lag, mu, opt)
     force = sig.lam_hat[keep]
     force_std = force * (1.0 - 1.0 / np.sqrt(1.0 + mu**2))
     return ContactMap(t=sig.t[keep], points=points, normals=normals, force=force,
                       phase=sig.phase[keep].astype(np.int64), speed=speed,
                       point_cov=point_cov, normal_cov=normal_cov, force_std=force_std,
-                      tau_s=1.0 / gamma, path=path)
+                      tau_s=1.0 / gamma, path=path,
+                      friction=float(mu[0]) if sig.mu_hat is None else float("nan"),
+                      friction_measured=float("nan") if measured is None else measured)
 
 
 FK_STRIDE = 8
@@ -286,11 +303,41 @@ def _point_cov(built, y: np.ndarray, velocity: np.ndarray, opt: MapOptions) -> n
     return cov
 
 
-def _friction(sig: RunSignals, keep: np.ndarray, opt: MapOptions) -> np.ndarray:
-    """The friction left in ``f̂`` per sample: μ_prior, or 0.2 μ̂ when it was estimated."""
-    if sig.mu_hat is None:
-        return np.full(len(keep), opt.friction_prior)
-    return 0.2 * np.nan_to_num(sig.mu_hat[keep], nan=opt.friction_prior / 0.2)
+MIN_SLIDING_SAMPLES = 10
+
+
+def path_friction(normals: np.ndarray, lag: np.ndarray, velocity: np.ndarray,
+                  speed: np.ndarray, opt: MapOptions) -> float | None:
+    """The friction coefficient the map's own samples show, or None (too few sliding).
+
+    The tool point slides in the surface, so its velocity ``v`` (from the joint readings)
+    is a tangent of the surface, and the normal estimate's component along it is its error
+    along the path. Ĵ moves toward the direction of ``f̂`` by (24); ``Ĵ + (dĴ/dt)/γ`` is
+    that direction, the lag taken out. Friction tilts ``f̂ = λ (n − μ v̂)`` against the
+    sliding, so ``−(Ĵ + (dĴ/dt)/γ)·v̂ = μ/√(1 + μ²)``: its median over the sliding samples
+    gives μ. No ground truth: the readings' path and the estimates only. Measured on the
+    built-in runs: 0-0.0015 on the frictionless rigid plant, 0.199-0.204 on MuJoCo with
+    its default friction 0.2 (docs/mapping.md)."""
+    sliding = speed > opt.sliding_speed_mps
+    if np.count_nonzero(sliding) < MIN_SLIDING_SAMPLES:
+        return None
+    heading = normals[sliding] + lag[sliding]
+    heading /= np.linalg.norm(heading, axis=1, keepdims=True)
+    v = velocity[sliding] / speed[sliding, None]
+    tilt = float(np.clip(np.median(-np.einsum("ij,ij->i", heading, v)), 0.0, 0.8))
+    return tilt / np.sqrt(1.0 - tilt**2)
+
+
+def _friction(sig: RunSignals, keep: np.ndarray, opt: MapOptions,
+              measured: float | None = None) -> np.ndarray:
+    """The friction left in ``f̂`` per sample: 0.2 μ̂ when the friction-aware observer ran
+    (it takes the friction out of ``f̂``), else the map's own measure
+    (:func:`path_friction`, with ``friction_from_path``), else ``friction_prior``."""
+    if sig.mu_hat is not None:
+        return 0.2 * np.nan_to_num(sig.mu_hat[keep], nan=opt.friction_prior / 0.2)
+    if opt.friction_from_path and measured is not None:
+        return np.full(len(keep), measured)
+    return np.full(len(keep), opt.friction_prior)
 
 
 def _lag_compensated(J: np.ndarray, lag: np.ndarray, opt: MapOptions) -> np.ndarray:
