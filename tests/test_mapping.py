@@ -265,3 +265,32 @@ def test_path_friction_reads_the_tilt_of_the_normals_against_the_sliding():
     half = np.array([0.0, 0.0, 1.0]) + 0.5 * (n - [0.0, 0.0, 1.0])
     assert path_friction(half, n - half, v, speed, MapOptions()) == pytest.approx(mu, rel=0.02)
     assert path_friction(n, lag, v, np.full(K, 1e-3), MapOptions()) is None  # at rest
+
+
+def test_path_consistent_normals_take_the_tilt_along_the_path_out():
+    from palpate.mapping.samples import MapOptions, _path_chord, _path_consistent
+
+    # a pass along x and back over the plane z = 0.43, 0.1 mm apart
+    x = np.r_[np.arange(0.40, 0.45, 1e-4), np.arange(0.45, 0.40, -1e-4)]
+    path = np.c_[x, np.zeros_like(x), np.full_like(x, 0.43)]
+    pos = np.array([100, 499, 700])  # going +x, at the turnaround, going −x
+    chord = _path_chord(path, pos, 0.003)
+    assert np.allclose(chord[0], [1, 0, 0]) and np.allclose(chord[2], [-1, 0, 0])
+    assert np.all(chord[1] == 0.0)  # the path turns back within the chord: none
+    # every normal tilted 10° backward (lag and friction), and 1° across
+    back, across = np.radians(10.0), np.radians(1.0)
+    v = np.array([[0.05, 0, 0], [0.05, 0, 0], [-0.05, 0, 0]])
+    n = (np.array([0.0, 0.0, 1.0]) - np.tan(back) * v / 0.05 + [0.0, np.tan(across), 0.0])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    cov0 = np.repeat(0.1**2 * np.eye(3)[None], 3, axis=0)
+    point_cov = np.repeat(1e-12 * np.eye(3)[None], 3, axis=0)
+    opt = MapOptions()
+    out, cov = _path_consistent(n, cov0, chord, np.full(3, 0.05), v, np.zeros((3, 3)),
+                                point_cov, opt)
+    for k in (0, 2):  # sliding: the tilt along the path gone, the one across kept
+        assert out[k] @ chord[k] == pytest.approx(0.0, abs=1e-12)
+        assert np.degrees(np.arctan2(out[k][1], out[k][2])) == pytest.approx(1.0)
+        # along the chord what is left is its slope error, 2 σ_p² / spacing², and the floor
+        assert chord[k] @ cov[k] @ chord[k] == pytest.approx(
+            2e-12 / 0.003**2 + opt.normal_floor_rad**2, rel=1e-6)
+    assert np.array_equal(out[1], n[1]) and np.array_equal(cov[1], cov0[1])  # turnaround

@@ -160,13 +160,11 @@ def path_curvature(cmap) -> float:
     the estimated normals turn per metre (the median keeps the turns between passes and
     the estimator's start-up out).
 
-    Measured alternative, not kept: the curvature of the path's points (the circle
-    through each sample and those 5 mm of arc before and after it) is the surface's
-    normal curvature itself (rigid panda-sphere 6.67 /m, the true 6.67; the planes
-    0.003-0.005 /m, where the normals' turn, which holds the estimator's convergence,
-    reads 0.17 /m on the tilted plane), but the band with it is too wide on the rigid
-    sphere (``map_calibration`` 0.953 -> 1.0: beside its pass the fit's error is 85 % of
-    the remainder ``κd²/2``), and the tilted plane's stays 1.0 (docs/mapping.md)."""
+    With the path-consistent normals (:mod:`palpate.mapping.samples`, the lag along the
+    path taken out) this is the surface's curvature along the path: rigid panda-sphere
+    6.66 /m (the true 6.67; with the lag-tilted normals it read 5.7), the planes
+    0.0008-0.002 /m (with them 0.17 /m on the tilted plane, the estimator's convergence
+    from 30°)."""
     dn = np.linalg.norm(np.diff(cmap.normals, axis=0), axis=1)
     ds = np.linalg.norm(np.diff(cmap.points, axis=0), axis=1)
     ok = ds > 1e-4
@@ -174,19 +172,23 @@ def path_curvature(cmap) -> float:
 
 
 def curvature_remainder(fit: ImplicitSurface, x: np.ndarray) -> np.ndarray:
-    """σ_κ(x) = ``κ d(x)² / 4``, ``d`` the distance to the nearest sample [m].
+    """σ_κ(x) = ``κ d(x)² / 6``, ``d`` the distance to the nearest sample [m].
 
     Beside a pass, the samples fix the surface's value and slope but not how it bends
     across the pass; the smooth prior fills in a curvature from the one along the path
     and is too sure of it (on the rigid sphere the errors 2-5 mm beside the path were
-    3.5 σ_GP). The second-order remainder ``κ d²/2`` of a surface curved like the path
-    (``κ`` = :func:`path_curvature`) is taken as the 2σ bound."""
+    3.5 σ_GP). The second-order remainder ``κ d²/2`` of a surface curved across like the
+    path (``κ`` = :func:`path_curvature`) is taken as a 3σ bound: the fit already holds
+    part of that bend (its isotropic prior carries the curvature along the path across;
+    beside the rigid sphere's pass its error was 0.8 of ``κ d²/2``). Chosen on the rigid
+    sphere, the one built-in run where the term counts (``map_calibration`` 1.0 as a 2σ
+    bound, 0.922 as 3σ, 0.758 as 3.5σ); the planes' κ is near 0."""
     if fit.curvature <= 0.0:
         return np.zeros(len(x))
     from scipy.spatial import cKDTree
 
     d = cKDTree(fit.X).query(x)[0]
-    return 0.25 * fit.curvature * d**2
+    return fit.curvature * d**2 / 6.0
 
 
 def model_discrepancy(fit: ImplicitSurface, points: np.ndarray) -> float:

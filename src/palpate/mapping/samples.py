@@ -26,6 +26,10 @@ Uncertainty model (each a covariance in the base frame, documented in docs/mappi
   force by up to ``atan μ`` against the sliding direction, so that direction gets a
   variance ``μ_prior²`` (μ̂ of the friction-aware observer when it ran, which takes the
   friction out of ``f̂``, then only its residual ``(0.2 μ̂)²`` and the floor are left);
+* path-consistent normals (``MapOptions.path_normals``, on by default): a sliding
+  tool point moves in the surface, so the path's chord (from the readings) is a tangent;
+  the normals' component along it (the lag's and friction's biased error) is taken out,
+  and what is left along it is the chord's slope error (:func:`_path_consistent`);
 * force: ``‖f̂‖ = λ √(1 + μ²)`` when sliding, so ``σ_λ = λ̂ (1 − 1/√(1 + μ_prior²))``.
 
 The friction the samples themselves show (:func:`path_friction`: the normals' tilt along
@@ -65,6 +69,9 @@ class MapOptions:
         Above this tool speed the contact counts as sliding.
     lag_compensation : bool
         Take the estimator's lag ``(dĴ/dt)/γ`` out of the normals.
+    path_normals : bool
+        Take the normals' component along the path's own chord out of the sliding
+        samples (:func:`_path_consistent`; on by default).
     friction_from_path : bool
         Use the friction the map's own path shows (:func:`path_friction`) instead of
         ``friction_prior`` in the normals' covariance (off: measured worse on the rigid
@@ -78,6 +85,7 @@ class MapOptions:
     sliding_speed_mps: float = 0.002
     lag_compensation: bool = False
     friction_from_path: bool = False
+    path_normals: bool = True
 
     def __post_init__(self) -> None:
         for name in ("spacing_m", "point_floor_m", "normal_floor_rad", "sliding_speed_mps"):
@@ -244,6 +252,10 @@ def build_map(built, sig: RunSignals, options: MapOptions | None = None) -> Cont
     measured = path_friction(J[keep], lag, velocity, speed, opt)
     mu = _friction(sig, keep, opt, measured)
     normal_cov = _normal_cov(normals, velocity, speed, lag, mu, opt)
+    if opt.path_normals:
+        normals, normal_cov = _path_consistent(normals, normal_cov,
+                                               _path_chord(path, pos, opt.spacing_m),
+                                               speed, velocity, lag, point_cov, opt)
     force = sig.lam_hat[keep]
     force_std = force * (1.0 - 1.0 / np.sqrt(1.0 + mu**2))
     return ContactMap(t=sig.t[keep], points=points, normals=normals, force=force,
@@ -348,6 +360,44 @@ def _lag_compensated(J: np.ndarray, lag: np.ndarray, opt: MapOptions) -> np.ndar
         return J
     n = J + lag
     return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+def _path_chord(path: np.ndarray, pos: np.ndarray, length: float) -> np.ndarray:
+    """Unit chords of the contact path over ``length`` of arc centred on the samples
+    ``pos`` (a tangent of the surface less noisy than the velocity over one sample); zero
+    where the path turns back within it (the chord shorter than 0.9 of the arc)."""
+    s = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))))
+    lo = np.searchsorted(s, s[pos] - 0.5 * length)
+    hi = np.minimum(np.searchsorted(s, s[pos] + 0.5 * length), len(path) - 1)
+    c = path[hi] - path[lo]
+    norm = np.linalg.norm(c, axis=1)
+    ok = norm >= 0.9 * np.maximum(s[hi] - s[lo], 1e-12)
+    return np.where(ok[:, None], c / np.where(norm > 0, norm, 1.0)[:, None], 0.0)
+
+
+def _path_consistent(normals, normal_cov, chord, speed, velocity, lag, point_cov,
+                     opt: MapOptions) -> tuple[np.ndarray, np.ndarray]:
+    """Normals and covariances of the sliding samples made consistent with the path.
+
+    The tool point slides in the surface, so the path's chord ``ĉ`` (from the joint
+    readings) is a tangent of it, and a normal's component along ``ĉ`` is all error:
+    the estimator's lag on a curved surface and friction's tilt of ``f̂``, both along the
+    path, and both biased (on the rigid sphere the lag tilted every normal 10° backward;
+    modelled as zero-mean noise, that bias leaked into the fit's curvature across the
+    pass). It is taken out, ``n̂ ← (n̂ − (n̂·ĉ)ĉ)/‖·‖``; what is left along ``ĉ`` is the
+    chord's own slope error, two points' errors along the normal over the spacing, and
+    the lag's part across the path stays in the covariance. Samples at rest or at a
+    turnaround (no chord) keep their normal and covariance."""
+    sliding = (speed > opt.sliding_speed_mps) & np.any(chord != 0.0, axis=1)
+    c = np.where(sliding[:, None], chord, 0.0)
+    n = normals - np.einsum("ij,ij->i", normals, c)[:, None] * c
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    lag_across = lag - np.einsum("ij,ij->i", lag, c)[:, None] * c
+    cov = _normal_cov(n, velocity, speed, lag_across, np.zeros(len(n)), opt)
+    slope = 2.0 * np.einsum("ki,kij,kj->k", n, point_cov, n) / opt.spacing_m**2
+    cov += slope[:, None, None] * c[:, :, None] * c[:, None, :]
+    return (np.where(sliding[:, None], n, normals),
+            np.where(sliding[:, None, None], cov, normal_cov))
 
 
 def _normal_cov(normals, velocity, speed, rate_over_gamma, mu, opt: MapOptions
