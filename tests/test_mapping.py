@@ -294,3 +294,8 @@ def test_path_consistent_normals_take_the_tilt_along_the_path_out():
         assert chord[k] @ cov[k] @ chord[k] == pytest.approx(
             2e-12 / 0.003**2 + opt.normal_floor_rad**2, rel=1e-6)
     assert np.array_equal(out[1], n[1]) and np.array_equal(cov[1], cov0[1])  # turnaround
+    # a press into the surface (the chord along the normal) is not a slide: kept
+    press = np.array([[0.0, 0.0, -1.0]])
+    out, cov = _path_consistent(n[:1], cov0[:1], press, np.full(1, 0.05), 0.05 * press,
+                                np.zeros((1, 3)), point_cov[:1], opt)
+    assert np.array_equal(out, n[:1]) and np.array_equal(cov, cov0[:1])

@@ -269,6 +269,7 @@ def build_map(built, sig: RunSignals, options: MapOptions | None = None) -> Cont
 FK_STRIDE = 8
 RATE_WINDOW_S = 0.2
 LAG_RESIDUAL = 0.25  # the fraction of the lag left after its compensation (measured)
+MAX_SLIDE_TILT = 0.5  # sin 30°: a chord farther out of the tangent plane is not a slide
 
 
 def _smoothed_rate(t: np.ndarray, J: np.ndarray, pos: np.ndarray, window: float
@@ -386,9 +387,13 @@ def _path_consistent(normals, normal_cov, chord, speed, velocity, lag, point_cov
     modelled as zero-mean noise, that bias leaked into the fit's curvature across the
     pass). It is taken out, ``n̂ ← (n̂ − (n̂·ĉ)ĉ)/‖·‖``; what is left along ``ĉ`` is the
     chord's own slope error, two points' errors along the normal over the spacing, and
-    the lag's part across the path stays in the covariance. Samples at rest or at a
-    turnaround (no chord) keep their normal and covariance."""
-    sliding = (speed > opt.sliding_speed_mps) & np.any(chord != 0.0, axis=1)
+    the lag's part across the path stays in the covariance. Samples at rest, at a
+    turnaround (no chord), or moving more than 30° out of their normal's tangent plane
+    (``|n̂·ĉ| > sin 30°``: a press or a lift, not a slide; the biased tilts removed here
+    were up to 19°) keep their normal and covariance."""
+    along = np.abs(np.einsum("ij,ij->i", normals, chord))
+    sliding = ((speed > opt.sliding_speed_mps) & np.any(chord != 0.0, axis=1)
+               & (along <= MAX_SLIDE_TILT))
     c = np.where(sliding[:, None], chord, 0.0)
     n = normals - np.einsum("ij,ij->i", normals, c)[:, None] * c
     n /= np.linalg.norm(n, axis=1, keepdims=True)
