@@ -31,6 +31,7 @@ def synthetic_map(surface, points, normal_std=1e-3, point_std=1e-5, tilt=None,
         t = np.gradient(P, axis=0)
         t /= np.linalg.norm(t, axis=1, keepdims=True)
         b = np.cross(N, t)
+        tilt = np.reshape(tilt, (-1, 1))  # one angle, or one per point
         N = np.cos(tilt) * N + np.sin(tilt) * b
     proj = np.eye(3)[None] - N[:, :, None] * N[:, None, :]
     K = len(P)
@@ -231,3 +232,70 @@ def test_map_refuses_a_robot_without_x_and_y():
     robot = SimpleNamespace(name="yz-arm", params=SimpleNamespace(task_rows=np.array([1, 2])))
     with pytest.raises(InputError, match="position task coordinates"):
         position_rows(robot)
+
+
+def test_normal_nugget_is_fitted_where_the_normals_err_more_than_their_model_says():
+    # a pass over a sphere whose normals carry a slow, unmodelled tilt across the path
+    # (1° RMS, as the observer's error on MuJoCo) while their model says 0.06°,
+    # independent between samples: the likelihood picks a normal nugget of that order;
+    # with exact normals none
+    sphere = Sphere(center=(0.5, 0.0, 0.2), radius=0.15)
+    exact = synthetic_map(sphere, arc_points())
+    rng = np.random.default_rng(1)
+    tilt = np.convolve(rng.normal(size=len(exact) + 9), np.ones(10) / np.sqrt(10), "valid")
+    noisy = synthetic_map(sphere, arc_points(), tilt=np.radians(1.0) * tilt)
+    noisy.tau_s = exact.tau_s = 0.01
+    assert 0.003 <= gpis.fit(noisy).normal_nugget <= 0.03
+    assert gpis.fit(exact).normal_nugget == 0.0
+
+
+def test_path_friction_reads_the_tilt_of_the_normals_against_the_sliding():
+    from palpate.mapping.samples import MapOptions, path_friction
+
+    rng = np.random.default_rng(2)
+    K = 40
+    v = np.tile([0.05, 0.0, 0.0], (K, 1)) * rng.choice([-1.0, 1.0], size=(K, 1))
+    speed = np.linalg.norm(v, axis=1)
+    mu = 0.2
+    n = np.array([0.0, 0.0, 1.0]) - mu * v / speed[:, None]  # f̂ ∝ n − μ v̂
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    lag = np.zeros((K, 3))
+    assert path_friction(n, lag, v, speed, MapOptions()) == pytest.approx(mu, rel=1e-9)
+    # the lag toward f̂ is taken out: Ĵ halfway there, its rate says where it goes
+    half = np.array([0.0, 0.0, 1.0]) + 0.5 * (n - [0.0, 0.0, 1.0])
+    assert path_friction(half, n - half, v, speed, MapOptions()) == pytest.approx(mu, rel=0.02)
+    assert path_friction(n, lag, v, np.full(K, 1e-3), MapOptions()) is None  # at rest
+
+
+def test_path_consistent_normals_take_the_tilt_along_the_path_out():
+    from palpate.mapping.samples import MapOptions, _path_chord, _path_consistent
+
+    # a pass along x and back over the plane z = 0.43, 0.1 mm apart
+    x = np.r_[np.arange(0.40, 0.45, 1e-4), np.arange(0.45, 0.40, -1e-4)]
+    path = np.c_[x, np.zeros_like(x), np.full_like(x, 0.43)]
+    pos = np.array([100, 499, 700])  # going +x, at the turnaround, going −x
+    chord = _path_chord(path, pos, 0.003)
+    assert np.allclose(chord[0], [1, 0, 0]) and np.allclose(chord[2], [-1, 0, 0])
+    assert np.all(chord[1] == 0.0)  # the path turns back within the chord: none
+    # every normal tilted 10° backward (lag and friction), and 1° across
+    back, across = np.radians(10.0), np.radians(1.0)
+    v = np.array([[0.05, 0, 0], [0.05, 0, 0], [-0.05, 0, 0]])
+    n = (np.array([0.0, 0.0, 1.0]) - np.tan(back) * v / 0.05 + [0.0, np.tan(across), 0.0])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    cov0 = np.repeat(0.1**2 * np.eye(3)[None], 3, axis=0)
+    point_cov = np.repeat(1e-12 * np.eye(3)[None], 3, axis=0)
+    opt = MapOptions()
+    out, cov = _path_consistent(n, cov0, chord, np.full(3, 0.05), v, np.zeros((3, 3)),
+                                point_cov, opt)
+    for k in (0, 2):  # sliding: the tilt along the path gone, the one across kept
+        assert out[k] @ chord[k] == pytest.approx(0.0, abs=1e-12)
+        assert np.degrees(np.arctan2(out[k][1], out[k][2])) == pytest.approx(1.0)
+        # along the chord what is left is its slope error, 2 σ_p² / spacing², and the floor
+        assert chord[k] @ cov[k] @ chord[k] == pytest.approx(
+            2e-12 / 0.003**2 + opt.normal_floor_rad**2, rel=1e-6)
+    assert np.array_equal(out[1], n[1]) and np.array_equal(cov[1], cov0[1])  # turnaround
+    # a press into the surface (the chord along the normal) is not a slide: kept
+    press = np.array([[0.0, 0.0, -1.0]])
+    out, cov = _path_consistent(n[:1], cov0[:1], press, np.full(1, 0.05), 0.05 * press,
+                                np.zeros((1, 3)), point_cov[:1], opt)
+    assert np.array_equal(out, n[:1]) and np.array_equal(cov, cov0[:1])

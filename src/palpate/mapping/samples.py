@@ -26,7 +26,15 @@ Uncertainty model (each a covariance in the base frame, documented in docs/mappi
   force by up to ``atan μ`` against the sliding direction, so that direction gets a
   variance ``μ_prior²`` (μ̂ of the friction-aware observer when it ran, which takes the
   friction out of ``f̂``, then only its residual ``(0.2 μ̂)²`` and the floor are left);
+* path-consistent normals (``MapOptions.path_normals``, on by default): a sliding
+  tool point moves in the surface, so the path's chord (from the readings) is a tangent;
+  the normals' component along it (the lag's and friction's biased error) is taken out,
+  and what is left along it is the chord's slope error (:func:`_path_consistent`);
 * force: ``‖f̂‖ = λ √(1 + μ²)`` when sliding, so ``σ_λ = λ̂ (1 − 1/√(1 + μ_prior²))``.
+
+The friction the samples themselves show (:func:`path_friction`: the normals' tilt along
+the readings' own path, the lag taken out) is measured and reported; the covariance uses it
+only with ``MapOptions.friction_from_path``.
 
 The normal errors of successive samples are not independent: the estimator's time
 constant is ``1/γ``, so the fit (:mod:`palpate.mapping.gpis`) correlates them as
@@ -61,6 +69,13 @@ class MapOptions:
         Above this tool speed the contact counts as sliding.
     lag_compensation : bool
         Take the estimator's lag ``(dĴ/dt)/γ`` out of the normals.
+    path_normals : bool
+        Take the normals' component along the path's own chord out of the sliding
+        samples (:func:`_path_consistent`; on by default).
+    friction_from_path : bool
+        Use the friction the map's own path shows (:func:`path_friction`) instead of
+        ``friction_prior`` in the normals' covariance (off: measured worse on the rigid
+        sphere, docs/mapping.md; the measure is reported either way).
     """
 
     spacing_m: float = 0.003
@@ -69,6 +84,8 @@ class MapOptions:
     friction_prior: float = 0.3
     sliding_speed_mps: float = 0.002
     lag_compensation: bool = False
+    friction_from_path: bool = False
+    path_normals: bool = True
 
     def __post_init__(self) -> None:
         for name in ("spacing_m", "point_floor_m", "normal_floor_rad", "sliding_speed_mps"):
@@ -97,6 +114,9 @@ class ContactMap:
     force_std : (N,) [N]
     tau_s : correlation time of the normal errors, 1/γ [s]
     path : (M, 3) the points of every contact sample before thinning [m]
+    friction : the friction coefficient of the normals' covariance (the prior, μ of
+        :func:`path_friction`, or NaN with the friction-aware observer) [1]
+    friction_measured : μ of :func:`path_friction` (NaN: too few sliding samples) [1]
     """
 
     t: np.ndarray
@@ -110,6 +130,8 @@ class ContactMap:
     force_std: np.ndarray
     tau_s: float
     path: np.ndarray = field(repr=False)
+    friction: float = float("nan")
+    friction_measured: float = float("nan")
 
     def __len__(self) -> int:
         return len(self.t)
@@ -227,19 +249,27 @@ def build_map(built, sig: RunSignals, options: MapOptions | None = None) -> Cont
     points = np.array([robot.tip_position(q) for q in sig.y[keep]])
     speed = np.linalg.norm(velocity, axis=1)
     point_cov = _point_cov(built, sig.y[keep], velocity, opt)
-    mu = _friction(sig, keep, opt)
+    measured = path_friction(J[keep], lag, velocity, speed, opt)
+    mu = _friction(sig, keep, opt, measured)
     normal_cov = _normal_cov(normals, velocity, speed, lag, mu, opt)
+    if opt.path_normals:
+        normals, normal_cov = _path_consistent(normals, normal_cov,
+                                               _path_chord(path, pos, opt.spacing_m),
+                                               speed, velocity, lag, point_cov, opt)
     force = sig.lam_hat[keep]
     force_std = force * (1.0 - 1.0 / np.sqrt(1.0 + mu**2))
     return ContactMap(t=sig.t[keep], points=points, normals=normals, force=force,
                       phase=sig.phase[keep].astype(np.int64), speed=speed,
                       point_cov=point_cov, normal_cov=normal_cov, force_std=force_std,
-                      tau_s=1.0 / gamma, path=path)
+                      tau_s=1.0 / gamma, path=path,
+                      friction=float(mu[0]) if sig.mu_hat is None else float("nan"),
+                      friction_measured=float("nan") if measured is None else measured)
 
 
 FK_STRIDE = 8
 RATE_WINDOW_S = 0.2
 LAG_RESIDUAL = 0.25  # the fraction of the lag left after its compensation (measured)
+MAX_SLIDE_TILT = 0.5  # sin 30°: a chord farther out of the tangent plane is not a slide
 
 
 def _smoothed_rate(t: np.ndarray, J: np.ndarray, pos: np.ndarray, window: float
@@ -286,11 +316,41 @@ def _point_cov(built, y: np.ndarray, velocity: np.ndarray, opt: MapOptions) -> n
     return cov
 
 
-def _friction(sig: RunSignals, keep: np.ndarray, opt: MapOptions) -> np.ndarray:
-    """The friction left in ``f̂`` per sample: μ_prior, or 0.2 μ̂ when it was estimated."""
-    if sig.mu_hat is None:
-        return np.full(len(keep), opt.friction_prior)
-    return 0.2 * np.nan_to_num(sig.mu_hat[keep], nan=opt.friction_prior / 0.2)
+MIN_SLIDING_SAMPLES = 10
+
+
+def path_friction(normals: np.ndarray, lag: np.ndarray, velocity: np.ndarray,
+                  speed: np.ndarray, opt: MapOptions) -> float | None:
+    """The friction coefficient the map's own samples show, or None (too few sliding).
+
+    The tool point slides in the surface, so its velocity ``v`` (from the joint readings)
+    is a tangent of the surface, and the normal estimate's component along it is its error
+    along the path. Ĵ moves toward the direction of ``f̂`` by (24); ``Ĵ + (dĴ/dt)/γ`` is
+    that direction, the lag taken out. Friction tilts ``f̂ = λ (n − μ v̂)`` against the
+    sliding, so ``−(Ĵ + (dĴ/dt)/γ)·v̂ = μ/√(1 + μ²)``: its median over the sliding samples
+    gives μ. No ground truth: the readings' path and the estimates only. Measured on the
+    built-in runs: 0-0.0015 on the frictionless rigid plant, 0.199-0.204 on MuJoCo with
+    its default friction 0.2 (docs/mapping.md)."""
+    sliding = speed > opt.sliding_speed_mps
+    if np.count_nonzero(sliding) < MIN_SLIDING_SAMPLES:
+        return None
+    heading = normals[sliding] + lag[sliding]
+    heading /= np.linalg.norm(heading, axis=1, keepdims=True)
+    v = velocity[sliding] / speed[sliding, None]
+    tilt = float(np.clip(np.median(-np.einsum("ij,ij->i", heading, v)), 0.0, 0.8))
+    return tilt / np.sqrt(1.0 - tilt**2)
+
+
+def _friction(sig: RunSignals, keep: np.ndarray, opt: MapOptions,
+              measured: float | None = None) -> np.ndarray:
+    """The friction left in ``f̂`` per sample: 0.2 μ̂ when the friction-aware observer ran
+    (it takes the friction out of ``f̂``), else the map's own measure
+    (:func:`path_friction`, with ``friction_from_path``), else ``friction_prior``."""
+    if sig.mu_hat is not None:
+        return 0.2 * np.nan_to_num(sig.mu_hat[keep], nan=opt.friction_prior / 0.2)
+    if opt.friction_from_path and measured is not None:
+        return np.full(len(keep), measured)
+    return np.full(len(keep), opt.friction_prior)
 
 
 def _lag_compensated(J: np.ndarray, lag: np.ndarray, opt: MapOptions) -> np.ndarray:
@@ -301,6 +361,48 @@ def _lag_compensated(J: np.ndarray, lag: np.ndarray, opt: MapOptions) -> np.ndar
         return J
     n = J + lag
     return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+def _path_chord(path: np.ndarray, pos: np.ndarray, length: float) -> np.ndarray:
+    """Unit chords of the contact path over ``length`` of arc centred on the samples
+    ``pos`` (a tangent of the surface less noisy than the velocity over one sample); zero
+    where the path turns back within it (the chord shorter than 0.9 of the arc)."""
+    s = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))))
+    lo = np.searchsorted(s, s[pos] - 0.5 * length)
+    hi = np.minimum(np.searchsorted(s, s[pos] + 0.5 * length), len(path) - 1)
+    c = path[hi] - path[lo]
+    norm = np.linalg.norm(c, axis=1)
+    ok = norm >= 0.9 * np.maximum(s[hi] - s[lo], 1e-12)
+    return np.where(ok[:, None], c / np.where(norm > 0, norm, 1.0)[:, None], 0.0)
+
+
+def _path_consistent(normals, normal_cov, chord, speed, velocity, lag, point_cov,
+                     opt: MapOptions) -> tuple[np.ndarray, np.ndarray]:
+    """Normals and covariances of the sliding samples made consistent with the path.
+
+    The tool point slides in the surface, so the path's chord ``ĉ`` (from the joint
+    readings) is a tangent of it, and a normal's component along ``ĉ`` is all error:
+    the estimator's lag on a curved surface and friction's tilt of ``f̂``, both along the
+    path, and both biased (on the rigid sphere the lag tilted every normal 10° backward;
+    modelled as zero-mean noise, that bias leaked into the fit's curvature across the
+    pass). It is taken out, ``n̂ ← (n̂ − (n̂·ĉ)ĉ)/‖·‖``; what is left along ``ĉ`` is the
+    chord's own slope error, two points' errors along the normal over the spacing, and
+    the lag's part across the path stays in the covariance. Samples at rest, at a
+    turnaround (no chord), or moving more than 30° out of their normal's tangent plane
+    (``|n̂·ĉ| > sin 30°``: a press or a lift, not a slide; the biased tilts removed here
+    were up to 19°) keep their normal and covariance."""
+    along = np.abs(np.einsum("ij,ij->i", normals, chord))
+    sliding = ((speed > opt.sliding_speed_mps) & np.any(chord != 0.0, axis=1)
+               & (along <= MAX_SLIDE_TILT))
+    c = np.where(sliding[:, None], chord, 0.0)
+    n = normals - np.einsum("ij,ij->i", normals, c)[:, None] * c
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    lag_across = lag - np.einsum("ij,ij->i", lag, c)[:, None] * c
+    cov = _normal_cov(n, velocity, speed, lag_across, np.zeros(len(n)), opt)
+    slope = 2.0 * np.einsum("ki,kij,kj->k", n, point_cov, n) / opt.spacing_m**2
+    cov += slope[:, None, None] * c[:, :, None] * c[:, None, :]
+    return (np.where(sliding[:, None], n, normals),
+            np.where(sliding[:, None, None], cov, normal_cov))
 
 
 def _normal_cov(normals, velocity, speed, rate_over_gamma, mu, opt: MapOptions
