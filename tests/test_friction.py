@@ -13,10 +13,13 @@ from palpate import cli
 from palpate.control.controller import ControllerParams
 from palpate.control.friction import (
     MIN_SLIDING_S,
+    STICK_MU,
     FrictionModel,
+    chord_into,
     contact_friction_into,
     decompose,
     initial_friction,
+    integral_factor,
     joint_friction_into,
     unfrictioned_into,
 )
@@ -26,7 +29,7 @@ from palpate.errors import InputError
 from palpate.robots.modelfile import write_model_file
 from palpate.run import run_scenario
 from palpate.scenarios import load_scenario
-from palpate.scenarios.build import build
+from palpate.scenarios.build import CHORD_QUANTA, build, tip_quantum
 
 RNG = np.random.default_rng(13)
 T = 0.002
@@ -123,6 +126,56 @@ def test_joint_coulomb_friction_enters_the_observers_model():
     joint_friction_into(F, np.array([1.0, -0.005, 0.3]), N, 3)
     np.testing.assert_allclose(N, [1.0 + 0.01 * np.tanh(100.0), 2.0 - 0.02 * np.tanh(0.5),
                                    3.0])
+
+
+def test_the_position_integral_stops_at_rest_once_friction_is_known():
+    # sliding, or nothing learned yet: the paper's ∫e1; at rest on a learned friction that
+    # can hold the tool: frozen (the wind-up that breaks it free in micro-slips); on a
+    # frictionless surface (μ̂ ≈ 0) the paper's, blended by the sliding weight between
+    assert integral_factor(1.0, 0.4, True) == 1.0
+    assert integral_factor(0.0, 0.4, False) == 1.0
+    assert integral_factor(0.0, 0.2, True) == 0.0
+    assert integral_factor(0.0, STICK_MU, True) == 0.0
+    assert integral_factor(0.0, 0.0, True) == 1.0
+    assert integral_factor(0.0, 0.25 * STICK_MU, True) == pytest.approx(0.75)
+    assert integral_factor(0.3, 0.2, True) == pytest.approx(0.3)
+
+
+def test_the_motions_chord_on_quantized_readings_stays_in_the_plane():
+    # a tool sliding slowly along a line in the plane z = const (its height wobbling by
+    # 0.2 q, so that the readings' z flickers between two steps), read through a grid of
+    # step q: the step-to-step rate is the grid's steps, up to 45° out of the plane; each
+    # chord of length L is within 2 q / L of the line, and out of the plane by ≤ q / L
+    q, L = 5e-5, 40 * 5e-5
+    rows = np.ones(3)
+    anchor, chord = np.zeros(3), np.zeros(3)
+    line = np.array([np.cos(0.3), np.sin(0.3), 0.0])
+    turns, worst, out = 0, 0.0, 0.0
+    for k in range(4000):
+        true = 1e-6 * k * line + [0.0, 0.0, (0.5 + 0.2 * np.sin(0.02 * k)) * q]
+        x = np.round(true / q) * q
+        if k == 0:
+            anchor[:] = x
+        before = chord.copy()
+        chord_into(anchor, chord, x, rows, L, 3)
+        if not np.array_equal(before, chord):
+            turns += 1
+            assert np.linalg.norm(chord) == pytest.approx(1.0, rel=1e-12)
+            worst = max(worst, np.arccos(min(1.0, chord @ line)))
+            out = max(out, abs(chord[2]))
+    assert turns == pytest.approx(4000 * 1e-6 / L, abs=2)  # one chord per L travelled
+    assert worst < 2.0 * q / L
+    assert 0.0 < out <= q / L + 1e-12
+
+
+def test_the_chord_is_the_encoders_tip_step_times_its_quanta():
+    touch = build(load_scenario("paper-experiment", ["observer.friction=true"]))
+    step = tip_quantum(touch.scenario, touch.robot, touch.controller_state.q_d)
+    # 0.055 mm on the waist's 0.2 m lever; the openhaptics elbow reads the shoulder too
+    assert 5.5e-5 <= step < 1.2e-4
+    assert touch.controller.friction.chord == pytest.approx(CHORD_QUANTA * step, rel=1e-3)
+    plain = build(load_scenario("ur5-polish", ["observer.friction=true"]))
+    assert plain.controller.friction.chord == 0.0  # unquantized: the low-passed rate
 
 
 SHORT = ["model_error.scale=0.0", "task.duration=8.0", "controller.gamma=0.2",

@@ -235,7 +235,8 @@ def joint_reference_into(S, P, W, B, t, y, m, n):
 
 @fused
 def paper_rate(S, P, W, B, t, y, m, n):
-    """1: the paper's ΔF̄ integrates the force error at the rate of (34)."""
+    """1: the paper's ΔF̄ integrates the force error at the rate of (34), and ``∫e1`` of
+    (29) the joint error at its own."""
     return 1.0
 
 
@@ -243,6 +244,12 @@ def paper_rate(S, P, W, B, t, y, m, n):
 def force_rate_factor(S, P, W, B, t, y, m, n):
     """The factor on the rate of ΔF̄ in (34), read once ``B.lam_hat`` holds this sample's
     λ̂ (the stiffness stage: scheduled on its k̂)."""
+
+
+@stages.hook(default=paper_rate)
+def position_integral_factor(S, P, W, B, t, y, m, n):
+    """The factor on the rate of ``∫e1`` in (29) (the friction-aware observer: 0 while
+    the tool sticks, where the integral would wind up against the static friction)."""
 
 
 # --- the step ----------------------------------------------------------------------------
@@ -417,8 +424,9 @@ def command_into(P, W, B, y, phase, event, lam_hat, lam_planned, ik_res, m, n):
     x_a, xa_rate = B.x_a, W.xa_rate
     for i in range(m):
         x_a[i] = x_a[i] + T * xa_rate[i]
+    T_e1 = T * position_integral_factor(P.friction, P, W, B, 0.0, y, m, n)
     for i in range(n):
-        int_e1[i] = int_e1[i] + T * e1[i]
+        int_e1[i] = int_e1[i] + T_e1 * e1[i]
     B.lam_hat[0] = lam_hat  # (read by the stages' hook below)
     rate = force_rate_factor(P.stiffness, P, W, B, 0.0, y, m, n)
     # (34) integrates in contact; with the phases not while held after an impact

@@ -75,6 +75,13 @@ RAMP = 1.0
 switch, so that a speed hovering at the threshold does not toggle the friction term."""
 
 
+STICK_MU = 0.05
+"""At rest the rate of ``∫e1`` is scaled by ``1 − min(1, μ̂ / STICK_MU)``
+(:func:`integral_factor`): frozen once a friction that can hold the tool has been learned,
+the paper's on a frictionless surface (μ̂ ≈ 0, where the integral's slow creep at rest is
+how the tool reaches its reference)."""
+
+
 MIN_SLIDING_S = 0.25
 """``μ̂`` is updated once its least squares hold this much sliding time [s]: the first few
 samples of a slide (the start's jolt, a slow creep) set any ratio, up to the bound,
@@ -94,6 +101,7 @@ class FrictionModel(NamedTuple):
     joint_coulomb: np.ndarray  # (n,) F_c: joint Coulomb friction [N m]
     coulomb_speed: float  # v_c of tanh(q̂2 / v_c) [rad/s]
     motion_rate: float = 10.0  # rate [1/s] of the estimate's alignment with the motion
+    chord: float = 0.0  # length [m] of the readings' chord the motion's direction is read on
 
 
 class FrictionBuffers(NamedTuple):
@@ -109,6 +117,9 @@ class FrictionBuffers(NamedTuple):
     x_prev: np.ndarray  # (m,) the task coordinates at the last reading
     x_rate: np.ndarray  # (m,) their low-passed rate (position rows) [m/s]
     started: np.ndarray  # (1,) 1 once x_prev holds a reading
+    integral: np.ndarray  # (1,) the factor on the rate of ∫e1 (integral_factor)
+    anchor: np.ndarray  # (m,) the reading where the current chord starts (F.chord > 0)
+    chord: np.ndarray  # (m,) the direction of the last chord of length F.chord (unit)
 
 
 def initial_friction(m: int, mu0: float = 0.0) -> FrictionBuffers:
@@ -116,7 +127,7 @@ def initial_friction(m: int, mu0: float = 0.0) -> FrictionBuffers:
     yet, ``μ̂ = mu0``, no data."""
     return FrictionBuffers(np.zeros(m), np.zeros(m), np.array([mu0]), np.zeros(1),
                            np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(m), np.zeros(m),
-                           np.zeros(1))
+                           np.zeros(1), np.ones(1), np.zeros(m), np.zeros(m))
 
 
 def friction_state(F: FrictionModel, robot, q0: np.ndarray) -> FrictionBuffers:
@@ -152,6 +163,7 @@ def friction_stage_into(F, P, W, B, t, y, m, n):
     # in contact: at rest the static friction hides the normal inside the cone, the
     # estimate moves only outside it; sliding, the motion is tangent (rest_hold.py).
     # Free-space detection reads f̂ as it is
+    S.integral[0] = 1.0
     if not P.phases.enabled or B.phase.phase[0] == phases.CONTACT:
         # sliding when both the observer's velocity and the readings' say so: at a
         # breakaway the observer's q̂2 leads the readings (its model accelerates the arm
@@ -161,12 +173,37 @@ def friction_stage_into(F, P, W, B, t, y, m, n):
         w = min(sliding_fraction(np.sqrt(dot(S.v, S.v, m)), F.speed, RAMP),
                 sliding_fraction(reading_speed, F.speed, RAMP))
         learned = S.seen[0] >= MIN_SLIDING_S and S.den[0] > 0.0
+        S.integral[0] = integral_factor(w, S.mu[0], learned)
         hold_at_rest_into(W.f_hat, raw, B.J_hat, w, cone_sine(S.mu[0], learned, F.sine_max),
                           m)
         settled = B.phase.since[0] >= SETTLE_S if P.phases.enabled else t >= SETTLE_S
         if settled:
-            align_with_motion_into(B.J_hat, S.x_rate, min(1.0, P.T * F.motion_rate) * w
+            align_with_motion_into(B.J_hat, S.chord if F.chord > 0.0 else S.x_rate,
+                                   min(1.0, P.T * F.motion_rate) * w
                                    * motion_weight(reading_speed, F.speed), m)
+
+
+@fused
+def integral_factor(w, mu, learned):
+    """The factor on the rate of the position loop's ``∫e1`` of (29): 1 while sliding
+    (``w`` = 1), ``1 − min(1, μ̂ / STICK_MU)`` at rest once ``μ̂`` is ``learned``, blended
+    by ``w``.
+
+    At rest in stiction the tangential part of ``∫e1`` winds up against the static friction
+    until it breaks the tool free; it then creeps on in micro-slips, and on the rigid plant
+    each stick-slip switch moves λ by about 10 % (panda-sphere, μ = 0.2: ±0.5 N at 5 N,
+    the tool stuck 0.4 mm short of its reference): the force never settles at rest. Frozen,
+    the integral keeps what it learned while sliding (the model's gravity error) and the
+    tool stays stuck where it stopped."""
+    if not learned:
+        return 1.0
+    return w + (1.0 - w) * (1.0 - min(1.0, mu / STICK_MU))
+
+
+@fused
+def integral_rate(F, P, W, B, t, y, m, n):
+    """The factor :func:`integral_factor` that the stage set this sample."""
+    return B.friction.integral[0]
 
 
 @fused
@@ -180,12 +217,40 @@ def reading_rate_into(F, S, x, T, m):
         a = min(1.0, T * F.velocity_rate)
         for r in range(m):
             S.x_rate[r] += a * (F.position_rows[r] * (x[r] - S.x_prev[r]) / T - S.x_rate[r])
+    else:
+        for r in range(m):
+            S.anchor[r] = x[r]
     S.started[0] = 1.0
     for r in range(m):
         S.x_prev[r] = x[r]
+    if F.chord > 0.0:
+        chord_into(S.anchor, S.chord, x, F.position_rows, F.chord, m)
 
 
-HOOKS = {"model_terms_into": joint_stage_into, "force_correction_into": friction_stage_into}
+@fused
+def chord_into(anchor, chord, x, rows, length, m):
+    """Once the readings ``x`` (position rows) are ``length`` away from ``anchor``, their
+    chord's unit direction into ``chord`` and ``x`` into ``anchor``.
+
+    With quantized encoders the readings' rate over the low-pass's 30 ms is mostly the
+    quanta's steps at low speed (the Touch: 0.055 mm at the tip, 0.06 mm travelled in 30 ms
+    at 2 mm/s, its direction up to 45° off the surface): the end points of a chord of
+    length ``L`` are each within one quantum ``q`` of the path, so its direction is within
+    ``2 q / L`` of the path's (and, on a plane, in it)."""
+    d2 = 0.0
+    for r in range(m):
+        d = rows[r] * (x[r] - anchor[r])
+        d2 += d * d
+    if d2 < length * length:
+        return
+    size = np.sqrt(d2)
+    for r in range(m):
+        chord[r] = rows[r] * (x[r] - anchor[r]) / size
+        anchor[r] = x[r]
+
+
+HOOKS = {"model_terms_into": joint_stage_into, "force_correction_into": friction_stage_into,
+         "position_integral_factor": integral_rate}
 """The hooks of :mod:`palpate.control.controller` this stage fills, by name."""
 
 

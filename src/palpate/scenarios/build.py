@@ -433,11 +433,33 @@ def _gravity_comp(sc: Scenario, n: int, m: int) -> bool:
     return spatial_arm if wanted is None else wanted
 
 
-def friction_model(sc: Scenario, robot: RobotModel, file_coulomb: np.ndarray
-                   ) -> friction.FrictionModel:
+CHORD_QUANTA = 40.0
+"""The friction-aware observer reads the direction of the tool's motion on chords of the
+readings this many tip quanta long (:func:`palpate.control.friction.chord_into`; the Touch:
+3.6 mm at its start, direction within 2.9°); unquantized readings use their low-passed rate."""
+
+
+def tip_quantum(sc: Scenario, robot: RobotModel, q0: np.ndarray) -> float:
+    """The largest step [m] of the tool point for one step of one encoder at ``q0``
+    (``sensor.resolution`` in the driver convention's coordinates, as the supervisor reads
+    it); 0 for unquantized readings."""
+    n = robot.n
+    M = np.column_stack([sensor.to_driver(sc.sensor.adapter, e) for e in np.eye(n)])
+    res = np.abs(np.linalg.inv(M)) @ _per_joint("sensor.resolution", sc.sensor.resolution, n)
+    if robot.spatial:
+        J = robot.geometric_jacobian(q0)[:3]
+    else:
+        rows = np.array([c < 3 for c in robot.params.task_rows])
+        J = robot.jacobian(q0)[rows]
+    return float(np.max(np.linalg.norm(J, axis=0) * res))
+
+
+def friction_model(sc: Scenario, robot: RobotModel, file_coulomb: np.ndarray,
+                   q0: np.ndarray) -> friction.FrictionModel:
     """The friction-aware observer's parameters (``observer.friction = true``); the joints'
     Coulomb friction is ``observer.joint_coulomb``, else ``file_coulomb`` (that of
-    ``controller.model_file``, zero without one)."""
+    ``controller.model_file``, zero without one); the motion's chord from the tip quantum
+    at the start ``q0``."""
     o, T = sc.observer, sc.controller.T
     if sc.controller.kind != "paper":
         raise InputError(f"observer.friction = true with controller.kind = "
@@ -456,7 +478,8 @@ def friction_model(sc: Scenario, robot: RobotModel, file_coulomb: np.ndarray
         sine_max=o.friction_mu_max / np.sqrt(1.0 + o.friction_mu_max**2),
         rest_rate=1.0 / o.friction_rest_s, learn_after=o.friction_after_s,
         joint_coulomb=coulomb,
-        coulomb_speed=o.joint_coulomb_speed, motion_rate=o.friction_motion_rate)
+        coulomb_speed=o.joint_coulomb_speed, motion_rate=o.friction_motion_rate,
+        chord=CHORD_QUANTA * tip_quantum(sc, robot, q0))
 
 
 def _with_viscous(sc: Scenario, model: ChainParams, robot: RobotModel) -> ChainParams:
@@ -765,7 +788,8 @@ def build(sc: Scenario, robot: RobotModel | None = None, free_start: bool = Fals
         q0 = _aligned_start(sc, robot, x0, q0, J_hat0)
         controller = _spatial_controller(sc, robot, ctrl, q0)
     if sc.friction_observer:
-        controller = controller._replace(friction=friction_model(sc, robot, file_coulomb))
+        controller = controller._replace(friction=friction_model(sc, robot, file_coulomb,
+                                                                        q0))
 
     n_samples = sc.n_samples  # a whole number within the schema's cap
     noise_std = _per_joint("sensor.noise_std", sc.sensor.noise_std, n)
