@@ -317,7 +317,7 @@ def test_the_normal_estimate_holds_at_rest():
 def test_at_rest_the_estimate_moves_only_outside_the_cone():
     """At rest (24) turns the estimate toward f̂ at γ (sin θ − sin α) outside the cone of
     half-angle α, not inside; with α = 0 it is the paper's rate; the signed force estimate
-    is the friction-free part's."""
+    is the unsplit force's part along the estimate (the static friction is tangent)."""
     from palpate.control import estimators
     from palpate.control.rest_hold import CONE_MARGIN, cone_sine, held
 
@@ -327,7 +327,7 @@ def test_at_rest_the_estimate_moves_only_outside_the_cone():
     f_n = np.array([0.1, 0.0, 3.9])  # what the split made of it
     sin_cone = np.sin(np.radians(10.0))
     rest = held(f_n, J_hat, 0.0, raw, sin_cone)
-    assert J_hat @ rest == pytest.approx(J_hat @ f_n)
+    assert J_hat @ rest == pytest.approx(J_hat @ raw)  # the unsplit force's normal part
     rate = estimators.normal_rate(rest, 4.0, J_hat, 0.5, 0.0, estimators.PROJECTED)
     np.testing.assert_allclose(rate, [0.5 * (np.sin(theta) - sin_cone), 0.0, 0.0],
                                atol=1e-12)

@@ -14,16 +14,20 @@ once the tool stopped (10.9° on ur5-tilted-plane), to ``atan μ``.
 The stage turns the force the estimator (24)-(26) reads into, blended by the sliding weight
 ``w`` (0 below the sliding speed ``v_s``, 1 above ``(1 + ramp) v_s``),
 
-    f̂ ← w f̂_n + (1 − w) [(Ĵ_φx f̂_n) Ĵ_φx + c Q̂x f̂],   c = max(0, 1 − sin α / sin θ_f),
+    f̂ ← w f̂_n + (1 − w) [(Ĵ_φx f̂) Ĵ_φx + c Q̂x f̂],   c = max(0, 1 − sin α / sin θ_f),
 
 ``f̂_n`` the friction-free part that :mod:`palpate.control.friction` made, ``f̂`` the force
 as (22) estimated it and ``θ_f`` its angle to ``Ĵ_φx``. At rest the rate of (24) is then
 ``γ (sin θ_f − sin α)`` toward ``f̂`` outside the cone and zero inside it: a step toward the
 centre of a cone that holds the true normal brings the estimate closer to it, never farther
 (a set-membership projection), and on a frictionless surface (``α = 0``) it is the paper's
-(24). The signed force estimate ``Ĵ_φx f̂`` that the force loop and the contact phases read
-is ``Ĵ_φx f̂_n`` as before. ``α = atan(CONE_MARGIN μ̂)`` once ``μ̂`` has been learned while
-sliding, the bound ``atan μ_max`` before (nothing is known of the cone then).
+(24). The signed force estimate that the force loop and the contact phases read is, at
+rest, ``Ĵ_φx f̂`` of the unsplit force: the static friction is tangent, so its part along
+the estimate is ``λ`` to the estimate's error times the friction, whereas the split's
+sliding term, which decays over ``friction_rest_s`` once the tool stops, is not the stuck
+tool's friction (on ur5-tilted-plane at μ = 0.4 it held λ 3 % under λ_d at rest).
+``α = atan(CONE_MARGIN μ̂)`` once ``μ̂`` has been learned while sliding, the bound
+``atan μ_max`` before (nothing is known of the cone then).
 
 **While sliding** the tool velocity is tangent to the true surface (``J_φx ẋ = 0`` along
 the motion), whatever the estimate: :func:`align_with_motion_into` takes the estimate's
@@ -80,12 +84,15 @@ def cone_sine(mu, learned, sine_max):
 
 @fused
 def hold_at_rest_into(f_hat, raw, J_hat, w, sin_cone, m):
-    """``f̂ ← w f̂ + (1 − w)[(Ĵ f̂) Ĵ + c Q̂ raw]`` in place, ``c = max(0, 1 − sin α /
+    """``f̂ ← w f̂ + (1 − w)[(Ĵ raw) Ĵ + c Q̂ raw]`` in place, ``c = max(0, 1 − sin α /
     sin θ)``, ``θ`` the angle of ``raw`` to ``Ĵ`` (see the module docstring)."""
     if w >= 1.0:
         return
-    along = (1.0 - w) * dot(J_hat, f_hat, m)
     raw_along = dot(J_hat, raw, m)
+    # the force along the estimate from the unsplit f̂: the static friction is tangent,
+    # and the split's sliding friction (its weight decaying over friction_rest_s) is not
+    # the stuck tool's (ur5-tilted-plane, μ = 0.4: λ 3 % under λ_d for 10 s at rest)
+    along = (1.0 - w) * raw_along
     size2 = dot(raw, raw, m)
     side2 = max(0.0, size2 - raw_along * raw_along)
     c = 0.0
