@@ -13,6 +13,7 @@ from palpate import cli
 from palpate.control.controller import ControllerParams
 from palpate.control.friction import (
     MIN_SLIDING_S,
+    SPAN_COS,
     STICK_MU,
     FrictionModel,
     chord_into,
@@ -148,7 +149,7 @@ def test_the_motions_chord_on_quantized_readings_stays_in_the_plane():
     # chord of length L is within 2 q / L of the line, and out of the plane by ≤ q / L
     q, L = 5e-5, 40 * 5e-5
     rows = np.ones(3)
-    anchor, chord = np.zeros(3), np.zeros(3)
+    anchor, chord, older = np.zeros(3), np.zeros(3), np.zeros(3)
     line = np.array([np.cos(0.3), np.sin(0.3), 0.0])
     turns, worst, out = 0, 0.0, 0.0
     for k in range(4000):
@@ -157,7 +158,7 @@ def test_the_motions_chord_on_quantized_readings_stays_in_the_plane():
         if k == 0:
             anchor[:] = x
         before = chord.copy()
-        chord_into(anchor, chord, x, rows, L, 3)
+        chord_into(anchor, chord, older, x, rows, L, 3)
         if not np.array_equal(before, chord):
             turns += 1
             assert np.linalg.norm(chord) == pytest.approx(1.0, rel=1e-12)
@@ -166,6 +167,31 @@ def test_the_motions_chord_on_quantized_readings_stays_in_the_plane():
     assert turns == pytest.approx(4000 * 1e-6 / L, abs=2)  # one chord per L travelled
     assert worst < 2.0 * q / L
     assert 0.0 < out <= q / L + 1e-12
+    assert abs(older @ chord) > np.cos(2.0 * q / L)  # a straight slide: the first chord
+
+
+def test_the_older_chord_spans_the_plane_on_a_turning_slide():
+    # a circle (radius 25 mm, chords of 3 mm: 6.9° of turn each) in the plane z = 0: the
+    # older chord is renewed once the motion has turned 60° past it, so its line and the
+    # last chord's are never more than 60° + one chord's turn apart, at least 20° apart on
+    # most of the circle (the part the stage reads), and both lie in the plane
+    R, L = 0.025, 0.003
+    rows = np.ones(3)
+    anchor, chord, older = np.zeros(3), np.zeros(3), np.zeros(3)
+    apart, spans = [], 0
+    for k, a in enumerate(np.linspace(0.0, 2 * np.pi, 20000)):
+        x = np.array([R * np.cos(a), R * np.sin(a), 0.0])
+        if k == 0:
+            anchor[:] = x
+        before = chord.copy()
+        chord_into(anchor, chord, older, x, rows, L, 3)
+        if not np.array_equal(before, chord):
+            apart.append(np.degrees(np.arccos(min(1.0, abs(older @ chord)))))
+            spans += abs(older @ chord) < SPAN_COS
+            assert older[2] == 0.0 and chord[2] == 0.0
+    turn = np.degrees(L / R)
+    assert max(apart) <= 60.0 + turn + 1e-9
+    assert spans >= 0.6 * len(apart)
 
 
 def test_the_chord_is_the_encoders_tip_step_times_its_quanta():

@@ -75,6 +75,12 @@ RAMP = 1.0
 switch, so that a speed hovering at the threshold does not toggle the friction term."""
 
 
+SPAN_COS = float(np.cos(np.radians(20.0)))
+"""An earlier chord is read with the last one while their lines are at least 20° apart."""
+
+RENEW_COS = float(np.cos(np.radians(60.0)))
+"""The earlier chord is renewed once the motion has turned 60° past it."""
+
 STICK_MU = 0.05
 """At rest the rate of ``∫e1`` is scaled by ``1 − min(1, μ̂ / STICK_MU)``
 (:func:`integral_factor`): frozen once a friction that can hold the tool has been learned,
@@ -120,6 +126,7 @@ class FrictionBuffers(NamedTuple):
     integral: np.ndarray  # (1,) the factor on the rate of ∫e1 (integral_factor)
     anchor: np.ndarray  # (m,) the reading where the current chord starts (F.chord > 0)
     chord: np.ndarray  # (m,) the direction of the last chord of length F.chord (unit)
+    older: np.ndarray  # (m,) an earlier chord's direction, across the last one (unit)
 
 
 def initial_friction(m: int, mu0: float = 0.0) -> FrictionBuffers:
@@ -127,7 +134,8 @@ def initial_friction(m: int, mu0: float = 0.0) -> FrictionBuffers:
     yet, ``μ̂ = mu0``, no data."""
     return FrictionBuffers(np.zeros(m), np.zeros(m), np.array([mu0]), np.zeros(1),
                            np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(m), np.zeros(m),
-                           np.zeros(1), np.ones(1), np.zeros(m), np.zeros(m))
+                           np.zeros(1), np.ones(1), np.zeros(m), np.zeros(m),
+                           np.zeros(m))
 
 
 def friction_state(F: FrictionModel, robot, q0: np.ndarray) -> FrictionBuffers:
@@ -178,9 +186,13 @@ def friction_stage_into(F, P, W, B, t, y, m, n):
                           m)
         settled = B.phase.since[0] >= SETTLE_S if P.phases.enabled else t >= SETTLE_S
         if settled:
-            align_with_motion_into(B.J_hat, S.chord if F.chord > 0.0 else S.x_rate,
-                                   min(1.0, P.T * F.motion_rate) * w
-                                   * motion_weight(reading_speed, F.speed), m)
+            gain = min(1.0, P.T * F.motion_rate) * w * motion_weight(reading_speed, F.speed)
+            align_with_motion_into(B.J_hat, S.chord if F.chord > 0.0 else S.x_rate, gain, m)
+            if F.chord > 0.0 and abs(dot(S.older, S.chord, m)) < SPAN_COS:
+                # the earlier chord spans the tangent plane with the last one: the
+                # estimate's part across the motion goes too (a turning slide alone
+                # removes it only at ω²/rate)
+                align_with_motion_into(B.J_hat, S.older, gain, m)
 
 
 @fused
@@ -224,13 +236,20 @@ def reading_rate_into(F, S, x, T, m):
     for r in range(m):
         S.x_prev[r] = x[r]
     if F.chord > 0.0:
-        chord_into(S.anchor, S.chord, x, F.position_rows, F.chord, m)
+        chord_into(S.anchor, S.chord, S.older, x, F.position_rows, F.chord, m)
 
 
 @fused
-def chord_into(anchor, chord, x, rows, length, m):
+def chord_into(anchor, chord, older, x, rows, length, m):
     """Once the readings ``x`` (position rows) are ``length`` away from ``anchor``, their
-    chord's unit direction into ``chord`` and ``x`` into ``anchor``.
+    chord's unit direction into ``chord`` and ``x`` into ``anchor``; ``older`` keeps an
+    earlier chord, renewed (to the chord before the new one) once the motion has turned
+    60° past it, which the stage reads with the last one while their lines are 20° or more
+    apart: together they span the tangent plane. Aligned with the last chord alone, an
+    estimate's error across a turning motion (rate ``ω``) decays only at ``ω² / rate``
+    (each small turn moves a little of it along the motion, which the alignment takes
+    out): paper-experiment's robust start-up, frictionless, ended 1.80° off with the last
+    chord alone and 0.96° with both (4.04° and 0.81° at μ = 0.2).
 
     With quantized encoders the readings' rate over the low-pass's 30 ms is mostly the
     quanta's steps at low speed (the Touch: 0.055 mm at the tip, 0.06 mm travelled in 30 ms
@@ -244,6 +263,17 @@ def chord_into(anchor, chord, x, rows, length, m):
     if d2 < length * length:
         return
     size = np.sqrt(d2)
+    turned = 0.0  # |cos| of the new chord's line to the older one
+    for r in range(m):
+        turned += older[r] * rows[r] * (x[r] - anchor[r]) / size
+    if dot(older, older, m) == 0.0:  # no chord yet: the first one
+        for r in range(m):
+            older[r] = rows[r] * (x[r] - anchor[r]) / size
+    elif abs(turned) < RENEW_COS:
+        # the motion has turned 60° past the older chord: it becomes the chord before the
+        # new one, and is read again once the motion has turned 20° from it
+        for r in range(m):
+            older[r] = chord[r]
     for r in range(m):
         chord[r] = rows[r] * (x[r] - anchor[r]) / size
         anchor[r] = x[r]
