@@ -134,6 +134,59 @@ def test_the_ramp_starts_at_the_push_the_switch_keeps():
     assert move(S, J_phi, 0.0, 5.0, 3) == 5.0 and S.lam0[0] == 0.4  # no force integral
 
 
+def test_the_ramp_restarts_at_the_estimate_when_the_hold_ends():
+    """ramp_from = "hold": at the end of the impact hold λ_d jumps to λ̂ and ΔF̄ by as much
+    in push, so the torque's ``λ_d − k_Fi ΔF̄/‖Ĵ_φ‖²`` is continuous; the ramp then reaches
+    the plan at its end as before. Once per touch, never after a hold of 0."""
+    T, ramp, planned = 1e-3, 0.5, 10.0
+    S = phases.initial_buffers(phases.CONTACT, np.zeros(3), np.zeros(3))
+    J_phi, kFi = np.array([0.3, -1.2, 0.5]), 2.0
+    norm2 = J_phi @ J_phi
+    S.lam0[0], S.hold[0] = 0.4, 0.1
+    ends = [round(k * T, 6) for k in range(300) if phases.hold_ends.py_func(
+        S._replace(since=np.array([k * T])), T)]
+    assert ends == [0.1]
+    S.since[0] = 0.1
+    before = phases.ramped_force.py_func(S, ramp, planned)
+    dF0 = 0.7
+    lam_d, dF = phases.rebase_ramp.py_func(S, ramp, planned, 3.9, J_phi, kFi, dF0, 3)
+    assert lam_d == pytest.approx(3.9)
+    assert phases.ramped_force.py_func(S, ramp, planned) == pytest.approx(3.9)
+    assert lam_d - kFi * dF / norm2 == pytest.approx(before - kFi * dF0 / norm2)
+    S.since[0] = ramp
+    assert phases.ramped_force.py_func(S, ramp, planned) == pytest.approx(planned)
+    S.since[0], S.hold[0] = 0.0, 0.0
+    assert not phases.hold_ends.py_func(S, T)  # a start in contact: no hold, no restart
+    S.since[0] = 0.1
+    assert phases.rebase_ramp.py_func(S, ramp, planned, 3.9, J_phi, 0.0, dF0, 3)[1] == dF0
+
+
+def test_the_command_push_is_the_rigid_contact_force_at_rest():
+    """law.command_push: the force λ with which ``H q̈ + N = τ + Ĵ_φᵀ λ`` keeps
+    ``Ĵ_φ q̈ = 0`` (a rigid contact at rest), the start of ``ramp_from = "hold_push"``."""
+    from palpate.control import law
+
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(3, 3))
+    H = A @ A.T + 3.0 * np.eye(3)
+    J_phi, tau, N = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
+    push = law.command_push.py_func(J_phi, H, np.zeros((3, 3)), np.zeros(3), tau, N, 3)
+    qdd = np.linalg.solve(H, tau + J_phi * push - N)
+    assert J_phi @ qdd == pytest.approx(0.0, abs=1e-12)
+
+
+@pytest.mark.parametrize(("ramp_from", "rebase"), [
+    (None, phases.REBASE_ESTIMATE), ("estimate", phases.NO_REBASE),
+    ("hold_push", phases.REBASE_PUSH)])
+def test_the_robust_start_up_restarts_its_ramp_when_the_hold_ends(ramp_from, rebase):
+    """The default (issue 23): ΔF̄ held 0.1 s after a touch, then the 0.75 s ramp restarts
+    at λ̂; the earlier ramp is ``ramp_from = "estimate"`` with ``impact_hold_s`` 0.5 s."""
+    sets = [] if ramp_from is None else [f'contact.ramp_from="{ramp_from}"']
+    Q = build(load_scenario("approach-and-slide", sets)).controller.phases
+    assert Q.ramp_rebase == rebase and not Q.ramp_from_push
+    assert Q.impact_hold == 0.1 and Q.ramp_time == 0.75
+
+
 def _phase_params(**changes):
     base = phases.PhaseParams(True, np.array([0.0, -1.0, 0.0]), np.array([1.0, 1.0, 0.0]),
                               0.01, 0.03, 0.1, 0.1, 0.5, 0.25, 0.003, 0.003, 0.0005, 0.1,

@@ -406,6 +406,13 @@ def command_into(P, W, B, y, phase, event, lam_hat, lam_planned, ik_res, m, n):
     if P.gravity_comp:
         for i in range(n):
             B.tau[i] += W.g[i]
+    if Q.ramp_rebase and not free_motion and phases.hold_ends(S, T):
+        # the ramp restarts at the force the touch left (the torque is unchanged)
+        start = lam_hat if Q.ramp_rebase == phases.REBASE_ESTIMATE else law.command_push(
+            W.J_phi, W.H, W.M, W.v, B.tau, W.N, n)
+        lam_d, dF = phases.rebase_ramp(S, Q.ramp_time, lam_planned, start, W.J_phi, kFi, dF,
+                                       n)
+        lam_d_ref = lam_d
     if event == phases.ENTERED_CONTACT:
         # bumpless: (34) starts at the ΔF̄ that keeps the contact force of the command
         dF = law.bumpless_force_integral_into(W.J_phi, W.H, W.M, W.v, W.tau_before, kFi,

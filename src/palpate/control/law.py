@@ -99,6 +99,23 @@ def bumpless_force_integral_into(J_phi, H, L, u, tau_before, kFi, dynamic, tau, 
     return norm2 * jump / (c * kFi)
 
 
+@fused
+def command_push(J_phi, H, L, u, tau, N, n):
+    """The contact force the command ``τ`` holds on a rigid surface at rest along ``Ĵ_φ``,
+    ``−Ĵ_φ H⁻¹ (τ − N) / (Ĵ_φ H⁻¹ Ĵ_φᵀ)`` [N] (eq. (63) without the velocity term: on a
+    soft surface, the force at which the tool comes to rest); ``L`` (n, n) and ``u`` (n,)
+    are scratch."""
+    copy_vector(J_phi, u, n)
+    ldl_factor_into(H, L, n)
+    ldl_solve_inplace(L, u, n)
+    c = 0.0
+    push = 0.0
+    for i in range(n):
+        c += u[i] * J_phi[i]
+        push -= u[i] * (tau[i] - N[i])
+    return push / c
+
+
 @inplace
 def bumpless_position_integral_into(J_phi, Ki, int_e1, lam_d, kFi, dF, n):
     """Move the force loop's push into ``∫e1`` at a switch from (29) to the free-motion

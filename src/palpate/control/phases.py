@@ -118,7 +118,9 @@ class ContactSpec(BaseModel):
     detect_persistence_s: Annotated[float, Field(ge=0)] = 0.003
     # how long the signed estimate must stay below the lift-off threshold; None: as above
     liftoff_persistence_s: Annotated[float, Field(ge=0)] | None = None
-    ramp_time_s: Annotated[float, Field(gt=0)] = 0.5
+    # 0.75 s: on 1e3-3e3 N/m the CRS arm's force overshot a 0.5 s ramp by 0.10-0.12
+    # (docs/soft.md)
+    ramp_time_s: Annotated[float, Field(gt=0)] = 0.75
     retreat_distance: Annotated[float, Field(ge=0)] = 0.01  # [m]
     # how far the tool must move out along Ĵ_φx, from where the push vanished, for a lift-off
     liftoff_distance: Annotated[float, Field(ge=0)] = 0.0005  # [m]
@@ -126,7 +128,8 @@ class ContactSpec(BaseModel):
     liftoff_timeout_s: Annotated[float, Field(gt=0)] = 0.1
     warmup_s: Annotated[float, Field(ge=0)] = 0.2
     bias_time_s: Annotated[float, Field(gt=0)] = 0.2  # f̂'s free-motion bias, low-passed
-    # ΔF̄ held after a touch (an approach's impact); None: over the whole ramp
+    # ΔF̄ held after a touch (an approach's impact); None: palpate.scenarios.build's
+    # default_impact_hold_s
     impact_hold_s: Annotated[float, Field(ge=0)] | None = None
     normal_guess: Literal["task", "force"] = "task"
     # how the warm-up ends: "estimate" reads contact off the signed estimate at rest (a
@@ -146,8 +149,12 @@ class ContactSpec(BaseModel):
     bumpless: Literal["dynamic", "row"] | None = None
     # where the ramp of λ_d starts at a touch: "estimate", λ̂ at the switch, or "push", the
     # push the command keeps there (the bumpless switch's, in λ_d instead of ΔF̄; with a
-    # short impact_hold_s it lowered the overshoot on soft surfaces: docs/soft.md)
-    ramp_from: Literal["estimate", "push"] = "estimate"
+    # short impact_hold_s it lowered the overshoot on soft surfaces: docs/soft.md), or
+    # "hold": as "estimate", and at the end of impact_hold_s the ramp restarts at λ̂ of
+    # then, the torque unchanged (the touch's transient is the ramp's start, not an excess
+    # on it); "hold_push": restarts at the command's push then (phases.rebase_ramp);
+    # None: palpate.scenarios.build.DEFAULT_RAMP_FROM
+    ramp_from: Literal["estimate", "push", "hold", "hold_push"] | None = None
 
 
 class PhaseParams(NamedTuple):
@@ -177,6 +184,13 @@ class PhaseParams(NamedTuple):
     error_clip: float  # the integrand of (34) within ± error_clip · max(λ_d, detect)
     search: np.ndarray  # (k, n) the directions of the search's approaches, in turn
     ramp_from_push: bool = False  # the ramp starts at the switch's push (ramp_from = "push")
+    ramp_rebase: int = 0  # REBASE_*: where the ramp restarts when the hold ends (ramp_from)
+
+
+NO_REBASE, REBASE_ESTIMATE, REBASE_PUSH = 0, 1, 2
+"""``PhaseParams.ramp_rebase``: the ramp is not restarted when the impact hold ends
+(``ramp_from`` "estimate" or "push"), or restarts at λ̂ ("hold") or at the command's push
+("hold_push"), :func:`rebase_ramp`."""
 
 
 class PhaseBuffers(NamedTuple):
@@ -373,6 +387,41 @@ def ramp_from_push(S, J_phi, kFi, dF, n):
     push = S.lam0[0] - kFi * dF / norm2
     S.lam0[0] = max(push, 0.0)
     return (S.lam0[0] - push) * norm2 / kFi
+
+
+@fused
+def hold_ends(S, T):
+    """True at the one sample of ``CONTACT`` where the impact hold of ΔF̄ ends (never after
+    a hold of 0, a start in contact, whose estimate is settled, nor at the switch)."""
+    return (S.hold[0] > 0.0 and S.since[0] > 0.0
+            and S.hold[0] - 0.5 * T <= S.since[0] < S.hold[0] + 0.5 * T)
+
+
+@fused
+def rebase_ramp(S, ramp_time, lam_planned, start, J_phi, kFi, dF, n):
+    """Restart the ramp of ``λ_d`` at ``start`` (the estimate λ̂, ``ramp_from = "hold"``, or
+    the command's push, ``"hold_push"``) at the end of the impact hold, the torque
+    unchanged; returns ``(λ_d, ΔF̄)`` of now.
+
+    Along ``Ĵ_φᵀ`` (29) pushes ``λ_d − k_Fi ΔF̄ / ‖Ĵ_φ‖²`` plus what the position loop
+    adds there: after an approach's touch the latter holds the tool against its slide
+    along the surface, a push that builds in tens of milliseconds after the switch, rides
+    on top of the whole ramp, and the integral of (34), which the hold keeps off, removes
+    only at its own rate (measured: ``docs/soft.md``). Here ``λ_d`` jumps to ``start`` and
+    ``ΔF̄`` by as much (in push), so the torque of (29) is the same, the force error of (34)
+    is that of ``start``, and the ramp's remaining part (its quintic's shape, rescaled so
+    that it reaches ``lam_planned`` at ``ramp_time`` as before) starts at the force the
+    touch left."""
+    s, _ = quintic(S.since[0], 0.0, ramp_time, 0.0, 1.0)
+    before = S.lam0[0] + (lam_planned - S.lam0[0]) * s
+    if kFi <= 0.0 or s >= 1.0:
+        return before, dF
+    target = max(start, 0.0)
+    S.lam0[0] = (target - lam_planned * s) / (1.0 - s)
+    norm2 = 0.0
+    for i in range(n):
+        norm2 += J_phi[i] * J_phi[i]
+    return target, dF + (target - before) * norm2 / kFi
 
 
 @fused

@@ -465,9 +465,24 @@ def _with_viscous(sc: Scenario, model: ChainParams, robot: RobotModel) -> ChainP
     return model._replace(damping=model.damping + extra)
 
 
+DEFAULT_RAMP_FROM = "hold"
+"""``contact.ramp_from`` when not given (:class:`palpate.control.phases.ContactSpec`): the
+ramp restarts at λ̂ when the impact hold ends (measured against the others:
+``docs/soft.md``)."""
+DEFAULT_IMPACT_HOLD_S: float | None = 0.1
+"""``contact.impact_hold_s`` when not given [s] (None: the ramp's time, before issue 23)."""
+
+
+def default_impact_hold_s(k: phases.ContactSpec) -> float:
+    """``contact.impact_hold_s`` when not given: :data:`DEFAULT_IMPACT_HOLD_S`, or the
+    ramp's time."""
+    return k.ramp_time_s if DEFAULT_IMPACT_HOLD_S is None else DEFAULT_IMPACT_HOLD_S
+
+
 def phase_params(sc: Scenario, robot: RobotModel, J_hat0: np.ndarray) -> phases.PhaseParams:
     """The contact phases of the robust start-up (``[contact]``)."""
     k = sc.contact
+    ramp_from = DEFAULT_RAMP_FROM if k.ramp_from is None else k.ramp_from
     rows = np.array([1.0 if c < 3 else 0.0 for c in robot.params.task_rows])
     if k.approach_direction is None:
         direction = -J_hat0 * rows
@@ -496,13 +511,15 @@ def phase_params(sc: Scenario, robot: RobotModel, J_hat0: np.ndarray) -> phases.
         liftoff_timeout=k.liftoff_timeout_s,
         ramp_time=k.ramp_time_s, retreat_distance=k.retreat_distance, warmup=k.warmup_s,
         normal_from_force=k.normal_guess == "force",
-        impact_hold=k.ramp_time_s if k.impact_hold_s is None else k.impact_hold_s,
+        impact_hold=default_impact_hold_s(k) if k.impact_hold_s is None else k.impact_hold_s,
         bias_rate=1.0 / k.bias_time_s,
         bumpless_dynamic=robot.spatial if k.bumpless is None else k.bumpless == "dynamic",
         probe=k.warmup_exit == "probe",
         error_clip=np.inf if k.force_error_clip is None else k.force_error_clip,
         search=_search_directions(k.search_angles_deg, direction, rows),
-        ramp_from_push=k.ramp_from == "push")
+        ramp_from_push=ramp_from == "push",
+        ramp_rebase={"hold": phases.REBASE_ESTIMATE, "hold_push": phases.REBASE_PUSH}.get(
+            ramp_from, phases.NO_REBASE))
 
 
 def _search_directions(angles_deg, direction: np.ndarray, rows: np.ndarray) -> np.ndarray:
