@@ -176,11 +176,12 @@ def test_the_command_push_is_the_rigid_contact_force_at_rest():
 
 
 @pytest.mark.parametrize(("ramp_from", "rebase"), [
-    (None, phases.REBASE_ESTIMATE), ("estimate", phases.NO_REBASE),
-    ("hold_push", phases.REBASE_PUSH)])
+    (None, phases.REBASE_PUSH), ("estimate", phases.NO_REBASE),
+    ("hold", phases.REBASE_ESTIMATE)])
 def test_the_robust_start_up_restarts_its_ramp_when_the_hold_ends(ramp_from, rebase):
     """The default (issue 23): ΔF̄ held 0.1 s after a touch, then the 0.75 s ramp restarts
-    at λ̂; the earlier ramp is ``ramp_from = "estimate"`` with ``impact_hold_s`` 0.5 s."""
+    at the command's push; the earlier ramp is ``ramp_from = "estimate"`` with
+    ``impact_hold_s`` 0.5 s."""
     sets = [] if ramp_from is None else [f'contact.ramp_from="{ramp_from}"']
     Q = build(load_scenario("approach-and-slide", sets)).controller.phases
     assert Q.ramp_rebase == rebase and not Q.ramp_from_push

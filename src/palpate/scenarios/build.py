@@ -465,10 +465,10 @@ def _with_viscous(sc: Scenario, model: ChainParams, robot: RobotModel) -> ChainP
     return model._replace(damping=model.damping + extra)
 
 
-DEFAULT_RAMP_FROM = "hold"
+DEFAULT_RAMP_FROM = "hold_push"
 """``contact.ramp_from`` when not given (:class:`palpate.control.phases.ContactSpec`): the
-ramp restarts at λ̂ when the impact hold ends (measured against the others:
-``docs/soft.md``)."""
+ramp restarts at the command's push when the impact hold ends (measured against the
+others: ``docs/soft.md``)."""
 DEFAULT_IMPACT_HOLD_S: float | None = 0.1
 """``contact.impact_hold_s`` when not given [s] (None: the ramp's time, before issue 23)."""
 
