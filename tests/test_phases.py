@@ -17,6 +17,8 @@ from palpate.scenarios.build import build
 from palpate.status import Status
 
 ROBUST = ['controller.startup="robust"', 'plant.on_separation="free"']
+EARLIER_START_UP = ['contact.ramp_from="estimate"', "contact.impact_hold_s=0.5",
+                    "contact.ramp_time_s=0.5"]  # the robust defaults before issue 23's
 RELEASE = "task.force=[[0.0,1.0,10.0,10.0],[2.0,2.5,10.0,0.0],[4.0,4.01,0.0,10.0]]"
 
 
@@ -302,8 +304,12 @@ def test_a_push_below_the_arms_weight_is_acquired_kept_and_settled():
     # the same, over the mean λ_d of those samples (the run's own mean counts the approach)
     assert m["rms_force_error_after_settle_rel"] == pytest.approx(
         m["rms_force_error_after_settle_N"] / 2.0, rel=1e-9)
-    _, unclipped = _run(8.0, *sets, "contact.force_error_clip=1e9")
+    # the earlier start-up (the ramp from λ̂ at the switch, ΔF̄ held over it) needs the clip;
+    # the default one, its ramp restarted at the push when a 0.1 s hold ends, does not
+    _, unclipped = _run(8.0, *sets, "contact.force_error_clip=1e9", *EARLIER_START_UP)
     assert unclipped["acquisitions"] > 1 or unclipped["contact_losses"] > 0
+    _, unclipped = _run(8.0, *sets, "contact.force_error_clip=1e9")
+    assert unclipped["acquisitions"] == 1 and unclipped["contact_losses"] == 0
 
 
 def test_an_approach_that_misses_searches_and_finds_the_surface():
