@@ -295,3 +295,40 @@ def test_row_curvatures_follow_the_normal_turn_along_each_row():
     k = planning.row_curvatures(P, N, valid, p, ey, ex, 0.005, along_y)
     # the chord of the normal over Δy: ‖Δn‖/Δy ≥ 1/R, within 15 % at |y| ≤ 2 cm
     assert np.all(k > 1 / R) and np.all(k < 1.15 / R)
+
+
+def test_long_raster_rows_are_spaced_along_the_surface_not_the_world_axis():
+    # a cylinder of radius 5 cm along x seen from above (solved z), the rows along x
+    # stepping in y: on its flank (n_z = 0.6) a world step dy leaves dy/0.6 of surface
+    g = np.arange(-0.04, 0.0401, 0.001)
+    X, Y = np.meshgrid(np.arange(-0.02, 0.0201, 0.005), g, indexing="ij")
+    Z = np.sqrt(R**2 - Y**2)
+    P = np.stack([X.ravel(), Y.ravel(), Z.ravel()], 1)
+    N = np.stack([np.zeros(X.size), Y.ravel() / R, Z.ravel() / R], 1)
+    valid = N[:, 2] >= 0.6 - 1e-9
+    ex, ey, ez = np.eye(3)
+    f = planning.arc_factors(N, ez, ey)
+    np.testing.assert_allclose(f, 1.0 / N[:, 2])  # √(1 + (n_y/n_z)²) = 1/n_z
+    p = np.array([0.0, 0.0, R])
+    rows = planning.grid_rows(P, valid, p, ex, ey, 0.005, N, ez, 0.001)
+    v = np.array([r[0] for r in rows])
+    # the arc length between neighbouring rows on the cylinder: R Δ(asin(y/R))
+    arc = np.diff(R * np.arcsin(v / R))
+    assert np.all(arc <= 0.005 + 1e-9) and np.all(arc > 0.0035)
+    # the rows reach the flank (|y| = 4 cm, within a step) and are denser there than on the
+    # crown
+    assert v.min() < -0.035 and v.max() > 0.035
+    assert np.diff(v)[len(v) // 2] > 1.4 * np.diff(v)[0]
+    flat = planning.grid_rows(P, valid, p, ex, ey, 0.005)  # world steps: fewer rows
+    assert len(flat) < len(rows)
+
+
+def test_the_long_raster_normal_guess_solves_the_row_it_was_planned_for():
+    n = np.array([0.02, 0.711, 0.703])
+    n /= np.linalg.norm(n)
+    m = driver.solved_along(n, 2)
+    assert int(np.argmax(np.abs(m))) == 2 and np.isclose(np.linalg.norm(m), 1.0)
+    assert abs(m[2]) - abs(m[1]) >= 0.01 and np.degrees(np.arccos(m @ n)) < 3.0
+    clear = np.array([0.1, 0.9, 0.3]) / np.linalg.norm([0.1, 0.9, 0.3])
+    np.testing.assert_array_equal(driver.solved_along(clear, 1), clear)  # y leads: as is
+    assert driver.solved_along(-n, 2)[2] < 0  # the sign kept

@@ -51,6 +51,7 @@ FEW_SAMPLES = 10  # fewer map samples than this near a probe, and a line that le
 CONVEX_M = 0.001  # the predicted surface by this much: the line's bound is the prior's
 SHORT_GAMMA = 2.0  # the γ the short rasters' speeds were measured safe with
 MIN_PROBE_S = 1.0  # a probe starts only with this much of the time budget left [s]
+MAX_FINAL_SAMPLES = 1500  # the final map's (6000 observations: a 0.3 GB factor)
 
 
 @dataclass
@@ -91,7 +92,7 @@ class Exploration:
     simulated_s: float
     wall_s: float
     mean_band_m: float | None
-    history: list  # (simulated time, mean band, candidates) after each fit
+    history: list  # (simulated time, mean band, candidates, predicted coverage) per fit
 
 
 def explorable(sc):
@@ -174,8 +175,12 @@ def probe_scenario(sc, start: np.ndarray, normal: np.ndarray, direction: np.ndar
         "approach_direction": tuple(float(v) for v in direction),
         "approach_speed": speed, "approach_max_distance": approach,
         "normal_guess": "force", "search_angles_deg": ()})
-    return sc.model_copy(update={"task": task, "contact": contact, "settle_time_s": 0.0,
-                                 "faults": ()})
+    update = {"task": task, "contact": contact, "settle_time_s": 0.0, "faults": ()}
+    if abs(np.asarray(spec.target_up) @ np.eye(3)[solved]) < LEVEL_COS * np.linalg.norm(
+            spec.target_up):  # a side: the tool as side_orientation says (docs/mapping.md)
+        update["spatial"] = sc.spatial.model_copy(
+            update={"orientation": spec.side_orientation})
+    return sc.model_copy(update=update)
 
 
 def _counted_end(log, built, touched: bool, slide_end: float) -> int:
@@ -274,6 +279,21 @@ class Belief:
     points: np.ndarray  # predicted target surface, near the samples
     normals: np.ndarray
     band: np.ndarray  # 2σ/‖∇μ‖ at them [m]
+    covered: np.ndarray | None = None  # within the coverage radius of the touched path
+
+    @property
+    def predicted_coverage(self) -> float:
+        """The share of the predicted target within the coverage radius of the touched
+        path: ``map_coverage`` as the explorer can know it (on its prediction)."""
+        return float(np.mean(self.covered)) if self.covered is not None and len(
+            self.covered) else 0.0
+
+    def done(self, goal: float, tolerance: float) -> bool:
+        """The stopping rule: the predicted coverage at least ``goal`` and the mean band
+        over the covered part below ``tolerance`` [m] (docs/mapping.md)."""
+        if self.predicted_coverage < goal:
+            return False
+        return float(np.mean(self.band[self.covered])) < tolerance
 
     def normal_at(self, x: np.ndarray) -> np.ndarray:
         """The fit's unit normal ``∇μ/‖∇μ‖`` at ``x`` (K, 3)."""
@@ -304,7 +324,8 @@ def believe(cmap, region: Region, spacing: float, curvature: float = 0.0) -> Bel
     band = 2.0 * fit.std(points) / np.maximum(g, 1e-9) if len(points) else np.zeros(0)
     if len(points):
         band = band + 0.5 * curvature * planning.nearest_distance(points, cmap.points)**2
-    return Belief(fit, points, normals, band)
+    covered = planning.near(points, cmap.path, planning.COVERAGE_RADIUS_M)
+    return Belief(fit, points, normals, band, covered)
 
 
 def plan_probe(belief: Belief, cmap, region: Region, spec, here: np.ndarray,
@@ -402,29 +423,36 @@ def long_raster(belief: Belief, cmap, region: Region, spec, p: np.ndarray, n: np
     P, N = axis_candidates(belief, region, axis, spec.candidate_spacing_m)
     if len(P) == 0:
         return None
-    valid = (N @ axis >= spec.raster_min_cos) \
+    top = abs(region.up @ axis) >= LEVEL_COS
+    min_cos = spec.raster_min_cos if top else spec.raster_side_min_cos
+    valid = (N @ axis >= min_cos) \
         & planning.near(P, cmap.points, spec.raster_reach_m) \
         & ~planning.near(P, cmap.path, planning.COVERAGE_RADIUS_M)
     others = [np.eye(3)[j] for j in range(3) if j != k]
-    if abs(region.up @ axis) < LEVEL_COS:  # a side: along its level lines
+    if not top:  # a side: along its level lines
         others = [o for o in others if abs(o @ region.up) < 0.5]
         frames = [(others[0], region.up)]
     else:
         frames = [(others[0], others[1]), (others[1], others[0])]
     best = None
     for t1, t2 in frames:
-        rows = planning.grid_rows(P, valid, p, t1, t2, spec.line_spacing_m)
+        rows = planning.grid_rows(P, valid, p, t1, t2, spec.line_spacing_m, N, axis,
+                                  spec.candidate_spacing_m)
         if len(rows) < 2:
             continue
-        mean_len = np.mean([b - a for _, a, b in rows])
-        if best is None or mean_len > best[0]:
-            best = (mean_len, t1, t2, rows)
+        line = _line_speeds(P, N, valid, cmap, spec, p, t1, t2, rows, gamma, top)
+        # the frame that covers fastest: the lines' length per second (lines across a
+        # pipe turn with it at 10 /m and ran at 7 cm/s; along it, at the cap)
+        lengths = np.array([b - a for _, a, b in rows])
+        rate = lengths.sum() / (np.maximum(lengths / line, 0.2).sum() + 0.2 * (len(rows) - 1))
+        if best is None or rate > best[0]:
+            best = (rate, t1, t2, rows, line)
     if best is None:
         return None
-    _, t1, t2, rows = best
+    _, t1, t2, rows, line = best
     u0 = v0 = 0.0
     if abs(rows[-1][0] - v0) < abs(rows[0][0] - v0):
-        rows = rows[::-1]  # start at the edge row nearer to p
+        rows, line = rows[::-1], line[::-1]  # start at the edge row nearer to p
     v, a, b = rows[0]
     reverse = abs(b - u0) < abs(a - u0)
     corner = p + (b if reverse else a) * t1 + v * t2
@@ -433,33 +461,54 @@ def long_raster(belief: Belief, cmap, region: Region, spec, p: np.ndarray, n: np
     ok = np.flatnonzero(valid)
     off = P[ok] - corner
     j = ok[int(np.argmin(np.linalg.norm(off - (off @ axis)[:, None] * axis, axis=1)))]
-    aim, normal = P[j], N[j]
+    aim, normal = P[j], solved_along(N[j], k)
     band = float(2.0 * belief.fit.std(aim[None])[0]
                  / max(np.linalg.norm(belief.fit.gradient(aim[None])[0]), 1e-9))
     waypoints = planning.row_raster(rows, t1, t2, reverse)
-    kappa = planning.row_curvatures(P, N, valid, p, t1, t2, spec.line_spacing_m, rows)
-    # beyond the samples the fit is smoother than the object: the turn the map has seen
-    # along the lines' direction near each line's middle bounds its speed too (8 cm/s on
-    # a line the fit said was flat ended in a velocity safe stop; on a side, the turn in
-    # every direction: the level line's is not the top's)
-    along = t1 if abs(region.up @ axis) >= LEVEL_COS else None
-    seen = [planning.observed_curvature(cmap.points, cmap.normals, cmap.t,
-                                        at=p + 0.5 * (a + b) * t1 + v * t2, direction=along)
-            for v, a, b in rows]
-    line = np.array([slide_speed(spec.raster_speed_mps, gamma, max(c, k))
-                     for c, k in zip(kappa, seen, strict=True)])
     speeds = np.empty(2 * len(rows) - 1)
     speeds[0::2] = line
     speeds[1::2] = np.minimum(line[:-1], line[1:])
     return aim, normal, band, waypoints, speeds
 
 
-def slide_speed(top: float, gamma: float, kappa: float) -> float:
+def solved_along(normal: np.ndarray, k: int, margin: float = 0.02) -> np.ndarray:
+    """The unit ``normal`` tilted toward world axis ``k`` until that axis is its largest
+    component by ``margin``: the probe's solved row is the normal guess's largest
+    component, and must be the one its raster was planned for (at 45° on the pipe the aim
+    of a bottom raster had n_y 0.711 > n_z 0.703, the probe solved y and its planned y
+    steps were lost: the tool ran one line 20 times, then left the wall, a safe stop)."""
+    others = np.delete(np.abs(normal), k)
+    lack = float(np.max(others)) - abs(normal[k]) + margin
+    if lack <= 0.0:
+        return normal
+    out = normal + np.sign(normal[k] if normal[k] != 0 else 1.0) * lack * np.eye(3)[k]
+    return out / np.linalg.norm(out)
+
+
+def _line_speeds(P, N, valid, cmap, spec, p, t1, t2, rows, gamma, top: bool) -> np.ndarray:
+    """Each row's speed [m/s]: :func:`slide_speed` of the larger of the predicted normal's
+    turn along it and the turn the map has seen near its middle."""
+    kappa = planning.row_curvatures(P, N, valid, p, t1, t2, spec.candidate_spacing_m, rows)
+    # beyond the samples the fit is smoother than the object: the turn the map has seen
+    # along the lines' direction near each line's middle bounds its speed too (8 cm/s on
+    # a line the fit said was flat ended in a velocity safe stop; on a side, the turn in
+    # every direction: the level line's is not the top's)
+    along = t1 if top else None
+    seen = [planning.observed_curvature(cmap.points, cmap.normals, cmap.t,
+                                        at=p + 0.5 * (a + b) * t1 + v * t2, direction=along)
+            for v, a, b in rows]
+    lag = spec.raster_lag_deg if top else spec.raster_side_lag_deg
+    return np.array([slide_speed(spec.raster_speed_mps, gamma, max(c, k), lag)
+                     for c, k in zip(kappa, seen, strict=True)])
+
+
+def slide_speed(top: float, gamma: float, kappa: float, lag_deg: float = MAX_LAG_DEG
+                ) -> float:
     """The slide's speed: at most ``top``, and slow enough that the normal estimate (24),
     which turns at ``γ sin(lag)``, lags the predicted curvature ``κ`` [1/m] by at most
-    :data:`MAX_LAG_DEG` (the surface's normal turns at ``κ v``); not below
+    ``lag_deg`` (default :data:`MAX_LAG_DEG`; the surface's normal turns at ``κ v``); not below
     :data:`MIN_SLIDE_SPEED`."""
-    limit = gamma * np.sin(np.radians(MAX_LAG_DEG)) / max(kappa, 1e-9)
+    limit = gamma * np.sin(np.radians(lag_deg)) / max(kappa, 1e-9)
     return float(np.clip(limit, MIN_SLIDE_SPEED, top))
 
 
@@ -527,8 +576,9 @@ def explore(sc, plant: str | None = None, progress=None) -> Exploration:
             reason = "no touch"
             break
         belief = believe(cmap, region, spec.candidate_spacing_m, spec.curvature_prior_per_m)
-        history.append((simulated, belief.mean_band, len(belief.points)))
-        if len(belief.points) and belief.mean_band < spec.tolerance_m:
+        history.append((simulated, belief.mean_band, len(belief.points),
+                        belief.predicted_coverage))
+        if len(belief.points) and belief.done(spec.coverage_goal, spec.tolerance_m):
             reason = "tolerance"
             break
         lift = probes[-1].lift if probes else 0.0
@@ -555,13 +605,20 @@ def concatenated_log(probes):
 
 
 def evaluate(result: Exploration, map_spacing: float = 0.003):
-    """The final map of every probe (:mod:`palpate.mapping`) and its metrics against the
-    true surface, with ``map_coverage``: a :class:`palpate.mapping.pipeline.MapResult`."""
+    """The final map of every probe (:mod:`palpate.mapping`, samples every ``map_spacing``
+    [m], wider when that would keep more than :data:`MAX_FINAL_SAMPLES`) and its metrics
+    against the true surface, with ``map_coverage``: a
+    :class:`palpate.mapping.pipeline.MapResult`."""
     from palpate.explore.truth import target_points
     from palpate.mapping import pipeline
 
     touched = [p for p in result.probes if p.touched]
     cmap = merge_maps([probe_map(p, map_spacing) for p in touched])
+    if cmap is not None and len(cmap) > MAX_FINAL_SAMPLES:
+        # the fit's Cholesky factor grows as the samples squared: thinned along the path
+        # to at most MAX_FINAL_SAMPLES (the coverage reads the unthinned path)
+        map_spacing *= len(cmap) / MAX_FINAL_SAMPLES
+        cmap = merge_maps([probe_map(p, map_spacing) for p in touched])
     if cmap is None:
         raise InputError("palpate explore: no probe touched the surface; nothing to map")
     surface = touched[0].built.surface
@@ -585,5 +642,6 @@ def explore_metrics(result: Exploration) -> dict:
             "explore_wall_time_s": result.wall_s,
             "explore_end_reason": result.reason,
             "explore_mean_band_m": result.mean_band_m,
+            "explore_predicted_coverage": result.history[-1][3] if result.history else None,
             "explore_safe_stops": sum(p.status.startswith("safe_stop")
                                       for p in result.probes)}

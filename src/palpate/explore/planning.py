@@ -314,29 +314,55 @@ def coverage(target: np.ndarray, touched: np.ndarray, radius: float = COVERAGE_R
     return float(np.mean(near(target, touched, radius)))
 
 
+def arc_factors(normals: np.ndarray, axis: np.ndarray, t2: np.ndarray) -> np.ndarray:
+    """Per point, the surface's arc length per unit step along ``t2`` when it is seen as a
+    height field along the solved ``axis``: ``√(1 + (n·t2 / n·axis)²)`` (1 where flat
+    across, √2 at 45°)."""
+    a = np.maximum(np.abs(normals @ axis), 1e-3)
+    return np.sqrt(1.0 + ((normals @ t2) / a) ** 2)
+
+
 def grid_rows(points: np.ndarray, valid: np.ndarray, p: np.ndarray, t1: np.ndarray,
-              t2: np.ndarray, spacing: float) -> list[tuple[float, float, float]]:
+              t2: np.ndarray, spacing: float, normals: np.ndarray | None = None,
+              axis: np.ndarray | None = None, bin_width: float | None = None
+              ) -> list[tuple[float, float, float]]:
     """The rows of a long raster over the ``valid`` ones of ``points`` (a grid of predicted
     surface points): ``[(v, u_min, u_max), ...]`` with ``u`` along ``t1`` and ``v`` along
-    ``t2`` from ``p``, one row every ``spacing`` through ``p``'s, each from the first to
-    the last valid point within ``spacing/2`` of it, in ``v`` order; the rows form the
-    contiguous run of non-empty rows that holds ``p``'s (an empty row is the region's
-    edge)."""
+    ``t2`` from ``p``, in ``v`` order, each from the first to the last valid point within
+    ``bin_width/2`` (default ``spacing/2``) of it; the rows form the contiguous run of
+    non-empty rows that holds ``p``'s (an empty row is the region's edge).
+
+    Without ``normals``, one row every ``spacing`` through ``p``'s. With the predicted
+    ``normals`` and the solved ``axis``, the rows are ``spacing`` apart along the surface,
+    not along ``t2``: each step is ``spacing`` over the largest :func:`arc_factors` of the
+    valid points it crosses (at a 45° slope, world steps of ``spacing`` leave 1.4 times
+    that on the surface: stripes beyond the coverage radius between the lines)."""
     d = points - p
     u, v = d @ t1, d @ t2
-    k = np.round(v / spacing).astype(int)
-    rows = {}
-    for j in np.unique(k[valid]):
-        sel = valid & (k == j)
-        rows[int(j)] = (j * spacing, float(u[sel].min()), float(u[sel].max()))
-    if 0 not in rows:
+    half = 0.5 * (spacing if bin_width is None else bin_width)
+    f = np.ones(len(points)) if normals is None or axis is None \
+        else arc_factors(normals, axis, t2)
+
+    def row_at(vr: float):
+        sel = valid & (np.abs(v - vr) <= half + 1e-9)
+        return (vr, float(u[sel].min()), float(u[sel].max())) if np.any(sel) else None
+
+    first = row_at(0.0)
+    if first is None:
         return []
-    lo = hi = 0
-    while lo - 1 in rows:
-        lo -= 1
-    while hi + 1 in rows:
-        hi += 1
-    return [rows[j] for j in range(lo, hi + 1)]
+    rows = [first]
+    for sign in (1.0, -1.0):
+        vr = 0.0
+        while True:
+            ahead = sign * (v - vr)
+            window = valid & (ahead >= -half) & (ahead <= spacing + half)
+            step = spacing / (float(np.max(f[window])) if np.any(window) else 1.0)
+            vr += sign * step
+            row = row_at(vr)
+            if row is None:
+                break
+            rows.append(row)
+    return sorted(rows)
 
 
 def row_raster(rows: list[tuple[float, float, float]], t1: np.ndarray, t2: np.ndarray,
@@ -359,7 +385,8 @@ def row_curvatures(points: np.ndarray, normals: np.ndarray, valid: np.ndarray,
                    p: np.ndarray, t1: np.ndarray, t2: np.ndarray, spacing: float,
                    rows: list[tuple[float, float, float]]) -> np.ndarray:
     """Per row of ``rows``, the largest turn rate ``‖Δn‖/Δu`` [1/m] of the predicted
-    normals between neighbouring valid grid points along it (0 for a single point)."""
+    normals between neighbouring valid grid points along it, those within ``spacing/2``
+    of the row (the grid's bin; 0 for a single point)."""
     d = points - p
     u, v = d @ t1, d @ t2
     out = np.zeros(len(rows))

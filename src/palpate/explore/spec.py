@@ -8,7 +8,7 @@ the boxes' corners (``min < max`` on every axis).
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
@@ -27,8 +27,10 @@ class ExploreSpec(Strict):
     map, and in it the part of the surface whose outward normal ``n`` has
     ``n·target_up ≥ target_min_cos`` (an upper half: ``up = z``, ``min_cos = 0``).
 
-    Stopping: the fit's mean 2σ band over the target region below ``tolerance_m`` [m], or
-    ``time_budget_s`` [s] of simulated time spent, or ``max_probes`` probes.
+    Stopping: the predicted target's share within the coverage radius (3 mm) of the
+    touched path at least ``coverage_goal`` and the fit's mean 2σ band over that share
+    below ``tolerance_m`` [m], or ``time_budget_s`` [s] of simulated time spent, or
+    ``max_probes`` probes.
 
     A probe: from a start ``standoff_m`` [m] (at least) outside the predicted surface, an
     approach at ``approach_speed_mps`` [m/s] along the predicted inward normal (at most
@@ -47,12 +49,15 @@ class ExploreSpec(Strict):
     Long rasters: with ``raster_reach_m > 0``, a probe after the first one slides a
     boustrophedon over the whole predicted surface it can reach with its solved row: the
     candidate points within ``raster_reach_m`` [m] of a sample, whose predicted normal has
-    at least ``raster_min_cos`` along the solved axis and that no touch has covered yet,
+    at least ``raster_min_cos`` (``raster_side_min_cos`` on a side) along the solved axis
+    and that no touch has covered yet,
     one line every ``line_spacing_m`` (along the level lines on a side), at most
     ``raster_speed_mps`` [m/s] (less where the predicted normal turns; 0 reach: the short
     rasters above). Only on the top (the solved axis along ``target_up``) unless
     ``raster_sides`` (on a convex object's side they ended in safe stops; on a pipe's
-    concave wall they did not).
+    concave wall they did not). ``side_orientation``: the tool's orientation on a probe
+    whose solved axis is not ``target_up`` (``"hold"``: the start's, pointing down, a
+    stylus touching a side with its tip; ``"normal"``: turned to the estimated normal).
 
     The true object: ``center_jitter_m`` [m] and ``yaw_jitter_deg`` [deg] move and turn
     an ellipsoid surface by amounts drawn from the seed (uniform in ±), which the explorer
@@ -66,6 +71,7 @@ class ExploreSpec(Strict):
     target_up: Vec3 = (0.0, 0.0, 1.0)
     target_min_cos: Annotated[float, Field(ge=-1.0, le=1.0)] = 0.0
     tolerance_m: Annotated[float, Field(gt=0, le=0.1)] = 0.001
+    coverage_goal: Annotated[float, Field(gt=0, le=1.0)] = 0.95
     time_budget_s: Annotated[float, Field(gt=0, le=3600.0)] = 120.0
     max_probes: Annotated[int, Field(ge=1, le=1000)] = 200
     first_direction: Vec3 = (0.0, 0.0, -1.0)
@@ -86,6 +92,10 @@ class ExploreSpec(Strict):
     raster_reach_m: Annotated[float, Field(ge=0, le=0.2)] = 0.03
     raster_speed_mps: Annotated[float, Field(gt=0, le=0.3)] = 0.15
     raster_sides: bool = False
+    raster_side_min_cos: Annotated[float, Field(ge=0, le=1.0)] = 0.7
+    raster_lag_deg: Annotated[float, Field(gt=0, le=45.0)] = 10.0
+    raster_side_lag_deg: Annotated[float, Field(gt=0, le=45.0)] = 10.0
+    side_orientation: Literal["normal", "hold"] = "hold"
     center_jitter_m: Annotated[float, Field(ge=0, le=0.1)] = 0.0
     yaw_jitter_deg: Annotated[float, Field(ge=0, le=180.0)] = 0.0
 
