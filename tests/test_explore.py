@@ -199,6 +199,12 @@ def test_observed_curvature_is_that_of_the_samples_near_the_point():
     t = np.r_[np.arange(20) * 0.01, 100 + np.arange(20) * 0.01]  # two probes
     assert planning.observed_curvature(P, N, t, at=arc[5]) == pytest.approx(1 / R, rel=0.01)
     assert planning.observed_curvature(P, N, t, at=line[5]) == pytest.approx(0.0, abs=1e-9)
+    # where the map has not been: the prior with ``sparse``, else the whole map's quantile
+    far = np.array([2.0, 0.0, 0.0])
+    assert planning.observed_curvature(P, N, t, at=far, sparse=25.0) == 25.0
+    assert planning.observed_curvature(P, N, t, at=far) < 25.0
+    assert planning.observed_curvature(P, N, t, at=arc[5], sparse=25.0) == pytest.approx(
+        1 / R, rel=0.01)
     reg = region()
     d = planning.exit_distance(0.5 * (reg.box_min + reg.box_max), np.array([0, 0, -1.0]), reg)
     assert d == pytest.approx(0.04)
@@ -332,3 +338,15 @@ def test_the_long_raster_normal_guess_solves_the_row_it_was_planned_for():
     clear = np.array([0.1, 0.9, 0.3]) / np.linalg.norm([0.1, 0.9, 0.3])
     np.testing.assert_array_equal(driver.solved_along(clear, 1), clear)  # y leads: as is
     assert driver.solved_along(-n, 2)[2] < 0  # the sign kept
+
+
+def test_the_stopping_rule_needs_the_predicted_coverage_and_a_narrow_band_there():
+    P = np.zeros((10, 3))
+    band = np.full(10, 1e-4)
+    band[8:] = 0.05  # beyond the touched path: wide, and not counted in the mean
+    covered = np.arange(10) < 8
+    b = driver.Belief(None, P, P, band, covered)
+    assert b.predicted_coverage == pytest.approx(0.8)
+    assert b.done(0.8, 1e-3) and not b.done(0.9, 1e-3)
+    assert not b.done(0.8, 5e-5)  # the band over the covered part: 0.1 mm
+    assert not driver.Belief(None, P, P, band).done(0.1, 1.0)  # nothing known covered

@@ -493,9 +493,15 @@ def _line_speeds(P, N, valid, cmap, spec, p, t1, t2, rows, gamma, top: bool) -> 
     # along the lines' direction near each line's middle bounds its speed too (8 cm/s on
     # a line the fit said was flat ended in a velocity safe stop; on a side, the turn in
     # every direction: the level line's is not the top's)
-    along = t1 if top else None
-    seen = [planning.observed_curvature(cmap.points, cmap.normals, cmap.t,
-                                        at=p + 0.5 * (a + b) * t1 + v * t2, direction=along)
+    along = t1 if top or spec.raster_side_along else None
+    prior = spec.curvature_prior_per_m if spec.curvature_prior_per_m > 0 else None
+    # at both ends and the middle: a line's end 3 cm beyond the map, bounded by the turn
+    # the map saw elsewhere, ran at 15 cm/s onto a side steeper than predicted (n_z 0.53
+    # against 0.71) and left the surface, a safe stop; where the map has not been, the prior
+    seen = [max(planning.observed_curvature(cmap.points, cmap.normals, cmap.t,
+                                            at=p + u * t1 + v * t2, direction=along,
+                                            sparse=prior)
+                for u in (a, 0.5 * (a + b), b))
             for v, a, b in rows]
     lag = spec.raster_lag_deg if top else spec.raster_side_lag_deg
     return np.array([slide_speed(spec.raster_speed_mps, gamma, max(c, k), lag)

@@ -216,12 +216,14 @@ def truncate_raster(waypoints: np.ndarray, p: np.ndarray, n: np.ndarray, normal_
 def observed_curvature(points: np.ndarray, normals: np.ndarray, t: np.ndarray,
                        at: np.ndarray | None = None, radius: float = 0.02,
                        gap: float = 1.0, quantile: float = 0.9,
-                       direction: np.ndarray | None = None) -> float:
+                       direction: np.ndarray | None = None,
+                       sparse: float | None = None) -> float:
     """A high quantile of the turn rate ``‖Δn̂‖/‖Δp‖`` [1/m] between successive map
     samples of one probe (``t`` jumps by more than ``gap`` between probes), among those
     within ``radius`` of ``at`` when there are any (else all of them); with the unit
     ``direction``, among the steps within 25° of it when there are at least 3 (the turn
-    along a line: along a pipe, none)."""
+    along a line: along a pipe, none). With ``sparse``, that value [1/m] where fewer
+    than 3 steps lie within ``radius`` of ``at`` (a prior, not the rest of the map)."""
     same = np.diff(t) < gap
     dp = np.diff(points, axis=0)
     ds = np.linalg.norm(dp, axis=1)
@@ -238,6 +240,8 @@ def observed_curvature(points: np.ndarray, normals: np.ndarray, t: np.ndarray,
         local = np.linalg.norm(points[:-1][ok] - at, axis=1) <= radius
         if np.count_nonzero(local) >= 3:
             rate = rate[local]
+        elif sparse is not None:
+            return sparse
     return float(np.quantile(rate, quantile))
 
 

@@ -93,6 +93,7 @@ class ExploreSpec(Strict):
     raster_speed_mps: Annotated[float, Field(gt=0, le=0.3)] = 0.15
     raster_sides: bool = False
     raster_side_min_cos: Annotated[float, Field(ge=0, le=1.0)] = 0.7
+    raster_side_along: bool = False
     raster_lag_deg: Annotated[float, Field(gt=0, le=45.0)] = 10.0
     raster_side_lag_deg: Annotated[float, Field(gt=0, le=45.0)] = 10.0
     side_orientation: Literal["normal", "hold"] = "hold"
