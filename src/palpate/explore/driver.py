@@ -51,6 +51,8 @@ FEW_SAMPLES = 10  # fewer map samples than this near a probe, and a line that le
 CONVEX_M = 0.001  # the predicted surface by this much: the line's bound is the prior's
 SHORT_GAMMA = 2.0  # the γ the short rasters' speeds were measured safe with
 MIN_PROBE_S = 1.0  # a probe starts only with this much of the time budget left [s]
+GUARDED_COS = np.cos(np.radians(45.0))  # a guarded approach this close to −n at most
+MAX_REPLANS = 20  # candidates tried for one probe
 MAX_FINAL_SAMPLES = 1500  # the final map's (6000 observations: a 0.3 GB factor)
 
 
@@ -334,9 +336,23 @@ def plan_probe(belief: Belief, cmap, region: Region, spec, here: np.ndarray,
     length, guarded, slide speed)``, or None when no candidate is left (``gamma``: the
     normal estimator's gain, which bounds the slide's speed; ``lift``: the lift-off's
     length before ``here``, counted with the transit)."""
+    for _ in range(MAX_REPLANS):
+        planned = _plan_at(belief, cmap, region, spec, here, excluded, gamma, lift)
+        if planned is None or planned[0] is not None:
+            return planned
+        excluded.append(planned[1])  # an oblique guarded approach: not this candidate
+    return None
+
+
+def _plan_at(belief: Belief, cmap, region: Region, spec, here: np.ndarray,
+             excluded: list, gamma: float, lift: float):
+    """:func:`plan_probe` at the best candidate left; ``(None, aim)`` when its guarded
+    approach would run more than 45° off its inward normal (from a start on the far side
+    of the object such a line touched the top while the probe's rows were planned for a
+    side: the solved row held 0.08 of the touched normal, a velocity safe stop)."""
     ex = np.array(excluded).reshape(-1, 3)
     i = planning.choose_probe(belief.points, belief.band, cmap.points, REACH_M, ex,
-                              EXCLUSION_M)
+                              EXCLUSION_M, belief.covered)
     if i is None:
         return None
     p, n, band = belief.points[i], belief.normals[i], float(belief.band[i])
@@ -356,6 +372,8 @@ def plan_probe(belief: Belief, cmap, region: Region, spec, here: np.ndarray,
     direction = p - start if guarded else -n
     dist = float(np.linalg.norm(p - start)) if guarded else standoff
     direction = direction / np.linalg.norm(direction)
+    if guarded and direction @ -n < GUARDED_COS:
+        return None, belief.points[i]
     approach = min(dist + band + OVERSHOOT_M, spec.max_approach_m)
     walked = samples[:max(last, 0) + 1] if guarded else samples
     if long is None:
