@@ -52,7 +52,7 @@ CONVEX_M = 0.001  # the predicted surface by this much: the line's bound is the 
 SHORT_GAMMA = 2.0  # the γ the short rasters' speeds were measured safe with
 MIN_PROBE_S = 1.0  # a probe starts only with this much of the time budget left [s]
 GUARDED_COS = np.cos(np.radians(45.0))  # a guarded approach this close to −n at most
-MAX_REPLANS = 20  # candidates tried for one probe
+MAX_REPLANS = 10  # candidates tried for one probe before an oblique one is taken
 MAX_FINAL_SAMPLES = 1500  # the final map's (6000 observations: a 0.3 GB factor)
 
 
@@ -336,23 +336,32 @@ def plan_probe(belief: Belief, cmap, region: Region, spec, here: np.ndarray,
     length, guarded, slide speed)``, or None when no candidate is left (``gamma``: the
     normal estimator's gain, which bounds the slide's speed; ``lift``: the lift-off's
     length before ``here``, counted with the transit)."""
+    tried, first = list(excluded), None
     for _ in range(MAX_REPLANS):
-        planned = _plan_at(belief, cmap, region, spec, here, excluded, gamma, lift)
-        if planned is None or planned[0] is not None:
-            return planned
-        excluded.append(planned[1])  # an oblique guarded approach: not this candidate
-    return None
+        planned = _plan_at(belief, cmap, region, spec, here, tried, gamma, lift)
+        if planned is None:
+            break
+        plan, oblique, candidate = planned
+        if not oblique:
+            return plan
+        first = plan if first is None else first
+        tried.append(candidate)  # an oblique guarded approach: the next candidate first
+    return first  # every candidate left oblique: the first of them, as before the rule
 
 
 def _plan_at(belief: Belief, cmap, region: Region, spec, here: np.ndarray,
              excluded: list, gamma: float, lift: float):
-    """:func:`plan_probe` at the best candidate left; ``(None, aim)`` when its guarded
-    approach would run more than 45° off its inward normal (from a start on the far side
-    of the object such a line touched the top while the probe's rows were planned for a
-    side: the solved row held 0.08 of the touched normal, a velocity safe stop)."""
+    """``(plan, oblique, candidate)``: :func:`plan_probe` at the best candidate left,
+    ``oblique``
+    when its guarded approach would run more than 45° off its inward normal (from a start
+    on the far side of the object such a line touched the top while the probe's rows were
+    planned for a side: the solved row held 0.08 of the touched normal, a velocity safe
+    stop); None when no candidate is left."""
     ex = np.array(excluded).reshape(-1, 3)
+    # the widest band (with the open band around each candidate instead, four of six runs
+    # ended in velocity safe stops: it aims deeper into what the map has not seen)
     i = planning.choose_probe(belief.points, belief.band, cmap.points, REACH_M, ex,
-                              EXCLUSION_M, belief.covered)
+                              EXCLUSION_M)
     if i is None:
         return None
     p, n, band = belief.points[i], belief.normals[i], float(belief.band[i])
@@ -372,14 +381,13 @@ def _plan_at(belief: Belief, cmap, region: Region, spec, here: np.ndarray,
     direction = p - start if guarded else -n
     dist = float(np.linalg.norm(p - start)) if guarded else standoff
     direction = direction / np.linalg.norm(direction)
-    if guarded and direction @ -n < GUARDED_COS:
-        return None, belief.points[i]
+    oblique = bool(guarded and direction @ -n < GUARDED_COS)
     approach = min(dist + band + OVERSHOOT_M, spec.max_approach_m)
     walked = samples[:max(last, 0) + 1] if guarded else samples
     if long is None:
         waypoints, speed = short_raster(belief, cmap, region, spec, p, n, gamma)
-    return p, n, start, direction, approach, waypoints, \
-        planning.path_length(walked) + lift, guarded, speed
+    return (p, n, start, direction, approach, waypoints,
+            planning.path_length(walked) + lift, guarded, speed), oblique, belief.points[i]
 
 
 def short_raster(belief: Belief, cmap, region: Region, spec, p: np.ndarray, n: np.ndarray,
