@@ -338,37 +338,44 @@ def plan_probe(belief: Belief, cmap, region: Region, spec, here: np.ndarray,
     length before ``here``, counted with the transit)."""
     tried, first = list(excluded), None
     for _ in range(MAX_REPLANS):
-        planned = _plan_at(belief, cmap, region, spec, here, tried, gamma, lift)
-        if planned is None:
+        i = _candidate(belief, cmap, tried)
+        if i is None:
             break
-        plan, oblique, candidate = planned
-        if not oblique:
-            return plan
-        first = plan if first is None else first
-        tried.append(candidate)  # an oblique guarded approach: the next candidate first
-    return first  # every candidate left oblique: the first of them, as before the rule
-
-
-def _plan_at(belief: Belief, cmap, region: Region, spec, here: np.ndarray,
-             excluded: list, gamma: float, lift: float):
-    """``(plan, oblique, candidate)``: :func:`plan_probe` at the best candidate left,
-    ``oblique``
-    when its guarded approach would run more than 45° off its inward normal (from a start
-    on the far side of the object such a line touched the top while the probe's rows were
-    planned for a side: the solved row held 0.08 of the touched normal, a velocity safe
-    stop); None when no candidate is left."""
-    ex = np.array(excluded).reshape(-1, 3)
-    # the widest band (with the open band around each candidate instead, four of six runs
-    # ended in velocity safe stops: it aims deeper into what the map has not seen)
-    i = planning.choose_probe(belief.points, belief.band, cmap.points, REACH_M, ex,
-                              EXCLUSION_M)
-    if i is None:
+        # the oblique test first at the candidate itself (a long raster is seconds of
+        # fitted-surface evaluations: ten of them stalled the pipe's planning for minutes)
+        if not _approach(belief, region, spec, here, belief.points[i], belief.normals[i],
+                         float(belief.band[i]))[-1]:
+            plan, oblique = _plan_at(belief, cmap, region, spec, here, i, gamma, lift)
+            if not oblique:
+                return plan
+        first = i if first is None else first
+        tried.append(belief.points[i])  # an oblique guarded approach: the next one first
+    if first is None:
         return None
-    p, n, band = belief.points[i], belief.normals[i], float(belief.band[i])
-    long = long_raster(belief, cmap, region, spec, p, n, gamma) \
-        if spec.raster_reach_m > 0 else None
-    if long is not None:
-        p, n, band, waypoints, speed = long
+    # every candidate left oblique: the first of them, a touch and a push without a slide
+    # (its raster's solved row may not be the touched normal's: sliding, seed 4 ended in a
+    # velocity safe stop); the touch joins the map, and the next transit knows more
+    plan = list(_plan_at(belief, cmap, region, spec, here, first, gamma, lift)[0])
+    plan[5], plan[8] = np.zeros((2, 3)), spec.slide_speed_mps
+    return tuple(plan)
+
+
+def _candidate(belief: Belief, cmap, excluded: list) -> int | None:
+    """The widest band near the map, away from ``excluded`` (with the open band around
+    each candidate instead, four of six runs ended in velocity safe stops: it aims deeper
+    into what the map has not seen)."""
+    ex = np.array(excluded).reshape(-1, 3)
+    return planning.choose_probe(belief.points, belief.band, cmap.points, REACH_M, ex,
+                                 EXCLUSION_M)
+
+
+def _approach(belief: Belief, region: Region, spec, here, p, n, band):
+    """``(start, direction, distance, walked, guarded, oblique)`` of the approach to ``p``
+    (normal ``n``) from ``here``: through the free box to ``standoff_m`` plus the band
+    outside ``p``, or from the transit's last known-free point (guarded); ``oblique`` when
+    that guarded line runs more than 45° off ``−n`` (from a start on the far side of the
+    object such a line touched the top while the probe's rows were planned for a side: its
+    solved row held 0.08 of the touched normal, a velocity safe stop)."""
     standoff = min(spec.standoff_m + band, MAX_START_STANDOFF_M)
     goal = p + standoff * n
     path = planning.transit_path(here, goal, region)
@@ -381,13 +388,27 @@ def _plan_at(belief: Belief, cmap, region: Region, spec, here: np.ndarray,
     direction = p - start if guarded else -n
     dist = float(np.linalg.norm(p - start)) if guarded else standoff
     direction = direction / np.linalg.norm(direction)
-    oblique = bool(guarded and direction @ -n < GUARDED_COS)
-    approach = min(dist + band + OVERSHOOT_M, spec.max_approach_m)
     walked = samples[:max(last, 0) + 1] if guarded else samples
+    return start, direction, dist, walked, guarded, bool(guarded and direction @ -n
+                                                        < GUARDED_COS)
+
+
+def _plan_at(belief: Belief, cmap, region: Region, spec, here: np.ndarray, i: int,
+             gamma: float, lift: float):
+    """``(plan, oblique)``: :func:`plan_probe` at candidate ``i`` (its long raster's aim,
+    or a short raster), ``oblique`` as in :func:`_approach`."""
+    p, n, band = belief.points[i], belief.normals[i], float(belief.band[i])
+    long = long_raster(belief, cmap, region, spec, p, n, gamma) \
+        if spec.raster_reach_m > 0 else None
+    if long is not None:
+        p, n, band, waypoints, speed = long
+    start, direction, dist, walked, guarded, oblique = _approach(belief, region, spec, here,
+                                                                 p, n, band)
+    approach = min(dist + band + OVERSHOOT_M, spec.max_approach_m)
     if long is None:
         waypoints, speed = short_raster(belief, cmap, region, spec, p, n, gamma)
     return (p, n, start, direction, approach, waypoints,
-            planning.path_length(walked) + lift, guarded, speed), oblique, belief.points[i]
+            planning.path_length(walked) + lift, guarded, speed), oblique
 
 
 def short_raster(belief: Belief, cmap, region: Region, spec, p: np.ndarray, n: np.ndarray,
