@@ -199,6 +199,12 @@ def test_observed_curvature_is_that_of_the_samples_near_the_point():
     t = np.r_[np.arange(20) * 0.01, 100 + np.arange(20) * 0.01]  # two probes
     assert planning.observed_curvature(P, N, t, at=arc[5]) == pytest.approx(1 / R, rel=0.01)
     assert planning.observed_curvature(P, N, t, at=line[5]) == pytest.approx(0.0, abs=1e-9)
+    # where the map has not been: the prior with ``sparse``, else the whole map's quantile
+    far = np.array([2.0, 0.0, 0.0])
+    assert planning.observed_curvature(P, N, t, at=far, sparse=25.0) == 25.0
+    assert planning.observed_curvature(P, N, t, at=far) < 25.0
+    assert planning.observed_curvature(P, N, t, at=arc[5], sparse=25.0) == pytest.approx(
+        1 / R, rel=0.01)
     reg = region()
     d = planning.exit_distance(0.5 * (reg.box_min + reg.box_max), np.array([0, 0, -1.0]), reg)
     assert d == pytest.approx(0.04)
@@ -295,3 +301,70 @@ def test_row_curvatures_follow_the_normal_turn_along_each_row():
     k = planning.row_curvatures(P, N, valid, p, ey, ex, 0.005, along_y)
     # the chord of the normal over Δy: ‖Δn‖/Δy ≥ 1/R, within 15 % at |y| ≤ 2 cm
     assert np.all(k > 1 / R) and np.all(k < 1.15 / R)
+
+
+def test_long_raster_rows_are_spaced_along_the_surface_not_the_world_axis():
+    # a cylinder of radius 5 cm along x seen from above (solved z), the rows along x
+    # stepping in y: on its flank (n_z = 0.6) a world step dy leaves dy/0.6 of surface
+    g = np.arange(-0.04, 0.0401, 0.001)
+    X, Y = np.meshgrid(np.arange(-0.02, 0.0201, 0.005), g, indexing="ij")
+    Z = np.sqrt(R**2 - Y**2)
+    P = np.stack([X.ravel(), Y.ravel(), Z.ravel()], 1)
+    N = np.stack([np.zeros(X.size), Y.ravel() / R, Z.ravel() / R], 1)
+    valid = N[:, 2] >= 0.6 - 1e-9
+    ex, ey, ez = np.eye(3)
+    f = planning.arc_factors(N, ez, ey)
+    np.testing.assert_allclose(f, 1.0 / N[:, 2])  # √(1 + (n_y/n_z)²) = 1/n_z
+    p = np.array([0.0, 0.0, R])
+    rows = planning.grid_rows(P, valid, p, ex, ey, 0.005, N, ez, 0.001)
+    v = np.array([r[0] for r in rows])
+    # the arc length between neighbouring rows on the cylinder: R Δ(asin(y/R))
+    arc = np.diff(R * np.arcsin(v / R))
+    assert np.all(arc <= 0.005 + 1e-9) and np.all(arc > 0.0035)
+    # the rows reach the flank (|y| = 4 cm, within a step) and are denser there than on the
+    # crown
+    assert v.min() < -0.035 and v.max() > 0.035
+    assert np.diff(v)[len(v) // 2] > 1.4 * np.diff(v)[0]
+    flat = planning.grid_rows(P, valid, p, ex, ey, 0.005)  # world steps: fewer rows
+    assert len(flat) < len(rows)
+
+
+def test_the_long_raster_normal_guess_solves_the_row_it_was_planned_for():
+    n = np.array([0.02, 0.711, 0.703])
+    n /= np.linalg.norm(n)
+    m = driver.solved_along(n, 2)
+    assert int(np.argmax(np.abs(m))) == 2 and np.isclose(np.linalg.norm(m), 1.0)
+    assert abs(m[2]) - abs(m[1]) >= 0.01 and np.degrees(np.arccos(m @ n)) < 3.0
+    clear = np.array([0.1, 0.9, 0.3]) / np.linalg.norm([0.1, 0.9, 0.3])
+    np.testing.assert_array_equal(driver.solved_along(clear, 1), clear)  # y leads: as is
+    assert driver.solved_along(-n, 2)[2] < 0  # the sign kept
+
+
+def test_the_stopping_rule_needs_the_predicted_coverage_and_a_narrow_band_there():
+    P = np.zeros((10, 3))
+    band = np.full(10, 1e-4)
+    band[8:] = 0.05  # beyond the touched path: wide, and not counted in the mean
+    covered = np.arange(10) < 8
+    b = driver.Belief(None, P, P, band, covered)
+    assert b.predicted_coverage == pytest.approx(0.8)
+    assert b.done(0.8, 1e-3) and not b.done(0.9, 1e-3)
+    assert not b.done(0.8, 5e-5)  # the band over the covered part: 0.1 mm
+    assert not driver.Belief(None, P, P, band).done(0.1, 1.0)  # nothing known covered
+
+
+def test_choose_probe_with_coverage_goes_where_most_uncertain_surface_is_open():
+    # a thin uncertain end (two wide-band points) and a broad patch of moderate bands
+    end = np.array([[0.0, 0.0, 0], [0.0, 0.004, 0]])
+    patch = np.stack([np.full(25, 0.03), np.zeros(25), np.zeros(25)], 1)
+    patch[:, 1] = np.linspace(-0.015, 0.015, 25)
+    P = np.vstack([end, patch, [[0.015, 0.0, 0.0]]])
+    band = np.r_[4e-3, 4e-3, np.full(25, 1e-3), 1e-3]
+    covered = np.zeros(len(P), bool)
+    covered[-1] = True  # touched already: never the aim
+    samples = np.array([[0.015, 0.0, 0.0]])
+    none = np.zeros((0, 3))
+    assert planning.choose_probe(P, band, samples, 0.05, none, 0.01) in (0, 1)  # widest
+    i = planning.choose_probe(P, band, samples, 0.05, none, 0.01, covered)
+    assert 2 <= i < 27  # 25 mm² of open band beat 8: the patch
+    covered[2:27] = True
+    assert planning.choose_probe(P, band, samples, 0.05, none, 0.01, covered) in (0, 1)

@@ -132,14 +132,28 @@ def near(points: np.ndarray, samples: np.ndarray, radius: float) -> np.ndarray:
 
 
 def choose_probe(points: np.ndarray, band: np.ndarray, samples: np.ndarray,
-                 frontier: float, excluded: np.ndarray, exclusion: float) -> int | None:
+                 frontier: float, excluded: np.ndarray, exclusion: float,
+                 covered: np.ndarray | None = None, radius: float = 0.02) -> int | None:
     """Index of the candidate with the widest band among those within ``frontier`` of the
     map's samples and farther than ``exclusion`` from every ``excluded`` point (probes that
-    found nothing, or could not be planned); None when no candidate is left."""
+    found nothing, or could not be planned); None when no candidate is left.
+
+    With ``covered`` (the candidates within the coverage radius of the touched path), the
+    uncovered candidate with the most band within ``radius`` among the uncovered ones: the
+    widest band alone sent two of the pipe's seven probes to the target's end, where the
+    fit is least certain over a strip too thin for a raster (12 s each for 0.35 m)."""
     ok = near(points, samples, frontier) & ~near(points, excluded, exclusion)
+    if covered is not None:
+        ok &= ~covered
     if not np.any(ok):
         return None
     score = np.where(ok, band, -np.inf)
+    if covered is not None:
+        tree = cKDTree(points)
+        open_band = np.where(covered, 0.0, band)
+        idx = np.flatnonzero(ok)
+        near_sets = tree.query_ball_point(points[idx], radius)
+        score[idx] = [open_band[j].sum() for j in near_sets]
     return int(np.argmax(score))
 
 
@@ -216,12 +230,14 @@ def truncate_raster(waypoints: np.ndarray, p: np.ndarray, n: np.ndarray, normal_
 def observed_curvature(points: np.ndarray, normals: np.ndarray, t: np.ndarray,
                        at: np.ndarray | None = None, radius: float = 0.02,
                        gap: float = 1.0, quantile: float = 0.9,
-                       direction: np.ndarray | None = None) -> float:
+                       direction: np.ndarray | None = None,
+                       sparse: float | None = None) -> float:
     """A high quantile of the turn rate ``‖Δn̂‖/‖Δp‖`` [1/m] between successive map
     samples of one probe (``t`` jumps by more than ``gap`` between probes), among those
     within ``radius`` of ``at`` when there are any (else all of them); with the unit
     ``direction``, among the steps within 25° of it when there are at least 3 (the turn
-    along a line: along a pipe, none)."""
+    along a line: along a pipe, none). With ``sparse``, that value [1/m] where fewer
+    than 3 steps lie within ``radius`` of ``at`` (a prior, not the rest of the map)."""
     same = np.diff(t) < gap
     dp = np.diff(points, axis=0)
     ds = np.linalg.norm(dp, axis=1)
@@ -238,6 +254,8 @@ def observed_curvature(points: np.ndarray, normals: np.ndarray, t: np.ndarray,
         local = np.linalg.norm(points[:-1][ok] - at, axis=1) <= radius
         if np.count_nonzero(local) >= 3:
             rate = rate[local]
+        elif sparse is not None:
+            return sparse
     return float(np.quantile(rate, quantile))
 
 
@@ -314,29 +332,55 @@ def coverage(target: np.ndarray, touched: np.ndarray, radius: float = COVERAGE_R
     return float(np.mean(near(target, touched, radius)))
 
 
+def arc_factors(normals: np.ndarray, axis: np.ndarray, t2: np.ndarray) -> np.ndarray:
+    """Per point, the surface's arc length per unit step along ``t2`` when it is seen as a
+    height field along the solved ``axis``: ``√(1 + (n·t2 / n·axis)²)`` (1 where flat
+    across, √2 at 45°)."""
+    a = np.maximum(np.abs(normals @ axis), 1e-3)
+    return np.sqrt(1.0 + ((normals @ t2) / a) ** 2)
+
+
 def grid_rows(points: np.ndarray, valid: np.ndarray, p: np.ndarray, t1: np.ndarray,
-              t2: np.ndarray, spacing: float) -> list[tuple[float, float, float]]:
+              t2: np.ndarray, spacing: float, normals: np.ndarray | None = None,
+              axis: np.ndarray | None = None, bin_width: float | None = None
+              ) -> list[tuple[float, float, float]]:
     """The rows of a long raster over the ``valid`` ones of ``points`` (a grid of predicted
     surface points): ``[(v, u_min, u_max), ...]`` with ``u`` along ``t1`` and ``v`` along
-    ``t2`` from ``p``, one row every ``spacing`` through ``p``'s, each from the first to
-    the last valid point within ``spacing/2`` of it, in ``v`` order; the rows form the
-    contiguous run of non-empty rows that holds ``p``'s (an empty row is the region's
-    edge)."""
+    ``t2`` from ``p``, in ``v`` order, each from the first to the last valid point within
+    ``bin_width/2`` (default ``spacing/2``) of it; the rows form the contiguous run of
+    non-empty rows that holds ``p``'s (an empty row is the region's edge).
+
+    Without ``normals``, one row every ``spacing`` through ``p``'s. With the predicted
+    ``normals`` and the solved ``axis``, the rows are ``spacing`` apart along the surface,
+    not along ``t2``: each step is ``spacing`` over the largest :func:`arc_factors` of the
+    valid points it crosses (at a 45° slope, world steps of ``spacing`` leave 1.4 times
+    that on the surface: stripes beyond the coverage radius between the lines)."""
     d = points - p
     u, v = d @ t1, d @ t2
-    k = np.round(v / spacing).astype(int)
-    rows = {}
-    for j in np.unique(k[valid]):
-        sel = valid & (k == j)
-        rows[int(j)] = (j * spacing, float(u[sel].min()), float(u[sel].max()))
-    if 0 not in rows:
+    half = 0.5 * (spacing if bin_width is None else bin_width)
+    f = np.ones(len(points)) if normals is None or axis is None \
+        else arc_factors(normals, axis, t2)
+
+    def row_at(vr: float):
+        sel = valid & (np.abs(v - vr) <= half + 1e-9)
+        return (vr, float(u[sel].min()), float(u[sel].max())) if np.any(sel) else None
+
+    first = row_at(0.0)
+    if first is None:
         return []
-    lo = hi = 0
-    while lo - 1 in rows:
-        lo -= 1
-    while hi + 1 in rows:
-        hi += 1
-    return [rows[j] for j in range(lo, hi + 1)]
+    rows = [first]
+    for sign in (1.0, -1.0):
+        vr = 0.0
+        while True:
+            ahead = sign * (v - vr)
+            window = valid & (ahead >= -half) & (ahead <= spacing + half)
+            step = spacing / (float(np.max(f[window])) if np.any(window) else 1.0)
+            vr += sign * step
+            row = row_at(vr)
+            if row is None:
+                break
+            rows.append(row)
+    return sorted(rows)
 
 
 def row_raster(rows: list[tuple[float, float, float]], t1: np.ndarray, t2: np.ndarray,
@@ -359,7 +403,8 @@ def row_curvatures(points: np.ndarray, normals: np.ndarray, valid: np.ndarray,
                    p: np.ndarray, t1: np.ndarray, t2: np.ndarray, spacing: float,
                    rows: list[tuple[float, float, float]]) -> np.ndarray:
     """Per row of ``rows``, the largest turn rate ``‖Δn‖/Δu`` [1/m] of the predicted
-    normals between neighbouring valid grid points along it (0 for a single point)."""
+    normals between neighbouring valid grid points along it, those within ``spacing/2``
+    of the row (the grid's bin; 0 for a single point)."""
     d = points - p
     u, v = d @ t1, d @ t2
     out = np.zeros(len(rows))
