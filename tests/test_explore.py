@@ -350,21 +350,3 @@ def test_the_stopping_rule_needs_the_predicted_coverage_and_a_narrow_band_there(
     assert b.done(0.8, 1e-3) and not b.done(0.9, 1e-3)
     assert not b.done(0.8, 5e-5)  # the band over the covered part: 0.1 mm
     assert not driver.Belief(None, P, P, band).done(0.1, 1.0)  # nothing known covered
-
-
-def test_choose_probe_with_coverage_goes_where_most_uncertain_surface_is_open():
-    # a thin uncertain end (two wide-band points) and a broad patch of moderate bands
-    end = np.array([[0.0, 0.0, 0], [0.0, 0.004, 0]])
-    patch = np.stack([np.full(25, 0.03), np.zeros(25), np.zeros(25)], 1)
-    patch[:, 1] = np.linspace(-0.015, 0.015, 25)
-    P = np.vstack([end, patch, [[0.015, 0.0, 0.0]]])
-    band = np.r_[4e-3, 4e-3, np.full(25, 1e-3), 1e-3]
-    covered = np.zeros(len(P), bool)
-    covered[-1] = True  # touched already: never the aim
-    samples = np.array([[0.015, 0.0, 0.0]])
-    none = np.zeros((0, 3))
-    assert planning.choose_probe(P, band, samples, 0.05, none, 0.01) in (0, 1)  # widest
-    i = planning.choose_probe(P, band, samples, 0.05, none, 0.01, covered)
-    assert 2 <= i < 27  # 25 mm² of open band beat 8: the patch
-    covered[2:27] = True
-    assert planning.choose_probe(P, band, samples, 0.05, none, 0.01, covered) in (0, 1)

@@ -132,29 +132,14 @@ def near(points: np.ndarray, samples: np.ndarray, radius: float) -> np.ndarray:
 
 
 def choose_probe(points: np.ndarray, band: np.ndarray, samples: np.ndarray,
-                 frontier: float, excluded: np.ndarray, exclusion: float,
-                 covered: np.ndarray | None = None, radius: float = 0.02) -> int | None:
+                 frontier: float, excluded: np.ndarray, exclusion: float) -> int | None:
     """Index of the candidate with the widest band among those within ``frontier`` of the
     map's samples and farther than ``exclusion`` from every ``excluded`` point (probes that
-    found nothing, or could not be planned); None when no candidate is left.
-
-    With ``covered`` (the candidates within the coverage radius of the touched path), the
-    uncovered candidate with the most band within ``radius`` among the uncovered ones: the
-    widest band alone sent two of the pipe's seven probes to the target's end, where the
-    fit is least certain over a strip too thin for a raster (12 s each for 0.35 m)."""
+    found nothing, or could not be planned); None when no candidate is left."""
     ok = near(points, samples, frontier) & ~near(points, excluded, exclusion)
-    if covered is not None:
-        ok &= ~covered
     if not np.any(ok):
         return None
-    score = np.where(ok, band, -np.inf)
-    if covered is not None:
-        tree = cKDTree(points)
-        open_band = np.where(covered, 0.0, band)
-        idx = np.flatnonzero(ok)
-        near_sets = tree.query_ball_point(points[idx], radius)
-        score[idx] = [open_band[j].sum() for j in near_sets]
-    return int(np.argmax(score))
+    return int(np.argmax(np.where(ok, band, -np.inf)))
 
 
 def slide_frame(p: np.ndarray, n: np.ndarray, points: np.ndarray, band: np.ndarray,
