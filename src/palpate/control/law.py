@@ -99,7 +99,7 @@ def bumpless_force_integral_into(J_phi, H, L, u, tau_before, kFi, dynamic, tau, 
     return norm2 * jump / (c * kFi)
 
 
-@fused
+@inplace
 def command_push(J_phi, H, L, u, tau, N, n):
     """The contact force the command ``τ`` holds on a rigid surface at rest along ``Ĵ_φ``,
     ``−Ĵ_φ H⁻¹ (τ − N) / (Ĵ_φ H⁻¹ Ĵ_φᵀ)`` [N] (eq. (63) without the velocity term: on a

@@ -397,7 +397,7 @@ def hold_ends(S, T):
             and S.hold[0] - 0.5 * T <= S.since[0] < S.hold[0] + 0.5 * T)
 
 
-@fused
+@inplace
 def rebase_ramp(S, ramp_time, lam_planned, start, J_phi, kFi, dF, n):
     """Restart the ramp of ``λ_d`` at ``start`` (the estimate λ̂, ``ramp_from = "hold"``, or
     the command's push, ``"hold_push"``) at the end of the impact hold, the torque
