@@ -59,6 +59,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from palpate._jit import fused, inplace
 from palpate.control.planner import quintic
+from palpate.small import dot
 
 
 @unique
@@ -381,9 +382,7 @@ def ramp_from_push(S, J_phi, kFi, dF, n):
     follows the ramp to the planned ``λ_d``."""
     if kFi <= 0.0:
         return dF
-    norm2 = 0.0
-    for i in range(n):
-        norm2 += J_phi[i] * J_phi[i]
+    norm2 = dot(J_phi, J_phi, n)
     push = S.lam0[0] - kFi * dF / norm2
     S.lam0[0] = max(push, 0.0)
     return (S.lam0[0] - push) * norm2 / kFi
@@ -418,9 +417,7 @@ def rebase_ramp(S, ramp_time, lam_planned, start, J_phi, kFi, dF, n):
         return before, dF
     target = max(start, 0.0)
     S.lam0[0] = (target - lam_planned * s) / (1.0 - s)
-    norm2 = 0.0
-    for i in range(n):
-        norm2 += J_phi[i] * J_phi[i]
+    norm2 = dot(J_phi, J_phi, n)
     return target, dF + (target - before) * norm2 / kFi
 
 
