@@ -239,3 +239,18 @@ def test_a_user_numba_cache_dir_is_honoured(tmp_path):
     assert list(Path(first["path"]).glob("small.dot-*.nbi"))
     assert not xdg.exists()
     assert _python(code, **env)["hits"] == 1
+
+
+@pytest.mark.parametrize("body", [
+    b"not a pickle",
+    # an index naming a type that has moved away from where it was when it was written
+    b"\x80\x04cpalpate.control.controller\nNoSuchType\n.",
+])
+def test_an_index_that_does_not_unpickle_reads_as_a_miss(tmp_path, body):
+    import pickle
+
+    index = _jit_cache.TolerantIndexFile(str(tmp_path), "kernel-1.py311", "stamp")
+    Path(index._index_path).write_bytes(pickle.dumps(numba.__version__, protocol=-1) + body)
+    assert index.load(("sig",)) is None
+    index.save(("sig",), b"data")  # the index is written again, over the foreign one
+    assert index.load(("sig",)) == b"data"

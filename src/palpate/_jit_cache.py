@@ -63,9 +63,11 @@ Why this hook
     classes.
 
 What breaks if numba changes it
-    The names used are ``_CacheLocator``, ``CompileResultCacheImpl`` and ``FunctionCache``
-    of ``numba.core.caching``, the ``CacheImpl._locator_classes`` and ``Cache._impl_class``
-    class attributes, and the dispatcher's ``_cache`` attribute (checked against numba
+    The names used are ``_CacheLocator``, ``CompileResultCacheImpl``, ``FunctionCache`` and
+    ``IndexDataCacheFile`` (its ``_load_index``) of ``numba.core.caching``, the
+    ``CacheImpl._locator_classes`` and ``Cache._impl_class`` class attributes, the cache's
+    ``_cache_path``, ``_impl`` and ``_cache_file`` attributes, and the dispatcher's
+    ``_cache`` attribute (checked against numba
     0.68.1; numba's own locators were renamed between releases, ``_UserProvidedCacheLocator``
     becoming ``UserProvidedCacheLocator``, which is why none of them is subclassed). A
     renamed class fails the import of this module, hence of every kernel module, loudly. A
@@ -83,13 +85,19 @@ import ast
 import functools
 import hashlib
 import os
+import pickle
 import warnings
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import ClassVar, TypeVar
 
 from numba.core import config
-from numba.core.caching import CompileResultCacheImpl, FunctionCache, _CacheLocator
+from numba.core.caching import (
+    CompileResultCacheImpl,
+    FunctionCache,
+    IndexDataCacheFile,
+    _CacheLocator,
+)
 from numba.core.dispatcher import Dispatcher
 
 PACKAGE = __name__.rpartition(".")[0]
@@ -417,10 +425,37 @@ class PalpateCacheImpl(CompileResultCacheImpl):
     _locator_classes: ClassVar[list[type[_CacheLocator]]] = [PalpateLocator]
 
 
+class TolerantIndexFile(IndexDataCacheFile):
+    """numba's index and data files, except that an index that does not unpickle reads as
+    empty (a miss: the kernel is compiled and the index written again).
+
+    numba unpickles an index before it compares its source stamp, and the index names the
+    types of the signatures it holds. The file's name is the function's name and first line,
+    so after an edit that moves a kernel, or an upgrade, the index found there may be
+    another version's and name a type that no longer exists where it was
+    (``AttributeError: Can't get attribute 'PoseBuffers' on palpate.control.controller``,
+    seen after an edit of ``control/realtime.py``): numba then raises instead of compiling.
+    """
+
+    def _load_index(self) -> dict:
+        try:
+            return super()._load_index()
+        except (AttributeError, ImportError, EOFError, TypeError, ValueError,
+                pickle.UnpicklingError):
+            return {}
+
+
 class PalpateFunctionCache(FunctionCache):
-    """numba's per-function cache, with :class:`PalpateCacheImpl`."""
+    """numba's per-function cache, with :class:`PalpateCacheImpl` and
+    :class:`TolerantIndexFile`."""
 
     _impl_class = PalpateCacheImpl
+
+    def __init__(self, py_func: Callable[..., object]):
+        super().__init__(py_func)
+        self._cache_file = TolerantIndexFile(
+            cache_path=self._cache_path, filename_base=self._impl.filename_base,
+            source_stamp=self._impl.locator.get_source_stamp())
 
 
 _warned: set[str] = set()

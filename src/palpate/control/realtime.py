@@ -12,7 +12,7 @@ mostly ``reshape``.)
 from __future__ import annotations
 
 import numpy as np
-from numba import types
+from numba import typeof, types
 from numba.core.extending import overload
 from numba.experimental import structref
 
@@ -53,6 +53,7 @@ _OK = int(Status.OK)
 _IK_FAILED = int(Status.IK_FAILED)
 _LOST_CONTACT = int(Status.LOST_CONTACT)
 _STATUSES = tuple(Status(code) for code in range(max(Status) + 1))
+_contiguous, _FLOAT64 = np.ascontiguousarray, np.float64  # step's per-call lookups, bound once
 _PHASE_SHIFT = 32  # the step's code: status + _PHASE_SHIFT x phase (max(Status) < 32)
 
 
@@ -298,7 +299,9 @@ class Controller:
         self._stepped = False
         self._missing = np.full(n, np.nan)
         self.tau = np.zeros(n)
+        self._shape = self.tau.shape
         self.readout = Readout(self._buffers, self._force)
+        self._call = _handle_step
         self._code = _PHASE_SHIFT * int(self._buffers.phase.phase[0])
         self._message = Status.OK.message
         if warmup:
@@ -333,6 +336,7 @@ class Controller:
         for k in range(2):
             _handle_step(handle, k * self._T, y, tau)
         _handle_step(handle, 2 * self._T, self._missing, tau)
+        self._call = _entry_point(_handle_step, self._handle, 0.0, y, self.tau)
         return time.perf_counter() - start
 
     @property
@@ -417,11 +421,11 @@ class Controller:
         if q_measured is None:
             q = self._missing
         else:
-            q = np.ascontiguousarray(q_measured, dtype=np.float64)
-            if q.shape != self.tau.shape:
+            q = _contiguous(q_measured, dtype=_FLOAT64)
+            if q.shape != self._shape:
                 # the compiled step does not check bounds
                 raise InputError(f"q_measured must have shape {self.tau.shape}, got {q.shape}")
-        code = _handle_step(self._handle, float(t), q, self.tau)
+        code = self._call(self._handle, float(t), q, self.tau)
         self._stepped = True
         if code != self._code:
             self._changed(code, t, q)
@@ -445,6 +449,18 @@ class Controller:
                 raise InputError(f"readings.{name} must have shape {target.shape}, got "
                                  f"{value.shape}")
             target[...] = value
+
+
+def _entry_point(dispatcher, *args):
+    """The compiled ``dispatcher`` for the types of ``args``, called without numba's
+    dispatch: :meth:`Controller.step` always passes the same types (the handle, a float and
+    two contiguous float64 vectors of the arm's size, which it checks), and resolving them at
+    every call cost 1.1 of the step's 5.2 µs (``dispatcher(...)`` against the entry point,
+    paper-simulation's readings, medians of 4000 calls). The dispatcher itself when that
+    signature was not compiled."""
+    key = tuple(typeof(a) for a in args)
+    result = dispatcher.overloads.get(key)
+    return dispatcher if result is None else result.entry_point
 
 
 def _describe(ctrl: Controller, status: Status, t: float, q: np.ndarray) -> str:
