@@ -61,3 +61,13 @@ def test_measure_returns_one_time_per_repeat():
     assert len(calls) == 5
     assert times.shape == (3,)
     assert (times >= 0).all()
+
+
+def test_only_picks_sections_in_their_order_and_names_the_allowed_ones():
+    from palpate.errors import InputError
+
+    picked = bench.sections_named("cold-start, controller")
+    assert picked == (bench.bench_controller, bench.bench_cold_start)
+    assert bench.sections_named(None) == bench.SECTIONS
+    with pytest.raises(InputError, match="--only: unknown section rollouts; allowed: .*rollout"):
+        bench.sections_named("rollouts,controller")

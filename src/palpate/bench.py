@@ -42,6 +42,8 @@ from xml.etree import ElementTree
 
 import numpy as np
 
+from palpate.errors import InputError
+
 __all__ = ["BenchConfig", "measure", "run_bench"]
 
 SCENARIO = "paper-simulation"
@@ -573,11 +575,32 @@ UNITS = {
 }
 SECTIONS = (bench_rollout, bench_mujoco, bench_panda, bench_controller,
             bench_real_time_factor, bench_cold_start)
+SECTION_NAMES = tuple(f.__name__.removeprefix("bench_").replace("_", "-") for f in SECTIONS)
+"""``--only``'s names of :data:`SECTIONS` (``rollout``, ..., ``cold-start``)."""
 
 
-def run_bench(quick: bool = False, *, status: Callable[[str], None] | None = None
-              ) -> dict[str, Any]:
-    """Run every benchmark.
+def sections_named(names: str | None) -> tuple[Callable, ...]:
+    """The sections of ``--only`` (comma-separated :data:`SECTION_NAMES`; None: all), in
+    their usual order.
+
+    Raises
+    ------
+    InputError
+        For a name that is not a section.
+    """
+    if names is None:
+        return SECTIONS
+    chosen = {name.strip() for name in names.split(",") if name.strip()}
+    unknown = sorted(chosen - set(SECTION_NAMES))
+    if unknown or not chosen:
+        raise InputError(f"--only: unknown section {', '.join(unknown) or repr(names)}; "
+                         f"allowed: comma-separated {', '.join(SECTION_NAMES)}")
+    return tuple(f for f, name in zip(SECTIONS, SECTION_NAMES, strict=True) if name in chosen)
+
+
+def run_bench(quick: bool = False, *, status: Callable[[str], None] | None = None,
+              sections: tuple[Callable, ...] = SECTIONS) -> dict[str, Any]:
+    """Run the benchmarks (every one by default).
 
     Parameters
     ----------
@@ -585,6 +608,8 @@ def run_bench(quick: bool = False, *, status: Callable[[str], None] | None = Non
         Short horizons and single cold starts (CI).
     status : callable, optional
         Called with the name of each section as it starts.
+    sections : tuple of callable
+        The sections to run (:data:`SECTIONS`, :func:`sections_named`).
 
     Returns
     -------
@@ -602,7 +627,7 @@ def run_bench(quick: bool = False, *, status: Callable[[str], None] | None = Non
     notes: dict[str, str] = {}
     t0 = time.perf_counter()
     load_before, mj_before = _load(), mj_step_reference_us()
-    for section in SECTIONS:
+    for section in sections:
         if status is not None:
             status(section.__name__.removeprefix("bench_").replace("_", " "))
         section(cfg, results, notes)
@@ -628,6 +653,7 @@ def run_bench(quick: bool = False, *, status: Callable[[str], None] | None = Non
         "mj_step_us_before": mj_before,
         "mj_step_us_after": mj_after,
         "quick": quick,
+        "sections": [f.__name__.removeprefix("bench_") for f in sections],
         "config": cfg.__dict__,
         "total_s": time.perf_counter() - t0,
         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
@@ -637,17 +663,20 @@ def run_bench(quick: bool = False, *, status: Callable[[str], None] | None = Non
 
 
 def cmd_bench(args) -> int:
-    """``palpate bench [--json FILE] [--quick]``: print a table, optionally write JSON."""
+    """``palpate bench [--json FILE] [--quick] [--only SECTIONS]``: print a table, optionally
+    write JSON."""
     from rich.console import Console
     from rich.table import Table
 
     from palpate.commands import check_file
 
+    sections = sections_named(args.only)
     if args.json:  # before the minutes of benchmarking, not after
         check_file(args.json, "--json")
     console = Console(stderr=True)
     with console.status("benchmarking") as spinner:
-        report = run_bench(args.quick, status=lambda s: spinner.update(f"benchmarking: {s}"))
+        report = run_bench(args.quick, status=lambda s: spinner.update(f"benchmarking: {s}"),
+                           sections=sections)
     table = Table(title=f"palpate bench{' --quick' if args.quick else ''}")
     table.add_column("measurement")
     table.add_column("value", justify="right")

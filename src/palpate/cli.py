@@ -281,6 +281,9 @@ def parser() -> argparse.ArgumentParser:
     bn = sub.add_parser("bench", help="benchmark the kernels, the controller and start-up")
     bn.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     bn.add_argument("--quick", action="store_true", help="short horizons (CI)")
+    bn.add_argument("--only", metavar="SECTIONS",
+                    help="comma-separated sections to run (default all): rollout, mujoco, "
+                    "panda, controller, real-time-factor, cold-start")
     bn.set_defaults(func=lambda a: __import__("palpate.bench").bench.cmd_bench(a))
     cp = sub.add_parser("compare", help="the paper's controller and its baselines on one "
                         "scenario, same seeds (docs/baselines.md)")
