@@ -98,6 +98,43 @@ def test_spatial_scenario_keeps_contact_force_and_tool_normal(name) -> None:
     assert m["rms_position_error_m"] <= 1e-3
 
 
+def test_the_turn_is_ramped_in_with_the_force_after_a_touch() -> None:
+    """``ω_n`` of the tool's turn: 0 at the switch into contact, the force ramp's quintic
+    over ``ramp_time``, the full rate after it, out of contact and without the phases."""
+    from palpate.control import phases
+    from palpate.control.planner import quintic
+
+    Q = spatial.PoseParams(spatial.NORMAL, np.array([0.0, 0.0, 1.0]), 10.0, np.zeros(6), 0.0,
+                           0.0, 0.0)
+    K = phases.disabled(3)._replace(enabled=True, ramp_time=0.75)
+    S = phases.initial_buffers(phases.CONTACT, np.zeros(3), np.zeros(3))
+    rate = spatial.turn_rate.py_func
+    for since, want in [(0.0, 0.0), (0.3, 10.0 * quintic(0.3, 0.0, 0.75, 0.0, 1.0)[0]),
+                        (0.75, 10.0), (2.0, 10.0)]:
+        S.since[0] = since
+        assert rate(Q, K, S) == pytest.approx(want, abs=1e-12)
+    S.since[0], S.phase[0] = 0.0, phases.APPROACH
+    assert rate(Q, K, S) == 10.0
+    S.phase[0] = phases.CONTACT
+    assert rate(Q, K._replace(enabled=False), S) == 10.0
+
+
+def test_ur5_polish_keeps_the_touch_from_a_start_just_above_the_table() -> None:
+    """Issue 21's draw 8 of ur5-polish: the start 0.26 mm above the table, the touch at
+    5 mm/s during the approach's speed ramp, 1.5 N at its detection; the tool's turn to the
+    push's direction (7.8°) at full rate then lifted the tool off for 29 ms. With the turn
+    ramped in with the force, the force stays above 1 N after the switch (1.53 N measured,
+    0 before)."""
+    offset = [0.0302, 0.0424, -0.0234, 0.0039, -0.0057, 0.0431]
+    result = run_scenario(load_scenario("ur5-polish", [
+        f"plant.start_offset_rad={offset}", "task.duration=0.8", "settle_time_s=0.5"]))
+    m, log = result.metrics, result.log
+    assert result.ok and m["contact_losses"] == 0 and m["acquisitions"] == 1
+    switch = int(np.flatnonzero(log.phase == 0)[0])
+    assert 0.35 < log.t[switch] < 0.40  # 0.375 s: 0.175 s into the approach line
+    assert log.lam[switch:switch + 300].min() > 1.0
+
+
 def test_realtime_controller_replays_the_closed_loop() -> None:
     """``palpate.Controller`` on a spatial arm, fed the loop's readings, commands what the
     closed loop sent (the same registered step, through the supervisor)."""

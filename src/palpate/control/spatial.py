@@ -35,7 +35,8 @@ from typing import NamedTuple
 import numpy as np
 
 from palpate._jit import fused
-from palpate.control.planner import IK_MAX_ITER, IK_TOL
+from palpate.control import phases
+from palpate.control.planner import IK_MAX_ITER, IK_TOL, quintic
 from palpate.robots import chain, pose
 from palpate.robots.pose import POSE
 from palpate.small import ldl_solve_inplace
@@ -127,7 +128,7 @@ def wrench_stage_into(Q, P, W, B, t, y, m, n):
 def pose_stage_reference_into(Q, P, W, B, t, y, m, n):
     """The tool rotation one sample on (:func:`orientation_reference_into`), then the joint
     reference of the pose (:func:`pose_reference_into`); returns the IK residual."""
-    orientation_reference_into(Q, B.pose, B.J_hat, P.T)
+    orientation_reference_into(Q, B.pose, B.J_hat, P.T, turn_rate(Q, P.phases, B.phase))
     return pose_reference_into(Q, P.robot, W, B, n)
 
 
@@ -156,14 +157,34 @@ def wrench_force_into(H, J, zhat1, G, L, w, f_hat, n):
 
 
 @fused
-def orientation_reference_into(Q, O, J_hat, T):
+def turn_rate(Q, K, S):
+    """``ω_n`` of the turn at this sample: ``Q.turn_rate``, but ramped in after a touch,
+    by the quintic of the force ramp (``K.ramp_time``, phase machine ``K``, state ``S``),
+    from 0 at the switch into ``CONTACT``.
+
+    While the force is ramped in, the tool must not turn at the full rate: at the touch
+    ``normal_guess = "force"`` replaces the guess (10° off on ur5-polish) by the push's
+    direction, and a turn of 7.8° at ``ω_n = 10/s`` made the wrist's joint PD lag its
+    reference by 3.6 mrad within 35 ms, whose reaction through the arm's dynamics pulled
+    the tool off the surface while ``ΔF̄`` was held (a 29 ms contact loss after a touch at
+    1.5 N, ur5-polish from a start 0.26 mm above the table: docs/design.md). The turn
+    then follows the force: by the ramp's end (before the planned path moves) it runs at
+    its rate."""
+    if K.enabled and S.phase[0] == phases.CONTACT and S.since[0] < K.ramp_time:
+        s, _ = quintic(S.since[0], 0.0, K.ramp_time, 0.0, 1.0)
+        return Q.turn_rate * s
+    return Q.turn_rate
+
+
+@fused
+def orientation_reference_into(Q, O, J_hat, T, wn):
     """The desired tool rotation one sample on: held, or its axis turned toward
-    ``−Ĵ_φx`` by the critically damped turn of the module docstring (``O.w_d`` its
-    angular velocity, continuous: a jump of the estimate does not jump ``q̇_d``)."""
+    ``−Ĵ_φx`` by the critically damped turn of the module docstring at the natural
+    frequency ``wn`` (:func:`turn_rate`; ``O.w_d`` its angular velocity, continuous: a
+    jump of the estimate does not jump ``q̇_d``)."""
     a, R_d, w = O.axis, O.R_d, O.w_d
     if Q.orientation == HOLD:
         return
-    wn = Q.turn_rate
     # a × (−Ĵ): sin of the angle to go, about the axis of the smallest turn
     c0 = -(a[1] * J_hat[2] - a[2] * J_hat[1])
     c1 = -(a[2] * J_hat[0] - a[0] * J_hat[2])
