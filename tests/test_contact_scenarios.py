@@ -12,6 +12,7 @@
 import numpy as np
 import pytest
 
+from palpate.errors import InputError
 from palpate.metrics import _runs
 from palpate.run import run_scenario
 from palpate.scenarios import load_scenario
@@ -34,6 +35,22 @@ def test_approach_and_slide_on_the_rigid_plant():
     assert m["rms_force_error_after_settle_N"] <= 0.01 * 10.0
     assert m["final_normal_angle_error_deg"] <= 0.5
     assert m["impact_impulse_Ns"] > 0.0  # the inelastic impact of the 1 cm/s approach
+
+
+def test_a_duration_from_the_touch_ends_the_run_when_its_path_has_run():
+    """``task.duration_from = "touch"``: the run is allocated the longest approach beyond
+    ``task.duration`` and ends at the sample where the task clock, which starts at the
+    touch, has run ``task.duration``; the paper's start-up has no touch to count from."""
+    sets = ["task.duration=0.3", "task.duration_from=touch", "settle_time_s=0"]
+    sc = load_scenario("approach-and-slide", sets)
+    # warm-up 0.2 s, a 0.1 m line at 1 cm/s with 0.3 s ramps
+    assert sc.n_samples == 300 + 200 + 10_300 and sc.task_samples == 300
+    result = run_scenario(sc)
+    phase = result.log.phase
+    switch = int(np.flatnonzero(phase == 0)[0])
+    assert result.ok and len(phase) == switch + 300 and (phase[switch:] == 0).all()
+    with pytest.raises(InputError, match="duration_from"):
+        load_scenario("paper-simulation", ["task.duration_from=touch"])
 
 
 def test_approach_and_slide_on_mujoco_keeps_the_impact_below_twice_the_force():

@@ -102,9 +102,11 @@ QUICK = BenchConfig(rollout_s=0.2, reference_s=0.02, mujoco_s=0.5, controller_ca
 
 
 def _short(duration: float) -> list[str]:
-    """Overrides for a run of ``duration`` seconds; the metrics start at 0 s so that the
-    run keeps a metric window (the scenario's ``settle_time_s`` may exceed it)."""
-    return [f"task.duration={duration}", "settle_time_s=0.0"]
+    """Overrides for a run of ``duration`` seconds from its start (also for a scenario
+    whose duration counts from the touch: every sample is timed); the metrics start at 0 s
+    so that the run keeps a metric window (the scenario's ``settle_time_s`` may exceed
+    it)."""
+    return [f"task.duration={duration}", "task.duration_from=start", "settle_time_s=0.0"]
 
 
 def measure(fn: Callable[[], Any], *, warmup: int = 1, repeats: int = 5) -> np.ndarray:

@@ -64,6 +64,9 @@ class LoopParams(NamedTuple):
     torque_limit: np.ndarray  # (n,) [N m]: a command at it counts as saturated
     velocity_limit: np.ndarray  # (n,) [rad/s]: 10x is a runaway
     max_saturation_s: float  # longest time at a torque limit [s]
+    # the run ends once the controller's task clock has run this many samples
+    # (task.duration_from = "touch"); 0: at the log's last sample only
+    task_samples: int
 
 
 class Log(NamedTuple):
@@ -214,7 +217,9 @@ def run_samples(L, plant, sensor, ctrl, sup, drive, faults, aux, log):
     (:mod:`palpate.sim.ftsensor`, noise ``aux.data.noise[k]``).
     The first status other than OK ends the run (its sample is logged), and so does the
     sample where the supervisor's safe stop engaged the brakes. Once a safe stop began, the
-    run ends with its reason (:func:`stop_status`).
+    run ends with its reason (:func:`stop_status`). With ``L.params.task_samples`` (a
+    scenario's ``task.duration_from = "touch"``) the run also ends at the sample where the
+    controller's task clock has run that many samples: its path is over.
 
     The blocks' kernels are inlined (:data:`palpate._jit.linked`), so unpacking the pairs
     costs nothing: the compiled loop reads the same fields as when each was an argument.
@@ -246,6 +251,8 @@ def run_samples(L, plant, sensor, ctrl, sup, drive, faults, aux, log):
         record(log, k, t, truth, y, B, SB, u, n)
         if status != Status.OK or braked != Status.OK:
             return stop_status(SB, status), k + 1
+        if P.task_samples > 0 and B.phase.task_k[0] >= P.task_samples:  # the path has run
+            return stop_status(SB, Status.OK), k + 1
     return stop_status(SB, Status.OK), log.t.shape[0]
 
 
@@ -255,7 +262,8 @@ def loop_params(built) -> LoopParams:
     return LoopParams(T=float(sc.controller.T),
                       torque_limit=torque_limits(built.robot, sc.plant.saturate),
                       velocity_limit=built.robot.velocity_limits,
-                      max_saturation_s=float(sc.plant.max_saturation_s))
+                      max_saturation_s=float(sc.plant.max_saturation_s),
+                      task_samples=sc.task_samples)
 
 
 def simulate(built, plant: str, runner=None, parallel_compile: bool = False

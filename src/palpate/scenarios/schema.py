@@ -14,6 +14,7 @@ values, the start pose, the planned path) are in :mod:`palpate.scenarios.build`.
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Literal
 
 from pydantic import (
@@ -97,6 +98,10 @@ class TaskSpec(Strict):
     """
 
     duration: PositiveFloat = 25.0
+    # what task.duration counts: "start", the run from its first sample; "touch", the task
+    # clock, which starts at the touch (the path and λ_d are timed on it): the run ends when
+    # its path has run task.duration, however long the approach took (robust start-up only)
+    duration_from: Literal["start", "touch"] = "start"
     start: tuple[float, ...] = ()
     project_start: bool = False
     start_distance: NonNegativeFloat = 0.0
@@ -343,6 +348,26 @@ class ModelErrorSpec(Strict):
     scale: Annotated[float, Field(ge=0, lt=1)] = 0.0
 
 
+def _line_s(length: float, speed: float, accel_time: float) -> float:
+    """How long a rest-to-rest line of the contact phases takes
+    (:func:`palpate.control.phases.line_progress`) [s]."""
+    if accel_time <= 0.0:
+        return length / speed
+    return length / min(speed, length / accel_time) + accel_time
+
+
+def approach_budget_s(k: ContactSpec) -> float:
+    """The longest a start in free space takes to its touch [s]: the warm-up, the first
+    approach line to its end (``approach_max_distance``) and, per search angle, the return
+    and the next line. A run with ``task.duration_from = "touch"`` is allocated that much
+    beyond ``task.duration``; a lift-off's re-approach is not counted (the task clock stops
+    during it, and the run ends at the allocation)."""
+    back = 3.0 * k.approach_speed if k.search_return_speed is None else k.search_return_speed
+    line = _line_s(k.approach_max_distance, k.approach_speed, k.accel_time_s)
+    search = _line_s(k.approach_max_distance, back, k.accel_time_s) + line
+    return k.warmup_s + line + len(k.search_angles_deg) * search
+
+
 class Scenario(Strict):
     """A complete, reproducible run (the seed is part of it).
 
@@ -403,7 +428,20 @@ class Scenario(Strict):
 
     @property
     def n_samples(self) -> int:
-        """Control samples of the run, ``task.duration / controller.T`` (validated whole)."""
+        """Control samples allocated for the run, ``task.duration / controller.T``
+        (validated whole); with ``task.duration_from = "touch"`` plus those of the longest
+        approach (:func:`approach_budget_s`), after which the run ends wherever its task
+        clock is."""
+        extra = approach_budget_s(self.contact) if self.task.duration_from == "touch" else 0.0
+        return round(self.task.duration / self.controller.T) + math.ceil(
+            extra / self.controller.T)
+
+    @property
+    def task_samples(self) -> int:
+        """Samples of task clock after which the run ends (``task.duration_from =
+        "touch"``), 0: the run ends at its last sample only."""
+        if self.task.duration_from != "touch":
+            return 0
         return round(self.task.duration / self.controller.T)
 
     @model_validator(mode="after")
@@ -425,6 +463,12 @@ class Scenario(Strict):
                 f"settle_time_s = {self.settle_time_s} s leaves no sample to compute the "
                 f"metrics on; allowed: 0 to {last:.12g} s (the last sample of task.duration = "
                 f"{duration} s at controller.T = {T} s)")
+        if self.task.duration_from == "touch" and self.controller.startup != "robust":
+            raise ValueError("task.duration_from = 'touch' needs controller.startup = "
+                             "'robust' (the paper's start-up has no touch to count from)")
+        if not self.n_samples <= MAX_SAMPLES:
+            raise ValueError(f"task.duration plus the longest approach, {self.n_samples:.4g} "
+                             f"samples; allowed: 1 to {MAX_SAMPLES:.0e} samples")
         if self.controller.startup == "paper":
             for seg in self.task.force:
                 if not (seg[2] > 0 and seg[3] > 0):
