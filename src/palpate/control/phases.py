@@ -57,7 +57,7 @@ from typing import Annotated, Literal, NamedTuple
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from palpate._jit import fused, inplace
+from palpate._jit import fused, inplace, linked
 from palpate.control.planner import quintic
 from palpate.small import dot
 
@@ -237,7 +237,7 @@ def copy_buffers(S: PhaseBuffers) -> PhaseBuffers:
     return PhaseBuffers(*(a.copy() for a in S))
 
 
-@fused
+@linked
 def start_line(S, x, direction, sign, phase, f_hat, n):
     """Enter a line phase at ``x`` (the last reference: the command stays continuous) along
     ``sign · direction`` (position rows, normalized); ``f̂`` of now starts the bias."""
@@ -303,7 +303,7 @@ def line_motion(P, phase):
     return P.speed, P.accel_time
 
 
-@fused
+@linked
 def line_ended(P, S, length):
     """True once the current line has run its ``length``."""
     speed, accel_time = line_motion(P, S.phase[0])
