@@ -136,6 +136,38 @@ def test_the_ramp_starts_at_the_push_the_switch_keeps():
     assert move(S, J_phi, 0.0, 5.0, 3) == 5.0 and S.lam0[0] == 0.4  # no force integral
 
 
+def test_a_touch_detected_in_its_rebound_presses_at_the_planned_force():
+    """contact.rebound_height: at the switch the tool is back out along Ĵ_φx (the impact's
+    bounce, detected in its flight) above the lowest of its last readings on the line by
+    more than the height: the ramp starts at the planned λ_d, the switch's push moved into
+    it as with ramp_from = "push". Lower, sliding along the line, or with the catch off (no
+    readings kept): no rebound."""
+    n, T = 3, 1e-3
+    step = phases.next_phase.py_func
+    J_hat, push = np.array([0.0, 1.0, 0.0]), np.array([0.0, 2.0, 0.0])
+    down = [(0.0, -1e-5 * k) for k in range(40)]  # longer than the trail
+    for end, height, rebound in (((1e-4, 8e-6), 5e-6, True), ((1e-4, 8e-6), 1e-5, False),
+                                 ((3e-4, 0.0), 5e-6, False), ((1e-4, 8e-6), np.inf, False)):
+        P = _phase_params(impact_hold=0.1, rebound_height=height)
+        S = phases.initial_buffers(phases.APPROACH, np.zeros(n), P.direction)
+        path = down + [(end[0] * k, -3.9e-4 + end[1] * k / 3) for k in (1, 2, 3)]
+        events = [step(P, S, T, J_hat, np.array([x, y, 0.0]), np.zeros(n),
+                       push if k >= 40 else np.zeros(n), 2.0, 10.0, n)
+                  for k, (x, y) in enumerate(path)]
+        assert events[-1] == phases.ENTERED_CONTACT
+        assert bool(phases.rebounded.py_func(P, S)) is rebound
+        if np.isfinite(height):
+            assert S.rise[0] == pytest.approx(end[1])
+    J_phi, kFi = np.array([0.3, -1.2, 0.5]), 2.0
+    norm2 = J_phi @ J_phi
+    S.lam0[0] = 0.4
+    dF = phases.catch_rebound.py_func(S, J_phi, kFi, -3.6 * norm2 / kFi, 10.0, 3)
+    assert dF == 0.0 and S.lam0[0] == 10.0  # the push 4 N, raised to the plan's 10 N
+    S.lam0[0] = 0.4
+    phases.catch_rebound.py_func(S, J_phi, kFi, -13.6 * norm2 / kFi, 10.0, 3)
+    assert S.lam0[0] == pytest.approx(14.0)  # a push above the plan is kept
+
+
 def test_the_ramp_restarts_at_the_estimate_when_the_hold_ends():
     """ramp_from = "hold": at the end of the impact hold λ_d jumps to λ̂ and ΔF̄ by as much
     in push, so the torque's ``λ_d − k_Fi ΔF̄/‖Ĵ_φ‖²`` is continuous; the ramp then reaches
@@ -177,16 +209,16 @@ def test_the_command_push_is_the_rigid_contact_force_at_rest():
     assert J_phi @ qdd == pytest.approx(0.0, abs=1e-12)
 
 
-@pytest.mark.parametrize(("ramp_from", "rebase"), [
-    (None, phases.REBASE_PUSH), ("estimate", phases.NO_REBASE),
-    ("hold", phases.REBASE_ESTIMATE)])
-def test_the_robust_start_up_restarts_its_ramp_when_the_hold_ends(ramp_from, rebase):
+@pytest.mark.parametrize(("ramp_from", "code"), [
+    (None, phases.RAMP_HOLD_PUSH), ("estimate", phases.RAMP_ESTIMATE),
+    ("push", phases.RAMP_PUSH), ("hold", phases.RAMP_HOLD)])
+def test_the_robust_start_up_restarts_its_ramp_when_the_hold_ends(ramp_from, code):
     """The default (issue 23): ΔF̄ held 0.1 s after a touch, then the 0.75 s ramp restarts
     at the command's push; the earlier ramp is ``ramp_from = "estimate"`` with
     ``impact_hold_s`` 0.5 s."""
     sets = [] if ramp_from is None else [f'contact.ramp_from="{ramp_from}"']
     Q = build(load_scenario("approach-and-slide", sets)).controller.phases
-    assert Q.ramp_rebase == rebase and not Q.ramp_from_push
+    assert Q.ramp_from == code
     assert Q.impact_hold == 0.1 and Q.ramp_time == 0.75
 
 

@@ -124,8 +124,8 @@ def phase_metrics(log, T: float, detect_N: float, enabled: bool) -> dict:
             # a separation still open at the end has not been recovered from
             longest = max(longest, float("inf") if stop == len(t) else (stop - start) * T)
     latency = None
-    if not touching[0] and np.any(touching) and entries:
-        latency = float(t[first] - t[np.argmax(touching)])
+    if not touched[0] and touch < len(t) and entries:  # from a rebounding impact too
+        latency = float(t[first] - t[touch])
     in_contact = (phase == phases.CONTACT) & (log.lam_d > 0.0)
     err = np.abs(log.lam - log.lam_d)
     bad = np.flatnonzero(in_contact & ~(err < SETTLE_BAND * log.lam_d))

@@ -413,9 +413,9 @@ def command_into(P, W, B, y, phase, event, lam_hat, lam_planned, ik_res, m, n):
     if P.gravity_comp:
         for i in range(n):
             B.tau[i] += W.g[i]
-    if Q.ramp_rebase and not free_motion and phases.hold_ends(S, T):
+    if Q.ramp_from >= phases.RAMP_HOLD and not free_motion and phases.hold_ends(S, T):
         # the ramp restarts at the force the touch left (the torque is unchanged)
-        start = lam_hat if Q.ramp_rebase == phases.REBASE_ESTIMATE else law.command_push(
+        start = lam_hat if Q.ramp_from == phases.RAMP_HOLD else law.command_push(
             W.J_phi, W.H, W.M, W.v, B.tau, W.N, n)
         lam_d, dF = phases.rebase_ramp(S, Q.ramp_time, lam_planned, start, W.J_phi, kFi, dF,
                                        n)
@@ -424,8 +424,10 @@ def command_into(P, W, B, y, phase, event, lam_hat, lam_planned, ik_res, m, n):
         # bumpless: (34) starts at the ΔF̄ that keeps the contact force of the command
         dF = law.bumpless_force_integral_into(W.J_phi, W.H, W.M, W.v, W.tau_before, kFi,
                                               Q.bumpless_dynamic, B.tau, n)
-        if Q.ramp_from_push:
+        if Q.ramp_from == phases.RAMP_PUSH:
             dF = phases.ramp_from_push(S, W.J_phi, kFi, dF, n)
+        elif phases.rebounded(Q, S):  # pressed back at once: docs/soft.md
+            dF = phases.catch_rebound(S, W.J_phi, kFi, dF, Q.rebound_push * lam_planned, n)
         B.dF[0] = dF
     # the integrators advance after the law, which reads their previous values
     x_a, xa_rate = B.x_a, W.xa_rate

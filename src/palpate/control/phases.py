@@ -156,6 +156,14 @@ class ContactSpec(BaseModel):
     # on it); "hold_push": restarts at the command's push then (phases.rebase_ramp);
     # None: palpate.scenarios.build.DEFAULT_RAMP_FROM
     ramp_from: Literal["estimate", "push", "hold", "hold_push"] | None = None
+    # a touch whose detection finds the tool this far [m] back out along the normal above
+    # the lowest of its last readings on the line is a rebound: the ramp then starts at
+    # the planned λ_d, which presses the tool back at once (phases.catch_rebound;
+    # docs/soft.md); None: no catch. Above the readings' noise: a coarse encoder's count
+    # can move the tool's reading by more
+    rebound_height: Annotated[float, Field(gt=0)] | None = 5e-6
+    # the ramp's start after a rebound, in the planned λ_d
+    rebound_push: Annotated[float, Field(gt=0, le=1.0)] = 1.0
 
 
 class PhaseParams(NamedTuple):
@@ -184,14 +192,22 @@ class PhaseParams(NamedTuple):
     probe: bool  # the warm-up always ends in an approach (warmup_exit = "probe")
     error_clip: float  # the integrand of (34) within ± error_clip · max(λ_d, detect)
     search: np.ndarray  # (k, n) the directions of the search's approaches, in turn
-    ramp_from_push: bool = False  # the ramp starts at the switch's push (ramp_from = "push")
-    ramp_rebase: int = 0  # REBASE_*: where the ramp restarts when the hold ends (ramp_from)
+    ramp_from: int = 0  # RAMP_*: where the ramp of λ_d starts (contact.ramp_from)
+    # the height [m] the tool must be back out along Ĵ_φx at the switch, above the lowest of
+    # its last readings on the line, for the touch to be a rebound (inf: never, no catch)
+    rebound_height: float = np.inf
+    rebound_push: float = 1.0  # the ramp's start after a rebound, in planned λ_d
 
 
-NO_REBASE, REBASE_ESTIMATE, REBASE_PUSH = 0, 1, 2
-"""``PhaseParams.ramp_rebase``: the ramp is not restarted when the impact hold ends
-(``ramp_from`` "estimate" or "push"), or restarts at λ̂ ("hold") or at the command's push
-("hold_push"), :func:`rebase_ramp`."""
+RAMP_ESTIMATE, RAMP_PUSH, RAMP_HOLD, RAMP_HOLD_PUSH = 0, 1, 2, 3
+"""``PhaseParams.ramp_from``, the codes of ``contact.ramp_from``: the ramp starts at λ̂ at
+the switch ("estimate"), or at the switch's push (``RAMP_PUSH``, :func:`ramp_from_push`),
+or at λ̂ and restarts when the impact hold ends at λ̂ (``RAMP_HOLD``) or at the command's
+push (``RAMP_HOLD_PUSH``), :func:`rebase_ramp`; the codes from ``RAMP_HOLD`` on restart."""
+
+RAMP_FROM_CODES = {"estimate": RAMP_ESTIMATE, "push": RAMP_PUSH, "hold": RAMP_HOLD,
+                   "hold_push": RAMP_HOLD_PUSH}
+"""``contact.ramp_from`` to its code."""
 
 
 class PhaseBuffers(NamedTuple):
@@ -212,6 +228,9 @@ class PhaseBuffers(NamedTuple):
     low: np.ndarray  # (1,) the tool's height along Ĵ_φx where the push went (NaN: it has not)
     low_for: np.ndarray  # (1,) how long the push has been gone [s]
     attempt: np.ndarray  # (1,) int64: the search's approaches started so far
+    trail: np.ndarray  # (TRAIL, n) the tool at the last readings on a line (NaN: none)
+    trail_k: np.ndarray  # (1,) int64 readings kept so far (the next row: modulo TRAIL)
+    rise: np.ndarray  # (1,) at the switch, the height above their lowest (NaN: not kept)
 
 
 def disabled(n: int) -> PhaseParams:
@@ -229,7 +248,8 @@ def initial_buffers(phase: int, x0: np.ndarray, direction: np.ndarray) -> PhaseB
                         np.zeros(1, dtype=np.int64), np.array(x0, dtype=float),
                         np.array(direction, dtype=float), np.zeros(n), np.zeros(n),
                         np.zeros(1), np.full(1, np.nan), np.zeros(1),
-                        np.zeros(1, dtype=np.int64))
+                        np.zeros(1, dtype=np.int64), np.full((TRAIL, n), np.nan),
+                        np.zeros(1, dtype=np.int64), np.full(1, np.nan))
 
 
 def copy_buffers(S: PhaseBuffers) -> PhaseBuffers:
@@ -252,6 +272,7 @@ def start_line(S, x, direction, sign, phase, f_hat, n):
     S.phase[0] = phase
     S.since[0] = 0.0
     S.persist[0] = 0.0
+    S.trail_k[0] = 0  # the trail starts with the line's next reading
 
 
 @fused
@@ -388,6 +409,63 @@ def ramp_from_push(S, J_phi, kFi, dF, n):
     return (S.lam0[0] - push) * norm2 / kFi
 
 
+TRAIL = 32
+"""Readings of the tool kept on a line (``PhaseBuffers.trail``): 32 ms at T = 1 ms, longer
+than the 7-11 ms from an impact to its detection (measured: ``docs/soft.md``)."""
+
+
+@fused
+def keep_reading(S, x, n):
+    """Keep the reading ``x`` of the tool in the line's trail (its oldest row replaced)."""
+    row = S.trail_k[0] % TRAIL
+    for i in range(n):
+        S.trail[row, i] = x[i]
+    S.trail_k[0] += 1
+
+
+@fused
+def rise_above_trail(S, J_hat, x, rows, n):
+    """The height of ``x`` out along ``Ĵ_φx`` (position rows) above the lowest reading of
+    the trail (0 without one)."""
+    height = 0.0
+    for i in range(n):
+        height += J_hat[i] * rows[i] * x[i]
+    rise = 0.0
+    for k in range(min(S.trail_k[0], TRAIL)):
+        low = 0.0
+        for i in range(n):
+            low += J_hat[i] * rows[i] * S.trail[k, i]
+        rise = max(rise, height - low)
+    return rise
+
+
+@fused
+def rebounded(P, S):
+    """True at the switch into ``CONTACT`` of an approach's touch (``S.hold`` > 0) when the
+    tool is back out along ``Ĵ_φx`` by more than ``rebound_height`` above the lowest of its
+    last readings on the line (``S.rise``): it touched and bounced off, and the estimate's
+    detection, which lags the impact's impulse by 7-11 ms, came in its flight (measured:
+    ``docs/soft.md``). Along the normal, not the line: the tool in flight can still advance
+    along the line, sliding along the surface it left, and a detection at the top of the
+    flight sees no speed."""
+    return S.hold[0] > 0.0 and S.rise[0] > P.rebound_height
+
+
+@fused
+def catch_rebound(S, J_phi, kFi, dF, lam_planned, n):
+    """The switch after a rebound: the push that the bumpless switch put into ``ΔF̄`` moves
+    into the ramp's start (:func:`ramp_from_push`), which then rises to at least
+    ``lam_planned`` (the planned ``λ_d`` times ``rebound_push``); returns the ``ΔF̄`` left.
+
+    The tool in flight is pressed back at once (the bumpless push, a few newtons, lets a
+    bounce of 3 mm/s fly 25 ms or longer), and the surface it lands on is a rigid one (a
+    soft one does not rebound before the detection): the force there is the push, at most
+    ``λ_d``."""
+    dF = ramp_from_push(S, J_phi, kFi, dF, n)
+    S.lam0[0] = max(S.lam0[0], lam_planned)
+    return dF
+
+
 @fused
 def hold_ends(S, T):
     """True at the one sample of ``CONTACT`` where the impact hold of ΔF̄ ends (never after
@@ -511,7 +589,11 @@ def next_phase(P, S, T, J_hat, x, x_ref, f_hat, lam_signed, lam_planned, n):
         S.low_for[0] = 0.0
         if P.normal_from_force and S.acquisitions[0] == 0:
             set_direction_from(J_hat, f_hat, S.f0, P.position_rows, n)
+        if P.rebound_height < np.inf:  # for rebounded, along the normal just set
+            S.rise[0] = rise_above_trail(S, J_hat, x, P.position_rows, n)
         S.acquisitions[0] += 1
         event = ENTERED_CONTACT
+    if P.rebound_height < np.inf and (phase == APPROACH or phase == REAPPROACH):
+        keep_reading(S, x, n)
     S.lam_prev[0] = lam_planned
     return event

@@ -540,9 +540,9 @@ def phase_params(sc: Scenario, robot: RobotModel, J_hat0: np.ndarray) -> phases.
         probe=k.warmup_exit == "probe",
         error_clip=np.inf if k.force_error_clip is None else k.force_error_clip,
         search=_search_directions(k.search_angles_deg, direction, rows),
-        ramp_from_push=ramp_from == "push",
-        ramp_rebase={"hold": phases.REBASE_ESTIMATE, "hold_push": phases.REBASE_PUSH}.get(
-            ramp_from, phases.NO_REBASE))
+        ramp_from=phases.RAMP_FROM_CODES[ramp_from],
+        rebound_height=np.inf if k.rebound_height is None else k.rebound_height,
+        rebound_push=k.rebound_push)
 
 
 def _search_directions(angles_deg, direction: np.ndarray, rows: np.ndarray) -> np.ndarray:
