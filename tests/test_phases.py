@@ -146,18 +146,23 @@ def test_a_touch_detected_in_its_rebound_presses_at_the_planned_force():
     step = phases.next_phase.py_func
     J_hat, push = np.array([0.0, 1.0, 0.0]), np.array([0.0, 2.0, 0.0])
     down = [(0.0, -1e-5 * k) for k in range(40)]  # longer than the trail
-    for end, height, rebound in (((1e-4, 8e-6), 5e-6, True), ((1e-4, 8e-6), 1e-5, False),
-                                 ((3e-4, 0.0), 5e-6, False), ((1e-4, 8e-6), np.inf, False)):
+    turn = [(1e-4 * k, -3.9e-4 + 8e-6 * k / 3) for k in (1, 2, 3)]  # 2.7 mm/s out
+    # a spring's turn: the speed from 10 mm/s in to 2.7 out over 6 readings (2 mm/s each)
+    spring = [(0.0, -3.9e-4 - 1e-6 * (8 * k - k * k)) for k in (1, 2, 3, 4, 5, 6)]
+    spring += [(0.0, spring[-1][1] + 2.7e-6 * k) for k in (1, 2, 3)]
+    for end, height, rebound in ((turn, 5e-6, True), (turn, 1e-5, False),
+                                 ([(3e-4 * k, -3.9e-4) for k in (1, 2, 3)], 5e-6, False),
+                                 (spring, 5e-6, False), (turn, np.inf, False)):
         P = _phase_params(impact_hold=0.1, rebound_height=height)
         S = phases.initial_buffers(phases.APPROACH, np.zeros(n), P.direction)
-        path = down + [(end[0] * k, -3.9e-4 + end[1] * k / 3) for k in (1, 2, 3)]
+        path = down + end
         events = [step(P, S, T, J_hat, np.array([x, y, 0.0]), np.zeros(n),
-                       push if k >= 40 else np.zeros(n), 2.0, 10.0, n)
+                       push if k >= len(path) - 3 else np.zeros(n), 2.0, 10.0, n)
                   for k, (x, y) in enumerate(path)]
         assert events[-1] == phases.ENTERED_CONTACT
         assert bool(phases.rebounded.py_func(P, S)) is rebound
-        if np.isfinite(height):
-            assert S.rise[0] == pytest.approx(end[1])
+        if end is turn and np.isfinite(height):
+            assert S.rise[0] == pytest.approx(8e-6)
     J_phi, kFi = np.array([0.3, -1.2, 0.5]), 2.0
     norm2 = J_phi @ J_phi
     S.lam0[0] = 0.4
@@ -220,6 +225,9 @@ def test_the_robust_start_up_restarts_its_ramp_when_the_hold_ends(ramp_from, cod
     Q = build(load_scenario("approach-and-slide", sets)).controller.phases
     assert Q.ramp_from == code
     assert Q.impact_hold == 0.1 and Q.ramp_time == 0.75
+    assert Q.rebound_height == 5e-6 and Q.rebound_push == 1.0  # the catch on by default
+    off = build(load_scenario("approach-and-slide", ["contact.rebound_push=0"]))
+    assert off.controller.phases.rebound_height == np.inf  # off: no trail kept
 
 
 def _phase_params(**changes):

@@ -159,11 +159,11 @@ class ContactSpec(BaseModel):
     # a touch whose detection finds the tool this far [m] back out along the normal above
     # the lowest of its last readings on the line is a rebound: the ramp then starts at
     # the planned λ_d, which presses the tool back at once (phases.catch_rebound;
-    # docs/soft.md); None: no catch. Above the readings' noise: a coarse encoder's count
-    # can move the tool's reading by more
-    rebound_height: Annotated[float, Field(gt=0)] | None = 5e-6
-    # the ramp's start after a rebound, in the planned λ_d
-    rebound_push: Annotated[float, Field(gt=0, le=1.0)] = 1.0
+    # docs/soft.md). Above the readings' noise: a coarse encoder's count can move the
+    # tool's reading by more
+    rebound_height: Annotated[float, Field(gt=0)] = 5e-6
+    # the ramp's start after a rebound, in the planned λ_d; 0: no catch (TOML has no None)
+    rebound_push: Annotated[float, Field(ge=0, le=1.0)] = 1.0
 
 
 class PhaseParams(NamedTuple):
@@ -409,6 +409,11 @@ def ramp_from_push(S, J_phi, kFi, dF, n):
     return (S.lam0[0] - push) * norm2 / kFi
 
 
+REBOUND_SPEED = 0.25
+"""The speed in and out, in the approach speed, of the turn of a rebounding impact
+(measured at 1 cm/s: a rebound turns from 8-10 mm/s in to 3.2-3.8 mm/s out within two
+readings, the UR5 on 1e5 N/m from 3.5 in to 0.3 out over four)."""
+
 TRAIL = 32
 """Readings of the tool kept on a line (``PhaseBuffers.trail``): 32 ms at T = 1 ms, longer
 than the 7-11 ms from an impact to its detection (measured: ``docs/soft.md``)."""
@@ -424,26 +429,44 @@ def keep_reading(S, x, n):
 
 
 @fused
-def rise_above_trail(S, J_hat, x, rows, n):
-    """The height of ``x`` out along ``Ĵ_φx`` (position rows) above the lowest reading of
-    the trail (0 without one)."""
-    height = 0.0
+def _height(J_hat, rows, x, n):
+    """``x`` along ``Ĵ_φx`` on the position rows."""
+    h = 0.0
     for i in range(n):
-        height += J_hat[i] * rows[i] * x[i]
-    rise = 0.0
-    for k in range(min(S.trail_k[0], TRAIL)):
-        low = 0.0
-        for i in range(n):
-            low += J_hat[i] * rows[i] * S.trail[k, i]
-        rise = max(rise, height - low)
-    return rise
+        h += J_hat[i] * rows[i] * x[i]
+    return h
+
+
+@fused
+def rise_above_trail(S, J_hat, x, rows, v_min, T, n):
+    """The height of ``x`` out along ``Ĵ_φx`` (position rows) above the lowest reading of
+    the trail when the trail shows an impact that rebounded: the tool's speed along
+    ``Ĵ_φx`` turned from in to out, each faster than ``v_min``, within two readings (an
+    impact falls inside a sample); 0 without one. A compliant surface also turns the tool
+    back while it presses on it, but over half its period, tens of milliseconds at
+    1e5 N/m (measured: with the rise alone as the test, the UR5 at 1e5 N/m read a rebound
+    and the catch overshot λ_d by 0.13)."""
+    kept = min(S.trail_k[0], TRAIL)
+    start = S.trail_k[0] - kept
+    low = np.inf
+    h1 = h2 = h3 = np.nan  # the last three heights before the current one, newest first
+    turned = False
+    for k in range(kept + 1):
+        h = _height(J_hat, rows, x, n) if k == kept else _height(
+            J_hat, rows, S.trail[(start + k) % TRAIL], n)
+        low = min(low, h)
+        if (h - h1) / T > v_min and (h2 - h3) / T < -v_min:
+            turned = True
+        h1, h2, h3 = h, h1, h2
+    return h1 - low if turned else 0.0
 
 
 @fused
 def rebounded(P, S):
     """True at the switch into ``CONTACT`` of an approach's touch (``S.hold`` > 0) when the
     tool is back out along ``Ĵ_φx`` by more than ``rebound_height`` above the lowest of its
-    last readings on the line (``S.rise``): it touched and bounced off, and the estimate's
+    last readings on the line after an impact that turned it back within two readings
+    (``S.rise``, :func:`rise_above_trail`): it touched and bounced off, and the estimate's
     detection, which lags the impact's impulse by 7-11 ms, came in its flight (measured:
     ``docs/soft.md``). Along the normal, not the line: the tool in flight can still advance
     along the line, sliding along the surface it left, and a detection at the top of the
@@ -590,7 +613,8 @@ def next_phase(P, S, T, J_hat, x, x_ref, f_hat, lam_signed, lam_planned, n):
         if P.normal_from_force and S.acquisitions[0] == 0:
             set_direction_from(J_hat, f_hat, S.f0, P.position_rows, n)
         if P.rebound_height < np.inf:  # for rebounded, along the normal just set
-            S.rise[0] = rise_above_trail(S, J_hat, x, P.position_rows, n)
+            S.rise[0] = rise_above_trail(S, J_hat, x, P.position_rows,
+                                         REBOUND_SPEED * P.speed, T, n)
         S.acquisitions[0] += 1
         event = ENTERED_CONTACT
     if P.rebound_height < np.inf and (phase == APPROACH or phase == REAPPROACH):

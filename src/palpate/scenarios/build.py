@@ -541,7 +541,7 @@ def phase_params(sc: Scenario, robot: RobotModel, J_hat0: np.ndarray) -> phases.
         error_clip=np.inf if k.force_error_clip is None else k.force_error_clip,
         search=_search_directions(k.search_angles_deg, direction, rows),
         ramp_from=phases.RAMP_FROM_CODES[ramp_from],
-        rebound_height=np.inf if k.rebound_height is None else k.rebound_height,
+        rebound_height=k.rebound_height if k.rebound_push > 0 else np.inf,
         rebound_push=k.rebound_push)
 
 
