@@ -225,7 +225,7 @@ def test_the_robust_start_up_restarts_its_ramp_when_the_hold_ends(ramp_from, cod
     Q = build(load_scenario("approach-and-slide", sets)).controller.phases
     assert Q.ramp_from == code
     assert Q.impact_hold == 0.1 and Q.ramp_time == 0.75
-    assert Q.rebound_height == 5e-6 and Q.rebound_push == 1.0  # the catch on by default
+    assert Q.rebound_height == 5e-6 and Q.rebound_push == 1.0  # the scenario's catch
     off = build(load_scenario("approach-and-slide", ["contact.rebound_push=0"]))
     assert off.controller.phases.rebound_height == np.inf  # off: no trail kept
 

@@ -162,8 +162,10 @@ class ContactSpec(BaseModel):
     # docs/soft.md). Above the readings' noise: a coarse encoder's count can move the
     # tool's reading by more
     rebound_height: Annotated[float, Field(gt=0)] = 5e-6
-    # the ramp's start after a rebound, in the planned λ_d; 0: no catch (TOML has no None)
-    rebound_push: Annotated[float, Field(ge=0, le=1.0)] = 1.0
+    # the ramp's start after a rebound, in the planned λ_d; 0 (the default): no catch (TOML
+    # has no None). Off by default: on MuJoCo, touch-tapping's taps read as rebounds and
+    # the catch lost contact 3 times, up to 0.12 s (docs/soft.md)
+    rebound_push: Annotated[float, Field(ge=0, le=1.0)] = 0.0
 
 
 class PhaseParams(NamedTuple):
