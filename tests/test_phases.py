@@ -372,3 +372,24 @@ def test_an_approach_that_misses_searches_and_finds_the_surface():
 def test_a_search_needs_a_planar_arm():
     with pytest.raises(InputError, match=r"contact\.search_angles_deg"):
         build(load_scenario("ur5-polish", ["contact.search_angles_deg=[30.0]"]))
+
+
+def test_a_rebounding_touch_starts_the_latency_and_its_flight_is_a_loss():
+    """metrics.phase_metrics on a synthetic log: an impact at 40 ms that rebounds (an
+    impulse, λ = 0 after it), the detection at 50 ms, λ > 0 from 60 ms: the latency runs
+    from the impact (it ran from the first λ > 0: −10 ms), the 19 ms flight is a loss."""
+    from types import SimpleNamespace
+
+    from palpate.metrics import phase_metrics
+
+    T = 1e-3
+    t = np.arange(100) * T
+    phase = np.where(t < 0.05 - T / 2, phases.APPROACH, phases.CONTACT).astype(float)
+    lam = np.where(t < 0.06 - T / 2, 0.0, 1.0)
+    impulse = np.zeros(100)
+    impulse[40] = 0.05
+    log = SimpleNamespace(t=t, phase=phase, lam=lam, impulse=impulse,
+                          lam_d=np.where(phase == phases.CONTACT, 1.0, 0.0))
+    m = phase_metrics(log, T, 0.5, True)
+    assert m["detection_latency_s"] == pytest.approx(0.010)
+    assert m["contact_losses"] == 1 and m["longest_contact_loss_s"] == pytest.approx(0.019)

@@ -27,7 +27,9 @@ estimates only:
     the paper's law. Entering it is *bumpless*: the filter state ``x_a`` of (27) restarts at
     the measured tip, ``ΔF̄`` of (34) at 0, the planned path is translated so that it goes on
     from where the tool is, and ``λ_d`` is ramped from the current estimate to the planned
-    one by a rest-to-rest quintic over ``ramp_time_s``. With ``normal_guess = "force"`` the
+    one by a rest-to-rest quintic over ``ramp_time_s`` (with ``rebound_push`` > 0, from at
+    least that times the planned one when the readings show the touch already rebounded:
+    :func:`rebounded`, :func:`catch_rebound`). With ``normal_guess = "force"`` the
     first acquisition sets ``Ĵ_φx`` to the direction of the touch's push, ``f̂`` less its
     bias on the line. An *unplanned lift-off*, the signed estimate below
     ``liftoff_threshold_N`` while the planned force is above the detection threshold (the
