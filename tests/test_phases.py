@@ -136,6 +136,43 @@ def test_the_ramp_starts_at_the_push_the_switch_keeps():
     assert move(S, J_phi, 0.0, 5.0, 3) == 5.0 and S.lam0[0] == 0.4  # no force integral
 
 
+def test_a_touch_detected_in_its_rebound_presses_at_the_planned_force():
+    """contact.rebound_height: at the switch the tool is back out along Ĵ_φx (the impact's
+    bounce, detected in its flight) above the lowest of its last readings on the line by
+    more than the height: the ramp starts at the planned λ_d, the switch's push moved into
+    it as with ramp_from = "push". Lower, sliding along the line, or with the catch off (no
+    readings kept): no rebound."""
+    n, T = 3, 1e-3
+    step = phases.next_phase.py_func
+    J_hat, push = np.array([0.0, 1.0, 0.0]), np.array([0.0, 2.0, 0.0])
+    down = [(0.0, -1e-5 * k) for k in range(40)]  # longer than the trail
+    turn = [(1e-4 * k, -3.9e-4 + 8e-6 * k / 3) for k in (1, 2, 3)]  # 2.7 mm/s out
+    # a spring's turn: the speed from 10 mm/s in to 2.7 out over 6 readings (2 mm/s each)
+    spring = [(0.0, -3.9e-4 - 1e-6 * (8 * k - k * k)) for k in (1, 2, 3, 4, 5, 6)]
+    spring += [(0.0, spring[-1][1] + 2.7e-6 * k) for k in (1, 2, 3)]
+    for end, height, rebound in ((turn, 5e-6, True), (turn, 1e-5, False),
+                                 ([(3e-4 * k, -3.9e-4) for k in (1, 2, 3)], 5e-6, False),
+                                 (spring, 5e-6, False), (turn, np.inf, False)):
+        P = _phase_params(impact_hold=0.1, rebound_height=height)
+        S = phases.initial_buffers(phases.APPROACH, np.zeros(n), P.direction)
+        path = down + end
+        events = [step(P, S, T, J_hat, np.array([x, y, 0.0]), np.zeros(n),
+                       push if k >= len(path) - 3 else np.zeros(n), 2.0, 10.0, n)
+                  for k, (x, y) in enumerate(path)]
+        assert events[-1] == phases.ENTERED_CONTACT
+        assert bool(phases.rebounded.py_func(P, S)) is rebound
+        if end is turn and np.isfinite(height):
+            assert S.rise[0] == pytest.approx(8e-6)
+    J_phi, kFi = np.array([0.3, -1.2, 0.5]), 2.0
+    norm2 = J_phi @ J_phi
+    S.lam0[0] = 0.4
+    dF = phases.catch_rebound.py_func(S, J_phi, kFi, -3.6 * norm2 / kFi, 10.0, 3)
+    assert dF == 0.0 and S.lam0[0] == 10.0  # the push 4 N, raised to the plan's 10 N
+    S.lam0[0] = 0.4
+    phases.catch_rebound.py_func(S, J_phi, kFi, -13.6 * norm2 / kFi, 10.0, 3)
+    assert S.lam0[0] == pytest.approx(14.0)  # a push above the plan is kept
+
+
 def test_the_ramp_restarts_at_the_estimate_when_the_hold_ends():
     """ramp_from = "hold": at the end of the impact hold λ_d jumps to λ̂ and ΔF̄ by as much
     in push, so the torque's ``λ_d − k_Fi ΔF̄/‖Ĵ_φ‖²`` is continuous; the ramp then reaches
@@ -177,17 +214,20 @@ def test_the_command_push_is_the_rigid_contact_force_at_rest():
     assert J_phi @ qdd == pytest.approx(0.0, abs=1e-12)
 
 
-@pytest.mark.parametrize(("ramp_from", "rebase"), [
-    (None, phases.REBASE_PUSH), ("estimate", phases.NO_REBASE),
-    ("hold", phases.REBASE_ESTIMATE)])
-def test_the_robust_start_up_restarts_its_ramp_when_the_hold_ends(ramp_from, rebase):
+@pytest.mark.parametrize(("ramp_from", "code"), [
+    (None, phases.RAMP_HOLD_PUSH), ("estimate", phases.RAMP_ESTIMATE),
+    ("push", phases.RAMP_PUSH), ("hold", phases.RAMP_HOLD)])
+def test_the_robust_start_up_restarts_its_ramp_when_the_hold_ends(ramp_from, code):
     """The default (issue 23): ΔF̄ held 0.1 s after a touch, then the 0.75 s ramp restarts
     at the command's push; the earlier ramp is ``ramp_from = "estimate"`` with
     ``impact_hold_s`` 0.5 s."""
     sets = [] if ramp_from is None else [f'contact.ramp_from="{ramp_from}"']
     Q = build(load_scenario("approach-and-slide", sets)).controller.phases
-    assert Q.ramp_rebase == rebase and not Q.ramp_from_push
+    assert Q.ramp_from == code
     assert Q.impact_hold == 0.1 and Q.ramp_time == 0.75
+    assert Q.rebound_height == 5e-6 and Q.rebound_push == 1.0  # the scenario's catch
+    off = build(load_scenario("approach-and-slide", ["contact.rebound_push=0"]))
+    assert off.controller.phases.rebound_height == np.inf  # off: no trail kept
 
 
 def _phase_params(**changes):
@@ -332,3 +372,24 @@ def test_an_approach_that_misses_searches_and_finds_the_surface():
 def test_a_search_needs_a_planar_arm():
     with pytest.raises(InputError, match=r"contact\.search_angles_deg"):
         build(load_scenario("ur5-polish", ["contact.search_angles_deg=[30.0]"]))
+
+
+def test_a_rebounding_touch_starts_the_latency_and_its_flight_is_a_loss():
+    """metrics.phase_metrics on a synthetic log: an impact at 40 ms that rebounds (an
+    impulse, λ = 0 after it), the detection at 50 ms, λ > 0 from 60 ms: the latency runs
+    from the impact (it ran from the first λ > 0: −10 ms), the 19 ms flight is a loss."""
+    from types import SimpleNamespace
+
+    from palpate.metrics import phase_metrics
+
+    T = 1e-3
+    t = np.arange(100) * T
+    phase = np.where(t < 0.05 - T / 2, phases.APPROACH, phases.CONTACT).astype(float)
+    lam = np.where(t < 0.06 - T / 2, 0.0, 1.0)
+    impulse = np.zeros(100)
+    impulse[40] = 0.05
+    log = SimpleNamespace(t=t, phase=phase, lam=lam, impulse=impulse,
+                          lam_d=np.where(phase == phases.CONTACT, 1.0, 0.0))
+    m = phase_metrics(log, T, 0.5, True)
+    assert m["detection_latency_s"] == pytest.approx(0.010)
+    assert m["contact_losses"] == 1 and m["longest_contact_loss_s"] == pytest.approx(0.019)
