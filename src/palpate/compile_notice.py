@@ -25,7 +25,7 @@ from palpate._compile_split import is_compiled_or_cached, signature_of
 
 __all__ = ["COMPILING", "StatusLine", "runner"]
 
-COMPILING = "compiling kernels (first run, ~40 s; cached afterwards)"
+COMPILING = "compiling kernels (first run, about a minute; cached afterwards)"
 """What a first run shows while the loop compiles (measured: ``docs/design.md``)."""
 
 
