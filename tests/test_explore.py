@@ -175,6 +175,26 @@ def test_probe_scenario_plans_the_raster_on_the_rows_beside_the_normal():
         == pytest.approx(4.0)  # 4 cm at 1 cm/s
 
 
+@pytest.mark.parametrize("name", ["unknown-object", "pipe-inspection"])
+def test_probes_keep_the_scenarios_pinned_start_up(name):
+    """The exploring scenarios pin the start-up before issue 23's defaults (docs/mapping.md:
+    with hold_push / 0.1 s / 0.75 s seed 0 covered 0.755, with this one 0.878): each probe
+    keeps it, and its slide starts when the 0.5 s ramp ends."""
+    from palpate.control import phases
+    from palpate.scenarios.build import load_robot, phase_params
+
+    sc = load_scenario(name)
+    n = np.array([0.0, 0.0, 1.0])
+    W = planning.raster(np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), 0.04, 2, 0.005)
+    psc = driver.probe_scenario(sc, np.array([0.45, 0.1, 0.4]), n, -n, 0.03, W)
+    k = psc.contact
+    assert (k.ramp_from, k.impact_hold_s, k.ramp_time_s) == ("estimate", 0.5, 0.5)
+    assert psc.task.rows["x"].segments[0][0] == pytest.approx(0.5)
+    P = phase_params(psc, load_robot(psc.robot), -n)
+    assert P.ramp_rebase == phases.NO_REBASE and not P.ramp_from_push
+    assert P.impact_hold == pytest.approx(0.5) and P.ramp_time == pytest.approx(0.5)
+
+
 def test_slides_stop_where_the_normal_turns_and_slow_down_on_curvature():
     n = np.array([0.0, 0.0, 1.0])
     p = C + R * n
