@@ -80,6 +80,21 @@ def test_choose_probe_takes_the_widest_band_near_the_samples_and_not_excluded():
                                  0.1) is None
 
 
+def test_a_probe_that_touched_nothing_excludes_its_candidate_not_only_its_aim():
+    """A long raster's aim can lie beyond the exclusion radius of the candidate it was
+    planned for: excluding the aim alone left the candidate the widest band again (seed 4
+    ran the same untouched probe ten times)."""
+    P = np.array([[0.0, 0, 0], [0.01, 0, 0], [0.005, 0, 0]])
+    band = np.array([1e-3, 5e-3, 2e-3])
+    samples = np.array([[0.0, 0, 0]])
+    candidate = P[planning.choose_probe(P, band, samples, 0.02, np.zeros((0, 3)), 0.003)]
+    aim = candidate + np.array([0.0, 0.03, 0.0])  # its raster's start, 3 cm away
+    only_aim = np.array([aim])
+    assert planning.choose_probe(P, band, samples, 0.02, only_aim, 0.003) == 1  # again
+    both = np.array(driver.unreached(aim, candidate))
+    assert planning.choose_probe(P, band, samples, 0.02, both, 0.003) == 2
+
+
 def test_slide_frame_points_the_raster_at_the_uncertain_side():
     p, n = np.zeros(3), np.array([0.0, 0.0, 1.0])
     # uncertain candidates along −y, certain ones elsewhere

@@ -333,7 +333,8 @@ def believe(cmap, region: Region, spacing: float, curvature: float = 0.0) -> Bel
 def plan_probe(belief: Belief, cmap, region: Region, spec, here: np.ndarray,
                excluded: list, gamma: float, lift: float = 0.0):
     """The next probe's ``(aim, normal, start, direction, approach, waypoints, transit
-    length, guarded, slide speed)``, or None when no candidate is left (``gamma``: the
+    length, guarded, slide speed, candidate)``, or None when no candidate is left (the
+    candidate is the point chosen, the aim its long raster's start; ``gamma``: the
     normal estimator's gain, which bounds the slide's speed; ``lift``: the lift-off's
     length before ``here``, counted with the transit)."""
     tried, first = list(excluded), None
@@ -408,7 +409,7 @@ def _plan_at(belief: Belief, cmap, region: Region, spec, here: np.ndarray, i: in
     if long is None:
         waypoints, speed = short_raster(belief, cmap, region, spec, p, n, gamma)
     return (p, n, start, direction, approach, waypoints,
-            planning.path_length(walked) + lift, guarded, speed), oblique
+            planning.path_length(walked) + lift, guarded, speed, belief.points[i]), oblique
 
 
 def short_raster(belief: Belief, cmap, region: Region, spec, p: np.ndarray, n: np.ndarray,
@@ -588,10 +589,11 @@ def explore(sc, plant: str | None = None, progress=None) -> Exploration:
                             spec.slide_lines, spec.line_spacing_m)
     probes, maps, excluded, history = [], [], [], []
     simulated, reason, belief = 0.0, "time budget", None
-    pending = (centre + spec.max_approach_m * d0, -d0, centre, d0, spec.max_approach_m,
-               first, 0.0, False, None)
+    aim0 = centre + spec.max_approach_m * d0
+    pending = (aim0, -d0, centre, d0, spec.max_approach_m, first, 0.0, False, None, aim0)
     while True:
-        aim, normal, start, direction, approach, waypoints, length, guarded, speed = pending
+        (aim, normal, start, direction, approach, waypoints, length, guarded, speed,
+         candidate) = pending
         transit = transit_seconds(length, spec.transit_speed_mps)
         if simulated + transit + MIN_PROBE_S >= spec.time_budget_s:
             break
@@ -600,7 +602,7 @@ def explore(sc, plant: str | None = None, progress=None) -> Exploration:
                               waypoints, aim, transit, guarded, speed, plant,
                               spec.time_budget_s - simulated - transit)
         except InputError as err:  # the start is out of the arm's reach: not this one
-            excluded.append(aim)
+            excluded.extend(unreached(aim, candidate))
             if progress:
                 progress(f"probe {len(probes)}: not planned ({err})")
             probe = None
@@ -608,7 +610,7 @@ def explore(sc, plant: str | None = None, progress=None) -> Exploration:
             probes.append(probe)
             simulated += transit + probe.probe_s
             if not probe.touched:
-                excluded.append(aim)
+                excluded.extend(unreached(aim, candidate))
             if progress:
                 progress(f"probe {probe.index}: {'touched' if probe.touched else 'no touch'}"
                          f", {probe.status}, t = {simulated:.1f} s")
@@ -642,6 +644,14 @@ def explore(sc, plant: str | None = None, progress=None) -> Exploration:
             break
     return Exploration(sc, probes, reason, simulated, time.perf_counter() - wall0,
                        None if belief is None else belief.mean_band, history)
+
+
+def unreached(aim: np.ndarray, candidate: np.ndarray) -> list:
+    """The points a probe that touched nothing (or could not be planned) excludes: its aim
+    and the candidate it was planned for (with the aim alone, a long raster's aim more
+    than :data:`EXCLUSION_M` from its candidate left the candidate open: seed 4 planned
+    the same guarded approach ten times, 42 s of its budget, touching nothing)."""
+    return [np.asarray(aim, float), np.asarray(candidate, float)]
 
 
 def concatenated_log(probes):
