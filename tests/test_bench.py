@@ -69,5 +69,5 @@ def test_only_picks_sections_in_their_order_and_names_the_allowed_ones():
     picked = bench.sections_named("cold-start, controller")
     assert picked == (bench.bench_controller, bench.bench_cold_start)
     assert bench.sections_named(None) == bench.SECTIONS
-    with pytest.raises(InputError, match="--only: unknown section rollouts; allowed: .*rollout"):
+    with pytest.raises(InputError, match=r"--only: unknown section rollouts; allowed: .*rollout"):
         bench.sections_named("rollouts,controller")
