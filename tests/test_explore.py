@@ -206,7 +206,7 @@ def test_probes_keep_the_scenarios_pinned_start_up(name):
     assert (k.ramp_from, k.impact_hold_s, k.ramp_time_s) == ("estimate", 0.5, 0.5)
     assert psc.task.rows["x"].segments[0][0] == pytest.approx(0.5)
     P = phase_params(psc, load_robot(psc.robot), -n)
-    assert P.ramp_rebase == phases.NO_REBASE and not P.ramp_from_push
+    assert P.ramp_from == phases.RAMP_ESTIMATE
     assert P.impact_hold == pytest.approx(0.5) and P.ramp_time == pytest.approx(0.5)
 
 
