@@ -39,3 +39,9 @@ def linked(func):
     (:func:`palpate._jit_cache.inline_after_linking`): typed once, like ``inplace``, and
     called at no argument cost, like ``fused``."""
     return inline_after_linking(inplace(func))
+
+OVERLOAD_OPTIONS = {"no_cpython_wrapper": True, "no_cfunc_wrapper": True}
+"""``jit_options`` of palpate's ``@overload`` implementations: numba compiles each one as a
+function of its own to type it, even when it is inlined, and they are never called from
+Python: without the CPython wrapper (which boxes and unboxes every field of the step's
+parameter, work and state tuples) each costs less to compile."""

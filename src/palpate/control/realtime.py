@@ -16,7 +16,7 @@ from numba import typeof, types
 from numba.core.extending import overload
 from numba.experimental import structref
 
-from palpate._jit import allocating, linked
+from palpate._jit import OVERLOAD_OPTIONS, allocating, linked
 from palpate.control import phases, registry
 from palpate.control.controller import (
     ControllerBuffers,
@@ -142,7 +142,7 @@ def _to_interface(D, DW, y, u, tau_out, n):
     to nothing."""
 
 
-@overload(_to_interface, inline="always")
+@overload(_to_interface, inline="always", jit_options=OVERLOAD_OPTIONS)
 def _to_interface_compiled(D, DW, y, u, tau_out, n):
     if getattr(D, "instance_class", None) is DirectDrive:
         return lambda D, DW, y, u, tau_out, n: None

@@ -26,6 +26,7 @@ from typing import Any, NamedTuple
 
 from numba.core.extending import overload
 
+from palpate._jit import OVERLOAD_OPTIONS
 from palpate.control import controller, friction, spatial, stiffness
 from palpate.control.baselines import (
     AdmittanceParams,
@@ -93,7 +94,7 @@ def work_for(P, n: int, p: int):
     return CONTROLLERS[type(P)].work(P, n, p)
 
 
-@overload(step_into, inline="always")
+@overload(step_into, inline="always", jit_options=OVERLOAD_OPTIONS)
 def _step_into_compiled(P, W, B, t, y, r):
     entry = CONTROLLERS.get(getattr(P, "instance_class", None))
     if entry is None:
@@ -115,7 +116,7 @@ def core(X):
     return getattr(X, "core", X)
 
 
-@overload(core, inline="always")
+@overload(core, inline="always", jit_options=OVERLOAD_OPTIONS)
 def _core_compiled(X):
     if "core" in getattr(X, "fields", ()):
         return lambda X: X.core

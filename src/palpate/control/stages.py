@@ -25,6 +25,8 @@ from typing import Any, NamedTuple
 import numpy as np
 from numba.core.extending import overload
 
+from palpate._jit import OVERLOAD_OPTIONS
+
 
 class NoStage(NamedTuple):
     """An absent optional stage, and its absent work and state."""
@@ -56,7 +58,7 @@ def hook(default: Callable | None = None) -> Callable[[Callable], Callable]:
             kernel = _kernel(type(S), name, default)
             return None if kernel is None else kernel(S, P, W, B, t, y, m, n)
 
-        @overload(run, inline="always")
+        @overload(run, inline="always", jit_options=OVERLOAD_OPTIONS)
         def _compiled(S, P, W, B, t, y, m, n):
             kernel = _kernel(getattr(S, "instance_class", None), name, default)
             if kernel is None:
@@ -105,7 +107,7 @@ def estimate_reader(state_type: type, field: str, doc: str) -> Callable[[Any], f
     def read(S):
         return float(S[index][0]) if isinstance(S, state_type) else float("nan")
 
-    @overload(read, inline="always")
+    @overload(read, inline="always", jit_options=OVERLOAD_OPTIONS)
     def _compiled(S):
         if getattr(S, "instance_class", None) is state_type:
             return lambda S: S[index][0]

@@ -28,7 +28,7 @@ from typing import NamedTuple
 
 from numba.core.extending import overload
 
-from palpate._jit import fused, linked
+from palpate._jit import OVERLOAD_OPTIONS, fused, linked
 from palpate.control import registry
 from palpate.control.spatial import PoseParams
 from palpate.robots import chain, pose
@@ -86,7 +86,7 @@ def _rebase_pose(S, robot, C, B):
         _rebase_spatial_pose(S, robot, C, B.pose)
 
 
-@overload(_rebase_pose, inline="always")
+@overload(_rebase_pose, inline="always", jit_options=OVERLOAD_OPTIONS)
 def _rebase_pose_compiled(S, robot, C, B):
     if getattr(S, "instance_class", None) is not PoseParams:
         return lambda S, robot, C, B: None

@@ -63,7 +63,7 @@ from typing import NamedTuple
 import numpy as np
 from numba.core.extending import overload
 
-from palpate._jit import fused, inplace, linked
+from palpate._jit import OVERLOAD_OPTIONS, fused, inplace, linked
 from palpate.robots import planar
 from palpate.small import copy_vector, dot, matmul, matvec, solve_inplace
 
@@ -182,7 +182,7 @@ def _frames(P, q, W):
     (planar.frames if P.planar else _spatial_frames)(P, q, W)
 
 
-@overload(_frames, inline="always")
+@overload(_frames, inline="always", jit_options=OVERLOAD_OPTIONS)
 def _frames_by_structure(P, q, W):
     kernel = planar.frames if _planar_type(P) else _spatial_frames
 
@@ -246,7 +246,7 @@ def _bodies(P, W):
     (planar.bodies if P.planar else _spatial_bodies)(P, W)
 
 
-@overload(_bodies, inline="always")
+@overload(_bodies, inline="always", jit_options=OVERLOAD_OPTIONS)
 def _bodies_by_structure(P, W):
     kernel = planar.bodies if _planar_type(P) else _spatial_bodies
 
@@ -380,7 +380,7 @@ def _mass_matrix_kernel(planar_chain, n):
     return _mass_matrix_composite if n >= COMPOSITE_FROM else _mass_matrix_sum
 
 
-@overload(_mass_matrix, inline="always")
+@overload(_mass_matrix, inline="always", jit_options=OVERLOAD_OPTIONS)
 def _mass_matrix_by_structure(P, W, H):
     kernel = _mass_matrix_kernel(_planar_type(P), len(P.types[P.fields.index("joint_ids")]))
 
@@ -570,7 +570,7 @@ def newton_euler_into(P, W, qd, qdd, damped, tau):
     (planar.newton_euler if P.planar else _spatial_newton_euler)(P, W, qd, qdd, damped, tau)
 
 
-@overload(newton_euler_into, inline="always")
+@overload(newton_euler_into, inline="always", jit_options=OVERLOAD_OPTIONS)
 def _newton_euler_by_structure(P, W, qd, qdd, damped, tau):
     kernel = planar.newton_euler if _planar_type(P) else _spatial_newton_euler
 

@@ -42,6 +42,7 @@ import numpy as np
 from numba.core.extending import overload
 from pydantic import Field
 
+from palpate._jit import OVERLOAD_OPTIONS
 from palpate.errors import InputError
 from palpate.sim import rigid
 
@@ -136,7 +137,7 @@ def _compiled_plant(model) -> ModuleType | None:
     return _COMPILED.get(getattr(model, "instance_class", None))
 
 
-@overload(advance, inline="always")
+@overload(advance, inline="always", jit_options=OVERLOAD_OPTIONS)
 def _advance_compiled(model, data, u, truth):
     module = _compiled_plant(model)
     if module is None:
@@ -149,7 +150,7 @@ def _advance_compiled(model, data, u, truth):
     return impl
 
 
-@overload(truth_into, inline="always")
+@overload(truth_into, inline="always", jit_options=OVERLOAD_OPTIONS)
 def _truth_into_compiled(model, data, truth):
     module = _compiled_plant(model)
     if module is None:

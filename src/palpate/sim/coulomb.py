@@ -52,7 +52,7 @@ from typing import NamedTuple
 import numpy as np
 from numba.core.extending import overload
 
-from palpate._jit import fused, inplace
+from palpate._jit import OVERLOAD_OPTIONS, fused, inplace
 from palpate.robots import chain
 from palpate.sim.contact import constrained_acceleration
 from palpate.small import dot, ldl_solve_inplace, solve_inplace
@@ -328,7 +328,7 @@ def _compiled_by_type(hook, on, off):
     """Compiled, ``hook`` runs ``on`` for :class:`CoulombWork` and ``off`` otherwise (an
     overload inlined into the caller: only the chosen kernel is typed there)."""
 
-    @overload(hook, inline="always")
+    @overload(hook, inline="always", jit_options=OVERLOAD_OPTIONS)
     def _compiled(F, P, D, a, n):
         kernel = on if getattr(F, "instance_class", None) is CoulombWork else off
 

@@ -36,7 +36,7 @@ from typing import NamedTuple
 import numpy as np
 from numba.core.extending import overload
 
-from palpate._jit import linked
+from palpate._jit import OVERLOAD_OPTIONS, linked
 from palpate.pair import Pair
 from palpate.robots.chain import (
     ChainParams,
@@ -180,7 +180,7 @@ def kernels(D, DW, y, q, u) -> list[tuple]:
     return []
 
 
-@overload(drive_into, inline="always")
+@overload(drive_into, inline="always", jit_options=OVERLOAD_OPTIONS)
 def _drive_into_compiled(D, DW, y, q, u, n):
     if getattr(D, "instance_class", None) is DirectDrive:
         def direct(D, DW, y, q, u, n):

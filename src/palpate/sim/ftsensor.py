@@ -34,7 +34,7 @@ from typing import NamedTuple
 import numpy as np
 from numba.core.extending import overload
 
-from palpate._jit import inplace
+from palpate._jit import OVERLOAD_OPTIONS, inplace
 from palpate.pair import Pair
 from palpate.sim.sensor import _reading_into
 
@@ -148,7 +148,7 @@ def measure_into(A, S, sensor, truth, q_noise, f_noise, k, r, n):
         readings_into(A, S, sensor, truth, q_noise, f_noise[k], r, n)
 
 
-@overload(measure_into, inline="always")
+@overload(measure_into, inline="always", jit_options=OVERLOAD_OPTIONS)
 def _measure_compiled(A, S, sensor, truth, q_noise, f_noise, k, r, n):
     if getattr(A, "instance_class", None) is AuxParams:
         def impl(A, S, sensor, truth, q_noise, f_noise, k, r, n):

@@ -33,7 +33,7 @@ from typing import NamedTuple
 import numpy as np
 from numba.core.extending import overload
 
-from palpate._jit import allocating, fused
+from palpate._jit import OVERLOAD_OPTIONS, allocating, fused
 from palpate.errors import InputError
 from palpate.sim import coulomb
 from palpate.small import dot, ldl_solve_inplace
@@ -144,7 +144,7 @@ def _soft_acceleration(C, D, qdd, n):
     return lam
 
 
-@overload(contact_acceleration, inline="always")
+@overload(contact_acceleration, inline="always", jit_options=OVERLOAD_OPTIONS)
 def _contact_acceleration_compiled(C, P, D, qdd, n):
     if _is_soft_type(C):
         def impl(C, P, D, qdd, n):
@@ -160,7 +160,7 @@ def restitution(C) -> float:
     return 0.0 if is_soft(C) else C.restitution
 
 
-@overload(restitution, inline="always")
+@overload(restitution, inline="always", jit_options=OVERLOAD_OPTIONS)
 def _restitution_compiled(C):
     if _is_soft_type(C):
         def impl(C):
