@@ -170,6 +170,25 @@ def test_bad_sweep_file_exits_2(tmp_path, capsys):
     assert "Traceback" not in err
 
 
+def test_a_file_of_cells_is_one_sweep_per_cell_checked_before_any_run(tmp_path, capsys):
+    from palpate.sweep.driver import sweep_cells
+
+    assert sweep_cells(ROOT / "examples" / "contact_robustness_sweep.toml")
+    cells = sweep_cells(ROOT / "examples" / "contact_robustness_sweep_friction.toml")
+    assert [name for name, _, _ in cells] == ["crs-robust", "crs-paper", "touch-robust",
+                                              "touch-paper"]
+    assert all(spec.overrides["plant.friction"] == 0.2 for _, spec, _ in cells)
+    assert sweep_cells(write_sweep(tmp_path / "one.toml", sweep_dict())) is None
+    bad = {"cells": [sweep_dict(name="a"), sweep_dict(name="b", samplez=1)]}
+    assert main(["sweep", str(write_sweep(tmp_path / "bad.toml", bad)), "--out",
+                 str(tmp_path / "o")]) == 2
+    assert "cells[1]: samplez: unknown key" in capsys.readouterr().err
+    twice = {"cells": [sweep_dict(name="a"), sweep_dict(name="a")]}
+    with pytest.raises(InputError, match=r"cells\[1\]\.name 'a' is used twice"):
+        sweep_cells(write_sweep(tmp_path / "twice.toml", twice))
+    assert not (tmp_path / "o").exists()
+
+
 def test_out_holding_another_sweep_is_refused(tmp_path, reference_sweep):
     file, _ = reference_sweep
     other = write_sweep(tmp_path / "other.toml", sweep_dict(seed=12))

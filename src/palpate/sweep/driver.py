@@ -170,7 +170,8 @@ def _progress(enabled: bool, total: int, completed: int, failed: int, name: str
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    """``palpate sweep``: run or resume a sweep; exit 0 when every run has a record.
+    """``palpate sweep``: run or resume a sweep, or each sweep of a ``[[cells]]`` file in turn
+    (:func:`sweep_cells`, into ``OUT/<name>``); exit 0 when every run has a record.
 
     Parameters
     ----------
@@ -187,19 +188,73 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     console = Console(stderr=True)
+    cells = sweep_cells(args.sweep_file)
     try:
-        summary = run_sweep(args.sweep_file, args.out, workers=args.workers,
-                            backend=args.backend, address=args.address,
-                            timeseries=args.timeseries,
-                            figures=not getattr(args, "no_figures", False))
+        if cells is None:
+            summaries = [run_sweep(args.sweep_file, args.out, workers=args.workers,
+                                   backend=args.backend, address=args.address,
+                                   timeseries=args.timeseries,
+                                   figures=not getattr(args, "no_figures", False))]
+        else:
+            root = Path(args.out or f"palpate-out/sweep-{Path(args.sweep_file).stem}")
+            summaries = []
+            for name, spec, base in cells:
+                summaries.append(run_sweep(spec, root / name, base=base, workers=args.workers,
+                                           backend=args.backend, address=args.address,
+                                           timeseries=args.timeseries,
+                                           figures=not getattr(args, "no_figures", False)))
+                for line in summaries[-1].lines():
+                    print(f"{name}: {line}")
     except KeyboardInterrupt:
         console.print("interrupted: finished runs are kept; rerun the same command to resume")
         return 130
-    for line in summary.lines():
-        print(line)
+    if cells is None:
+        for line in summaries[0].lines():
+            print(line)
     if getattr(args, "report", False):
         from palpate.commands import command_line
         from palpate.html_report import write_report
 
-        print(f"wrote {write_report(summary.out, command=command_line(args))}")
+        for summary in summaries:
+            print(f"wrote {write_report(summary.out, command=command_line(args))}")
     return 0
+
+
+def sweep_cells(path: str | os.PathLike) -> list[tuple[str, SweepSpec, str]] | None:
+    """The sweeps of a file made of ``[[cells]]`` tables, validated before any runs, as
+    ``(name, spec, resolved base)`` (each cell one sweep, named by its ``name`` and run into
+    ``OUT/<name>``); None for a file that is one sweep.
+
+    Raises
+    ------
+    InputError
+        A cells file with other top-level keys, a cell without a ``name``, with a name used
+        twice or not usable as a folder name, or a cell that is not a valid sweep (named
+        ``FILE: cells[i]``).
+    """
+    import tomllib
+
+    file = Path(path)
+    try:
+        raw = tomllib.loads(file.read_text())
+    except (OSError, tomllib.TOMLDecodeError):
+        return None  # run_sweep reports it, as for any sweep file
+    if "cells" not in raw:
+        return None
+    extra = sorted(set(raw) - {"cells"})
+    cells = raw["cells"]
+    if extra or not isinstance(cells, list) or not cells:
+        raise InputError(f"{file}: a file of [[cells]] holds only [[cells]] tables (each a "
+                         f"sweep); found {', '.join(extra) or 'no cell'}")
+    out = []
+    for i, cell in enumerate(cells):
+        name = cell.get("name") if isinstance(cell, dict) else None
+        if not isinstance(name, str) or Path(name).name != name or name in ("", ".", ".."):
+            raise InputError(f"{file}: cells[{i}].name must be a folder name (a non-empty "
+                             f"string without '/'), got {name!r}")
+        if any(name == seen for seen, _, _ in out):
+            raise InputError(f"{file}: cells[{i}].name {name!r} is used twice; allowed: "
+                             "one name per cell")
+        spec, base = load_sweep(cell, origin=f"{file}: cells[{i}]", folder=file.parent)
+        out.append((name, spec, base))
+    return out

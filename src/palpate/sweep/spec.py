@@ -294,7 +294,8 @@ def _check_values(spec: SweepSpec, origin: str) -> None:
 
 
 def load_sweep(source: str | os.PathLike | dict[str, Any],
-               origin: str | None = None) -> tuple[SweepSpec, str]:
+               origin: str | None = None, folder: Path | None = None
+               ) -> tuple[SweepSpec, str]:
     """Read and validate a sweep file (or a dict with its content).
 
     Parameters
@@ -303,6 +304,8 @@ def load_sweep(source: str | os.PathLike | dict[str, Any],
         A TOML file, or the already-parsed content.
     origin : str, optional
         Name used in error messages (default: the file name, or ``"sweep"``).
+    folder : path, optional
+        Where a relative ``base`` of a dict ``source`` is resolved (a file's: its folder).
 
     Returns
     -------
@@ -321,7 +324,6 @@ def load_sweep(source: str | os.PathLike | dict[str, Any],
     """
     import tomllib
 
-    folder = None
     if isinstance(source, dict):
         raw = source
         origin = origin or "sweep"
