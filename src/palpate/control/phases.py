@@ -352,9 +352,7 @@ def moved_out(S, P, T, J_hat, x, pushless, n):
     ``Ĵ_φx`` by ``liftoff_distance`` from where it went, or it has been gone for
     ``liftoff_timeout`` (a pull that the estimate read as a push has moved the tool out
     before); ``S.low`` keeps that height, ``S.low_for`` how long."""
-    height = 0.0
-    for i in range(n):
-        height += J_hat[i] * x[i] * P.position_rows[i]
+    height = _height(J_hat, P.position_rows, x, n)
     if not pushless:
         S.low[0] = np.nan
         S.low_for[0] = 0.0
@@ -387,11 +385,18 @@ def persisted(S, condition, T, persistence):
 
 
 @fused
+def ramp_fraction(S, ramp_time):
+    """How far the ramp of ``λ_d`` has gone at the phase's time ``S.since``: its
+    rest-to-rest quintic, from 0 at the switch to 1 at ``ramp_time``."""
+    s, _ = quintic(S.since[0], 0.0, ramp_time, 0.0, 1.0)
+    return s
+
+
+@fused
 def ramped_force(S, ramp_time, lam_planned):
     """``λ_d`` of a ``CONTACT`` phase: from the estimate at the switch to the plan by a
-    rest-to-rest quintic over ``ramp_time``."""
-    s, _ = quintic(S.since[0], 0.0, ramp_time, 0.0, 1.0)
-    return S.lam0[0] + (lam_planned - S.lam0[0]) * s
+    rest-to-rest quintic over ``ramp_time`` (:func:`ramp_fraction`)."""
+    return S.lam0[0] + (lam_planned - S.lam0[0]) * ramp_fraction(S, ramp_time)
 
 
 @fused
@@ -516,7 +521,7 @@ def rebase_ramp(S, ramp_time, lam_planned, start, J_phi, kFi, dF, n):
     is that of ``start``, and the ramp's remaining part (its quintic's shape, rescaled so
     that it reaches ``lam_planned`` at ``ramp_time`` as before) starts at the force the
     touch left."""
-    s, _ = quintic(S.since[0], 0.0, ramp_time, 0.0, 1.0)
+    s = ramp_fraction(S, ramp_time)
     before = S.lam0[0] + (lam_planned - S.lam0[0]) * s
     if kFi <= 0.0 or s >= 1.0:
         return before, dF

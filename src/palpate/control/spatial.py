@@ -36,7 +36,7 @@ import numpy as np
 
 from palpate._jit import fused
 from palpate.control import phases
-from palpate.control.planner import IK_MAX_ITER, IK_TOL, quintic
+from palpate.control.planner import IK_MAX_ITER, IK_TOL
 from palpate.robots import chain, pose
 from palpate.robots.pose import POSE
 from palpate.small import ldl_solve_inplace
@@ -159,7 +159,7 @@ def wrench_force_into(H, J, zhat1, G, L, w, f_hat, n):
 @fused
 def turn_rate(Q, K, S):
     """``ω_n`` of the turn at this sample: ``Q.turn_rate``, but ramped in after a touch,
-    by the quintic of the force ramp (``K.ramp_time``, phase machine ``K``, state ``S``),
+    by the force ramp's quintic (:func:`phases.ramp_fraction`; phase machine ``K``, state ``S``),
     from 0 at the switch into ``CONTACT``.
 
     While the force is ramped in, the tool must not turn at the full rate: at the touch
@@ -171,8 +171,7 @@ def turn_rate(Q, K, S):
     then follows the force: by the ramp's end (before the planned path moves) it runs at
     its rate."""
     if K.enabled and S.phase[0] == phases.CONTACT and S.since[0] < K.ramp_time:
-        s, _ = quintic(S.since[0], 0.0, K.ramp_time, 0.0, 1.0)
-        return Q.turn_rate * s
+        return Q.turn_rate * phases.ramp_fraction(S, K.ramp_time)
     return Q.turn_rate
 
 
