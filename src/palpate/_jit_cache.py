@@ -66,7 +66,8 @@ What breaks if numba changes it
     The names used are ``_CacheLocator``, ``CompileResultCacheImpl``, ``FunctionCache`` and
     ``IndexDataCacheFile`` (its ``_load_index``) of ``numba.core.caching``, the
     ``CacheImpl._locator_classes`` and ``Cache._impl_class`` class attributes, the cache's
-    ``_cache_path``, ``_impl`` and ``_cache_file`` attributes, and the dispatcher's
+    ``_cache_path``, ``_impl`` and ``_cache_file`` (its ``_source_stamp``) attributes, and
+    the dispatcher's
     ``_cache`` attribute (checked against numba
     0.68.1; numba's own locators were renamed between releases, ``_UserProvidedCacheLocator``
     becoming ``UserProvidedCacheLocator``, which is why none of them is subclassed). A
@@ -453,9 +454,11 @@ class PalpateFunctionCache(FunctionCache):
 
     def __init__(self, py_func: Callable[..., object]):
         super().__init__(py_func)
+        # numba's own file object holds the stamp it just computed (a stat per file of the
+        # kernel's import closure): taken over, not computed again
         self._cache_file = TolerantIndexFile(
             cache_path=self._cache_path, filename_base=self._impl.filename_base,
-            source_stamp=self._impl.locator.get_source_stamp())
+            source_stamp=self._cache_file._source_stamp)
 
 
 _warned: set[str] = set()
