@@ -577,7 +577,15 @@ UNITS = {
 }
 SECTIONS = (bench_rollout, bench_mujoco, bench_panda, bench_controller,
             bench_real_time_factor, bench_cold_start)
-SECTION_NAMES = tuple(f.__name__.removeprefix("bench_").replace("_", "-") for f in SECTIONS)
+
+
+def section_name(section: Callable) -> str:
+    """A section's name, as ``--only`` takes it and the report's meta lists it
+    (``bench_real_time_factor``: ``real-time-factor``)."""
+    return section.__name__.removeprefix("bench_").replace("_", "-")
+
+
+SECTION_NAMES = tuple(section_name(f) for f in SECTIONS)
 """``--only``'s names of :data:`SECTIONS` (``rollout``, ..., ``cold-start``)."""
 
 
@@ -631,7 +639,7 @@ def run_bench(quick: bool = False, *, status: Callable[[str], None] | None = Non
     load_before, mj_before = _load(), mj_step_reference_us()
     for section in sections:
         if status is not None:
-            status(section.__name__.removeprefix("bench_").replace("_", " "))
+            status(section_name(section).replace("-", " "))
         section(cfg, results, notes)
     load_after, mj_after = _load(), mj_step_reference_us()
     results["machine.mj_step_us"] = float(np.median([mj_before, mj_after]))
@@ -655,7 +663,7 @@ def run_bench(quick: bool = False, *, status: Callable[[str], None] | None = Non
         "mj_step_us_before": mj_before,
         "mj_step_us_after": mj_after,
         "quick": quick,
-        "sections": [f.__name__.removeprefix("bench_") for f in sections],
+        "sections": [section_name(f) for f in sections],
         "config": cfg.__dict__,
         "total_s": time.perf_counter() - t0,
         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
